@@ -1,0 +1,223 @@
+"""The event-driven engine: exact limits, invariants on random runs, reproducibility, no-progress."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from tfibre import mobility
+from tfibre.contacts import line_parameters, sphere_fibre_geometry
+from tfibre.engine import Simulation, contact_geometry
+from tfibre.scene import load_scene
+from tfibre.state import SPHERE
+
+
+def _scene(*overrides, base="default"):
+    return load_scene(base, list(overrides))
+
+
+def test_isolated_sphere_falls_at_stokes_speed():
+    summary = Simulation(_scene("fibres.concentration=0", "column.height=20")).run()
+    assert summary["status"] == "completed"
+    assert summary["drag_coefficient"] == pytest.approx(1.0, abs=1e-12)
+    assert summary["sim_time"] == pytest.approx(summary["fall_distance"], rel=1e-12)
+    assert summary["events"]["contact_made_sphere_fibre"] == 0
+
+
+class InvariantChecker:
+    """After every step: no crossings, sphere-fibre distance >= sigma/2, forces >= 0, sphere never rises."""
+
+    def __init__(self):
+        self.steps = 0
+        self.forces = 0
+        self.min_gap = math.inf
+        self.max_rise = 0.0
+        self.max_upward_speed = -math.inf
+        self.crossings = 0
+        self.previous = None
+
+    def start(self, model, state):
+        self.previous = state.copy()
+
+    def _inside_signs(self, state, a, b):
+        la, lb = line_parameters(state.centres[a], state.directions[a], state.centres[b], state.directions[b])
+        inside = (np.abs(la) <= 0.5) & (np.abs(lb) <= 0.5)
+        triple = np.einsum("ij,ij->i", state.centres[a] - state.centres[b],
+                           np.cross(state.directions[a], state.directions[b]))
+        return inside, np.sign(triple)
+
+    def step(self, model, state, info):
+        self.steps += 1
+        gap, _, _ = sphere_fibre_geometry(state.sphere_position, model.sphere_diameter,
+                                          state.centres, state.directions)
+        self.min_gap = min(self.min_gap, float(gap.min()))
+        if len(info.forces):
+            assert np.all(info.forces >= 0.0)
+            self.forces += int(np.count_nonzero(info.forces > 0))
+        self.max_upward_speed = max(self.max_upward_speed, float(info.sphere_velocity[2]))
+        self.max_rise = max(self.max_rise, state.sphere_position[2] - self.previous.sphere_position[2])
+        # crossing oracle: any pair with a moving member whose lines meet inside both fibres
+        # at both ends of the step must keep the sign of its triple product
+        moved = np.flatnonzero(np.any(state.centres != self.previous.centres, axis=1))
+        if moved.size:
+            near = np.linalg.norm(state.centres[moved][:, None] - state.centres[None], axis=2) < 1.0
+            ia, ib = np.nonzero(near)
+            a, b = moved[ia], ib
+            keep = a != b
+            a, b = a[keep], b[keep]
+            inside_now, sign_now = self._inside_signs(state, a, b)
+            inside_before, sign_before = self._inside_signs(self.previous, a, b)
+            self.crossings += int(np.count_nonzero(inside_now & inside_before & (sign_now != sign_before)))
+        self.previous = state.copy()
+
+    def finish(self, model, state, summary):
+        pass
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_random_dense_run_keeps_every_invariant(seed):
+    scene = _scene("fibres.concentration=3", "column.width=4", "column.depth=4", "column.height=16",
+                   f"scene.seed={seed}")
+    checker = InvariantChecker()
+    simulation = Simulation(scene, observers=(checker,))
+    summary = simulation.run()
+    assert summary["status"] == "completed"
+    assert checker.forces > 0, "the run must exercise contacts"
+    assert summary["events"]["contact_made_fibre_fibre"] > 0
+    assert checker.crossings == 0
+    assert checker.min_gap >= 0.0                 # sphere-fibre distance >= sigma/2
+    assert checker.max_upward_speed <= 1e-12       # non-negative dissipation W.U >= 0
+    assert checker.max_rise <= 1e-6               # drift correction moves the sphere up by < 1e-6 L
+    assert summary["max_drift_correction"] < 2e-3
+    # every held contact at the end is at non-negative gap
+    rows = np.arange(len(simulation.state.contacts))
+    gap, _, _, _ = contact_geometry(simulation.model, simulation.state, rows)
+    assert np.all(gap >= 0.0)
+
+
+def test_same_seed_gives_the_same_run_and_another_seed_does_not():
+    scene = _scene("column.height=16", "fibres.concentration=1")
+    first, second = Simulation(scene).run(), Simulation(scene).run()
+    for summary in (first, second):
+        summary.pop("wall_seconds")
+    assert first == second
+    other = Simulation(_scene("column.height=16", "fibres.concentration=1", "scene.seed=2")).run()
+    assert other["drag_coefficient"] != first["drag_coefficient"]
+
+
+def _one_fibre_scene(tmp_path, centre, direction, sphere, *extra):
+    path = tmp_path / "one.npz"
+    np.savez(path, centres=np.array([centre], float), directions=np.array([direction], float),
+             sphere_position=np.array(sphere, float))
+    return _scene(f"fibres.configuration={path}", *extra)
+
+
+def _reference_collision(sigma, r, centre, direction, sphere, t_end):
+    """Independent integration of one sphere-fibre collision: scalar contact force, solve_ivp."""
+    mu_s, mu_t, mu_r = (mobility.sphere_mobility(sigma), mobility.fibre_translational_mobility(r),
+                        mobility.fibre_rotational_mobility(r))
+    weight = np.array([0, 0, -mobility.sphere_weight(sigma)])
+
+    def rates(t, y, in_contact):
+        c, x, p = y[0:3], y[3:6], y[6:9] / np.linalg.norm(y[6:9])
+        if not in_contact:
+            return np.concatenate([mu_s * weight, np.zeros(6)])
+        lam = np.clip((c - x) @ p, -0.5, 0.5)
+        n = c - x - lam * p
+        n /= np.linalg.norm(n)
+        free_rate = n @ (mu_s * weight)
+        stiffness = mu_s + mu_t * (1 + (n @ p) ** 2) + mu_r * lam**2 * (1 - (n @ p) ** 2)
+        force = max(0.0, -free_rate / stiffness)
+        U = mu_s * (weight + force * n)
+        v = -mu_t * force * (n + (n @ p) * p)
+        w = -mu_r * force * lam * (n - (n @ p) * p)
+        return np.concatenate([U, v, w])
+
+    y0 = np.concatenate([sphere, centre, direction]).astype(float)
+    touch = lambda t, y, c: sphere_fibre_geometry(y[0:3], sigma, y[3:6][None], y[6:9][None])[0][0]
+    touch.terminal = True
+    first = solve_ivp(rates, (0, t_end), y0, args=(False,), events=touch, rtol=1e-11, atol=1e-12)
+    t_touch = first.t[-1]
+
+    def release(t, y, c):
+        c_, x, p = y[0:3], y[3:6], y[6:9] / np.linalg.norm(y[6:9])
+        lam = np.clip((c_ - x) @ p, -0.5, 0.5)
+        n = c_ - x - lam * p
+        return (n / np.linalg.norm(n)) @ (mu_s * weight)   # free rate turns positive: lift-off
+    release.terminal = True
+    second = solve_ivp(rates, (t_touch, t_end), first.y[:, -1], args=(True,), events=release,
+                       rtol=1e-11, atol=1e-12, max_step=1e-3)
+    return t_touch, second.t[-1], second.y[:, -1]
+
+
+@pytest.mark.parametrize("max_step", [0.025, 0.0025])
+def test_single_collision_matches_independent_integration(tmp_path, max_step):
+    centre, direction, sphere = [3.1, 3.0, 20.0], [1.0, 0.0, 0.0], [3.0, 3.05, 20.6]
+    scene = _one_fibre_scene(tmp_path, centre, direction, sphere, f"numerics.max_step={max_step}")
+    times, positions = [], []
+
+    class Path:
+        def start(self, model, state): pass
+        def step(self, model, state, info):
+            times.append(state.time)
+            positions.append(np.concatenate([state.sphere_position, state.centres[0], state.directions[0]]))
+        def finish(self, *args): pass
+
+    simulation = Simulation(scene, observers=(Path(),))
+    simulation.run()
+    t_touch, t_release, y_release = _reference_collision(0.5, 20.0, np.array(centre), np.array(direction),
+                                                         np.array(sphere), 10.0)
+    assert 0.3 < t_touch < 0.4 and t_release > t_touch + 0.5
+    times = np.asarray(times)
+    positions = np.asarray(positions)
+    at = np.searchsorted(times, t_release)
+    # compare the state at the reference lift-off time (engine path interpolated)
+    engine = positions[at - 1] + (positions[at] - positions[at - 1]) * (
+        (t_release - times[at - 1]) / (times[at] - times[at - 1]))
+    error = np.max(np.abs(engine[0:6] - y_release[0:6]))
+    # the frozen-velocity step is first-order accurate: error shrinks with the step
+    # measured: 1.1e-2 at max_step 0.025 and 1.1e-3 at 0.0025 (first order)
+    assert error < 0.6 * max_step, error
+
+
+def test_caged_sphere_is_reported_as_no_progress(tmp_path):
+    path = tmp_path / "cage.npz"
+    np.savez(path, centres=np.array([[3.0, 2.85, 10.0], [3.0, 3.15, 10.0]]),
+             directions=np.array([[1.0, 0, 0], [1.0, 0, 0]]), sphere_position=np.array([3.0, 3.0, 10.5]))
+    scene = _scene(f"fibres.configuration={path}", "fibres.pinned=true", "numerics.stall_time=2")
+    summary = Simulation(scene).run()
+    assert summary["status"] == "stalled"
+    assert summary["drag_coefficient"] is None
+    assert "no progress" in summary["message"] and "depth" in summary["message"]
+    assert summary["sim_time"] < 5.0
+
+
+def test_only_fibres_of_the_sphere_cluster_ever_move():
+    scene = _scene("column.height=16", "fibres.concentration=2")
+    in_cluster = set()
+
+    class Clusters:
+        def start(self, model, state): pass
+        def step(self, model, state, info):
+            in_cluster.update(info.moving.tolist())
+            assert set(info.moving.tolist()) <= set(info.cluster.tolist())
+        def finish(self, *args): pass
+
+    simulation = Simulation(scene, observers=(Clusters(),))
+    before = simulation.state.copy()
+    simulation.run()
+    moved = np.flatnonzero(np.any(simulation.state.centres != before.centres, axis=1)
+                           | np.any(simulation.state.directions != before.directions, axis=1))
+    assert moved.size > 0
+    assert set(moved.tolist()) <= in_cluster
+
+
+def test_pinned_bed_fibres_never_move():
+    scene = load_scene("pinned-bed", ["column.height=16", "fibres.concentration=4"])
+    simulation = Simulation(scene)
+    before = simulation.state.copy()
+    summary = simulation.run()
+    assert summary["events"]["contact_made_sphere_fibre"] > 0
+    np.testing.assert_array_equal(simulation.state.centres, before.centres)
+    np.testing.assert_array_equal(simulation.state.directions, before.directions)

@@ -1,0 +1,300 @@
+"""Tests for tfibre.scene: loading, overrides, round-trips and one-line validation errors."""
+
+import dataclasses
+import json
+import re
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from tfibre.scene import (
+    SECTIONS, Scene, SceneError, builtin_scenes, load_configuration, load_scene, scene_from_dict,
+)
+
+
+def error_of(func, *args, **kwargs) -> str:
+    """The message of the SceneError raised by func; it must be one line."""
+    with pytest.raises(SceneError) as info:
+        func(*args, **kwargs)
+    message = str(info.value)
+    assert "\n" not in message
+    return message
+
+
+def write(tmp_path, name, text):
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    return str(path)
+
+
+# -- defaults, round trips, built-ins ---------------------------------------------------
+
+def test_defaults_round_trip(tmp_path):
+    scene = scene_from_dict({})
+    assert scene == Scene()
+    json.dumps(scene.to_dict())
+    assert list(scene.to_dict()) == list(SECTIONS)
+    assert load_scene(write(tmp_path, "s.toml", scene.to_toml())) == scene
+
+
+def test_builtin_default_matches_spec():
+    scene = load_scene()
+    assert scene == load_scene("default")
+    assert (scene.column.width, scene.column.depth, scene.column.height) == (6.0, 6.0, 24.0)
+    assert scene.fibres.concentration == 0.5
+    assert scene.fibre_count == 432
+    assert scene.column_top == 24.0
+
+
+@pytest.mark.parametrize("name", list(builtin_scenes()))
+def test_every_builtin_loads(name, tmp_path):
+    scene = load_scene(name)
+    assert scene.scene.name == name
+    description = builtin_scenes()[name]
+    assert description and "\n" not in description
+    count = re.search(r"([\d,]+) fibres", description)
+    assert count and int(count.group(1).replace(",", "")) == scene.fibre_count
+    assert load_scene(write(tmp_path, "s.toml", scene.to_toml())) == scene
+    json.dumps(scene.to_dict())
+
+
+def test_builtin_list():
+    names = builtin_scenes()
+    assert next(iter(names)) == "default"
+    assert set(names) == {"default", "paper-dilute", "paper-n0.5", "paper-n1", "paper-n2",
+                          "paper-n12", "vertical", "pinned-bed"}
+    assert load_scene("paper-n12").fibre_count == 24_576
+    assert load_scene("vertical").fibres.orientation == "vertical"
+    bed = load_scene("pinned-bed")
+    assert bed.fibres.pinned and bed.sphere.diameter == 0.1
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    name=st.text(max_size=20),
+    seed=st.integers(0, 2**63),
+    # no subnormals: once Taichi is initialized in the process, the CPU flushes them to zero
+    ratio=st.floats(1.0, 1e6, exclude_min=True, allow_subnormal=False),
+    concentration=st.floats(0.0, 2.0, allow_subnormal=False),
+    step=st.floats(1e-12, 1.0, allow_subnormal=False),
+    events=st.integers(1, 10**12),
+)
+def test_round_trip_random(tmp_path_factory, name, seed, ratio, concentration, step, events):
+    scene = scene_from_dict({
+        "scene": {"name": name, "seed": seed},
+        "fibres": {"aspect_ratio": ratio, "concentration": concentration},
+        "numerics": {"max_step": step, "max_events": events},
+        "output": {"recording": name},
+    })
+    path = tmp_path_factory.mktemp("rt") / "s.toml"
+    path.write_text(scene.to_toml(), encoding="utf-8")
+    assert load_scene(str(path)) == scene
+
+
+def test_int_accepted_for_float():
+    scene = scene_from_dict({"sphere": {"diameter": 1}})
+    assert scene.sphere.diameter == 1.0 and isinstance(scene.sphere.diameter, float)
+
+
+# -- overrides ---------------------------------------------------------------------------
+
+def test_overrides():
+    scene = load_scene("default", ["fibres.concentration=1", "physics.hydrodynamics=false",
+                                   "fibres.orientation=vertical", " sphere.diameter = 0.25 ",
+                                   'output.recording="out.rrd"', "output.summary=run/summary.json"])
+    assert scene.fibres.concentration == 1.0 and isinstance(scene.fibres.concentration, float)
+    assert scene.physics.hydrodynamics is False
+    assert scene.fibres.orientation == "vertical"
+    assert scene.sphere.diameter == 0.25
+    assert scene.output.recording == "out.rrd"
+    assert scene.output.summary == "run/summary.json"
+    assert scene.column.width == 6.0  # the rest of the built-in is kept
+
+
+@pytest.mark.parametrize("override", ["fibres.concentration", "concentration=1", "fibres.=1",
+                                      ".x=1", "fibres.concentration.x=1", "=1", "fibres.concentration=1\nx=2"])
+def test_malformed_override(override):
+    message = error_of(load_scene, None, [override])
+    assert "override" in message and "malformed" in message
+
+
+def test_override_unknown_and_bad_value():
+    assert "unknown section" in error_of(load_scene, None, ["fibre.concentration=1"])
+    message = error_of(load_scene, None, ["fibres.density=1"])
+    assert "fibres.density" in message and "concentration" in message
+    message = error_of(load_scene, None, ["fibres.concentration=-1"])
+    assert "fibres.concentration = -1" in message and ">= 0" in message
+
+
+def test_relative_configuration_resolved_against_scene_file(tmp_path):
+    (tmp_path / "sub").mkdir()
+    path = write(tmp_path / "sub", "s.toml", '[fibres]\nconfiguration = "conf.npz"\n')
+    scene = load_scene(path)
+    assert scene.fibres.configuration == str(tmp_path / "sub" / "conf.npz")
+    assert scene.fibres.configuration.startswith("/")
+
+
+# -- bad scenes: every message names the key and the value --------------------------------
+
+BAD = [
+    ({"fibers": {}}, ["fibers", "unknown section", "fibres"]),
+    ({"fibres": {"density": 1.0}}, ["fibres.density = 1.0", "unknown key", "concentration"]),
+    ({"fibres": 3}, ["fibres = 3", "not a table"]),
+    ({"fibres": {"aspect_ratio": "20"}}, ["fibres.aspect_ratio = '20'", "wrong type"]),
+    ({"fibres": {"pinned": 1}}, ["fibres.pinned = 1", "wrong type", "true or false"]),
+    ({"scene": {"seed": 1.5}}, ["scene.seed = 1.5", "wrong type", "integer"]),
+    ({"scene": {"seed": True}}, ["scene.seed = True", "wrong type"]),
+    ({"scene": {"seed": -1}}, ["scene.seed = -1", ">= 0"]),
+    ({"sphere": {"diameter": float("inf")}}, ["sphere.diameter = inf", "finite"]),
+    ({"sphere": {"diameter": float("nan")}}, ["sphere.diameter = nan", "finite"]),
+    ({"fibres": {"aspect_ratio": 1.0}}, ["fibres.aspect_ratio = 1.0", "> 1"]),
+    ({"fibres": {"aspect_ratio": 0.5}}, ["fibres.aspect_ratio = 0.5", "> 1"]),
+    ({"sphere": {"diameter": 0.0}}, ["sphere.diameter = 0.0", "> 0"]),
+    ({"sphere": {"diameter": -0.5}}, ["sphere.diameter = -0.5", "> 0"]),
+    ({"sphere": {"start_height": -1.0}}, ["sphere.start_height = -1.0", ">= 0"]),
+    ({"fibres": {"concentration": -0.1}}, ["fibres.concentration = -0.1", ">= 0"]),
+    ({"fibres": {"orientation": "random"}}, ["fibres.orientation = 'random'", "isotropic"]),
+    ({"column": {"width": 0.5}}, ["column.width = 0.5", "narrower than a fibre", ">= 1"]),
+    ({"column": {"depth": 0.99}}, ["column.depth = 0.99", "narrower than a fibre", ">= 1"]),
+    ({"column": {"height": 15.0}}, ["column.height = 15.0", "measurement window", "> 15"]),
+    ({"column": {"height": 10}}, ["column.height = 10", "measurement window", "> 15"]),
+    ({"physics": {"hydrodynamics": True}}, ["physics.hydrodynamics = True", "not implemented yet"]),
+    ({"physics": {"friction": 0.3}}, ["physics.friction = 0.3", "not implemented yet"]),
+    ({"scene": {"kind": "monolayer"}}, ["scene.kind = 'monolayer'", "not implemented yet", "suspension"]),
+    ({"scene": {"kind": "gel"}}, ["scene.kind = 'gel'", "suspension"]),
+    ({"numerics": {"max_step": 0.0}}, ["numerics.max_step = 0.0", "<= 1"]),
+    ({"numerics": {"max_step": 2.0}}, ["numerics.max_step = 2.0", "<= 1"]),
+    ({"numerics": {"gap_tolerance": 0.01}}, ["numerics.gap_tolerance = 0.01", "1e-3"]),
+    ({"numerics": {"lcp_tolerance": 0.0}}, ["numerics.lcp_tolerance = 0.0", "1e-3"]),
+    ({"numerics": {"stall_time": 0.0}}, ["numerics.stall_time = 0.0", "> 0"]),
+    ({"numerics": {"stall_distance": -1.0}}, ["numerics.stall_distance = -1.0", "> 0"]),
+    ({"numerics": {"max_events": 0}}, ["numerics.max_events = 0", ">= 1"]),
+    ({"output": {"frame_interval": 0.0}}, ["output.frame_interval = 0.0", "> 0"]),
+    ({"output": {"recording": 5}}, ["output.recording = 5", "string"]),
+    ({"fibres": {"concentration": 1000.0}}, ["fibres.concentration = 1000.0", "too large", "2,000,000"]),
+]
+
+
+@pytest.mark.parametrize("data, parts", BAD, ids=[str(d) for d, _ in BAD])
+def test_bad_scene(data, parts):
+    message = error_of(scene_from_dict, data, source="test.toml")
+    assert message.startswith("test.toml: ")
+    for part in parts:
+        assert part in message
+
+
+def test_bad_scene_file_names_file_and_key(tmp_path):
+    path = write(tmp_path, "bad.toml", "[fibres]\naspect_ratio = 1\n")
+    message = error_of(load_scene, path)
+    assert path in message and "fibres.aspect_ratio = 1" in message and "> 1" in message
+
+
+def test_missing_file(tmp_path):
+    path = str(tmp_path / "nope.toml")
+    message = error_of(load_scene, path)
+    assert path in message and "no such file" in message and "paper-n1" in message
+
+
+def test_unparsable_toml(tmp_path):
+    path = write(tmp_path, "broken.toml", "[fibres\nconcentration = = 1\n")
+    message = error_of(load_scene, path)
+    assert path in message and "not valid TOML" in message
+
+
+def test_huge_configuration_count_not_checked_when_file_given():
+    scene = scene_from_dict({"fibres": {"concentration": 1000.0, "configuration": "/x.npz"}})
+    assert scene.fibres.configuration == "/x.npz"
+
+
+def test_frozen():
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        Scene().fibres.concentration = 1.0
+
+
+# -- configuration files -----------------------------------------------------------------
+
+SCENE = scene_from_dict({"column": {"width": 4.0, "depth": 4.0, "height": 20.0}})
+
+
+def test_configuration_npz(tmp_path):
+    path = tmp_path / "c.npz"
+    np.savez(path, centres=[[1, 1, 1], [4, 4, 20]], directions=[[0, 0, 2], [1, 1, 0]],
+             sphere_position=[2, 2, 21])
+    centres, directions, sphere = load_configuration(str(path), SCENE)
+    assert centres.dtype == np.float64 and centres.shape == (2, 3)
+    np.testing.assert_allclose(np.linalg.norm(directions, axis=1), 1.0)
+    np.testing.assert_allclose(directions[0], [0, 0, 1])
+    np.testing.assert_array_equal(sphere, [2, 2, 21])
+
+
+def test_configuration_toml(tmp_path):
+    path = write(tmp_path, "c.toml", "fibres = [[1, 1, 1, 0, 3, 0], [0.5, 0.5, 0.5, 1, 0, 0]]\n")
+    centres, directions, sphere = load_configuration(path, SCENE)
+    np.testing.assert_array_equal(centres, [[1, 1, 1], [0.5, 0.5, 0.5]])
+    np.testing.assert_array_equal(directions, [[0, 1, 0], [1, 0, 0]])
+    assert sphere is None
+    centres, directions, sphere = load_configuration(
+        write(tmp_path, "e.toml", "fibres = []\nsphere_position = [1, 1, 25]\n"), SCENE)
+    assert centres.shape == (0, 3) and directions.shape == (0, 3)
+    np.testing.assert_array_equal(sphere, [1, 1, 25])
+
+
+def npz(tmp_path, **arrays):
+    path = tmp_path / "bad.npz"
+    np.savez(path, **arrays)
+    return str(path)
+
+
+GOOD = {"centres": [[1.0, 1.0, 1.0]], "directions": [[0.0, 0.0, 1.0]]}
+BAD_NPZ = [
+    ({"centres": [[1.0, 1.0]], "directions": [[0.0, 0.0, 1.0]]}, "centres has shape (1, 2)"),
+    ({"centres": [[1.0, 1.0, 1.0]], "directions": [0.0, 0.0, 1.0]}, "directions has shape (3,)"),
+    ({**GOOD, "directions": [[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]]}, "1 centres but 2 directions"),
+    ({**GOOD, "directions": [[0.0, 0.0, 0.0]]}, "fibre 0: direction is zero"),
+    ({**GOOD, "centres": [[1.0, 1.0, np.nan]]}, "fibre 0: centre"),
+    ({"centres": [[1.0, 1.0, 1.0], [5.0, 1.0, 1.0]], "directions": [[0, 0, 1], [0, 0, 1]]},
+     "fibre 1: centre [5.0, 1.0, 1.0] is outside the column"),
+    ({**GOOD, "centres": [[1.0, 1.0, -0.1]]}, "outside the column"),
+    ({"centres": [[1.0, 1.0, 1.0]]}, "missing array 'directions'"),
+    ({"directions": [[0.0, 0.0, 1.0]]}, "missing array 'centres'"),
+    ({**GOOD, "sphere_position": [1.0, 2.0]}, "sphere_position has shape (2,)"),
+    ({**GOOD, "sphere_position": [1.0, 2.0, np.inf]}, "sphere_position"),
+    ({**GOOD, "centers": [[1.0, 1.0, 1.0]]}, "unknown array 'centers'"),
+    ({**GOOD, "centres": [["a", "b", "c"]]}, "centres has dtype"),
+]
+
+
+@pytest.mark.parametrize("arrays, part", BAD_NPZ, ids=[p for _, p in BAD_NPZ])
+def test_bad_configuration_npz(tmp_path, arrays, part):
+    path = npz(tmp_path, **arrays)
+    message = error_of(load_configuration, path, SCENE)
+    assert message.startswith(path + ": ") and part in message
+
+
+BAD_CONF_TOML = [
+    ("fibres = [[1, 1, 1, 0, 0]]", "fibre 0:"),
+    ("fibres = [[1, 1, 1, 0, 0, 1], [1, 1, 1, 0, 0, 0]]", "fibre 1: direction is zero"),
+    ("fibres = [[1, 1, 30, 0, 0, 1]]", "outside the column"),
+    ("fibres = [[1, 1, 1, true, 0, 1]]", "fibre 0:"),
+    ("fibres = 3", "not a list"),
+    ("sphere_position = [1, 1, 1]", "missing key 'fibres'"),
+    ('fibres = []\nsphere_position = ["a", 1, 1]', "sphere_position"),
+    ("fibres = []\nsphere_position = [1, 1]", "sphere_position has shape (2,)"),
+    ("fibres = []\nsphere = [1, 1, 1]", "unknown key 'sphere'"),
+    ("fibres = [[1, 1, 1, 0, 0, 1]", "not valid TOML"),
+]
+
+
+@pytest.mark.parametrize("text, part", BAD_CONF_TOML, ids=[p for _, p in BAD_CONF_TOML])
+def test_bad_configuration_toml(tmp_path, text, part):
+    path = write(tmp_path, "bad.toml", text + "\n")
+    message = error_of(load_configuration, path, SCENE)
+    assert message.startswith(path + ": ") and part in message
+
+
+def test_bad_configuration_file(tmp_path):
+    assert "no such file" in error_of(load_configuration, str(tmp_path / "x.npz"), SCENE)
+    assert "no such file" in error_of(load_configuration, str(tmp_path / "x.toml"), SCENE)
+    assert "(valid: .npz, .toml)" in error_of(load_configuration, write(tmp_path, "c.csv", "1"), SCENE)
+    assert "cannot read .npz" in error_of(load_configuration, write(tmp_path, "c.npz", "junk"), SCENE)

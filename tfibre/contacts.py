@@ -1,0 +1,308 @@
+"""Contact geometry, broad phase, narrow phase (section 2.2).
+
+Fibres are infinitely thin segments x + s p, s in [-1/2, 1/2] (L = 1).
+Over a step of length h the velocities are frozen, so a body moves as
+
+    x(t) = x0 + v t,      p(t) = (p0 + w t) / |p0 + w t|,   0 <= t <= h,
+
+which at t = h is exactly the renormalized orientation of the engine's step.
+
+* Fibre-fibre: the lines through two fibres meet when the triple product
+  (x_a - x_b) . (p_a ^ p_b) vanishes. With unnormalized p(t) it is an exact
+  cubic in t (normalizing divides by a positive factor and moves no root).
+  A contact forms at the earliest sign change whose contact points both lie
+  within the fibres (section 2.2, steps b and c).
+* Sphere-fibre: the gap |c - closest point of the segment| - sigma/2 reaches
+  zero, on the fibre's side or at an end. Found by conservative advancement
+  with a Lipschitz bound on the gap, so a touch is never stepped over.
+* Broad phase: moving bodies against the static fibres binned once in a
+  uniform grid (a Taichi kernel), with a NumPy brute-force reference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+HALF_LENGTH = 0.5
+PARALLEL_LIMIT = 1e-10   # |p_a ^ p_b| below which two fibres count as parallel
+
+
+# ---------------------------------------------------------------- geometry
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.einsum("...i,...i->...", a, b)
+
+
+def _normalize(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def sphere_fibre_geometry(sphere_position, sphere_diameter, centres, directions):
+    """Gap, contact parameter and unit normal (fibre -> sphere) for sphere-fibre pairs.
+
+    centres, directions: (P, 3). Returns gap (P,) = distance - sigma/2 [L],
+    lam (P,) in [-1/2, 1/2], normal (P, 3).
+    """
+    offset = sphere_position - centres
+    lam = np.clip(_dot(offset, directions), -HALF_LENGTH, HALF_LENGTH)
+    separation = offset - lam[..., None] * directions
+    distance = np.linalg.norm(separation, axis=-1)
+    normal = separation / np.maximum(distance, 1e-300)[..., None]
+    return distance - 0.5 * sphere_diameter, lam, normal
+
+
+def line_parameters(xa, pa, xb, pb):
+    """Parameters (lam_a, lam_b) of the closest points of the lines xa + s pa, xb + s pb.
+
+    pa, pb need not be unit: lam is returned in units of length (scaled by |p|).
+    Parallel lines give the parameters of the projection of xb's centre.
+    """
+    na = np.linalg.norm(pa, axis=-1)
+    nb = np.linalg.norm(pb, axis=-1)
+    ua = pa / na[..., None]
+    ub = pb / nb[..., None]
+    w = xa - xb
+    b = _dot(ua, ub)
+    d = _dot(ua, w)
+    e = _dot(ub, w)
+    denominator = 1.0 - b * b
+    safe = np.where(denominator > PARALLEL_LIMIT**2, denominator, 1.0)
+    lam_a = np.where(denominator > PARALLEL_LIMIT**2, (b * e - d) / safe, -d)
+    lam_b = np.where(denominator > PARALLEL_LIMIT**2, (e - b * d) / safe, 0.0)
+    return lam_a, lam_b
+
+
+def fibre_fibre_geometry(xa, pa, xb, pb, sign):
+    """Gap, contact parameters and unit normal of fibre-fibre contacts.
+
+    The normal is sign * (pa ^ pb)/|pa ^ pb| and points from b to a; the gap
+    sign * (xa - xb) . normal_unsigned is the signed distance of the lines,
+    positive while the fibres are on the side recorded when the contact formed.
+    Returns gap (P,), lam_a (P,), lam_b (P,), normal (P, 3), cross_norm (P,).
+    """
+    cross = np.cross(pa, pb)
+    cross_norm = np.linalg.norm(cross, axis=-1)
+    normal = sign[..., None] * cross / np.maximum(cross_norm, 1e-300)[..., None]
+    gap = _dot(xa - xb, normal)
+    lam_a, lam_b = line_parameters(xa, pa, xb, pb)
+    return gap, lam_a, lam_b, normal, cross_norm
+
+
+# ---------------------------------------------------------------- narrow phase
+
+def _bisect(function, low, high, iterations=64):
+    """Vectorized bisection for a sign change of function between low and high."""
+    f_low = function(low)
+    for _ in range(iterations):
+        middle = 0.5 * (low + high)
+        f_mid = function(middle)
+        same = np.sign(f_mid) == np.sign(f_low)
+        low = np.where(same, middle, low)
+        f_low = np.where(same, f_mid, f_low)
+        high = np.where(same, high, middle)
+    return low, high
+
+
+def fibre_crossing_times(xa, va, pa, wa, xb, vb, pb, wb, horizon):
+    """Earliest time in (0, horizon] at which fibres a and b pass through each other.
+
+    Inputs (P, 3): centres x, velocities v, unit directions p, spins w = dp/dt.
+    Returns (time (P,), sign (P,)): time = inf where no crossing inside both
+    fibres occurs; sign is the sign of the triple product just before it.
+    """
+    count = len(xa)
+    time = np.full(count, np.inf)
+    sign = np.zeros(count)
+    if count == 0:
+        return time, sign
+    d0, dv = xa - xb, va - vb
+    c0_vec = np.cross(pa, pb)
+    c1_vec = np.cross(pa, wb) + np.cross(wa, pb)
+    c2_vec = np.cross(wa, wb)
+    # triple(t) = sum_k coeff_k t^k, exact for unnormalized p(t)
+    coeff = np.stack(
+        [_dot(d0, c0_vec), _dot(d0, c1_vec) + _dot(dv, c0_vec),
+         _dot(d0, c2_vec) + _dot(dv, c1_vec), _dot(dv, c2_vec)], axis=1)
+
+    def triple(t, rows=slice(None)):
+        c = coeff[rows]
+        return ((c[:, 3] * t + c[:, 2]) * t + c[:, 1]) * t + c[:, 0]
+
+    # split [0, h] at the real critical points: triple is monotone on each piece
+    a3, a2, a1 = 3.0 * coeff[:, 3], 2.0 * coeff[:, 2], coeff[:, 1]
+    breaks = np.full((count, 2), horizon)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = a2 * a2 - 4.0 * a3 * a1
+        root = np.sqrt(np.maximum(disc, 0.0))
+        quad = np.abs(a3) > 1e-300
+        r1 = np.where(quad, (-a2 - root) / (2.0 * a3), np.where(np.abs(a2) > 1e-300, -a1 / a2, horizon))
+        r2 = np.where(quad, (-a2 + root) / (2.0 * a3), horizon)
+    for column, r in enumerate((r1, r2)):
+        ok = np.isfinite(r) & (r > 0.0) & (r < horizon) & np.where(quad, disc >= 0, True)
+        breaks[:, column] = np.where(ok, r, horizon)
+    breaks.sort(axis=1)
+    edges = np.column_stack([np.zeros(count), breaks, np.full(count, horizon)])
+
+    for piece in range(3):
+        pending = np.flatnonzero(~np.isfinite(time))
+        if pending.size == 0:
+            break
+        lo, hi = edges[pending, piece], edges[pending, piece + 1]
+        f_lo, f_hi = triple(lo, pending), triple(hi, pending)
+        change = (hi > lo) & (f_lo != 0.0) & (np.sign(f_hi) != np.sign(f_lo))
+        rows = pending[change]
+        if rows.size == 0:
+            continue
+        # the last instant still on the original side: the step ends there
+        t_root, _ = _bisect(lambda t: triple(t, rows), lo[change], hi[change])
+        # contact points at the root, with the normalized directions of that instant
+        pa_t = _normalize(pa[rows] + wa[rows] * t_root[:, None])
+        pb_t = _normalize(pb[rows] + wb[rows] * t_root[:, None])
+        xa_t = xa[rows] + va[rows] * t_root[:, None]
+        xb_t = xb[rows] + vb[rows] * t_root[:, None]
+        lam_a, lam_b = line_parameters(xa_t, pa_t, xb_t, pb_t)
+        inside = (np.abs(lam_a) <= HALF_LENGTH) & (np.abs(lam_b) <= HALF_LENGTH)
+        inside &= np.linalg.norm(np.cross(pa_t, pb_t), axis=1) > PARALLEL_LIMIT
+        hit = rows[inside]
+        time[hit] = t_root[inside]
+        sign[hit] = np.sign(f_lo[change][inside])
+    return time, sign
+
+
+def sphere_touch_times(sphere_position, sphere_velocity, sphere_diameter,
+                       centres, velocities, directions, spins, horizon,
+                       touch_tolerance=1e-11, max_iterations=200):
+    """Earliest time in [0, horizon] at which the sphere touches each fibre.
+
+    Conservative advancement: the gap changes no faster than
+    V = |U - v| + |w|/2, so advancing by gap/V never steps over a touch.
+    Returns (time (P,), touched (P,) bool). time = inf: no touch within the
+    horizon. touched False with finite time: advancement had not resolved the
+    approach by then, so the step must not go beyond that time.
+    """
+    count = len(centres)
+    time = np.zeros(count)
+    bound = (np.linalg.norm(sphere_velocity - velocities, axis=1)
+             + HALF_LENGTH * np.linalg.norm(spins, axis=1) + 1e-300)
+    active = np.arange(count)
+    touched = np.zeros(count, bool)
+    for _ in range(max_iterations):
+        if active.size == 0:
+            break
+        t = time[active][:, None]
+        gap, _, _ = sphere_fibre_geometry(
+            sphere_position + sphere_velocity * t, sphere_diameter,
+            centres[active] + velocities[active] * t,
+            _normalize(directions[active] + spins[active] * t))
+        done = gap <= touch_tolerance
+        touched[active[done]] = True
+        advance = time[active] + np.maximum(gap, 0.0) / bound[active]
+        beyond = ~done & (advance > horizon)
+        time[active[beyond]] = np.inf
+        keep = ~done & ~beyond
+        time[active[keep]] = advance[keep]
+        active = active[keep]
+    return time, touched
+
+
+def slide_off_times(xa, va, pa, wa, xb, vb, pb, wb, horizon):
+    """Time in (0, horizon] at which a held fibre-fibre contact point leaves a fibre.
+
+    Returns time (P,), inf where both contact points stay within the fibres.
+    """
+    def overshoot(t):
+        tt = t[:, None]
+        lam_a, lam_b = line_parameters(xa + va * tt, _normalize(pa + wa * tt),
+                                       xb + vb * tt, _normalize(pb + wb * tt))
+        return np.maximum(np.abs(lam_a), np.abs(lam_b)) - HALF_LENGTH
+
+    count = len(xa)
+    time = np.full(count, np.inf)
+    if count == 0:
+        return time
+    end = overshoot(np.full(count, horizon))
+    leaving = np.flatnonzero(end > 0.0)
+    if leaving.size:
+        xa, va, pa, wa, xb, vb, pb, wb = (arr[leaving] for arr in (xa, va, pa, wa, xb, vb, pb, wb))
+        low = np.zeros(leaving.size)
+        high = np.full(leaving.size, horizon)
+        start = overshoot(low)  # > 0: already past an end, leave now
+        _, after = _bisect(overshoot, low, high)
+        time[leaving] = np.where(start > 0.0, 0.0, after)
+    return time
+
+
+# ---------------------------------------------------------------- broad phase
+
+@dataclass
+class Grid:
+    """Uniform grid of fibre centres, binned once; exact for fibres moved less than `skin`.
+
+    cell_size and skin in L. `binned_centres` are the centres at binning time.
+    """
+    origin: np.ndarray
+    shape: np.ndarray
+    cell_size: float
+    skin: float
+    cell_start: np.ndarray
+    cell_fibres: np.ndarray
+    binned_centres: np.ndarray
+
+    @classmethod
+    def build(cls, centres: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+              cell_size: float = 1.0, skin: float = 0.5) -> "Grid":
+        lower = np.asarray(lower, np.float64)
+        shape = np.maximum(np.ceil((np.asarray(upper) - lower) / cell_size).astype(np.int32), 1)
+        cells = cls._cell_index(centres, lower, shape, cell_size)
+        order = np.argsort(cells, kind="stable").astype(np.int32)
+        counts = np.bincount(cells, minlength=int(np.prod(shape)))
+        start = np.zeros(counts.size + 1, np.int32)
+        np.cumsum(counts, out=start[1:])
+        return cls(lower, shape, float(cell_size), float(skin), start, order, centres.copy())
+
+    @staticmethod
+    def _cell_index(centres, origin, shape, cell_size):
+        ijk = np.floor((centres - origin) / cell_size).astype(np.int64)
+        ijk = np.clip(ijk, 0, shape - 1)
+        return ((ijk[:, 0] * shape[1] + ijk[:, 1]) * shape[2] + ijk[:, 2]).astype(np.int64)
+
+    def stale(self, centres: np.ndarray, fibres: np.ndarray) -> bool:
+        """True if any of `fibres` has moved more than the skin since binning."""
+        if fibres.size == 0:
+            return False
+        moved = np.linalg.norm(centres[fibres] - self.binned_centres[fibres], axis=1)
+        return bool(np.any(moved > self.skin))
+
+    def query(self, points: np.ndarray, radii: np.ndarray, centres: np.ndarray,
+              include: np.ndarray) -> np.ndarray:
+        """(query, fibre) pairs with |centre - point| <= radius and include[fibre], sorted."""
+        from . import kernels   # imported lazily: importing tfibre never loads Taichi
+        kernels.ensure_taichi()
+        points = np.ascontiguousarray(points, np.float64).reshape(-1, 3)
+        radii = np.ascontiguousarray(radii, np.float64)
+        include_i = np.ascontiguousarray(include, np.int32)
+        centres = np.ascontiguousarray(centres, np.float64)
+        capacity = max(256, 64 * len(points))
+        while True:
+            pairs = np.zeros((capacity, 2), np.int32)
+            count = np.zeros(1, np.int32)
+            kernels.grid_neighbours(points, radii, centres, include_i, self.cell_start,
+                                    self.cell_fibres, self.origin, self.shape.astype(np.int32),
+                                    self.cell_size, self.skin, pairs, count)
+            found = int(count[0])
+            if found <= capacity:
+                break
+            capacity = found
+        pairs = pairs[:found]
+        order = np.lexsort((pairs[:, 1], pairs[:, 0]))
+        return pairs[order]
+
+
+def brute_force_neighbours(points, radii, centres, include):
+    """NumPy reference for Grid.query: every included fibre within each radius, sorted."""
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    distance = np.linalg.norm(centres[None, :, :] - points[:, None, :], axis=2)
+    q, f = np.nonzero((distance <= np.asarray(radii)[:, None]) & np.asarray(include, bool)[None, :])
+    return np.column_stack([q, f]).astype(np.int32)

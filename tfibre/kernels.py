@@ -1,0 +1,92 @@
+"""Taichi kernels: data-parallel work with no policy.
+
+Nothing here initializes Taichi at import time. `ensure_taichi()` is the one
+place that calls `ti.init`, lazily, on first use; every host wrapper calls it
+before launching a kernel. Kernels are module-level and typed, inputs first,
+outputs last.
+"""
+
+
+
+import contextlib
+import os
+import sys
+import threading
+
+os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")  # keep stdout for results
+os.environ.setdefault("TI_LOG_LEVEL", "warn")
+
+import taichi as ti  # noqa: E402
+
+_lock = threading.Lock()
+_initialized = False
+
+
+def ensure_taichi(arch: str | None = None) -> None:
+    """Initialize Taichi once (CPU backend unless TFIBRE_ARCH or `arch` says otherwise)."""
+    global _initialized
+    if _initialized:
+        return
+    with _lock:
+        if _initialized:
+            return
+        name = arch or os.environ.get("TFIBRE_ARCH", "cpu")
+        with contextlib.redirect_stdout(sys.stderr):  # ti.init prints a banner
+            ti.init(arch=getattr(ti, name), default_fp=ti.f64, default_ip=ti.i32,
+                    offline_cache=True)
+        _initialized = True
+
+
+f64_2d = ti.types.ndarray(dtype=ti.f64, ndim=2)
+f64_1d = ti.types.ndarray(dtype=ti.f64, ndim=1)
+i32_1d = ti.types.ndarray(dtype=ti.i32, ndim=1)
+i32_2d = ti.types.ndarray(dtype=ti.i32, ndim=2)
+
+
+@ti.kernel
+def grid_neighbours(
+    query_points: f64_2d,        # (Q, 3) query centres [L]
+    query_radii: f64_1d,         # (Q,) search radius about each query [L]
+    centres: f64_2d,             # (N, 3) current fibre centres [L]
+    include: i32_1d,             # (N,) 1 where a fibre may be reported
+    cell_start: i32_1d,          # (C + 1,) CSR offsets into cell_fibres
+    cell_fibres: i32_1d,         # (N,) fibre indices sorted by cell
+    grid_origin: f64_1d,         # (3,) lower corner of cell (0, 0, 0) [L]
+    grid_shape: i32_1d,          # (3,) cells per axis
+    cell_size: ti.f64,           # [L]
+    skin: ti.f64,                # max distance a binned fibre has moved since binning [L]
+    out_pairs: i32_2d,           # (capacity, 2) (query index, fibre index)
+    out_count: i32_1d,           # (1,) number of pairs found (may exceed capacity)
+):
+    """Report every included fibre whose current centre is within the query radius.
+
+    Fibres are binned by their centre at binning time; a fibre has moved at most
+    `skin` since then, so cells are searched over radius + skin and the
+    distance test uses the current centre: the result is exact.
+    """
+    capacity = out_pairs.shape[0]
+    for q in range(query_points.shape[0]):
+        radius = query_radii[q]
+        reach = radius + skin
+        low = ti.Vector([0, 0, 0])
+        high = ti.Vector([0, 0, 0])
+        for axis in ti.static(range(3)):
+            lo = ti.cast(ti.floor((query_points[q, axis] - reach - grid_origin[axis]) / cell_size), ti.i32)
+            hi = ti.cast(ti.floor((query_points[q, axis] + reach - grid_origin[axis]) / cell_size), ti.i32)
+            low[axis] = ti.max(0, ti.min(lo, grid_shape[axis] - 1))
+            high[axis] = ti.max(0, ti.min(hi, grid_shape[axis] - 1))
+        for i in range(low[0], high[0] + 1):
+            for j in range(low[1], high[1] + 1):
+                for k in range(low[2], high[2] + 1):
+                    cell = (i * grid_shape[1] + j) * grid_shape[2] + k
+                    for slot in range(cell_start[cell], cell_start[cell + 1]):
+                        fibre = cell_fibres[slot]
+                        if include[fibre] != 0:
+                            dx = centres[fibre, 0] - query_points[q, 0]
+                            dy = centres[fibre, 1] - query_points[q, 1]
+                            dz = centres[fibre, 2] - query_points[q, 2]
+                            if dx * dx + dy * dy + dz * dz <= radius * radius:
+                                index = ti.atomic_add(out_count[0], 1)
+                                if index < capacity:
+                                    out_pairs[index, 0] = q
+                                    out_pairs[index, 1] = fibre

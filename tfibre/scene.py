@@ -1,0 +1,457 @@
+"""Scene description: the validated, immutable input of one simulation.
+
+Units: lengths in fibre lengths L (L = 1); times in L/U0, where U0 is the
+Stokes settling speed of the isolated sphere. A scene is read from TOML (a
+built-in name or a file), optionally patched by ``section.key=value``
+overrides, and validated; every problem raises :class:`SceneError` with a
+one-line message naming the key, the value and the valid range.
+"""
+
+import dataclasses
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+__all__ = [
+    "SceneError", "SceneInfo", "Fibres", "Sphere", "Column", "Physics",
+    "Numerics", "Output", "Scene", "SECTIONS", "MAX_FIBRES",
+    "builtin_scenes", "scene_from_dict", "load_scene", "load_configuration",
+]
+
+MAX_FIBRES = 2_000_000
+"""Largest fibre count accepted (too large for this machine beyond it)."""
+
+
+class SceneError(ValueError):
+    """One-line, user-facing message naming the key, the value and the valid range."""
+
+    def __init__(self, message: str):
+        super().__init__(" ".join(str(message).splitlines()))
+
+
+@dataclass(frozen=True)
+class SceneInfo:
+    """What is simulated: ``kind`` of scene, random ``seed`` (int >= 0), and a ``name``."""
+
+    kind: str = "suspension"
+    seed: int = 1
+    name: str = "custom"
+
+
+@dataclass(frozen=True)
+class Fibres:
+    """The fibres: aspect ratio r = L/d (> 1), number density nL^3 (fibres per L^3),
+    initial ``orientation`` ("isotropic" or "vertical"), whether they are ``pinned``
+    (held fixed), and an optional initial ``configuration`` file ("" = generate)."""
+
+    aspect_ratio: float = 20.0
+    concentration: float = 0.5
+    orientation: str = "isotropic"
+    pinned: bool = False
+    configuration: str = ""
+
+
+@dataclass(frozen=True)
+class Sphere:
+    """The settling sphere: ``diameter`` in L and ``start_height`` in L
+    (the engine places the sphere from it, relative to the column top)."""
+
+    diameter: float = 0.5
+    start_height: float = 1.0
+
+
+@dataclass(frozen=True)
+class Column:
+    """The box holding the fibres, in L: x in [0, width], y in [0, depth], z in [0, height]."""
+
+    width: float = 8.0
+    depth: float = 8.0
+    height: float = 64.0
+
+
+@dataclass(frozen=True)
+class Physics:
+    """Physics switches: fibre-fibre ``hydrodynamics`` and Coulomb ``friction`` coefficient
+    (only False and 0.0 are implemented)."""
+
+    hydrodynamics: bool = False
+    friction: float = 0.0
+
+
+@dataclass(frozen=True)
+class Numerics:
+    """Integrator controls: ``max_step`` (L/U0), contact ``gap_tolerance`` (L), LCP residual
+    ``lcp_tolerance`` (dimensionless), stall detection (the sphere moving less than
+    ``stall_distance`` L in ``stall_time`` L/U0), and a cap ``max_events`` on contact events."""
+
+    max_step: float = 0.025
+    gap_tolerance: float = 1e-9
+    lcp_tolerance: float = 1e-10
+    stall_time: float = 20.0
+    stall_distance: float = 0.01
+    max_events: int = 10_000_000
+
+
+@dataclass(frozen=True)
+class Output:
+    """Output paths ("" = none): ``recording`` written every ``frame_interval`` L/U0, and ``summary``."""
+
+    recording: str = ""
+    frame_interval: float = 0.1
+    summary: str = ""
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A complete, validated scene (build it with :func:`load_scene` or :func:`scene_from_dict`)."""
+
+    scene: SceneInfo = field(default_factory=SceneInfo)
+    fibres: Fibres = field(default_factory=Fibres)
+    sphere: Sphere = field(default_factory=Sphere)
+    column: Column = field(default_factory=Column)
+    physics: Physics = field(default_factory=Physics)
+    numerics: Numerics = field(default_factory=Numerics)
+    output: Output = field(default_factory=Output)
+
+    def to_dict(self) -> dict:
+        """Fully resolved ``{"scene": {...}, "fibres": {...}, ...}``; JSON-serializable."""
+        return dataclasses.asdict(self)
+
+    def to_toml(self) -> str:
+        """TOML text that :func:`load_scene` parses back to an equal scene
+        (a relative ``fibres.configuration`` is then read relative to the file)."""
+        lines = ["# tfibre scene, fully resolved"]
+        for section, table in self.to_dict().items():
+            lines += ["", f"[{section}]"]
+            lines += [f"{key} = {_toml_value(value)}" for key, value in table.items()]
+        return "\n".join(lines) + "\n"
+
+    @property
+    def fibre_count(self) -> int:
+        """Number of generated fibres, round(nL^3 * width * depth * height)
+        (meaningful only when ``fibres.configuration`` is "")."""
+        c = self.column
+        return round(self.fibres.concentration * c.width * c.depth * c.height)
+
+    @property
+    def column_top(self) -> float:
+        """Height of the column top, z = column.height, in L."""
+        return self.column.height
+
+
+SECTIONS: dict[str, type] = {
+    "scene": SceneInfo, "fibres": Fibres, "sphere": Sphere, "column": Column,
+    "physics": Physics, "numerics": Numerics, "output": Output,
+}
+
+# (section, key) -> (accepts(value), problem when not accepted, valid range).
+_Rule = tuple[Callable[[Any], bool], str | Callable[[Any], str], str]
+_RULES: dict[tuple[str, str], _Rule] = {
+    ("scene", "kind"): (
+        lambda v: v == "suspension",
+        lambda v: "'monolayer' is not implemented yet" if v == "monolayer" else "unknown scene kind",
+        '"suspension"'),
+    ("scene", "seed"): (lambda v: v >= 0, "seed must be non-negative", "an integer >= 0"),
+    ("fibres", "aspect_ratio"): (lambda v: v > 1, "a fibre must be longer than it is thick", "> 1"),
+    ("fibres", "concentration"): (lambda v: v >= 0, "concentration must be non-negative", ">= 0"),
+    ("fibres", "orientation"): (
+        lambda v: v in ("isotropic", "vertical"), "unknown orientation", '"isotropic" or "vertical"'),
+    ("sphere", "diameter"): (lambda v: v > 0, "diameter must be positive", "> 0"),
+    ("sphere", "start_height"): (lambda v: v >= 0, "start height must be non-negative", ">= 0"),
+    ("column", "width"): (lambda v: v >= 1, "a column narrower than a fibre length is rejected", ">= 1"),
+    ("column", "depth"): (lambda v: v >= 1, "a column narrower than a fibre length is rejected", ">= 1"),
+    ("column", "height"): (
+        lambda v: v > 15,
+        "C_d is measured over the column minus its first 10 L and last 5 L, "
+        "so a column of 15 L or less has no measurement window", "> 15"),
+    ("physics", "hydrodynamics"): (lambda v: v is False, "true is not implemented yet", "false"),
+    ("physics", "friction"): (lambda v: v == 0.0, "friction is not implemented yet", "0.0"),
+    ("numerics", "max_step"): (lambda v: 0 < v <= 1, "step out of range", "> 0 and <= 1"),
+    ("numerics", "gap_tolerance"): (lambda v: 0 < v <= 1e-3, "tolerance out of range", "> 0 and <= 1e-3"),
+    ("numerics", "lcp_tolerance"): (lambda v: 0 < v <= 1e-3, "tolerance out of range", "> 0 and <= 1e-3"),
+    ("numerics", "stall_time"): (lambda v: v > 0, "stall time must be positive", "> 0"),
+    ("numerics", "stall_distance"): (lambda v: v > 0, "stall distance must be positive", "> 0"),
+    ("numerics", "max_events"): (lambda v: v >= 1, "at least one event is needed", "an integer >= 1"),
+    ("output", "frame_interval"): (lambda v: v > 0, "frame interval must be positive", "> 0"),
+}
+
+_TYPE_NAMES = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}
+
+
+def _show(value: Any) -> str:
+    """repr of a value, shortened to keep messages readable."""
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _fields(section: str) -> dict[str, dataclasses.Field]:
+    return {f.name: f for f in dataclasses.fields(SECTIONS[section])}
+
+
+def _check_value(section: str, key: str, value: Any, source: str) -> Any:
+    """Type-check, convert (int -> float) and range-check one known key."""
+    kind = _fields(section)[key].type
+    accepts, problem, valid = _RULES.get((section, key), (lambda v: True, "", _TYPE_NAMES[kind]))
+    where = f"{source}: {section}.{key} = {_show(value)}"
+    if kind is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    elif kind is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    else:
+        ok = isinstance(value, kind)
+    if not ok:
+        raise SceneError(f"{where}: wrong type, expected {_TYPE_NAMES[kind]} (valid: {valid})")
+    if kind is float:
+        try:
+            value = float(value)
+        except OverflowError:
+            value = math.inf
+        if not math.isfinite(value):
+            raise SceneError(f"{where}: must be finite (valid: {valid})")
+    if not accepts(value):
+        text = problem(value) if callable(problem) else problem
+        raise SceneError(f"{where}: {text} (valid: {valid})")
+    return value
+
+
+def scene_from_dict(data: dict, *, source: str = "<dict>") -> Scene:
+    """Validate ``{"section": {"key": value}}`` (missing keys take defaults) into a Scene."""
+    if not isinstance(data, Mapping):
+        raise SceneError(f"{source}: scene = {_show(data)}: not a table (valid: tables {', '.join(SECTIONS)})")
+    for section in data:
+        if section not in SECTIONS:
+            raise SceneError(f"{source}: [{section}]: unknown section (valid: {', '.join(SECTIONS)})")
+    parts = {}
+    for section, cls in SECTIONS.items():
+        table = data.get(section, {})
+        known = _fields(section)
+        if not isinstance(table, Mapping):
+            raise SceneError(f"{source}: {section} = {_show(table)}: not a table "
+                             f"(valid: a [{section}] table with keys {', '.join(known)})")
+        values = {}
+        for key, value in table.items():
+            if key not in known:
+                raise SceneError(f"{source}: {section}.{key} = {_show(value)}: unknown key "
+                                 f"(valid: {', '.join(known)})")
+            values[key] = _check_value(section, key, value, source)
+        parts[section] = cls(**values)
+    scene = Scene(**parts)
+    if scene.fibres.configuration == "":
+        c = scene.column
+        n = scene.fibres.concentration * c.width * c.depth * c.height
+        if not math.isfinite(n) or round(n) > MAX_FIBRES:
+            raise SceneError(
+                f"{source}: fibres.concentration = {_show(scene.fibres.concentration)}: "
+                f"a {c.width:g} x {c.depth:g} x {c.height:g} column gives {n:.4g} fibres, "
+                f"too large for this machine (valid: at most {MAX_FIBRES:,} fibres)")
+    return scene
+
+
+def _builtin_files() -> dict:
+    """Built-in scene name -> resource, "default" first, then by name."""
+    folder = resources.files(__package__ or "tfibre").joinpath("scenes")
+    entries = {e.name[:-5]: e for e in folder.iterdir() if e.name.endswith(".toml")}
+    return {name: entries[name] for name in sorted(entries, key=lambda n: (n != "default", n))}
+
+
+def builtin_scenes() -> dict[str, str]:
+    """Built-in scene name -> one-line description (the file's leading "# " comment)."""
+    out = {}
+    for name, entry in _builtin_files().items():
+        first = (entry.read_text(encoding="utf-8").splitlines() or [""])[0]
+        out[name] = first[2:].strip() if first.startswith("# ") else ""
+    return out
+
+
+def _parse_toml(text: str, source: str) -> dict:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise SceneError(f"{source}: not valid TOML: {err}") from None
+
+
+def _read_text(path: str) -> str:
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise SceneError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise SceneError(f"{path}: cannot read: {err}") from None
+
+
+def _parse_override(text: str) -> tuple[str, str, Any]:
+    """``"section.key=value"`` -> (section, key, checked value)."""
+    where = f"override {text!r}"
+    form = "section.key=value, e.g. fibres.concentration=1"
+    target, sep, raw = text.partition("=")
+    section, dot, key = (part.strip() for part in target.partition("."))
+    if not sep or not dot or not section or not key or "." in key or "\n" in raw or "\r" in raw:
+        raise SceneError(f"{where}: malformed override (valid: {form})")
+    if section not in SECTIONS:
+        raise SceneError(f"{where}: [{section}]: unknown section (valid: {', '.join(SECTIONS)})")
+    if key not in _fields(section):
+        raise SceneError(f"{where}: {section}.{key}: unknown key (valid: {', '.join(_fields(section))})")
+    raw = raw.strip()
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw  # a bare string such as `vertical`
+    return section, key, _check_value(section, key, value, where)
+
+
+def load_scene(source: str | None = None, overrides: Sequence[str] = ()) -> Scene:
+    """Load a scene: ``None`` (built-in "default"), a built-in name, or a TOML file path,
+    then apply ``"section.key=value"`` overrides (the value is TOML, else a bare string).
+    A relative ``fibres.configuration`` in a file is resolved against the file's folder."""
+    source = "default" if source is None else os.fspath(source)
+    builtins = _builtin_files()
+    if source in builtins:
+        label = f"built-in scene {source!r}"
+        data = _parse_toml(builtins[source].read_text(encoding="utf-8"), label)
+    else:
+        label = source
+        if not os.path.exists(source):
+            raise SceneError(f"{source}: no such file (valid: a TOML file or a built-in scene: "
+                             f"{', '.join(builtins)})")
+        data = _parse_toml(_read_text(source), label)
+        fibres = data.get("fibres")
+        if isinstance(fibres, dict) and isinstance(fibres.get("configuration"), str):
+            conf = fibres["configuration"]
+            if conf and not os.path.isabs(conf):
+                fibres["configuration"] = os.path.normpath(
+                    os.path.join(os.path.dirname(os.path.abspath(source)), conf))
+    for text in [overrides] if isinstance(overrides, str) else overrides:
+        section, key, value = _parse_override(text)
+        table = data.setdefault(section, {})
+        if isinstance(table, dict):  # otherwise scene_from_dict reports the bad table
+            table[key] = value
+    return scene_from_dict(data, source=label)
+
+
+def _as_float_array(value: Any, path: str, name: str) -> np.ndarray:
+    array = np.asarray(value)
+    if array.dtype == bool or not (np.issubdtype(array.dtype, np.integer)
+                                   or np.issubdtype(array.dtype, np.floating)):
+        raise SceneError(f"{path}: {name} has dtype {array.dtype} (valid: real numbers)")
+    return np.array(array, dtype=np.float64)
+
+
+def _toml_rows(value: Any, path: str) -> np.ndarray:
+    """TOML ``fibres = [[x, y, z, px, py, pz], ...]`` -> (N, 6) array."""
+    if not isinstance(value, list):
+        raise SceneError(f"{path}: fibres = {_show(value)}: not a list (valid: [[x, y, z, px, py, pz], ...])")
+    for i, row in enumerate(value):
+        if (not isinstance(row, list) or len(row) != 6
+                or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in row)):
+            raise SceneError(f"{path}: fibre {i}: {_show(row)} is not 6 numbers (valid: [x, y, z, px, py, pz])")
+    return np.array(value, dtype=np.float64).reshape(len(value), 6)
+
+
+def load_configuration(path: str, scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Read an initial configuration: fibre ``centres`` (N, 3) in L, unit ``directions`` (N, 3)
+    (normalized here) and the optional ``sphere_position`` (3,) in L, from a ``.npz`` (arrays
+    centres, directions[, sphere_position]) or a ``.toml`` (``fibres = [[x, y, z, px, py, pz], ...]``,
+    optional ``sphere_position = [x, y, z]``). Centres must lie in the column box."""
+    path = os.fspath(path)
+    suffix = Path(path).suffix.lower()
+    if suffix == ".npz":
+        valid = ("centres", "directions", "sphere_position")
+        if not Path(path).is_file():
+            raise SceneError(f"{path}: no such file")
+        try:
+            with np.load(path, allow_pickle=False) as archive:
+                arrays = {name: archive[name] for name in archive.files}
+        except Exception as err:  # numpy raises many kinds for a corrupt archive
+            raise SceneError(f"{path}: cannot read .npz: {err}") from None
+        for name in arrays:
+            if name not in valid:
+                raise SceneError(f"{path}: unknown array {name!r} (valid: {', '.join(valid)})")
+        for name in valid[:2]:
+            if name not in arrays:
+                raise SceneError(f"{path}: missing array {name!r} (valid: arrays {', '.join(valid)})")
+        centres = _as_float_array(arrays["centres"], path, "centres")
+        directions = _as_float_array(arrays["directions"], path, "directions")
+        sphere = arrays.get("sphere_position")
+    elif suffix == ".toml":
+        data = _parse_toml(_read_text(path), path)
+        for name in data:
+            if name not in ("fibres", "sphere_position"):
+                raise SceneError(f"{path}: unknown key {name!r} (valid: fibres, sphere_position)")
+        if "fibres" not in data:
+            raise SceneError(f"{path}: missing key 'fibres' (valid: fibres = [[x, y, z, px, py, pz], ...])")
+        rows = _toml_rows(data["fibres"], path)
+        centres, directions = rows[:, :3], rows[:, 3:]
+        sphere = data.get("sphere_position")
+        if sphere is not None and (not isinstance(sphere, list) or any(
+                isinstance(x, bool) or not isinstance(x, (int, float)) for x in sphere)):
+            raise SceneError(f"{path}: sphere_position = {_show(sphere)}: not numbers (valid: [x, y, z])")
+    else:
+        raise SceneError(f"{path}: unsupported configuration file type {suffix!r} (valid: .npz, .toml)")
+
+    for name, array in (("centres", centres), ("directions", directions)):
+        if array.ndim != 2 or array.shape[1] != 3:
+            raise SceneError(f"{path}: {name} has shape {array.shape} (valid: (N, 3))")
+    if len(centres) != len(directions):
+        raise SceneError(f"{path}: {len(centres)} centres but {len(directions)} directions (valid: equal counts)")
+    if len(centres) > MAX_FIBRES:
+        raise SceneError(f"{path}: {len(centres):,} fibres, too large for this machine "
+                         f"(valid: at most {MAX_FIBRES:,} fibres)")
+    for name, array in (("centre", centres), ("direction", directions)):
+        bad = np.flatnonzero(~np.isfinite(array).all(axis=1))
+        if bad.size:
+            raise SceneError(f"{path}: fibre {bad[0]}: {name} {array[bad[0]].tolist()} is not finite "
+                             f"(valid: finite numbers)")
+    norms = np.linalg.norm(directions, axis=1)
+    bad = np.flatnonzero(norms <= 1e-12)
+    if bad.size:
+        raise SceneError(f"{path}: fibre {bad[0]}: direction is zero (valid: norm > 1e-12)")
+    c = scene.column
+    box = np.array([c.width, c.depth, c.height])
+    bad = np.flatnonzero(((centres < 0) | (centres > box)).any(axis=1))
+    if bad.size:
+        raise SceneError(f"{path}: fibre {bad[0]}: centre {centres[bad[0]].tolist()} is outside the column "
+                         f"(valid: [0, {c.width:g}] x [0, {c.depth:g}] x [0, {c.height:g}])")
+    if sphere is not None:
+        sphere = _as_float_array(sphere, path, "sphere_position")
+        if sphere.shape != (3,):
+            raise SceneError(f"{path}: sphere_position has shape {sphere.shape} (valid: (3,))")
+        if not np.isfinite(sphere).all():
+            raise SceneError(f"{path}: sphere_position {sphere.tolist()} is not finite (valid: finite numbers)")
+    return (np.ascontiguousarray(centres), np.ascontiguousarray(directions / norms[:, None]), sphere)
+
+
+def _toml_value(value: Any) -> str:
+    """A TOML literal for a str, bool, int or float."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, str):
+        return _toml_string(value)
+    raise TypeError(f"cannot write {type(value).__name__} to TOML")
+
+
+_ESCAPES = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}
+
+
+def _toml_string(text: str) -> str:
+    """A TOML basic string: quotes, backslashes and control characters escaped."""
+    out = [_ESCAPES.get(ch) or (f"\\u{ord(ch):04x}" if ch < " " or ch == "\x7f" else ch) for ch in text]
+    return '"' + "".join(out) + '"'
