@@ -316,17 +316,12 @@ class Simulation:
         found = self.grid.query(np.array(points), np.array(radii), state.centres, static) if n else \
             np.zeros((0, 2), np.int32)
 
-        fibre_velocity = np.zeros((n, 3)) if False else None  # noqa: F841 (clarity)
-        v_of = {int(f): k for k, f in enumerate(moving)}
+        velocity = np.zeros((n, 3))            # dx/dt of every fibre (zero when static)
+        spin = np.zeros((n, 3))                # dp/dt
+        velocity[moving], spin[moving] = velocities.fibre, velocities.spin
 
         def vel(fibres):
-            v = np.zeros((len(fibres), 3))
-            w = np.zeros((len(fibres), 3))
-            for row, f in enumerate(fibres):
-                k = v_of.get(int(f))
-                if k is not None:
-                    v[row], w[row] = velocities.fibre[k], velocities.spin[k]
-            return v, w
+            return velocity[fibres], spin[fibres]
 
         # sphere-fibre candidates: static ones from the grid, moving ones directly
         sphere_static = found[found[:, 0] == 0, 1].astype(np.int64)

@@ -86,3 +86,21 @@ def summarize(simulation, wall_seconds: float) -> dict:
         "max_drift_correction": simulation.max_projection,
         "max_sphere_rise": simulation.max_sphere_rise,
     }
+
+
+def confidence_interval(values, level: float = 0.9) -> tuple[float, float]:
+    """(mean, half-width) of the Student-t confidence interval of the mean at `level`.
+
+    Half-width t_{(1+level)/2, n-1} s / sqrt(n) with s the sample standard
+    deviation; nan half-width for fewer than two values.
+    """
+    from scipy import stats
+
+    data = np.asarray([v for v in values if v is not None and math.isfinite(v)], np.float64)
+    if data.size == 0:
+        return math.nan, math.nan
+    mean = float(np.mean(data))
+    if data.size < 2:
+        return mean, math.nan
+    half = float(stats.t.ppf(0.5 + 0.5 * level, data.size - 1) * np.std(data, ddof=1) / math.sqrt(data.size))
+    return mean, half
