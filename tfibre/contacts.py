@@ -130,17 +130,18 @@ def fibre_crossing_times(xa, va, pa, wa, xb, vb, pb, wb, horizon):
         c = coeff[rows]
         return ((c[:, 3] * t + c[:, 2]) * t + c[:, 1]) * t + c[:, 0]
 
-    # split [0, h] at the real critical points: triple is monotone on each piece
+    # split [0, h] at the real critical points: triple is monotone on each piece.
+    # Roots of 3 c3 t^2 + 2 c2 t + c1 in the cancellation-free form t = q/a, c/q.
     a3, a2, a1 = 3.0 * coeff[:, 3], 2.0 * coeff[:, 2], coeff[:, 1]
-    breaks = np.full((count, 2), horizon)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         disc = a2 * a2 - 4.0 * a3 * a1
-        root = np.sqrt(np.maximum(disc, 0.0))
-        quad = np.abs(a3) > 1e-300
-        r1 = np.where(quad, (-a2 - root) / (2.0 * a3), np.where(np.abs(a2) > 1e-300, -a1 / a2, horizon))
-        r2 = np.where(quad, (-a2 + root) / (2.0 * a3), horizon)
+        real = disc >= 0.0
+        q = -0.5 * (a2 + np.where(a2 >= 0.0, 1.0, -1.0) * np.sqrt(np.maximum(disc, 0.0)))
+        r1 = np.where(real, q / a3, np.nan)
+        r2 = np.where(real, a1 / q, np.nan)
+    breaks = np.full((count, 2), horizon)
     for column, r in enumerate((r1, r2)):
-        ok = np.isfinite(r) & (r > 0.0) & (r < horizon) & np.where(quad, disc >= 0, True)
+        ok = np.isfinite(r) & (r > 0.0) & (r < horizon)
         breaks[:, column] = np.where(ok, r, horizon)
     breaks.sort(axis=1)
     edges = np.column_stack([np.zeros(count), breaks, np.full(count, horizon)])
@@ -151,7 +152,8 @@ def fibre_crossing_times(xa, va, pa, wa, xb, vb, pb, wb, horizon):
             break
         lo, hi = edges[pending, piece], edges[pending, piece + 1]
         f_lo, f_hi = triple(lo, pending), triple(hi, pending)
-        change = (hi > lo) & (f_lo != 0.0) & (np.sign(f_hi) != np.sign(f_lo))
+        # a strict sign change: touching zero at a critical point (double root) is no crossing
+        change = (hi > lo) & (f_lo != 0.0) & (np.sign(f_hi) == -np.sign(f_lo))
         rows = pending[change]
         if rows.size == 0:
             continue
@@ -207,30 +209,39 @@ def sphere_touch_times(sphere_position, sphere_velocity, sphere_diameter,
     return time, touched
 
 
-def slide_off_times(xa, va, pa, wa, xb, vb, pb, wb, horizon):
-    """Time in (0, horizon] at which a held fibre-fibre contact point leaves a fibre.
+def slide_off_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, samples=16):
+    """Earliest time in [0, horizon] at which a held fibre-fibre contact point leaves a fibre.
 
-    Returns time (P,), inf where both contact points stay within the fibres.
+    The overshoot max(|lam_a|, |lam_b|) - 1/2 is sampled at `samples` + 1
+    instants and the first exit is refined by bisection: an excursion beyond
+    an end shorter than horizon/samples can go unseen (its depth is then
+    second order in that interval). Returns time (P,), inf where the contact
+    points stay within both fibres.
     """
-    def overshoot(t):
-        tt = t[:, None]
-        lam_a, lam_b = line_parameters(xa + va * tt, _normalize(pa + wa * tt),
-                                       xb + vb * tt, _normalize(pb + wb * tt))
+    def overshoot(t, rows):
+        tt = t[..., None]
+        lam_a, lam_b = line_parameters(xa[rows] + va[rows] * tt, _normalize(pa[rows] + wa[rows] * tt),
+                                       xb[rows] + vb[rows] * tt, _normalize(pb[rows] + wb[rows] * tt))
         return np.maximum(np.abs(lam_a), np.abs(lam_b)) - HALF_LENGTH
 
     count = len(xa)
     time = np.full(count, np.inf)
     if count == 0:
         return time
-    end = overshoot(np.full(count, horizon))
-    leaving = np.flatnonzero(end > 0.0)
-    if leaving.size:
-        xa, va, pa, wa, xb, vb, pb, wb = (arr[leaving] for arr in (xa, va, pa, wa, xb, vb, pb, wb))
-        low = np.zeros(leaving.size)
-        high = np.full(leaving.size, horizon)
-        start = overshoot(low)  # > 0: already past an end, leave now
-        _, after = _bisect(overshoot, low, high)
-        time[leaving] = np.where(start > 0.0, 0.0, after)
+    grid = np.linspace(0.0, horizon, samples + 1)
+    every = np.arange(count)
+    over = overshoot(np.broadcast_to(grid[:, None], (samples + 1, count)), every)   # (S+1, P)
+    outside = over > 0.0
+    leaving = np.flatnonzero(outside.any(axis=0))
+    if leaving.size == 0:
+        return time
+    first = np.argmax(outside[:, leaving], axis=0)        # first sample beyond an end
+    already = first == 0                                  # past an end at the start: leave now
+    time[leaving[already]] = 0.0
+    rows = leaving[~already]
+    if rows.size:
+        _, after = _bisect(lambda t: overshoot(t, rows), grid[first[~already] - 1], grid[first[~already]])
+        time[rows] = after
     return time
 
 

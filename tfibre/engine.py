@@ -29,7 +29,7 @@ from scipy.sparse.csgraph import connected_components
 
 from . import contacts as geo
 from .scene import Scene
-from .solver import solve_lcp
+from .solver import LCPError, solve_lcp
 from .state import SPHERE, Model, State, initial_state
 
 BREAK_RATE = 1e-9        # a zero-force contact separating faster than this breaks [U0]
@@ -500,6 +500,10 @@ class Simulation:
                     self.message = (f"stopped after numerics.max_events = {numerics.max_events} "
                                     f"events at t = {state.time:.4f}")
                     break
+        except LCPError as error:
+            depth = model.column_size[2] - state.sphere_position[2]
+            self.status = "solver_failed"
+            self.message = f"{error} at t = {state.time:.4f}, depth {depth:.4f} L"
         finally:
             if bar is not None:
                 bar.close()

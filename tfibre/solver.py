@@ -14,10 +14,13 @@ The regularization is a contact compliance; its effect on the rates is
 eps * N, far below every tolerance the engine uses.
 
 The method is block principal pivoting (Judice & Pires 1994) with Murty's
-single-index rule as the fallback, which terminates in finitely many pivots
-for any P-matrix. Convergence is checked, not assumed: the returned
-`residual` is max_k |min(N_k, w_k)| / scale, and `solve_lcp` raises
-`LCPError` when it exceeds the tolerance.
+single-index rule as its fallback, which terminates in finitely many pivots
+for any P-matrix in exact arithmetic. With many redundant or nearly parallel
+contacts, rounding can make pivoting cycle; after a bounded number of pivots
+the same regularized problem is solved as non-negative least squares
+(Lawson-Hanson), which terminates. Convergence is checked, not assumed: the
+returned `residual` is max_k |min(N_k, w_k)| / scale, and `solve_lcp` raises
+`LCPError` when it exceeds the tolerance or the problem is infeasible.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+import scipy.optimize
 
 
 class LCPError(RuntimeError):
@@ -57,6 +61,58 @@ def _solve_free(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         return np.linalg.lstsq(matrix, rhs, rcond=None)[0]
 
 
+def _block_principal_pivoting(A_reg, q, active, tolerance, limit):
+    """Judice-Pires block pivoting with Murty's fallback; None if `limit` pivots do not suffice."""
+    size = q.size
+    scale = max(float(np.max(np.abs(q))), 1.0)
+    entry = float(np.max(np.abs(A_reg)))
+    best_infeasible = size + 1
+    backup_budget = 3
+    for iteration in range(1, limit + 1):
+        force = np.zeros(size)
+        free = np.flatnonzero(active)
+        force[free] = _solve_free(A_reg[np.ix_(free, free)], -q[free])
+        if not np.all(np.isfinite(force)):
+            return None, iteration
+        rate = A_reg @ force + q
+        # pivot only on violations above the rounding noise of A N
+        noise = 1e-13 * entry * float(np.max(np.abs(force), initial=0.0))
+        threshold = max(tolerance * scale * 1e-3, noise)
+        infeasible = (active & (force < -threshold)) | (~active & (rate < -threshold))
+        count = int(np.count_nonzero(infeasible))
+        if count == 0:
+            return force, iteration
+        if count < best_infeasible:
+            best_infeasible, backup_budget = count, 3
+            active[infeasible] = ~active[infeasible]
+        elif backup_budget > 0:
+            backup_budget -= 1
+            active[infeasible] = ~active[infeasible]
+        else:  # Murty's rule: flip only the largest infeasible index
+            index = int(np.flatnonzero(infeasible)[-1])
+            active[index] = not active[index]
+    return None, limit
+
+
+def _nonnegative_least_squares(A, q, epsilon):
+    """The regularized LCP as NNLS (Lawson-Hanson), robust to redundant and near-parallel contacts.
+
+    With A = B B^T (eigen-decomposition), q = B y + b (b in the null space of A),
+    min_N>=0 1/2 N.(A + eps I)N + q.N  =  min_N>=0 1/2 |[B^T; sqrt(eps) I] N - [-y; -b/sqrt(eps)]|^2.
+    """
+    values, vectors = np.linalg.eigh(0.5 * (A + A.T))
+    cutoff = 1e-14 * max(float(values.max(initial=0.0)), np.finfo(float).tiny)
+    rank = values > cutoff
+    B = vectors[:, rank] * np.sqrt(values[rank])
+    y = (vectors[:, rank].T @ q) / np.sqrt(values[rank])
+    b = q - B @ y
+    root = np.sqrt(epsilon)
+    matrix = np.vstack([B.T, root * np.eye(q.size)])
+    target = np.concatenate([-y, -b / root])
+    force, _ = scipy.optimize.nnls(matrix, target, maxiter=50 * q.size + 100)
+    return force
+
+
 def solve_lcp(
     matrix: np.ndarray,
     free_rate: np.ndarray,
@@ -69,8 +125,13 @@ def solve_lcp(
     """Solve w = A N + q, 0 <= N  perp  w >= 0 for symmetric PSD A.
 
     matrix: (K, K) Delassus matrix A [L^-1]; free_rate: (K,) q [L / (L/U0)].
-    initial_active: optional boolean (K,) guess of contacts carrying force.
-    Raises LCPError when the residual exceeds `tolerance` after pivoting.
+    Block principal pivoting first; if it has not converged within
+    `max_iterations` pivots (default 10 K + 50: degenerate, redundant
+    contacts), the same regularized problem is solved as a non-negative least
+    squares problem. Raises LCPError when the complementarity residual exceeds
+    `tolerance`, or when the problem is infeasible (the rates of the
+    unregularized A are negative beyond 1e-6 of the rate scale: only the
+    regularization's compliance holds the contacts apart).
     """
     A = np.asarray(matrix, dtype=np.float64)
     q = np.asarray(free_rate, dtype=np.float64)
@@ -78,41 +139,30 @@ def solve_lcp(
     if size == 0:
         return LCPResult(q.copy(), q.copy(), 0, 0.0)
     scale = max(float(np.max(np.abs(q))), 1.0)
-    diagonal_mean = max(float(np.mean(np.diag(A))), np.finfo(float).tiny)
-    A_reg = A + regularization * diagonal_mean * np.eye(size)
-    feasibility = tolerance * scale * 1e-3  # pivot on violations above this
-
+    diagonal_mean = float(np.mean(np.diag(A)))
+    if not diagonal_mean > 0.0:
+        if np.all(q >= -tolerance * scale):
+            return LCPResult(np.zeros(size), q.copy(), 0, 0.0)
+        raise LCPError("contact LCP is infeasible: contacts with zero mobility are closing")
+    epsilon = regularization * diagonal_mean
+    A_reg = A + epsilon * np.eye(size)
     active = (q < 0) if initial_active is None else np.asarray(initial_active, bool).copy()
-    best_infeasible = size + 1
-    backup_budget = 3
-    limit = max_iterations if max_iterations is not None else 50 * size + 100
-    force = np.zeros(size)
-    for iteration in range(1, limit + 1):
-        force = np.zeros(size)
-        free = np.flatnonzero(active)
-        force[free] = _solve_free(A_reg[np.ix_(free, free)], -q[free])
-        rate_reg = A_reg @ force + q
-        infeasible = (active & (force < -feasibility)) | (~active & (rate_reg < -feasibility))
-        count = int(np.count_nonzero(infeasible))
-        if count == 0:
-            break
-        if count < best_infeasible:
-            best_infeasible = count
-            backup_budget = 3
-            active[infeasible] = ~active[infeasible]
-        elif backup_budget > 0:
-            backup_budget -= 1
-            active[infeasible] = ~active[infeasible]
-        else:  # Murty's rule: flip only the largest infeasible index
-            index = int(np.flatnonzero(infeasible)[-1])
-            active[index] = not active[index]
+    limit = max_iterations if max_iterations is not None else 10 * size + 50
+    force, iterations = _block_principal_pivoting(A_reg, q, active, tolerance, limit)
+    if force is None:
+        force = _nonnegative_least_squares(A, q, epsilon)
     force = np.maximum(force, 0.0)
     rate = A @ force + q
-    rate_reg = A_reg @ force + q
-    residual = complementarity_residual(force, rate_reg, scale)
+    residual = complementarity_residual(force, A_reg @ force + q, scale)
     if residual > tolerance or not np.all(np.isfinite(force)):
         raise LCPError(
             f"contact LCP did not converge: residual {residual:.3e} > tolerance {tolerance:.1e} "
-            f"after {iteration} pivots ({size} contacts)"
+            f"after {iterations} pivots and the least-squares fallback ({size} contacts)"
         )
-    return LCPResult(force, rate, iteration, residual)
+    violation = -float(np.min(rate))
+    if violation > 1e-6 * scale:
+        raise LCPError(
+            f"contact LCP is infeasible: the contacts cannot all be held apart "
+            f"(closing rate {violation:.3e} remains; {size} contacts)"
+        )
+    return LCPResult(force, rate, iterations, residual)

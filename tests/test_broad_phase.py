@@ -1,0 +1,201 @@
+"""Broad phase: the Taichi grid query must equal the NumPy brute-force reference exactly."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from tfibre.contacts import Grid, brute_force_neighbours
+
+LOWER, UPPER = np.zeros(3), np.full(3, 8.0)
+
+
+def fibre_set(rng, count, outside=0.1):
+    """Centres in the 8x8x8 box, a fraction of them up to 1.5 L outside it."""
+    centres = rng.uniform(LOWER, UPPER, (count, 3))
+    out = rng.random(count) < outside
+    centres[out] = rng.uniform(LOWER - 1.5, UPPER + 1.5, (int(out.sum()), 3))
+    return centres
+
+
+def queries(rng, count):
+    points = rng.uniform(LOWER - 1.0, UPPER + 1.0, (count, 3))
+    return points, rng.uniform(0.5, 1.5, count)
+
+
+def move_within(rng, centres, fraction, distance):
+    """Move a random subset by random displacements of length < distance."""
+    moved = np.flatnonzero(rng.random(len(centres)) < fraction)
+    step = rng.normal(size=(moved.size, 3))
+    step *= (rng.uniform(0.0, 1.0, moved.size) * distance / np.linalg.norm(step, axis=1))[:, None]
+    out = centres.copy()
+    out[moved] += step
+    return out, moved
+
+
+def assert_same_pairs(grid, points, radii, centres, include):
+    found = grid.query(points, radii, centres, include)
+    expected = brute_force_neighbours(points, radii, centres, include)
+    assert found.dtype == expected.dtype == np.int32
+    assert found.shape == expected.shape
+    np.testing.assert_array_equal(found, expected)
+    return found
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_query_equals_brute_force_on_random_fibres_and_masks(seed):
+    rng = np.random.default_rng(seed)
+    centres = fibre_set(rng, 3000)
+    grid = Grid.build(centres, LOWER, UPPER, cell_size=1.0, skin=0.5)
+    points, radii = queries(rng, 300)
+    for keep in (1.0, 0.6, 0.1, 0.0):
+        include = rng.random(len(centres)) < keep
+        found = assert_same_pairs(grid, points, radii, centres, include)
+        if keep == 1.0:
+            assert len(found) > 1000          # the comparison is not vacuous
+
+
+def test_query_pairs_are_sorted_by_query_then_fibre():
+    rng = np.random.default_rng(3)
+    centres = fibre_set(rng, 2000)
+    grid = Grid.build(centres, LOWER, UPPER)
+    points, radii = queries(rng, 100)
+    found = grid.query(points, radii, centres, np.ones(len(centres), bool))
+    keys = found[:, 0].astype(np.int64) * len(centres) + found[:, 1]
+    assert np.all(np.diff(keys) > 0)
+
+
+@pytest.mark.parametrize("seed", [4, 5])
+def test_query_uses_current_centres_after_moves_within_the_skin(seed):
+    rng = np.random.default_rng(seed)
+    centres = fibre_set(rng, 3000)
+    grid = Grid.build(centres, LOWER, UPPER, cell_size=1.0, skin=0.5)
+    current, moved = move_within(rng, centres, 0.3, grid.skin)
+    assert moved.size > 500 and not grid.stale(current, moved)
+    points, radii = queries(rng, 300)
+    include = rng.random(len(centres)) < 0.8
+    found = assert_same_pairs(grid, points, radii, current, include)
+    # the moves matter: the binned centres would give a different answer
+    assert not np.array_equal(found, brute_force_neighbours(points, radii, centres, include))
+
+
+def test_fibres_moved_across_cells_and_out_of_the_box_are_still_found():
+    rng = np.random.default_rng(6)
+    centres = fibre_set(rng, 2000)
+    # put fibres next to cell faces and the box walls, then push them across by < skin
+    centres[:400] = np.round(centres[:400]) + rng.uniform(-0.05, 0.05, (400, 3))
+    grid = Grid.build(centres, LOWER, UPPER, cell_size=1.0, skin=0.5)
+    current = centres.copy()
+    current[:400] += rng.choice([-0.45, 0.45], (400, 3)) / np.sqrt(3.0)
+    assert not grid.stale(current, np.arange(400))
+    points = np.concatenate([current[:400] + rng.uniform(-0.6, 0.6, (400, 3)),
+                             rng.uniform(LOWER - 1, UPPER + 1, (100, 3))])
+    radii = rng.uniform(0.5, 1.5, len(points))
+    assert_same_pairs(grid, points, radii, current, np.ones(len(centres), bool))
+
+
+@pytest.mark.parametrize("cell_size, skin, upper", [(0.7, 0.3, (8.0, 5.0, 3.3)),
+                                                   (2.5, 1.0, (8.0, 8.0, 8.0)),
+                                                   (0.4, 0.05, (4.0, 4.0, 4.0))])
+def test_query_equals_brute_force_for_other_cell_sizes_and_boxes(cell_size, skin, upper):
+    rng = np.random.default_rng(int(cell_size * 10))
+    centres = fibre_set(rng, 2500)
+    grid = Grid.build(centres, LOWER, upper, cell_size=cell_size, skin=skin)
+    assert np.all(grid.shape == np.ceil(np.asarray(upper) / cell_size))
+    current, moved = move_within(rng, centres, 0.5, skin)
+    assert not grid.stale(current, moved)
+    points, radii = queries(rng, 200)
+    assert_same_pairs(grid, points, radii, current, rng.random(len(centres)) < 0.7)
+
+
+def test_query_with_more_pairs_than_the_first_capacity():
+    rng = np.random.default_rng(8)
+    centres = fibre_set(rng, 3000)
+    grid = Grid.build(centres, LOWER, UPPER)
+    points, radii = np.array([[4.0, 4.0, 4.0], [1.0, 7.0, 2.0]]), np.array([4.0, 3.5])
+    found = assert_same_pairs(grid, points, radii, centres, np.ones(len(centres), bool))
+    assert len(found) > max(256, 64 * len(points))
+
+
+def test_empty_queries_and_empty_fibre_sets_give_no_pairs():
+    rng = np.random.default_rng(9)
+    centres = fibre_set(rng, 100)
+    grid = Grid.build(centres, LOWER, UPPER)
+    none = grid.query(np.zeros((0, 3)), np.zeros(0), centres, np.ones(100, bool))
+    assert none.shape == (0, 2)
+    empty = Grid.build(np.zeros((0, 3)), LOWER, UPPER)
+    points, radii = queries(rng, 10)
+    assert empty.query(points, radii, np.zeros((0, 3)), np.zeros(0, bool)).shape == (0, 2)
+
+
+def test_stale_detects_a_move_beyond_the_skin_only_for_the_fibres_asked_about():
+    rng = np.random.default_rng(10)
+    centres = fibre_set(rng, 500)
+    centres[17] = (3.3, 4.2, 4.7)
+    grid = Grid.build(centres, LOWER, UPPER, skin=0.5)
+    everyone = np.arange(500)
+    assert not grid.stale(centres, everyone)
+    assert not grid.stale(centres, np.zeros(0, np.int64))
+    current = centres.copy()
+    current[17] += np.array([0.3, 0.4, 0.0]) * 1.001        # |move| = 0.5005 > skin
+    assert grid.stale(current, everyone)
+    assert grid.stale(current, np.array([3, 17]))
+    assert not grid.stale(current, np.delete(everyone, 17))
+    current[17] = centres[17] + np.array([0.0, 0.0, 0.5])    # exactly the skin: still exact
+    assert not grid.stale(current, everyone)
+    # why it matters: a fibre moved 2.6 cells away is missed by the stale grid
+    far = centres.copy()
+    far[17] = centres[17] + np.array([2.6, 0.0, 0.0])
+    assert grid.stale(far, everyone)
+    only = np.zeros(500, bool)
+    only[17] = True
+    point, radius = far[17:18], np.array([0.5])
+    assert brute_force_neighbours(point, radius, far, only).tolist() == [[0, 17]]
+    assert grid.query(point, radius, far, only).shape == (0, 2)
+
+
+def test_rebuilt_grid_is_exact_again_after_large_moves():
+    rng = np.random.default_rng(11)
+    centres = fibre_set(rng, 2000)
+    grid = Grid.build(centres, LOWER, UPPER)
+    current, moved = move_within(rng, centres, 0.5, 3.0)
+    assert grid.stale(current, moved)
+    grid = Grid.build(current, LOWER, UPPER)
+    assert not grid.stale(current, moved)
+    points, radii = queries(rng, 200)
+    assert_same_pairs(grid, points, radii, current, np.ones(len(centres), bool))
+
+
+# Lattice coordinates (multiples of 1/4) put centres exactly on cell faces and box walls,
+# make moves of exactly the skin possible, and make every squared distance exact, so ties
+# |centre - point| == radius are decided identically by both implementations.
+quarter = st.integers(-8, 24).map(lambda k: k / 4.0)
+lattice_point = st.tuples(quarter, quarter, quarter)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    centres=st.lists(lattice_point, max_size=40),
+    points=st.lists(lattice_point, max_size=6),
+    radii=st.lists(st.integers(2, 6).map(lambda k: k / 4.0), min_size=6, max_size=6),
+    cell_size=st.sampled_from([0.5, 1.0, 1.25]),
+    skin=st.sampled_from([0.0, 0.25, 0.5, 1.0]),
+    upper=st.integers(1, 4),
+    data=st.data(),
+)
+def test_small_lattice_sets_match_brute_force_with_ties_and_moves(
+        centres, points, radii, cell_size, skin, upper, data):
+    centres = np.array(centres, float).reshape(-1, 3)
+    points = np.array(points, float).reshape(-1, 3)
+    radii = np.array(radii[:len(points)], float)
+    grid = Grid.build(centres, LOWER, np.full(3, float(upper)), cell_size=cell_size, skin=skin)
+    include = np.array(data.draw(st.lists(st.booleans(), min_size=len(centres),
+                                          max_size=len(centres))), bool)
+    assert_same_pairs(grid, points, radii, centres, include)
+    # move some fibres by lattice steps of length <= skin (exactly the skin allowed)
+    steps = np.array([(a, b, c) for a in range(-4, 5) for b in range(-4, 5) for c in range(-4, 5)
+                      if (a * a + b * b + c * c) / 16.0 <= skin * skin]) / 4.0
+    choice = data.draw(st.lists(st.integers(0, len(steps) - 1), min_size=len(centres),
+                                max_size=len(centres)))
+    current = centres + steps[np.array(choice, int)].reshape(-1, 3)
+    assert not grid.stale(current, np.arange(len(centres)))
+    assert_same_pairs(grid, points, radii, current, include)

@@ -1,0 +1,271 @@
+"""Small-sphere asymptotic theory (sections 4.2, 5 and 7.3 of the paper).
+
+A sphere of diameter sigma (radius a = sigma/2) falls through fixed, infinitely
+thin fibres of length L, with d << a << L: it meets one fibre at a time, slides
+round it without moving it, and carries on. Units: L = 1, U0 = 1 (an isolated
+sphere's speed), time in L/U0; concentration is n L^3 (3-D) or n L^2
+(monolayer); sphere_diameter is sigma/L; speed is U_s/U0.
+
+Per collision with a fibre at angle theta to the vertical, first touched at
+horizontal offset X0 from the fibre's vertical plane (x = X0/a):
+
+    K(x)      = int_x^1 (1 - t^2)^(1/2) / t dt
+              = artanh(s) - s,  s = (1 - x^2)^(1/2)               (4.3)
+    dT        = a sin(theta) K(x)            extra time = lag     (4.2)
+    delta_1   = a cos(theta) K(x)            along the fibre's horizontal projection
+    delta_2   = a - X0                       across it
+
+Collisions with (theta, X0) in (dOmega, dX0) occur per unit depth at the rate
+n L |sin theta| dX0 P dOmega (cross-section 2 L a sin theta, P = 1/(4 pi)), so
+an average over collisions per unit depth is
+
+    <f> = 2 n L int_0^{pi/2} sin^2(theta) dtheta int_0^a f dX0.
+
+Errata (derived here; the paper's quoted numbers 0.03475 and 0.1103 are right):
+  (4.3)  printed closed form K = s + log x - log(1 - s) has the wrong sign on s;
+         it equals the integral + 2 s. Correct: K = log((1 + s)/x) - s.
+  (4.4)  integrand lacks the cross-section factor sin(theta); (4.5) has it.
+  (5.4)  <r^2> and the first line of D_h carry a stray factor a (they are not
+         dimensionally consistent); the second line should read
+         (n U_s L pi / 32) int_0^a [4 (a - X0)^2 + a^2 K^2] dX0.
+  (5.5)  at fixed time a delay dT puts the sphere U_s dT behind (it then moves
+         on at U_s), not U0 dT, so D_v carries U_s^3/U0^2 rather than U_s
+         (renewal theorem); the two agree at the paper's leading order U_s = U0.
+  (7.4)  integrand tan(theta) should be sin^2(theta) tan(theta): the same
+         logarithmic divergence, a finite part lower by n L^2 / (2 pi).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+CATALAN = 0.915965594177219015054603514932384110774
+"""Catalan's constant G = sum_k (-1)^k / (2k + 1)^2."""
+
+BYPASS_INTEGRAL_MEAN = math.pi / 4
+"""int_0^1 K(x) dx = int_0^1 (1 - t^2)^(1/2) dt = pi/4 (by parts)."""
+
+BYPASS_INTEGRAL_SQUARE_MEAN = 2 * CATALAN - 1 / 3
+"""int_0^1 K(x)^2 dx = 2 G - 1/3 = 1.49860 (twice by parts, then x = sin phi)."""
+
+HORIZONTAL_DIFFUSIVITY_COEFFICIENT = math.pi * (4 / 3 + BYPASS_INTEGRAL_SQUARE_MEAN) / 256
+"""D_h / (n L sigma^3 U_s) = pi (1 + 2 G) / 256 = 0.034753 (5.4)."""
+
+VERTICAL_DIFFUSIVITY_COEFFICIENT = 3 * math.pi * BYPASS_INTEGRAL_SQUARE_MEAN / 128
+"""D_v / (n L sigma^3 U_s^3 / U0^2) = 3 pi (2 G - 1/3) / 128 = 0.110343 (5.5)."""
+
+# K(x) = artanh(s) - s = sum_{k>=0} s^(2k+3) / (2k+3); 30 terms reach float64
+# rounding for s < 1/2, where the closed form would cancel.
+_SERIES = 1.0 / (2.0 * np.arange(30) + 3.0)
+_SERIES_BELOW = 0.5
+
+
+def _array(name, value):
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a real number or array of them, got {value!r}") from None
+
+
+def _require(name, value, ok, requirement):
+    if not np.all(ok):
+        bad = np.asarray(value)[~np.broadcast_to(ok, np.shape(value))]
+        shown = bad.flat[0].item() if bad.size else value
+        raise ValueError(f"{name} must be {requirement}, got {shown!r}")
+
+
+def _finite(name, value, ok, requirement):
+    value = _array(name, value)
+    with np.errstate(invalid="ignore"):
+        _require(name, value, np.isfinite(value) & ok(value), requirement)
+    return value
+
+
+def _nonnegative(name, value):
+    return _finite(name, value, lambda v: v >= 0, "finite and >= 0")
+
+
+def _positive(name, value):
+    return _finite(name, value, lambda v: v > 0, "finite and > 0")
+
+
+def _margin(margin):
+    return _finite("margin", margin, lambda v: v >= 1, "finite and >= 1")
+
+
+def _out(value):
+    value = np.asarray(value, dtype=np.float64)
+    return float(value) if value.ndim == 0 else value
+
+
+def bypass_integral(x):
+    """K(x) = int_x^1 (1 - t^2)^(1/2) / t dt = log((1 + s)/x) - s, s = (1 - x^2)^(1/2) (4.3).
+
+    x = X0/a in (0, 1], dimensionless; K(1) = 0, K(x) = -log x + log 2 - 1 + O(x^2)
+    as x -> 0. Corrected: the paper prints +s (its form is the integral + 2 s).
+    """
+    x = _finite("x", x, lambda v: (v > 0) & (v <= 1), "in (0, 1]")
+    s = np.sqrt((1.0 - x) * (1.0 + x))
+    s2 = s * s
+    series = s * s2 * np.polyval(_SERIES[::-1], s2)
+    closed = np.log1p(s) - np.log(x) - s
+    return _out(np.where(s < _SERIES_BELOW, series, closed))
+
+
+def _collision(offset, angle, sphere_diameter):
+    sphere_diameter = _positive("sphere_diameter", sphere_diameter)
+    angle = _finite("angle", angle, lambda v: (v >= 0) & (v <= math.pi), "in [0, pi] (radians)")
+    offset = _array("offset", offset)
+    radius = 0.5 * sphere_diameter
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(offset) & (offset > 0) & (offset <= radius)
+    _require("offset", np.broadcast_to(offset, np.broadcast(offset, radius).shape), ok,
+             "in (0, sphere_diameter/2]")
+    return offset, angle, radius
+
+
+def bypass_time(offset, angle, sphere_diameter):
+    """Extra time dT = a sin(theta) K(X0/a) / U0 to slide round one fixed fibre (4.2) [L/U0].
+
+    offset: X0 in (0, a], horizontal distance of the sphere centre from the
+    fibre's vertical plane at first contact [L]; angle: theta in [0, pi], fibre
+    axis to vertical [rad]; sphere_diameter: sigma = 2a [L]. From (4.1): the
+    downward speed is U0 (cos^2 + x^2 sin^2) and dX/dt = U0 x (1 - x^2)^(1/2) sin.
+    Equals the vertical lag delta_v (in L) of section 5.
+    """
+    offset, angle, radius = _collision(offset, angle, sphere_diameter)
+    return _out(radius * np.sin(angle) * bypass_integral(offset / radius))
+
+
+def bypass_displacement(offset, angle, sphere_diameter):
+    """Horizontal displacement (delta_1, delta_2) of the path by one collision (section 5) [L].
+
+    delta_1 = a cos(theta) K(X0/a): along the horizontal projection of the fibre
+    (the time integral of U0 sin cos (1 - x^2)); delta_2 = a - X0: away from the
+    fibre's vertical plane. Arguments as in bypass_time.
+    """
+    offset, angle, radius = _collision(offset, angle, sphere_diameter)
+    along = radius * np.cos(angle) * bypass_integral(offset / radius)
+    return _out(along), _out(np.broadcast_to(radius - offset, np.shape(along)))
+
+
+def small_sphere_collision_rate(concentration, sphere_diameter):
+    """Fibres met per unit depth fallen, n int dOmega P 2 L a |sin theta| = pi n L sigma / 4 [1/L]."""
+    concentration = _nonnegative("concentration", concentration)
+    sphere_diameter = _positive("sphere_diameter", sphere_diameter)
+    return _out(math.pi * concentration * sphere_diameter / 4)
+
+
+def small_sphere_drag(concentration, sphere_diameter):
+    """C_d = 1 + (U0/H) sum dT = 1 + pi n L sigma^2 / 12 (4.5), (4.6); dimensionless.
+
+    The collision average of dT: 2 n L a int sin^3 int_0^a K(X0/a) dX0
+    = 2 n L a (2/3) (a pi/4) = n L a^2 pi / 3. Valid only in
+    small_sphere_regime (fixed fibres, one at a time); beyond it this
+    overestimates the drag (the paper's figure 9).
+    """
+    concentration = _nonnegative("concentration", concentration)
+    sphere_diameter = _positive("sphere_diameter", sphere_diameter)
+    return _out(1.0 + math.pi * concentration * sphere_diameter**2 / 12)
+
+
+def small_sphere_diffusivities(concentration, sphere_diameter, speed):
+    """(D_h, D_v) of the sphere about its mean fall (5.4), (5.5) [L U0].
+
+    speed: U_s/U0 > 0, the mean sedimentation speed (1/small_sphere_drag
+    within this theory, or a measured value). Independent collisions at rate
+    pi n L sigma/4 per depth, depth gained at U_s:
+      D_h = (U_s/4) <delta_1^2 + delta_2^2> = pi (1 + 2G)/256 n L sigma^3 U_s,
+            <r^2> = 4 D_h t (5.2);
+      D_v = (U_s^3/2) <dT^2> = 3 pi (2G - 1/3)/128 n L sigma^3 U_s^3,
+            <(z - U_s t)^2> = 2 D_v t (5.3).
+    Corrected: the paper's (5.5) has U_s for U_s^3 (equal at its leading order
+    U_s = U0): the time-of-flight variance per depth <dT^2> becomes a position
+    variance at fixed time as U_s^3 <dT^2> (renewal theorem).
+    """
+    concentration = _nonnegative("concentration", concentration)
+    sphere_diameter = _positive("sphere_diameter", sphere_diameter)
+    speed = _positive("speed", speed)
+    scale = concentration * sphere_diameter**3
+    return (_out(HORIZONTAL_DIFFUSIVITY_COEFFICIENT * scale * speed),
+            _out(VERTICAL_DIFFUSIVITY_COEFFICIENT * scale * speed**3))
+
+
+def small_sphere_regime(concentration, sphere_diameter, aspect_ratio, margin=3.0):
+    """Whether 1/r << sigma/L << min(1, (n L^3)^(-1/2)) holds, each by a factor margin.
+
+    That is margin/r <= sigma <= min(1, (n L^3)^(-1/2)) / margin: the sphere is
+    thick against the fibres (d << a), small against them (a << L, so they do
+    not move), and small against the fibre spacing (n L)^(-1/2) (one fibre at a
+    time; section 4.2). Returns bool or a bool array (broadcast).
+    """
+    concentration = _nonnegative("concentration", concentration)
+    sphere_diameter = _positive("sphere_diameter", sphere_diameter)
+    aspect_ratio = _positive("aspect_ratio", aspect_ratio)
+    margin = _margin(margin)
+    with np.errstate(divide="ignore"):
+        upper = np.minimum(1.0, 1.0 / np.sqrt(concentration))
+    ok = (margin / aspect_ratio <= sphere_diameter) & (sphere_diameter <= upper / margin)
+    return bool(ok) if np.ndim(ok) == 0 else ok
+
+
+# Monolayer (section 7.3): fibres and sphere centre in one vertical plane,
+# orientations uniform in angle, n fibres per unit area.
+
+def monolayer_bypass_time(distance, angle):
+    """Extra time dT = s sin^2(theta) / cos(theta) to roll off a fixed fibre (section 7.3) [L/U0].
+
+    distance: s in [0, 1], from the contact point down the fibre to its lower
+    end [L]; angle: theta in [0, pi/2), fibre to vertical [rad]. The sphere
+    slides at U0 cos(theta) for a time s / cos(theta) while descending
+    s cos(theta), which free fall covers in s cos(theta).
+    """
+    distance = _finite("distance", distance, lambda v: (v >= 0) & (v <= 1), "in [0, 1] (fibre lengths)")
+    angle = _finite("angle", angle, lambda v: (v >= 0) & (v < math.pi / 2), "in [0, pi/2) (radians)")
+    return _out(distance * np.sin(angle) ** 2 / np.cos(angle))
+
+
+def monolayer_delay(concentration, cutoff):
+    """(U0/H) sum dT over fibres up to pi/2 - cutoff from vertical (7.4); dimensionless.
+
+    = (n L^2/pi) int_0^{pi/2 - eps} sin^2 tan dtheta
+    = (n L^2/pi) (-log sin(eps) - cos^2(eps)/2),  eps = cutoff in (0, pi/2].
+    Rate per depth n sin(theta) ds dtheta (2/pi) over theta in [0, pi/2], s in
+    [0, 1], times monolayer_bypass_time. Corrected: the paper's integrand is
+    tan(theta); its divergence is the same, its finite part +n L^2/(2 pi).
+    """
+    concentration = _nonnegative("concentration", concentration)
+    cutoff = _finite("cutoff", cutoff, lambda v: (v > 0) & (v <= math.pi / 2), "in (0, pi/2] (radians)")
+    return _out(concentration / math.pi * (-np.log(np.sin(cutoff)) - 0.5 * np.cos(cutoff) ** 2))
+
+
+def monolayer_drag(concentration, sphere_diameter):
+    """C_d ~ 1 + (n L^2 / pi) log(L / sigma) (7.5), leading logarithm; dimensionless.
+
+    concentration: n L^2 >= 0; sphere_diameter: sigma/L in (0, 1). The fibre
+    turned by the sphere cuts (7.4) off at pi/2 - theta ~ sigma/L; the O(1)
+    constant beside the logarithm is not determined (monolayer_delay gives it
+    for an explicit cutoff).
+    """
+    concentration = _nonnegative("concentration", concentration)
+    sphere_diameter = _finite("sphere_diameter", sphere_diameter, lambda v: (v > 0) & (v < 1),
+                              "in (0, 1) (fibre lengths)")
+    return _out(1.0 + concentration / math.pi * np.log(1.0 / sphere_diameter))
+
+
+def monolayer_regime(concentration, sphere_diameter, aspect_ratio, margin=3.0):
+    """Whether 1/r << sigma/L << 1 and n L^2 << 1 hold, each by a factor margin (section 7.3).
+
+    margin/r <= sigma <= 1/margin and n L^2 <= 1/margin: a sphere thick against
+    the fibres, small against them, in a monolayer dilute enough that it meets
+    one fibre at a time. Returns bool or a bool array (broadcast).
+    """
+    concentration = _nonnegative("concentration", concentration)
+    sphere_diameter = _positive("sphere_diameter", sphere_diameter)
+    aspect_ratio = _positive("aspect_ratio", aspect_ratio)
+    margin = _margin(margin)
+    ok = ((margin / aspect_ratio <= sphere_diameter) & (sphere_diameter <= 1.0 / margin)
+          & (concentration <= 1.0 / margin))
+    return bool(ok) if np.ndim(ok) == 0 else ok
