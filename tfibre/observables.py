@@ -59,6 +59,25 @@ def mean_contacting_fibres(times, depths, cluster_sizes, column_height) -> float
     return float(np.sum(weight * cluster_sizes[1:]) / (t_bottom - t_top))
 
 
+def sample_path(times, positions, interval) -> np.ndarray:
+    """(S, 4) rows [t, x, y, z] of the piecewise-linear path at t = 0, interval, 2 interval, ..."""
+    sample_times = np.arange(0.0, times[-1] + 1e-12, interval)
+    columns = [np.interp(sample_times, times, positions[:, axis]) for axis in range(3)]
+    return np.column_stack([sample_times, *columns])
+
+
+def speed_profile(times, depths, bin_width, column_height) -> np.ndarray:
+    """Mean downward speed over each depth bin [k w, (k+1) w) from the column top [U0].
+
+    A bin's speed is its width over the time taken to cross it (nan where the
+    sphere did not cross it). Depth 0 is the column top.
+    """
+    edges = np.arange(0.0, column_height + 1e-12, bin_width)
+    crossings = np.array([crossing_time(times, depths, depth) for depth in edges])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return bin_width / np.diff(crossings)
+
+
 def summarize(simulation, wall_seconds: float) -> dict:
     """The summary JSON of a finished (or stopped) run."""
     model, scene = simulation.model, simulation.scene
@@ -85,6 +104,12 @@ def summarize(simulation, wall_seconds: float) -> dict:
         "wall_seconds": wall_seconds,
         "max_drift_correction": simulation.max_projection,
         "max_sphere_rise": simulation.max_sphere_rise,
+        # [t, x, y, z] every output.sample_interval, and mean speed per depth bin (nan -> null)
+        "path_samples": sample_path(times, positions, scene.output.sample_interval).tolist(),
+        "speed_profile": {"depth_bin": scene.output.depth_bin,
+                          "speeds": [None if not math.isfinite(v) else float(v) for v in
+                                     speed_profile(times, depths, scene.output.depth_bin,
+                                                   model.column_size[2])]},
     }
 
 

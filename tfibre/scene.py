@@ -105,11 +105,18 @@ class Numerics:
 
 @dataclass(frozen=True)
 class Output:
-    """Output paths ("" = none): ``recording`` written every ``frame_interval`` L/U0, and ``summary``."""
+    """Output paths ("" = none): ``recording`` written every ``frame_interval`` L/U0, and ``summary``.
+
+    The summary samples the sphere's position every ``sample_interval`` L/U0
+    (for diffusivities) and its mean speed over depth bins of ``depth_bin`` L
+    (for the entrance length).
+    """
 
     recording: str = ""
     frame_interval: float = 0.1
     summary: str = ""
+    sample_interval: float = 0.25
+    depth_bin: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -184,6 +191,8 @@ _RULES: dict[tuple[str, str], _Rule] = {
     ("numerics", "stall_distance"): (lambda v: v > 0, "stall distance must be positive", "> 0"),
     ("numerics", "max_events"): (lambda v: v >= 1, "at least one event is needed", "an integer >= 1"),
     ("output", "frame_interval"): (lambda v: v > 0, "frame interval must be positive", "> 0"),
+    ("output", "sample_interval"): (lambda v: v > 0, "sample interval must be positive", "> 0"),
+    ("output", "depth_bin"): (lambda v: 0 < v <= 16, "depth bin must be positive and at most 16 L", "(0, 16]"),
 }
 
 _TYPE_NAMES = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}

@@ -1,0 +1,382 @@
+"""Small-sphere asymptotics (sections 4.2, 5, 7.3) against their defining integrals and Monte Carlo."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+from scipy.integrate import dblquad, quad, solve_ivp, tplquad
+
+from tfibre import theory
+
+
+def _k_by_quadrature(x):
+    """K(x) = int_x^1 (1 - t^2)^(1/2) / t dt, with t = e^u so the 1/t end is smooth."""
+    return quad(lambda u: math.sqrt(-math.expm1(2 * u)), math.log(x), 0.0, epsabs=1e-14, epsrel=1e-13,
+                limit=200)[0]
+
+
+def _collision_average_per_depth(f, sphere_diameter, concentration=1.0):
+    """n L int dOmega/(4 pi) |sin theta| int_{-a}^{a} f(|X0|, theta) dX0, straight from the geometry."""
+    a = sphere_diameter / 2
+    # f is even in X0, so integrate X0 over (0, a] and double; the azimuth gives 2 pi.
+    value, _ = dblquad(lambda x0, th: math.sin(th) * abs(math.sin(th)) * f(x0, th),
+                       0.0, math.pi, 0.0, a, epsabs=1e-13, epsrel=1e-10)
+    return concentration * 2 * 2 * math.pi / (4 * math.pi) * value
+
+
+def _sample_collisions(rng, size, radius):
+    """Collisions met by a falling sphere: isotropic fibres weighted by cross-section |sin theta|."""
+    out = []
+    while sum(len(c[0]) for c in out) < size:
+        p = rng.standard_normal((2 * size, 3))
+        p /= np.linalg.norm(p, axis=1, keepdims=True)
+        sin_theta = np.hypot(p[:, 0], p[:, 1])
+        keep = rng.random(2 * size) < sin_theta
+        p = p[keep]
+        theta = np.arccos(np.clip(p[:, 2], -1, 1))
+        psi = np.arctan2(p[:, 1], p[:, 0])              # azimuth of the fibre's horizontal projection
+        offset = radius * (1.0 - rng.random(len(p)))    # uniform on (0, a]
+        side = rng.choice([-1.0, 1.0], len(p))
+        out.append((theta, offset, psi, side))
+    theta, offset, psi, side = (np.concatenate(c)[:size] for c in zip(*out))
+    return theta, offset, psi, side
+
+
+# --- K(x), eq. (4.3) -------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("x", [1e-12, 1e-6, 0.01, 0.2, 0.5, 0.8, 0.86, 0.87, 0.99, 1 - 1e-9, 1.0])
+def test_bypass_integral_closed_form_matches_its_defining_integral(x):
+    assert theory.bypass_integral(x) == pytest.approx(_k_by_quadrature(x), rel=1e-11, abs=1e-16)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(min_value=1e-15, max_value=1.0))
+def test_bypass_integral_matches_quadrature_for_any_x_in_unit_interval(x):
+    assert theory.bypass_integral(x) == pytest.approx(_k_by_quadrature(x), rel=1e-10, abs=1e-16)
+
+
+def test_bypass_integral_vanishes_at_one_and_grows_like_minus_log_x():
+    assert theory.bypass_integral(1.0) == 0.0
+    # K(x) = -log x + log 2 - 1 + O(x^2 log x)
+    for x in [1e-3, 1e-5, 1e-8, 1e-100]:
+        assert theory.bypass_integral(x) + math.log(x) == pytest.approx(math.log(2) - 1, abs=10 * x + 1e-14)
+    assert theory.bypass_integral(1e-100) / -math.log(1e-100) == pytest.approx(1, abs=2e-3)
+    # near x = 1: K = s^3/3 + ..., s = (1 - x^2)^(1/2)
+    x = 1 - 1e-10
+    s = math.sqrt((1 - x) * (1 + x))
+    assert theory.bypass_integral(x) == pytest.approx(s**3 / 3, rel=1e-9)
+
+
+def test_bypass_integral_is_vectorized_float64_positive_and_decreasing():
+    x = np.linspace(1e-6, 1, 2001)
+    k = theory.bypass_integral(x)
+    assert isinstance(k, np.ndarray) and k.dtype == np.float64 and k.shape == x.shape
+    assert np.all(np.diff(k) < 0) and np.all(k[:-1] > 0)
+    assert isinstance(theory.bypass_integral(0.5), float)
+    assert theory.bypass_integral([[0.5, 1.0]]).shape == (1, 2)
+
+
+def test_printed_closed_form_of_eq_4_3_is_the_integral_plus_twice_s():
+    """Erratum: the paper prints (1-x^2)^(1/2) + log x - log(1-(1-x^2)^(1/2)); the sign of s is wrong."""
+    for x in [0.05, 0.3, 0.7]:
+        s = math.sqrt(1 - x * x)
+        printed = s + math.log(x) - math.log(1 - s)
+        assert printed - _k_by_quadrature(x) == pytest.approx(2 * s, rel=1e-9)
+        assert theory.bypass_integral(x) == pytest.approx(printed - 2 * s, rel=1e-11)
+
+
+def test_moments_of_bypass_integral_have_closed_forms():
+    tight = dict(limit=200, epsabs=1e-14, epsrel=1e-13)
+    assert quad(theory.bypass_integral, 0, 1, **tight)[0] == pytest.approx(math.pi / 4, rel=1e-10)
+    assert theory.BYPASS_INTEGRAL_MEAN == pytest.approx(math.pi / 4)
+    square = quad(lambda x: theory.bypass_integral(x) ** 2, 0, 1, **tight)[0]
+    assert square == pytest.approx(theory.BYPASS_INTEGRAL_SQUARE_MEAN, rel=1e-10)
+    # Catalan's constant from its defining integral int_0^1 artan(t)/t dt
+    assert quad(lambda t: math.atan(t) / t, 0, 1)[0] == pytest.approx(theory.CATALAN, rel=1e-14)
+
+
+# --- one collision, eqs (4.1), (4.2) and section 5 ----------------------------------------------
+
+def _slide_round_fibre(offset, theta, radius):
+    """Integrate the sphere's constrained motion round a fixed fibre (axis z; gravity (0, -sin, cos)).
+
+    The centre moves with the projection of gravity that keeps it at distance a from the axis
+    while it presses on the fibre (the normal force balances the normal component of W),
+    until the contact normal turns horizontal (y = 0) and the sphere leaves.
+    """
+    g = np.array([0.0, -math.sin(theta), math.cos(theta)])
+
+    def velocity(_t, q):
+        normal = np.array([q[0], q[1], 0.0]) / math.hypot(q[0], q[1])
+        return g - min(g @ normal, 0.0) * normal
+
+    leaves = lambda _t, q: q[1]
+    leaves.terminal, leaves.direction = True, -1
+    start = np.array([offset, math.sqrt(radius**2 - offset**2), 0.0])
+    sol = solve_ivp(velocity, (0, 100.0), start, events=leaves, rtol=1e-11, atol=1e-13, max_step=radius / 20)
+    t_exit, end = sol.t_events[0][0], sol.y_events[0][0]
+    move = end - start
+    down = np.array([0.0, -math.sin(theta), math.cos(theta)])
+    along = np.array([0.0, math.cos(theta), math.sin(theta)])       # horizontal, in the fibre's plane
+    return t_exit - move @ down, move @ along, move[0]
+
+
+@pytest.mark.parametrize("x0", [0.05, 0.3, 0.7, 0.95])
+@pytest.mark.parametrize("theta", [0.3, 1.0, 1.5, 2.5])
+def test_bypass_time_and_displacement_equal_the_integrated_sliding_motion_of_eq_4_1(x0, theta):
+    sigma = 0.2
+    a = sigma / 2
+    extra_time, along, across = _slide_round_fibre(x0 * a, theta, a)
+    assert theory.bypass_time(x0 * a, theta, sigma) == pytest.approx(extra_time, rel=1e-6, abs=1e-12)
+    d1, d2 = theory.bypass_displacement(x0 * a, theta, sigma)
+    assert d1 == pytest.approx(along, rel=1e-6, abs=1e-12)
+    assert d2 == pytest.approx(across, rel=1e-6)
+
+
+def test_bypass_functions_broadcast_over_arrays():
+    offsets = np.array([[0.01], [0.05], [0.1]])
+    angles = np.array([0.2, 1.0, 2.0, math.pi])
+    t = theory.bypass_time(offsets, angles, 0.2)
+    d1, d2 = theory.bypass_displacement(offsets, angles, 0.2)
+    assert t.shape == d1.shape == d2.shape == (3, 4)
+    assert np.allclose(t[:, -1], 0, atol=1e-16)                      # vertical fibre: no delay
+    assert np.allclose(t, 0.1 * np.sin(angles) * theory.bypass_integral(offsets / 0.1))
+
+
+# --- the average over collisions, eqs (4.4)-(4.6) --------------------------------------------------
+
+def test_orientation_and_offset_average_of_eq_4_4_gives_n_L_a2_pi_over_3():
+    sigma, n = 0.3, 2.5
+    a = sigma / 2
+    # (1/4 pi) int dOmega n L |sin theta| int_{-a}^{a} dX0 dT(|X0|, theta); the integrand does not
+    # depend on the azimuth, which gives 2 pi
+    delay = _collision_average_per_depth(lambda x0, th: theory.bypass_time(x0, th, sigma), sigma, n)
+    assert delay == pytest.approx(n * a**2 * math.pi / 3, rel=1e-8)
+    assert theory.small_sphere_drag(n, sigma) == pytest.approx(1 + delay, rel=1e-8)
+    assert theory.small_sphere_drag(n, sigma) == pytest.approx(1 + n * sigma**2 * math.pi / 12)
+
+
+def test_printed_eq_4_5_triple_integral_gives_the_same_delay():
+    """(4.5) as printed, 2 n L a int sin^3 int_0^a dX int_X^a dX' (1 - (X'/a)^2)^(1/2) / X', by tplquad."""
+    sigma, n = 0.3, 2.5
+    a = sigma / 2
+    inner, _ = dblquad(lambda xp, x: math.sqrt(1 - (xp / a) ** 2) / xp, 0, a, lambda x: x, a,
+                       epsabs=1e-13, epsrel=1e-10)
+    angular = quad(lambda th: math.sin(th) ** 3, 0, math.pi / 2)[0]
+    triple, _ = tplquad(lambda xp, x, th: math.sin(th) ** 3 * math.sqrt(1 - (xp / a) ** 2) / xp,
+                        0, math.pi / 2, 0, a, lambda th, x: x, a, epsabs=1e-12, epsrel=1e-8)
+    assert triple == pytest.approx(angular * inner, rel=1e-7)
+    assert 2 * n * a * triple == pytest.approx(theory.small_sphere_drag(n, sigma) - 1, rel=1e-7)
+
+
+def test_collision_rate_is_the_cross_section_averaged_over_isotropic_orientations():
+    sigma = 0.3
+    rate = _collision_average_per_depth(lambda x0, th: 1.0, sigma, concentration=2.0)
+    assert theory.small_sphere_collision_rate(2.0, sigma) == pytest.approx(rate, rel=1e-10)
+
+
+def test_random_fibres_hit_by_a_falling_sphere_reproduce_collision_rate_and_mean_delay():
+    """Brute-force geometry: isotropic fibres with uniform centres, the sphere's vertical path x = y = 0."""
+    rng = np.random.default_rng(20240611)
+    sigma, count = 0.04, 400_000
+    a = sigma / 2
+    half = 0.5 + a                                 # farther centres cannot reach the path
+    centre = rng.uniform(-half, half, (count, 2))
+    p = rng.standard_normal((count, 3))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    rho = np.hypot(p[:, 0], p[:, 1])                                   # sin theta
+    offset = np.abs(centre[:, 0] * p[:, 1] - centre[:, 1] * p[:, 0]) / rho
+    foot = -(centre[:, 0] * p[:, 0] + centre[:, 1] * p[:, 1]) / rho**2  # nearest point on the fibre
+    hit = (offset <= a) & (np.abs(foot) <= 0.5)                        # side hits (ends are O(a/L))
+    per_n = (2 * half) ** 2 / count                                    # 1/n per unit depth
+    rate = hit.sum() * per_n
+    expected_rate = theory.small_sphere_collision_rate(1.0, sigma)
+    assert abs(rate - expected_rate) < 4 * math.sqrt(hit.sum()) * per_n
+    delays = theory.bypass_time(offset[hit], np.arccos(p[hit, 2]), sigma)
+    delay = delays.sum() * per_n
+    assert abs(delay - (theory.small_sphere_drag(1.0, sigma) - 1)) < 4 * math.sqrt((delays**2).sum()) * per_n
+
+
+# --- diffusivities, eqs (5.1)-(5.5) -----------------------------------------------------------------
+
+def test_diffusivities_match_numerical_averages_of_squared_displacements_per_collision():
+    sigma, n, speed = 0.25, 3.0, 0.8
+
+    def horizontal(x0, th):
+        d1, d2 = theory.bypass_displacement(x0, th, sigma)
+        return d1 * d1 + d2 * d2
+
+    mean_square_h = _collision_average_per_depth(horizontal, sigma, n)
+    mean_square_v = _collision_average_per_depth(lambda x0, th: theory.bypass_time(x0, th, sigma) ** 2, sigma, n)
+    d_h, d_v = theory.small_sphere_diffusivities(n, sigma, speed)
+    # <r^2> = 4 D_h t with depth U_s t; Var z(t) = U_s^3 Var T(depth) = 2 D_v t
+    assert d_h == pytest.approx(speed * mean_square_h / 4, rel=1e-8)
+    assert d_v == pytest.approx(speed**3 * mean_square_v / 2, rel=1e-8)
+
+
+def test_diffusivity_coefficients_reproduce_the_papers_numbers():
+    assert theory.HORIZONTAL_DIFFUSIVITY_COEFFICIENT == pytest.approx(0.03475, abs=5e-6)
+    assert theory.VERTICAL_DIFFUSIVITY_COEFFICIENT == pytest.approx(0.1103, abs=5e-5)
+    # section 5, sigma = 0.2 L at leading order (U_s = U0): 0.0014 and 0.0044 n L^3 U_s sigma
+    d_h, d_v = theory.small_sphere_diffusivities(1.0, 0.2, 1.0)
+    assert d_h / 0.2 == pytest.approx(0.0014, abs=5e-5)
+    assert d_v / 0.2 == pytest.approx(0.0044, abs=5e-5)
+    assert theory.small_sphere_diffusivities(0.0, 0.2, 1.0) == (0.0, 0.0)
+
+
+def test_sampled_collisions_have_the_closed_form_mean_delay_and_mean_square_displacements():
+    rng = np.random.default_rng(5)
+    sigma, size = 0.2, 200_000
+    theta, offset, _psi, _side = _sample_collisions(rng, size, sigma / 2)
+    rate = theory.small_sphere_collision_rate(1.0, sigma)
+    delay = theory.bypass_time(offset, theta, sigma)
+    d1, d2 = theory.bypass_displacement(offset, theta, sigma)
+    d_h, d_v = theory.small_sphere_diffusivities(1.0, sigma, 1.0)
+    for sample, expected in [(delay, theory.small_sphere_drag(1.0, sigma) - 1),
+                             (delay**2, 2 * d_v), (d1**2 + d2**2, 4 * d_h)]:
+        mean, error = rate * sample.mean(), rate * sample.std(ddof=1) / math.sqrt(size)
+        assert abs(mean - expected) < 4 * error
+
+
+def test_random_walk_of_independent_collisions_gives_both_diffusivities_at_fixed_time():
+    """Monte Carlo of the process behind (5.2), (5.3): Poisson collisions along the depth, each a pause dT
+    and a horizontal jump. At fixed time the vertical variance grows as U_s^3 (not U_s) times the
+    time-of-flight variance per depth."""
+    rng = np.random.default_rng(11)
+    sigma, n, t_end, walks, per_walk = 0.4, 12.0, 40.0, 4000, 240
+    rate = theory.small_sphere_collision_rate(n, sigma)
+    depth = np.cumsum(rng.exponential(1 / rate, (walks, per_walk)), axis=1)
+    assert depth[:, -1].min() > t_end                 # enough collisions drawn for every walk
+    collisions = _sample_collisions(rng, walks * per_walk, sigma / 2)
+    theta, offset, psi, side = (c.reshape(walks, per_walk) for c in collisions)
+    pause = theory.bypass_time(offset, theta, sigma)
+    along, across = theory.bypass_displacement(offset, theta, sigma)
+    jump = np.stack([along * np.cos(psi) - side * across * np.sin(psi),
+                     along * np.sin(psi) + side * across * np.cos(psi)], axis=-1)
+    paused = np.cumsum(pause, axis=1)
+    rows = np.arange(walks)
+    done = (depth + paused <= t_end).sum(axis=1)                      # pauses finished by t_end
+    paused_done = np.where(done > 0, paused[rows, done - 1], 0.0)
+    z = np.minimum(t_end - paused_done, depth[rows, done])
+    arrived = (depth + paused - pause <= t_end).sum(axis=1)
+    r = np.where(arrived[:, None] > 0, np.cumsum(jump, axis=1)[rows, arrived - 1], 0.0)
+
+    speed = 1 / theory.small_sphere_drag(n, sigma)
+    d_h, d_v = theory.small_sphere_diffusivities(n, sigma, speed)
+    assert abs(z.mean() / t_end - speed) < 4 * z.std() / math.sqrt(walks) / t_end + 0.01 * speed
+    var_z = z.var(ddof=1)
+    assert abs(var_z / (2 * t_end) - d_v) < 4 * var_z * math.sqrt(2 / walks) / (2 * t_end) + 0.02 * d_v
+    paper_d_v = theory.VERTICAL_DIFFUSIVITY_COEFFICIENT * n * sigma**3 * speed     # (5.5) as printed
+    assert abs(var_z / (2 * t_end) - paper_d_v) > 0.5 * paper_d_v
+    r2 = (r**2).sum(axis=1)
+    assert abs(r2.mean() / (4 * t_end) - d_h) < 4 * r2.std() / math.sqrt(walks) / (4 * t_end) + 0.02 * d_h
+
+
+# --- monolayer, eqs (7.4), (7.5) --------------------------------------------------------------------
+
+@pytest.mark.parametrize("theta", [0.0, 0.4, 1.2, 1.5])
+def test_monolayer_bypass_time_is_roll_time_minus_free_fall_time(theta):
+    down_fibre = np.array([math.sin(theta), -math.cos(theta)])        # unit vector down the fibre
+    gravity = np.array([0.0, -1.0])
+    slide = (gravity @ down_fibre) * down_fibre                         # normal part balanced by contact
+    s = 0.7
+    roll_time = s / np.linalg.norm(slide)
+    free_fall = s * (-down_fibre[1]) / 1.0
+    assert theory.monolayer_bypass_time(s, theta) == pytest.approx(roll_time - free_fall, abs=1e-15)
+
+
+@pytest.mark.parametrize("cutoff", [0.02, 0.3, 1.0, math.pi / 2])
+def test_monolayer_delay_matches_its_integral_over_orientation_and_contact_point(cutoff):
+    n = 2.0
+    # rate per depth n sin(theta) ds (2/pi) dtheta, theta in [0, pi/2 - cutoff], s in [0, 1]
+    value, _ = dblquad(lambda s, th: 2 / math.pi * n * math.sin(th) * theory.monolayer_bypass_time(s, th),
+                       0, math.pi / 2 - cutoff, 0, 1, epsabs=1e-12, epsrel=1e-10)
+    assert theory.monolayer_delay(n, cutoff) == pytest.approx(value, rel=1e-8, abs=1e-14)
+
+
+def test_monolayer_delay_diverges_logarithmically_and_printed_eq_7_4_differs_by_a_constant():
+    n = 1.5
+    for eps in [1e-3, 1e-5]:
+        leading = n / math.pi * math.log(1 / eps)
+        assert theory.monolayer_delay(n, eps) - leading == pytest.approx(-n / (2 * math.pi), abs=eps)
+        printed = n / math.pi * quad(math.tan, 0, math.pi / 2 - eps, limit=200)[0]   # (7.4) as printed
+        assert printed - theory.monolayer_delay(n, eps) == pytest.approx(n / (2 * math.pi), abs=eps)
+
+
+def test_monolayer_drag_is_the_leading_logarithm():
+    assert theory.monolayer_drag(2.0, 0.4) == pytest.approx(1 + 2 / math.pi * math.log(2.5))
+    sigma = np.array([1e-2, 1e-4, 1e-6])
+    gap = theory.monolayer_drag(1.0, sigma) - 1 - theory.monolayer_delay(1.0, sigma)
+    assert np.allclose(gap, 1 / (2 * math.pi), atol=1e-3)            # an O(1) constant, not a log
+
+
+def test_random_monolayer_fibres_crossed_by_the_path_reproduce_the_delay():
+    rng = np.random.default_rng(3)
+    count, cutoff = 400_000, 0.2
+    xc = rng.uniform(-0.5, 0.5, count)                                 # strip of width 1 L
+    theta = rng.uniform(0, math.pi, count)                             # fibre direction (sin, cos) in (x, z)
+    hit = np.abs(xc) <= 0.5 * np.sin(theta)
+    u = -xc[hit] / np.sin(theta[hit])                                 # arc length of the crossing from the centre
+    s = np.where(np.cos(theta[hit]) > 0, u + 0.5, 0.5 - u)             # down the fibre to its lower end
+    tilt = np.minimum(theta[hit], math.pi - theta[hit])
+    keep = tilt <= math.pi / 2 - cutoff
+    delays = theory.monolayer_bypass_time(s[keep], tilt[keep])
+    per_n = 1.0 / count
+    assert abs(delays.sum() * per_n - theory.monolayer_delay(1.0, cutoff)) < 4 * math.sqrt((delays**2).sum()) * per_n
+    assert abs(hit.sum() * per_n - 2 / math.pi) < 4 * math.sqrt(hit.sum()) * per_n  # rate n L <sin> = 2 n L/pi
+
+
+# --- validity ---------------------------------------------------------------------------------------
+
+def test_small_sphere_regime_requires_thick_small_and_sparse_by_the_margin():
+    assert theory.small_sphere_regime(0.6, 0.2, 20) is True
+    assert theory.small_sphere_regime(0.6, 0.5, 20) is False           # sigma not << L
+    assert theory.small_sphere_regime(0.6, 0.1, 20) is False           # 1/r not << sigma
+    assert theory.small_sphere_regime(11.4, 0.2, 20) is False          # sigma not << (n L^3)^(-1/2)
+    assert theory.small_sphere_regime(100.0, 0.01, 1000) is True
+    assert theory.small_sphere_regime(0.0, 0.2, 20) is True
+    assert theory.small_sphere_regime(0.6, 0.2, 20, margin=10) is False
+    grid = theory.small_sphere_regime(np.array([[0.6], [11.4]]), np.array([0.05, 0.2, 0.5]), 20)
+    assert grid.dtype == bool and grid.tolist() == [[False, True, False], [False, False, False]]
+
+
+def test_monolayer_regime_requires_small_sphere_and_dilute_monolayer():
+    assert theory.monolayer_regime(0.2, 0.2, 20) is True
+    assert theory.monolayer_regime(2.0, 0.2, 20) is False
+    assert theory.monolayer_regime(0.2, 0.5, 20) is False
+    assert theory.monolayer_regime(0.2, 0.1, 20) is False
+    assert theory.monolayer_regime([0.1, 1.0], 0.2, 50).tolist() == [True, False]
+
+
+@pytest.mark.parametrize("call, name", [
+    (lambda: theory.bypass_integral(0.0), "x"),
+    (lambda: theory.bypass_integral(1.5), "x"),
+    (lambda: theory.bypass_integral([0.5, -0.1]), "x"),
+    (lambda: theory.bypass_integral(float("nan")), "x"),
+    (lambda: theory.bypass_integral("half"), "x"),
+    (lambda: theory.bypass_time(0.0, 1.0, 0.2), "offset"),
+    (lambda: theory.bypass_time(0.2, 1.0, 0.2), "offset"),
+    (lambda: theory.bypass_time(0.05, 4.0, 0.2), "angle"),
+    (lambda: theory.bypass_time(0.05, 1.0, 0.0), "sphere_diameter"),
+    (lambda: theory.bypass_displacement(0.05, -0.1, 0.2), "angle"),
+    (lambda: theory.small_sphere_collision_rate(-1.0, 0.2), "concentration"),
+    (lambda: theory.small_sphere_drag(-0.1, 0.2), "concentration"),
+    (lambda: theory.small_sphere_drag(1.0, -0.2), "sphere_diameter"),
+    (lambda: theory.small_sphere_drag(float("inf"), 0.2), "concentration"),
+    (lambda: theory.small_sphere_diffusivities(1.0, 0.2, 0.0), "speed"),
+    (lambda: theory.small_sphere_diffusivities(1.0, 0.0, 1.0), "sphere_diameter"),
+    (lambda: theory.small_sphere_diffusivities(-1.0, 0.2, 1.0), "concentration"),
+    (lambda: theory.small_sphere_regime(1.0, 0.2, 0.0), "aspect_ratio"),
+    (lambda: theory.small_sphere_regime(1.0, 0.2, 20, margin=0.5), "margin"),
+    (lambda: theory.monolayer_bypass_time(1.5, 0.3), "distance"),
+    (lambda: theory.monolayer_bypass_time(0.5, math.pi / 2), "angle"),
+    (lambda: theory.monolayer_delay(1.0, 0.0), "cutoff"),
+    (lambda: theory.monolayer_delay(-1.0, 0.1), "concentration"),
+    (lambda: theory.monolayer_drag(1.0, 1.0), "sphere_diameter"),
+    (lambda: theory.monolayer_drag(-1.0, 0.5), "concentration"),
+    (lambda: theory.monolayer_regime(1.0, -0.2, 20), "sphere_diameter"),
+])
+def test_invalid_inputs_raise_value_error_naming_the_parameter(call, name):
+    with pytest.raises(ValueError, match=rf"^{name} must be"):
+        call()
