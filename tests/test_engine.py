@@ -75,7 +75,7 @@ class InvariantChecker:
         pass
 
 
-@pytest.mark.parametrize("seed", [3, 4])
+@pytest.mark.parametrize("seed", [4, 5])
 def test_random_dense_run_keeps_every_invariant(seed):
     scene = _scene("fibres.concentration=3", "column.width=4", "column.depth=4", "column.height=16",
                    f"scene.seed={seed}")
@@ -85,6 +85,9 @@ def test_random_dense_run_keeps_every_invariant(seed):
     assert summary["status"] == "completed"
     assert checker.forces > 0, "the run must exercise contacts"
     assert summary["events"]["contact_made_fibre_fibre"] > 0
+    if seed == 5:   # this realization has side contacts reaching an end and turning back
+        assert summary["events"]["side_contact_reached_end"] > 0
+        assert summary["events"]["end_contact_became_side"] > 0
     assert checker.crossings == 0
     assert checker.min_gap >= 0.0                 # sphere-fibre distance >= sigma/2
     assert checker.max_upward_speed <= 1e-12       # non-negative dissipation W.U >= 0
@@ -221,3 +224,12 @@ def test_pinned_bed_fibres_never_move():
     assert summary["events"]["contact_made_sphere_fibre"] > 0
     np.testing.assert_array_equal(simulation.state.centres, before.centres)
     np.testing.assert_array_equal(simulation.state.directions, before.directions)
+
+
+def test_side_contact_reaching_a_fibre_end_does_not_chatter():
+    # this realization once made and slid off the same end contact ~10^5 times
+    summary = Simulation(load_scene("paper-n1", ["scene.seed=21"])).run()
+    assert summary["status"] == "completed"
+    assert summary["events"]["side_contact_reached_end"] >= 1
+    assert sum(summary["events"].values()) < 500
+    assert summary["steps"] < 4000

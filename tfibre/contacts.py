@@ -90,6 +90,19 @@ def fibre_fibre_geometry(xa, pa, xb, pb, sign):
     return gap, lam_a, lam_b, normal, cross_norm
 
 
+def end_side_geometry(tips, xb, pb, reference):
+    """Gap, contact parameter on b and normal of END_SIDE contacts (an end of a on b's side).
+
+    tips (P, 3): the end points of fibre a; reference (P, 3): the contact's unit
+    normal, which points from b's axis to the end. The gap is the separation
+    along that normal, so it changes sign if the end passes through b's axis.
+    Returns gap (P,), lam_b (P,) in [-1/2, 1/2], normal (P, 3) = reference.
+    """
+    lam_b = np.clip(_dot(tips - xb, pb), -HALF_LENGTH, HALF_LENGTH)
+    separation = tips - xb - lam_b[..., None] * pb
+    return _dot(separation, reference), lam_b, reference
+
+
 # ---------------------------------------------------------------- narrow phase
 
 def _bisect(function, low, high, iterations=64):
@@ -105,8 +118,12 @@ def _bisect(function, low, high, iterations=64):
     return low, high
 
 
-def fibre_crossing_times(xa, va, pa, wa, xb, vb, pb, wb, horizon):
+def fibre_crossing_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, end_margin=0.0):
     """Earliest time in (0, horizon] at which fibres a and b pass through each other.
+
+    A crossing counts when both contact points lie within 1/2 - end_margin of
+    the fibre centres (end_margin > 0 keeps a contact resting on an end from
+    re-forming on roundoff).
 
     Inputs (P, 3): centres x, velocities v, unit directions p, spins w = dp/dt.
     Returns (time (P,), sign (P,)): time = inf where no crossing inside both
@@ -165,7 +182,8 @@ def fibre_crossing_times(xa, va, pa, wa, xb, vb, pb, wb, horizon):
         xa_t = xa[rows] + va[rows] * t_root[:, None]
         xb_t = xb[rows] + vb[rows] * t_root[:, None]
         lam_a, lam_b = line_parameters(xa_t, pa_t, xb_t, pb_t)
-        inside = (np.abs(lam_a) <= HALF_LENGTH) & (np.abs(lam_b) <= HALF_LENGTH)
+        reach = HALF_LENGTH - end_margin
+        inside = (np.abs(lam_a) <= reach) & (np.abs(lam_b) <= reach)
         inside &= np.linalg.norm(np.cross(pa_t, pb_t), axis=1) > PARALLEL_LIMIT
         hit = rows[inside]
         time[hit] = t_root[inside]
@@ -209,28 +227,17 @@ def sphere_touch_times(sphere_position, sphere_velocity, sphere_diameter,
     return time, touched
 
 
-def slide_off_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, samples=16):
-    """Earliest time in [0, horizon] at which a held fibre-fibre contact point leaves a fibre.
+def _first_exit_times(overshoot, count, horizon, samples):
+    """Earliest t in [0, horizon] with overshoot(t, rows) > 0, by sampling then bisection.
 
-    The overshoot max(|lam_a|, |lam_b|) - 1/2 is sampled at `samples` + 1
-    instants and the first exit is refined by bisection: an excursion beyond
-    an end shorter than horizon/samples can go unseen (its depth is then
-    second order in that interval). Returns time (P,), inf where the contact
-    points stay within both fibres.
+    An excursion shorter than horizon/samples can go unseen (its depth is then
+    second order in that interval). inf where the overshoot stays <= 0.
     """
-    def overshoot(t, rows):
-        tt = t[..., None]
-        lam_a, lam_b = line_parameters(xa[rows] + va[rows] * tt, _normalize(pa[rows] + wa[rows] * tt),
-                                       xb[rows] + vb[rows] * tt, _normalize(pb[rows] + wb[rows] * tt))
-        return np.maximum(np.abs(lam_a), np.abs(lam_b)) - HALF_LENGTH
-
-    count = len(xa)
     time = np.full(count, np.inf)
     if count == 0:
         return time
     grid = np.linspace(0.0, horizon, samples + 1)
-    every = np.arange(count)
-    over = overshoot(np.broadcast_to(grid[:, None], (samples + 1, count)), every)   # (S+1, P)
+    over = overshoot(np.broadcast_to(grid[:, None], (samples + 1, count)), np.arange(count))
     outside = over > 0.0
     leaving = np.flatnonzero(outside.any(axis=0))
     if leaving.size == 0:
@@ -243,6 +250,36 @@ def slide_off_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, samples=16):
         _, after = _bisect(lambda t: overshoot(t, rows), grid[first[~already] - 1], grid[first[~already]])
         time[rows] = after
     return time
+
+
+def slide_off_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, samples=16):
+    """Earliest time in [0, horizon] at which a held side contact point reaches a fibre end.
+
+    The overshoot max(|lam_a|, |lam_b|) - 1/2 of the lines' closest points is
+    sampled `samples` times per step and the first exit refined by bisection.
+    Returns time (P,), inf where both contact points stay within the fibres.
+    """
+    def overshoot(t, rows):
+        tt = t[..., None]
+        lam_a, lam_b = line_parameters(xa[rows] + va[rows] * tt, _normalize(pa[rows] + wa[rows] * tt),
+                                       xb[rows] + vb[rows] * tt, _normalize(pb[rows] + wb[rows] * tt))
+        return np.maximum(np.abs(lam_a), np.abs(lam_b)) - HALF_LENGTH
+
+    return _first_exit_times(overshoot, len(xa), horizon, samples)
+
+
+def end_slide_off_times(xa, va, pa, wa, end, xb, vb, pb, wb, horizon, samples=16):
+    """Earliest time at which the end x_a + end p_a/2 of a held END_SIDE contact leaves b's side.
+
+    The end leaves when its projection onto b's axis passes an end of b.
+    Returns time (P,), inf where it stays on b within the horizon.
+    """
+    def overshoot(t, rows):
+        tt = t[..., None]
+        tip = xa[rows] + va[rows] * tt + 0.5 * end[rows][..., None] * _normalize(pa[rows] + wa[rows] * tt)
+        return np.abs(_dot(tip - xb[rows] - vb[rows] * tt, _normalize(pb[rows] + wb[rows] * tt))) - HALF_LENGTH
+
+    return _first_exit_times(overshoot, len(xa), horizon, samples)
 
 
 # ---------------------------------------------------------------- broad phase

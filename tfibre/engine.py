@@ -30,7 +30,7 @@ from scipy.sparse.csgraph import connected_components
 from . import contacts as geo
 from .scene import Scene
 from .solver import LCPError, solve_lcp
-from .state import SPHERE, Model, State, initial_state
+from .state import END_SIDE, SIDE_SIDE, SPHERE, SPHERE_FIBRE, Model, State, initial_state
 
 BREAK_RATE = 1e-9        # a zero-force contact separating faster than this breaks [U0]
 ZERO_STEP = 1e-13        # steps shorter than this make no progress [L/U0]
@@ -62,18 +62,22 @@ class Counters:
     broken_by_force: int = 0
     slid_off: int = 0
     broken_parallel: int = 0
+    reached_end: int = 0          # side contacts whose point reached an end: now end-to-side
+    end_became_side: int = 0      # end-to-side contacts whose lines crossed inside: side again
 
     @property
     def total(self) -> int:
         return (self.made_sphere_fibre + self.made_fibre_fibre + self.broken_by_force
-                + self.slid_off + self.broken_parallel)
+                + self.slid_off + self.broken_parallel + self.reached_end + self.end_became_side)
 
     def as_dict(self) -> dict:
         return {"contact_made_sphere_fibre": self.made_sphere_fibre,
                 "contact_made_fibre_fibre": self.made_fibre_fibre,
                 "broken_by_force": self.broken_by_force,
                 "broken_by_sliding_off": self.slid_off,
-                "broken_parallel": self.broken_parallel}
+                "broken_parallel": self.broken_parallel,
+                "side_contact_reached_end": self.reached_end,
+                "end_contact_became_side": self.end_became_side}
 
 
 @dataclass
@@ -139,28 +143,31 @@ class ContactSystem:
 
 
 def contact_geometry(model: Model, state: State, rows: np.ndarray):
-    """Gap, contact parameters, normals and |p_a ^ p_b| of the contacts `rows`."""
-    pairs = state.contacts.pairs[rows]
-    sign = state.contacts.sign[rows]
+    """Gap, contact parameters (on a, on b), normals and |p_a ^ p_b| of the contacts `rows`."""
+    contacts = state.contacts
+    pairs, sign, kind = contacts.pairs[rows], contacts.sign[rows], contacts.kind[rows]
     count = len(rows)
     gap = np.zeros(count)
     lam = np.zeros((count, 2))
     normal = np.zeros((count, 3))
     cross_norm = np.ones(count)
-    with_sphere = pairs[:, 0] == SPHERE
+    x, p = state.centres, state.directions
+    with_sphere = kind == SPHERE_FIBRE
     if np.any(with_sphere):
         fibre = pairs[with_sphere, 1]
-        g, l, n = geo.sphere_fibre_geometry(state.sphere_position, model.sphere_diameter,
-                                            state.centres[fibre], state.directions[fibre])
+        g, l, n = geo.sphere_fibre_geometry(state.sphere_position, model.sphere_diameter, x[fibre], p[fibre])
         gap[with_sphere], lam[with_sphere, 1], normal[with_sphere] = g, l, n
-    between = ~with_sphere
-    if np.any(between):
-        a, b = pairs[between, 0], pairs[between, 1]
-        g, la, lb, n, c = geo.fibre_fibre_geometry(state.centres[a], state.directions[a],
-                                                   state.centres[b], state.directions[b],
-                                                   sign[between])
-        gap[between], lam[between, 0], lam[between, 1] = g, la, lb
-        normal[between], cross_norm[between] = n, c
+    side = kind == SIDE_SIDE
+    if np.any(side):
+        a, b = pairs[side, 0], pairs[side, 1]
+        g, la, lb, n, c = geo.fibre_fibre_geometry(x[a], p[a], x[b], p[b], sign[side])
+        gap[side], lam[side, 0], lam[side, 1], normal[side], cross_norm[side] = g, la, lb, n, c
+    ends = kind == END_SIDE
+    if np.any(ends):
+        a, b = pairs[ends, 0], pairs[ends, 1]
+        tips = x[a] + 0.5 * sign[ends, None] * p[a]
+        g, lb, n = geo.end_side_geometry(tips, x[b], p[b], contacts.reference[rows[ends]])
+        gap[ends], lam[ends, 0], lam[ends, 1], normal[ends] = g, 0.5 * sign[ends], lb, n
     return gap, lam, normal, cross_norm
 
 
@@ -211,8 +218,17 @@ class Velocities:
     spin: np.ndarray                   # (m, 3) dp/dt
 
 
-class NoProgress(RuntimeError):
-    pass
+@dataclass
+class ContactEvents:
+    """Contact changes due at the end of a step."""
+    made: list                 # [((body_a, fibre_b), sign)] new sphere-fibre and side contacts
+    reached_end: np.ndarray    # SIDE_SIDE rows whose contact point reached a fibre end
+    left_side: np.ndarray      # END_SIDE rows whose end left the other fibre (slid off)
+    crossed: np.ndarray        # END_SIDE rows whose lines now cross inside both fibres
+    crossed_sign: np.ndarray   # triple-product sign before that crossing
+
+
+END_CROSSING_MARGIN = 1e-9     # an end contact becomes a side contact this far inside a fibre [L]
 
 
 class Simulation:
@@ -233,6 +249,7 @@ class Simulation:
         self.message = ""
         self.max_projection = 0.0           # largest drift corrected [L]
         self.max_sphere_rise = 0.0          # largest upward sphere displacement in one step [L]
+        self.rebins = 0                     # grid rebinnings after fibres moved beyond the skin
         size = self.model.column_size
         lower = np.array([-1.0, -1.0, -1.0])
         upper = size + 1.0
@@ -375,33 +392,103 @@ class Simulation:
                     new_signs += list(sign[finite])
                     new_times += list(t[finite])
 
-        # held fibre-fibre contacts sliding off an end
-        slide_rows = np.zeros(0, np.int64)
-        slide_times = np.zeros(0)
-        pairs = state.contacts.pairs
-        if len(pairs) and len(moving):
-            ff = (pairs[:, 0] != SPHERE) & (np.isin(pairs[:, 0], moving) | np.isin(pairs[:, 1], moving))
-            rows = np.flatnonzero(ff)
-            if rows.size:
+        # held fibre-fibre contacts: a side contact point reaching an end, an end leaving
+        # the other fibre's side, or the lines of an end contact crossing inside both fibres
+        reached, left, crossed, crossed_signs = [], [], [], []
+        contacts = state.contacts
+        if len(contacts) and len(moving):
+            pairs = contacts.pairs
+            on = (pairs[:, 0] != SPHERE) & (np.isin(pairs[:, 0], moving) | np.isin(pairs[:, 1], moving))
+            for kind in (SIDE_SIDE, END_SIDE):
+                rows = np.flatnonzero(on & (contacts.kind == kind))
+                if rows.size == 0:
+                    continue
                 a, b = pairs[rows, 0], pairs[rows, 1]
-                va, wa = vel(a)
-                vb, wb = vel(b)
-                t = geo.slide_off_times(state.centres[a], va, state.directions[a], wa,
-                                        state.centres[b], vb, state.directions[b], wb, horizon)
-                finite = np.isfinite(t)
-                if np.any(finite):
-                    step = min(step, float(np.min(t[finite])))
-                    slide_rows, slide_times = rows[finite], t[finite]
+                (va, wa), (vb, wb) = vel(a), vel(b)
+                xa, pa, xb, pb = state.centres[a], state.directions[a], state.centres[b], state.directions[b]
+                if kind == SIDE_SIDE:
+                    t = geo.slide_off_times(xa, va, pa, wa, xb, vb, pb, wb, horizon)
+                    reached.append((rows, t))
+                else:
+                    t = geo.end_slide_off_times(xa, va, pa, wa, contacts.sign[rows], xb, vb, pb, wb, horizon)
+                    left.append((rows, t))
+                    tc, sc = geo.fibre_crossing_times(xa, va, pa, wa, xb, vb, pb, wb, horizon,
+                                                      end_margin=END_CROSSING_MARGIN)
+                    crossed.append((rows, tc))
+                    crossed_signs.append(sc)
+                    t = np.minimum(t, tc)
+                if np.any(np.isfinite(t)):
+                    step = min(step, float(np.min(t)))
 
         limit = step * (1 + 1e-12) + 1e-15
         made = [(p, s) for p, s, t in zip(new_pairs, new_signs, new_times) if t <= limit]
-        slid = slide_rows[slide_times <= limit]
-        return step, made, slid
+
+        def due(groups):
+            return np.concatenate([rows[t <= limit] for rows, t in groups]) if groups else np.zeros(0, np.int64)
+
+        crossing_rows = due(crossed)
+        crossing_signs = (np.concatenate([s[t <= limit] for (rows, t), s in zip(crossed, crossed_signs)])
+                          if crossed else np.zeros(0))
+        events = ContactEvents(made, due(reached), due(left), crossing_rows, crossing_signs)
+        return step, events
+
+    def apply_events(self, events: ContactEvents) -> None:
+        """Update the contact set at the end of a step (positions already advanced)."""
+        model, state, counters = self.model, self.state, self.counters
+        contacts = state.contacts
+        keep = np.ones(len(contacts), bool)
+        if events.reached_end.size:
+            rows = events.reached_end
+            _, lam, normal, _ = contact_geometry(model, state, rows)
+            over_a, over_b = np.abs(lam[:, 0]) - 0.5, np.abs(lam[:, 1]) - 0.5
+            both = (over_a > 0.0) & (over_b > 0.0)          # two ends meet: the fibres part
+            keep[rows[both]] = False
+            counters.slid_off += int(np.count_nonzero(both))
+            on_a = ~both & (over_a >= over_b)                # the end of a now rests on b's side
+            on_b = ~both & ~on_a                             # the end of b rests on a's side
+            contacts.kind[rows[~both]] = END_SIDE
+            contacts.sign[rows[on_a]] = np.sign(lam[on_a, 0])
+            contacts.reference[rows[on_a]] = normal[on_a]
+            contacts.pairs[rows[on_b]] = contacts.pairs[rows[on_b]][:, ::-1]
+            contacts.sign[rows[on_b]] = np.sign(lam[on_b, 1])
+            contacts.reference[rows[on_b]] = -normal[on_b]
+            counters.reached_end += int(np.count_nonzero(~both))
+        if events.crossed.size:
+            contacts.kind[events.crossed] = SIDE_SIDE
+            contacts.sign[events.crossed] = events.crossed_sign
+            counters.end_became_side += len(events.crossed)
+        if events.left_side.size:
+            keep[events.left_side] = False
+            counters.slid_off += len(events.left_side)
+        if not np.all(keep):
+            contacts.keep(keep)
+        if events.made:
+            pairs = [p for p, _ in events.made]
+            kinds = [SPHERE_FIBRE if p[0] == SPHERE else SIDE_SIDE for p in pairs]
+            contacts.add(pairs, [s for _, s in events.made], kinds)
+            spheres = kinds.count(SPHERE_FIBRE)
+            counters.made_sphere_fibre += spheres
+            counters.made_fibre_fibre += len(kinds) - spheres
+
+    def _refresh_end_normals(self) -> None:
+        """Carry each END_SIDE normal along: the unit vector from b's axis to a's end now."""
+        contacts, state = self.state.contacts, self.state
+        rows = np.flatnonzero(contacts.kind == END_SIDE)
+        if rows.size == 0:
+            return
+        a, b = contacts.pairs[rows, 0], contacts.pairs[rows, 1]
+        tips = state.centres[a] + 0.5 * contacts.sign[rows, None] * state.directions[a]
+        lam_b = np.clip(np.einsum("ij,ij->i", tips - state.centres[b], state.directions[b]), -0.5, 0.5)
+        separation = tips - state.centres[b] - lam_b[:, None] * state.directions[b]
+        length = np.linalg.norm(separation, axis=1)
+        fine = length > 0.0
+        contacts.reference[rows[fine]] = separation[fine] / length[fine, None]
 
     def _contact_keys(self) -> np.ndarray:
         n = self.model.fibre_count
         pairs = self.state.contacts.pairs
-        return (pairs[:, 0] + 1) * (n + 1) + (pairs[:, 1] + 1)
+        low, high = np.minimum(pairs[:, 0], pairs[:, 1]), np.maximum(pairs[:, 0], pairs[:, 1])
+        return (low + 1) * (n + 1) + (high + 1)
 
     # ------------------------------------------------------------ motion
     def advance(self, velocities: Velocities, dt: float) -> None:
@@ -462,20 +549,12 @@ class Simulation:
                 horizon = numerics.max_step
                 if velocities.sphere[2] < 0.0:
                     horizon = min(horizon, state.sphere_position[2] / -velocities.sphere[2])
-                dt, made, slid = self.next_events(velocities, max(horizon, 0.0))
+                dt, events = self.next_events(velocities, max(horizon, 0.0))
                 z_before = state.sphere_position[2]
                 self.advance(velocities, dt)
-                if len(slid):
-                    keep = np.ones(len(state.contacts), bool)
-                    keep[slid] = False
-                    state.contacts.keep(keep)
-                    self.counters.slid_off += len(slid)
-                if made:
-                    state.contacts.add([p for p, _ in made], [s for _, s in made])
-                    spheres = sum(1 for p, _ in made if p[0] == SPHERE)
-                    self.counters.made_sphere_fibre += spheres
-                    self.counters.made_fibre_fibre += len(made) - spheres
+                self.apply_events(events)
                 self.project()
+                self._refresh_end_normals()
                 self._rebin_if_needed(velocities.moving)
                 self.steps += 1
                 self.max_sphere_rise = max(self.max_sphere_rise, state.sphere_position[2] - z_before)
@@ -534,7 +613,7 @@ class Simulation:
             lower = np.minimum(np.array([-1.0, -1.0, -1.0]), self.state.centres.min(axis=0) - 1.0)
             upper = np.maximum(size + 1.0, self.state.centres.max(axis=0) + 1.0)
             self.grid = geo.Grid.build(self.state.centres, lower, upper, cell_size=1.0, skin=0.5)
-            self.rebins = getattr(self, "rebins", 0) + 1
+            self.rebins += 1
 
     def _progress_bar(self):
         if not self.progress:

@@ -54,29 +54,45 @@ class Model:
         return np.array([0.0, 0.0, -self.sphere_weight * self.sphere_mobility])
 
 
+SPHERE_FIBRE, SIDE_SIDE, END_SIDE = 0, 1, 2   # contact kinds
+
+
 @dataclass
 class Contacts:
-    """Active contacts. pairs[k] = (body_a, fibre_b): body_a is SPHERE or a fibre.
+    """Active contacts, one row each.
 
-    sign[k] = +1 or -1: for fibre-fibre contacts the sign of the triple product
-    (x_a - x_b).(p_a ^ p_b) before the contact formed (section 2.2); +1 for the sphere.
+    pairs[k] = (body_a, fibre_b): body_a is SPHERE or a fibre. kind[k]:
+      SPHERE_FIBRE  the sphere on fibre b (side or end); sign = +1;
+      SIDE_SIDE     fibres a and b touching along their sides; sign[k] = +1 or -1 is
+                    the sign of the triple product (x_a - x_b).(p_a ^ p_b) before the
+                    contact formed (section 2.2);
+      END_SIDE      the end x_a + sign[k] p_a / 2 of fibre a pressed on the side of b
+                    (a side contact whose point reached an end of a); reference[k] is
+                    the unit normal from b's axis to that end, carried from step to step.
     """
     pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
     sign: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    kind: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    reference: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     def __len__(self) -> int:
         return len(self.sign)
 
-    def add(self, pairs: np.ndarray, sign: np.ndarray) -> None:
-        self.pairs = np.concatenate([self.pairs, np.asarray(pairs, np.int64).reshape(-1, 2)])
-        self.sign = np.concatenate([self.sign, np.asarray(sign, np.float64)])
+    def add(self, pairs, sign, kind, reference=None) -> None:
+        pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
+        count = len(pairs)
+        reference = np.zeros((count, 3)) if reference is None else np.asarray(reference, float).reshape(-1, 3)
+        self.pairs = np.concatenate([self.pairs, pairs])
+        self.sign = np.concatenate([self.sign, np.asarray(sign, np.float64).reshape(count)])
+        self.kind = np.concatenate([self.kind, np.broadcast_to(np.asarray(kind, np.int64), (count,))])
+        self.reference = np.concatenate([self.reference, reference])
 
     def keep(self, mask: np.ndarray) -> None:
-        self.pairs = self.pairs[mask]
-        self.sign = self.sign[mask]
+        self.pairs, self.sign = self.pairs[mask], self.sign[mask]
+        self.kind, self.reference = self.kind[mask], self.reference[mask]
 
     def copy(self) -> "Contacts":
-        return Contacts(self.pairs.copy(), self.sign.copy())
+        return Contacts(self.pairs.copy(), self.sign.copy(), self.kind.copy(), self.reference.copy())
 
     @property
     def sphere_contacts(self) -> np.ndarray:
