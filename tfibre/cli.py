@@ -3,7 +3,11 @@
 Exit status: 0 the run completed; 2 bad input (one line on stderr naming the
 problem); 3 the run stopped before the sphere reached the column bottom
 (no progress, or the event limit): the summary is written with its status,
-and no drag coefficient is reported.
+and no drag coefficient is reported. `tfibre sweep`: 0 every realization has a
+result (whatever its status), 2 a bad sweep file, 3 some realizations failed
+and are missing (a rerun retries them), 130 interrupted. `tfibre inspect` and
+`tfibre render`: 2 for a recording that is missing, not a tfibre recording, or
+truncated.
 """
 
 from __future__ import annotations
@@ -50,9 +54,64 @@ def _command_scenes(args) -> int:
     return 0
 
 
+def _view(args):
+    """The render View from --plane/--direction/--follow/--size (ValueError if bad)."""
+    from .render import view_from_options
+
+    return view_from_options(args.plane, args.direction, args.follow, args.size)
+
+
+def _render_observers(args) -> list:
+    """Factories scene -> observer for --snapshots and --video, validated before the run."""
+    from . import render
+
+    makers = []
+    if args.snapshots is not None or args.video:
+        view = _view(args)
+    if args.snapshots is not None:
+        times = render.parse_times(args.snapshots, "--snapshots")
+        makers.append(lambda scene: render.Snapshots(
+            times, args.snapshot_out or f"{scene.scene.name}.snapshots.png", view))
+    if args.video:
+        reason = render.video_unavailable_reason()
+        if reason:
+            raise ValueError(reason)
+        makers.append(lambda scene: render.Video(args.video, scene.output.frame_interval, view))
+    return makers
+
+
+def _live_url(address):
+    """--live [ADDRESS] -> a gRPC URL with a viewer listening (ValueError if none), or None."""
+    if address is None:
+        return None
+    from .record import check_live, live_url
+
+    url = live_url(address or None)
+    check_live(url)          # RecordingError is a ValueError
+    return url
+
+
+def _command_inspect(args) -> int:
+    from .record import RecordingError, format_inspection, inspect_recording
+
+    try:
+        info = inspect_recording(args.recording)
+    except (RecordingError, OSError) as error:
+        return _fail(f"{args.recording}: {getattr(error, 'strerror', None) or error}")
+    print(json.dumps(info, indent=2) if args.json else format_inspection(info))
+    return 0
+
+
 def _command_run(args) -> int:
     from .scene import SceneError, load_scene
 
+    if args.live and args.scene is None and ":" not in args.live and not args.live.isdigit():
+        args.scene, args.live = args.live, ""       # `tfibre run --live SCENE`
+    try:
+        render_observers = _render_observers(args)
+        live = _live_url(args.live)
+    except ValueError as error:
+        return _fail(str(error))
     try:
         scene = load_scene(args.scene, args.set or ())
         from .engine import Simulation
@@ -61,8 +120,9 @@ def _command_run(args) -> int:
         observers = []
         record_path = args.record or scene.output.recording
         simulation = Simulation(scene, progress=not args.quiet)
-        if record_path:
-            observers.append(Recorder(record_path, scene.output.frame_interval))
+        if record_path or live:
+            observers.append(Recorder(record_path, scene.output.frame_interval, live=live))
+        observers += [make(scene) for make in render_observers]
         simulation.observers = observers
     except SceneError as error:
         return _fail(str(error))
@@ -73,6 +133,9 @@ def _command_run(args) -> int:
     write_json_atomic(summary_path, summary)
     if not args.quiet:
         _print_summary(summary, summary_path, record_path)
+        for observer in simulation.observers:
+            if getattr(observer, "written", None):
+                print(f"  {observer.written}")
     if summary["status"] != "completed":
         sys.stderr.write(f"tfibre: run incomplete ({summary['status']}): {summary['message']}\n")
         return EXIT_INCOMPLETE
@@ -96,6 +159,79 @@ def _print_summary(summary: dict, summary_path: str, record_path: str) -> None:
           + (f"; recording -> {record_path} (view: rerun {record_path})" if record_path else ""))
 
 
+def _add_view_options(parser) -> None:
+    parser.add_argument("--plane", choices=("xz", "yz", "xy"), default=None,
+                        help="orthographic view plane of the images (default xz)")
+    parser.add_argument("--direction", metavar="DX,DY,DZ",
+                        help="view along this direction instead of a plane")
+    parser.add_argument("--follow", metavar="WINDOW", type=float,
+                        help="a window WINDOW L high that follows the sphere (default: the column)")
+    parser.add_argument("--size", metavar="WxH", help="pixels per panel (default 480x800)")
+
+
+def _command_render(args) -> int:
+    from . import record
+    from .render import parse_times, render_panels, write_png
+
+    try:
+        times = parse_times(args.time, "--time")
+        view = _view(args)
+    except ValueError as error:
+        return _fail(str(error))
+    if not os.path.isfile(args.recording):
+        return _fail(f"{args.recording}: no such file")
+    read_frames = getattr(record, "read_frames", None)
+    if read_frames is None:
+        return _fail("reading recordings back is not available in this version "
+                     "(tfibre.record.read_frames)")
+    errors = (OSError, ValueError) + tuple(
+        error for error in (getattr(record, "RecordingError", None),) if isinstance(error, type))
+    try:
+        frames = read_frames(args.recording, times)
+    except errors as error:
+        return _fail(f"{args.recording}: {error}")
+    out = args.out or os.path.splitext(os.path.basename(args.recording))[0] + ".png"
+    try:
+        write_png(out, render_panels(frames, view))
+    except OSError as error:
+        return _fail(f"{out}: {error.strerror or error}")
+    print(f"{len(frames)} panel(s) at t = {', '.join(f'{f.time:g}' for f in frames)} -> {out}")
+    return 0
+
+
+def _command_sweep(args) -> int:
+    from .scene import SceneError
+    from .sweep import load_sweep, run_sweep
+
+    if args.workers is not None and args.workers < 1:
+        return _fail(f"--workers {args.workers}: at least one worker is needed (valid: an integer >= 1)")
+    try:
+        sweep = load_sweep(args.sweep_file)
+        report = run_sweep(sweep, scheduler=args.scheduler, workers=args.workers,
+                           progress=not args.quiet)
+    except SceneError as error:
+        return _fail(str(error))
+    except OSError as error:
+        return _fail(f"{error.filename or ''}: {error.strerror or error}".strip(": "))
+    if not args.quiet:
+        print(f"sweep {args.sweep_file}: {len(sweep.points)} point(s) x {sweep.realizations} "
+              f"realization(s): {report.ran} run now, {report.skipped} already finished")
+        print(f"  {report.completed} completed, {report.incomplete} incomplete "
+              f"(excluded from the means), {report.missing} missing")
+        print(f"  tables -> {report.tables['results']}, {report.tables['points']}, "
+              f"{report.tables['profiles']}")
+    for name, message in list(report.failures.items())[:5]:
+        sys.stderr.write(f"tfibre: realization {name} failed: {message}\n")
+    if report.interrupted:
+        sys.stderr.write("tfibre: sweep interrupted; run it again to continue\n")
+        return 130
+    if report.missing:
+        sys.stderr.write(f"tfibre: sweep unfinished: {report.missing} realization(s) missing "
+                         f"({len(report.failures)} failed); run it again to retry them\n")
+        return EXIT_INCOMPLETE
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="tfibre", description="A dense sphere settling through a suspension "
                      "of rigid slender fibres (Harlen, Sundararajakumar & Koch 1999).")
@@ -111,8 +247,44 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--summary", metavar="PATH", help="summary JSON path "
                      "(default: output.summary, else NAME.summary.json)")
     run.add_argument("--record", metavar="PATH", help="write a Rerun recording (.rrd)")
+    run.add_argument("--live", nargs="?", const="", default=None, metavar="ADDRESS",
+                     help="stream the recording to a running Rerun viewer: on this machine "
+                     "(rerun+http://127.0.0.1:9876/proxy), or at ADDRESS (HOST:PORT or a "
+                     "rerun+http:// URL)")
     run.add_argument("--quiet", action="store_true", help="no progress bar and no printed summary")
+    run.add_argument("--snapshots", metavar="T1,T2,...", help="at the end, write one PNG with a "
+                     "panel at each of these sim times (the first step at or after each)")
+    run.add_argument("--snapshot-out", metavar="PATH",
+                     help="the snapshots PNG (default NAME.snapshots.png)")
+    run.add_argument("--video", metavar="FILE.mp4", help="an MP4 with a frame every "
+                     "output.frame_interval (needs imageio's ffmpeg plugin)")
+    _add_view_options(run)
     run.set_defaults(handler=_command_run)
+
+    render = commands.add_parser("render", help="draw a recording's state at given times into "
+                                 "a PNG of side-by-side panels, headless")
+    render.add_argument("recording", metavar="FILE.rrd", help="a tfibre recording")
+    render.add_argument("--time", action="append", required=True, metavar="T",
+                        help="sim time of a panel (repeatable; T1,T2 also accepted)")
+    render.add_argument("--out", metavar="FILE.png", help="output PNG (default FILE.png)")
+    _add_view_options(render)
+    render.set_defaults(handler=_command_render)
+
+    sweep = commands.add_parser("sweep", help="run many realizations over a grid of scene keys, "
+                                "locally or on a Dask cluster; resumable")
+    sweep.add_argument("sweep_file", metavar="SWEEP.toml", help="a sweep file (see README, Sweeps)")
+    sweep.add_argument("--scheduler", metavar="ADDRESS", help="run on the running dask.distributed "
+                       "scheduler at ADDRESS (e.g. tcp://host:8786) instead of local processes")
+    sweep.add_argument("--workers", metavar="N", type=int,
+                       help="local worker processes (default: sweep.workers, else the CPU count)")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar and no printed summary")
+    sweep.set_defaults(handler=_command_sweep)
+
+    inspect = commands.add_parser("inspect", help="print a recording's scene, duration, "
+                                  "frame count and summary")
+    inspect.add_argument("recording", metavar="FILE.rrd", help="a tfibre recording")
+    inspect.add_argument("--json", action="store_true", help="print everything as JSON")
+    inspect.set_defaults(handler=_command_inspect)
 
     scenes = commands.add_parser("scenes", help="list the built-in scenes")
     scenes.set_defaults(handler=_command_scenes)

@@ -90,3 +90,76 @@ def grid_neighbours(
                                 if index < capacity:
                                     out_pairs[index, 0] = q
                                     out_pairs[index, 1] = fibre
+
+
+# ---------------------------------------------------------------- rendering
+
+f32_3d = ti.types.ndarray(dtype=ti.f32, ndim=3)
+u8_3d = ti.types.ndarray(dtype=ti.u8, ndim=3)
+
+
+@ti.kernel
+def raster_segments(
+    segments: f64_2d,            # (M, 4) x0, y0, x1, y1 in pixels (x right, y down; pixel
+                                 # (row i, column j) has its centre at (j + 0.5, i + 0.5))
+    half_width: f64_1d,          # (M,) half thickness [px]; a disk is a segment of zero length
+    weight: f64_1d,              # (M,) opacity in [0, 1]
+    layer: i32_1d,               # (M,) coverage layer the segment is drawn into
+    coverage: f32_3d,            # (layers, H, W) coverage, accumulated by max
+):
+    """Anti-aliased coverage of thick segments (capsules) and disks.
+
+    Coverage of a pixel is clamp(half_width + 1/2 - distance, 0, 1) times the
+    weight, with distance from the pixel centre to the segment: full inside,
+    a one-pixel linear ramp across the edge. Parallel over segments, each
+    looping over the pixels of its clipped bounding box; the max is order-
+    independent, so the result is deterministic.
+    """
+    height = coverage.shape[1]
+    width = coverage.shape[2]
+    for m in range(segments.shape[0]):
+        x0, y0 = segments[m, 0], segments[m, 1]
+        x1, y1 = segments[m, 2], segments[m, 3]
+        h = half_width[m]
+        reach = h + 1.0
+        jlo = ti.cast(ti.floor(ti.max(ti.min(x0, x1) - reach, -1.0)), ti.i32)
+        jhi = ti.cast(ti.floor(ti.min(ti.max(x0, x1) + reach, width + 1.0)), ti.i32)
+        ilo = ti.cast(ti.floor(ti.max(ti.min(y0, y1) - reach, -1.0)), ti.i32)
+        ihi = ti.cast(ti.floor(ti.min(ti.max(y0, y1) + reach, height + 1.0)), ti.i32)
+        jlo, ilo = ti.max(jlo, 0), ti.max(ilo, 0)
+        jhi, ihi = ti.min(jhi, width - 1), ti.min(ihi, height - 1)
+        dx, dy = x1 - x0, y1 - y0
+        length2 = dx * dx + dy * dy
+        inverse = 0.0
+        if length2 > 0.0:
+            inverse = 1.0 / length2
+        w = weight[m]
+        l = layer[m]
+        for i in range(ilo, ihi + 1):
+            py = i + 0.5
+            for j in range(jlo, jhi + 1):
+                px = j + 0.5
+                t = ti.min(ti.max(((px - x0) * dx + (py - y0) * dy) * inverse, 0.0), 1.0)
+                ex = px - (x0 + t * dx)
+                ey = py - (y0 + t * dy)
+                c = ti.min(ti.max(h + 0.5 - ti.sqrt(ex * ex + ey * ey), 0.0), 1.0) * w
+                if c > 0.0:
+                    ti.atomic_max(coverage[l, i, j], ti.cast(c, ti.f32))
+
+
+@ti.kernel
+def composite_layers(
+    coverage: f32_3d,            # (layers, H, W) coverage in [0, 1], back to front
+    colours: f64_2d,             # (layers, 3) RGB in [0, 1]
+    background: f64_1d,          # (3,) RGB in [0, 1]
+    image: u8_3d,                # (H, W, 3) output
+):
+    """Blend the layers over the background in order ("over"), round to 8 bits."""
+    for i, j in ti.ndrange(coverage.shape[1], coverage.shape[2]):
+        for channel in ti.static(range(3)):
+            value = background[channel]
+            for l in range(coverage.shape[0]):
+                a = ti.cast(coverage[l, i, j], ti.f64)
+                value = value * (1.0 - a) + colours[l, channel] * a
+            image[i, j, channel] = ti.cast(ti.floor(ti.min(ti.max(value, 0.0), 1.0) * 255.0 + 0.5),
+                                           ti.u8)

@@ -104,6 +104,7 @@ def summarize(simulation, wall_seconds: float) -> dict:
         "wall_seconds": wall_seconds,
         "max_drift_correction": simulation.max_projection,
         "max_sphere_rise": simulation.max_sphere_rise,
+        "grid_rebins": simulation.rebins,
         # [t, x, y, z] every output.sample_interval, and mean speed per depth bin (nan -> null)
         "path_samples": sample_path(times, positions, scene.output.sample_interval).tolist(),
         "speed_profile": {"depth_bin": scene.output.depth_bin,
@@ -129,3 +130,162 @@ def confidence_interval(values, level: float = 0.9) -> tuple[float, float]:
         return mean, math.nan
     half = float(stats.t.ppf(0.5 + 0.5 * level, data.size - 1) * np.std(data, ddof=1) / math.sqrt(data.size))
     return mean, half
+
+
+# ---------------------------------------------------------------- across realizations
+#
+# Statistics of many realizations of one scene (differing only in seed),
+# computed from their summaries: the mean speed against depth and its
+# entrance length (Figs. 3-4), and the sphere's diffusivities (section 5).
+# Units: depths and lengths in L, speeds in U0, times in L/U0, diffusivities
+# in L^2 / (L/U0) = L U0 (divide by sigma U_s for the paper's Fig. 13 scale).
+
+ENTRANCE_FIT_DEPTH = 16.0   # the entrance length is fitted over the first 16 L of the column (Fig. 3)
+
+
+def mean_speed_profile(profiles, depth_bin: float, level: float = 0.9):
+    """Mean downward speed against depth across realizations (Figs. 3-4).
+
+    ``profiles`` holds one list per realization of mean speeds per depth bin
+    of width ``depth_bin`` L from the column top (a summary's
+    ``speed_profile["speeds"]``; None or nan where a bin was not crossed).
+    Returns arrays ``(depths, mean, half_width, count)``: bin centres
+    (k + 1/2) depth_bin [L], the mean speed [U0] over the realizations that
+    crossed the bin, the Student-t half-width at ``level`` (nan for fewer than
+    two), and that number of realizations.
+    """
+    rows = [np.array([math.nan if v is None else float(v) for v in speeds], np.float64)
+            for speeds in profiles]
+    size = max((len(row) for row in rows), default=0)
+    table = np.full((len(rows), size), math.nan)
+    for i, row in enumerate(rows):
+        table[i, :len(row)] = row
+    depths = (np.arange(size) + 0.5) * depth_bin
+    mean, half = np.full(size, math.nan), np.full(size, math.nan)
+    count = np.isfinite(table).sum(axis=0)
+    for k in range(size):
+        mean[k], half[k] = confidence_interval(table[:, k], level)
+    return depths, mean, half, count
+
+
+def entrance_speed(depth, speed_far, length):
+    """U(z) = U_inf + (1 - U_inf) exp(-z / l): the sphere enters at U0 = 1 and relaxes to U_inf."""
+    return speed_far + (1.0 - speed_far) * np.exp(-np.asarray(depth) / length)
+
+
+def entrance_length(depths, speeds, fit_depth: float = ENTRANCE_FIT_DEPTH) -> tuple[float, float]:
+    """``(l, U_inf)``: least-squares fit of :func:`entrance_speed` to a speed profile.
+
+    ``depths`` [L] from the column top and mean ``speeds`` [U0] (nan values
+    are ignored), fitted over depths <= ``fit_depth`` (the paper's Fig. 3 uses
+    the first 16 L: l is about 3.8 L at nL^3 = 1.2 without hydrodynamics).
+    The entrance length ``l`` is an e-folding depth in L. Returns nan for
+    ``l`` when it is not determined (fewer than three points, the fit fails,
+    or the speed does not change with depth so l has no finite variance).
+    """
+    import warnings
+
+    from scipy.optimize import OptimizeWarning, curve_fit
+
+    z, u = np.asarray(depths, np.float64), np.asarray(speeds, np.float64)
+    keep = np.isfinite(z) & np.isfinite(u) & (z <= fit_depth)
+    z, u = z[keep], u[keep]
+    if z.size < 3:
+        return math.nan, math.nan
+    tail = u[z >= 0.5 * z.max()]
+    guess = (float(np.clip(np.mean(tail), 1e-3, 5.0)), max(0.25 * float(z.max()), 1e-2))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", OptimizeWarning)
+        try:
+            (speed_far, length), covariance = curve_fit(
+                entrance_speed, z, u, p0=guess, bounds=([0.0, 1e-6], [10.0, 1e6]), maxfev=20_000)
+        except (RuntimeError, ValueError):
+            return math.nan, math.nan
+    if not np.all(np.isfinite(covariance)) or abs(1.0 - speed_far) < 1e-6:
+        return math.nan, float(speed_far)   # no decay: l is not determined
+    return float(length), float(speed_far)
+
+
+def path_displacements(paths, column_height: float):
+    """Displacements of the sphere inside the measurement window, on a common lag grid.
+
+    ``paths`` holds one (S, 4) array per realization of rows [t, x, y, z]
+    sampled at a fixed interval (a summary's ``path_samples``). Each
+    realization's clock starts when its centre crosses depth 10 L (the first
+    10 L of the fall are skipped, as for C_d); lags run at the sample interval
+    up to the shortest time any realization took to reach depth
+    ``column_height`` - 5 L, so every lag is one all realizations reached.
+    Positions between samples are interpolated linearly. Realizations that
+    never cross both depths are left out. Returns ``(lags, displacements)``:
+    lags (T,) [L/U0] and displacements (n, T, 3) [L].
+    """
+    top, bottom = measurement_window(column_height)
+    starts, spans, arrays = [], [], []
+    for path in paths:
+        path = np.asarray(path, np.float64).reshape(-1, 4)
+        if len(path) < 2:
+            continue
+        depth = column_height - path[:, 3]
+        t_top, t_bottom = crossing_time(path[:, 0], depth, top), crossing_time(path[:, 0], depth, bottom)
+        if math.isfinite(t_top) and math.isfinite(t_bottom) and t_bottom > t_top:
+            arrays.append(path)
+            starts.append(t_top)
+            spans.append(t_bottom - t_top)
+    if not arrays:
+        return np.zeros(0), np.zeros((0, 0, 3))
+    interval = float(np.median(np.diff(arrays[0][:, 0])))
+    lags = np.arange(0.0, min(spans) + 1e-9 * interval, interval)
+    out = np.empty((len(arrays), len(lags), 3))
+    for i, (path, start) in enumerate(zip(arrays, starts)):
+        at = start + lags
+        for axis in range(3):
+            series = np.interp(at, path[:, 0], path[:, 1 + axis])
+            out[i, :, axis] = series - series[0]
+    return lags, out
+
+
+def diffusivities(paths, column_height: float) -> tuple[float, float]:
+    """``(D_h, D_v)`` of the sphere from the spread of its displacements across realizations [L U0].
+
+    Section 5, eqs (5.1)-(5.3): <r^2> = 4 D_h t for the horizontal
+    displacement r (mean over realizations of dx^2 + dy^2; the mean
+    horizontal drift is zero by symmetry) and Var(z - <U> t) = 2 D_v t for
+    the vertical one (the sample variance of dz across realizations). D_h and
+    D_v are the slopes of straight-line least-squares fits (with an
+    intercept, which absorbs the non-diffusive start) over the lags of
+    :func:`path_displacements`. nan with fewer than two realizations or
+    three lags.
+    """
+    lags, moved = path_displacements(paths, column_height)
+    if moved.shape[0] < 2 or len(lags) < 3:
+        return math.nan, math.nan
+    spread_h = np.mean(moved[:, :, 0] ** 2 + moved[:, :, 1] ** 2, axis=0)
+    spread_v = np.var(moved[:, :, 2], axis=0, ddof=1)
+    slope_h = np.polyfit(lags, spread_h, 1)[0]
+    slope_v = np.polyfit(lags, spread_v, 1)[0]
+    return float(slope_h / 4.0), float(slope_v / 2.0)
+
+
+def jackknife_interval(estimator, samples, level: float = 0.9) -> tuple[float, float]:
+    """(estimate, half-width): ``estimator(samples)`` with a leave-one-out jackknife interval.
+
+    For statistics of the whole set of realizations (an entrance length from
+    the mean profile, a diffusivity from the spread of displacements) that
+    have no per-realization values to average. The half-width is
+    t_{(1+level)/2, n-1} times the jackknife standard error
+    sqrt((n-1)/n sum_i (theta_(i) - theta_(.))^2); nan when fewer than three
+    samples or any leave-one-out estimate is nan. ``estimator`` maps a list of
+    samples to a float.
+    """
+    from scipy import stats
+
+    samples = list(samples)
+    estimate = float(estimator(samples))
+    n = len(samples)
+    if n < 3 or not math.isfinite(estimate):
+        return estimate, math.nan
+    leave_one_out = np.array([estimator(samples[:i] + samples[i + 1:]) for i in range(n)], np.float64)
+    if not np.all(np.isfinite(leave_one_out)):
+        return estimate, math.nan
+    error = math.sqrt((n - 1) / n * float(np.sum((leave_one_out - leave_one_out.mean()) ** 2)))
+    return estimate, float(stats.t.ppf(0.5 + 0.5 * level, n - 1) * error)

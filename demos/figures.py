@@ -1,0 +1,551 @@
+"""The paper's figures without hydrodynamic interactions: tables (markdown + CSV) and PNG plots.
+
+    python demos/figures.py fig6|fig9|fig10|fig11|fig13|all [--quick] [--realizations N]
+                            [--workers N] [--scheduler tcp://host:8786] [--out demos/results]
+
+fig6   C_d - 1 against nL^3 up to 12 (sigma = 0.5, r = 20, 8 x 8 column, 64 L high for
+       nL^3 <= 1, else 32 L); paper: 0.072 nL^3 and the departure from linear near nL^3 = 2.
+fig9   C_d - 1 against sigma/L from 0.1 to 10 at nL^3 = 0.6; eq. (4.6) small-sphere asymptote,
+       the large-sphere value 0.013 nL^3, the paper's peak between 1 and 2 L.
+fig10  the same at nL^3 = 11.4.
+fig11  C_d - 1 against sigma/L at nL^3 = 0.6 for r = 20, 50, 500 (paper: the r = 500 / r = 20
+       ratio is 0.37-0.48, against the mobility ratio log(40)/log(1000) = 0.53).
+fig13  D_h and D_v of a sigma = 0.2 sphere against nL^3 (scaled by U_s sigma), against
+       tfibre.theory.small_sphere_diffusivities (fixed fibres) and the paper's lines (which
+       include hydrodynamics: D_v = 0.01 nL^3 U_s sigma, D_h = 0.002 nL^3 U_s sigma).
+
+Every realization runs through tfibre.sweep: the script writes one sweep file per column
+geometry under demos/sweeps/figures/ (outputs in demos/runs/figures/, not committed), so a
+run is resumable (run the same command again) and can go to a Dask cluster with --scheduler
+(each file can also be run alone with `tfibre sweep FILE`). --quick runs a subset of the
+points and only the first few realizations of each; a later full run reuses them. Columns:
+width = depth = max(8, 3 sigma + 4), height = max(64 if nL^3 <= 1 else 32, 20 + 3 sigma)
+(the window [10 L, height - 5 L] is then at least 17 L and 3 sigma long), start height
+max(1, sigma/2 + 1); numerics.max_step = min(0.025, sigma/20): a small sphere's C_d converges
+only at first order in the step (demos/results/theory_check.md), and the paper's 0.025 is
+half a radius at sigma = 0.1.
+
+Outputs (--out, default demos/results): FIG.md, FIG.csv, FIG.png, or FIG-quick.* for --quick.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sweeplib import (HERE, fmt, load_groups, pyplot, read_points, read_results, restrict, run_groups,
+                      stable_seed, sweep_text, write_csv, write_if_changed)
+from tfibre import theory
+
+SWEEP_DIR = os.path.join(HERE, "sweeps", "figures")
+RUN_DIR = os.path.join(HERE, "runs", "figures")    # relative to SWEEP_DIR in the files: ../../runs/figures
+
+PAPER_SLOPE_FIG6 = 0.072          # C_d - 1 = 0.072 nL^3, dilute, no hydrodynamics (Figs. 5-6)
+PAPER_NONLINEAR_FIG6 = 2.0        # departure from linear near nL^3 = 2 (Fig. 6)
+LARGE_SPHERE_SLOPE = 0.013        # C_d - 1 = 0.013 nL^3, sigma -> infinity (Rosenberg et al.; Figs. 9-10)
+PAPER_PEAK = (1.0, 2.0)           # the paper's drag peak, sigma/L between 1 and 2 (Fig. 9)
+PAPER_RATIO_500 = (0.37, 0.48)    # (C_d - 1)_{r=500} / (C_d - 1)_{r=20} (Fig. 11)
+PAPER_DV, PAPER_DH = 0.01, 0.002  # D / (U_s sigma) per nL^3, with hydrodynamics (Fig. 13)
+
+SIGMAS = [0.1, 0.2, 0.3, 0.5, 0.7, 1.0, 1.5, 2.0, 3.0, 5.0, 7.0, 10.0]
+
+
+def width(sigma: float) -> float:
+    return float(max(8.0, 3.0 * sigma + 4.0))
+
+
+def height(sigma: float, concentration: float) -> float:
+    return float(max(64.0 if concentration <= 1.0 else 32.0, 20.0 + 3.0 * sigma))
+
+
+def max_step(sigma: float) -> float:
+    return float(min(0.025, sigma / 20.0))
+
+
+@dataclass
+class Group:
+    """One sweep file: a column geometry and a grid over keys that keep it."""
+
+    name: str
+    fixed: dict
+    grid: dict
+    realizations: int
+    comment: str = ""
+
+    @property
+    def path(self) -> str:
+        return os.path.join(SWEEP_DIR, self.name + ".toml")
+
+    def write(self) -> str:
+        text = sweep_text(base="default", realizations=self.realizations, seed=stable_seed(self.name),
+                          output=f"../../runs/figures/{self.name}", fixed=self.fixed, grid=self.grid,
+                          comment=self.comment + "\nWritten by demos/figures.py; run alone with "
+                          f"`tfibre sweep demos/sweeps/figures/{self.name}.toml`.")
+        write_if_changed(self.path, text)
+        return self.path
+
+
+@dataclass
+class Use:
+    """What a figure takes from a group: the points ``keep`` (quick and full) and how many realizations."""
+
+    group: Group
+    keep_full: object = None          # callable(values dict) -> bool, None = every point
+    keep_quick: object = None         # None = not run in quick mode
+    quick_realizations: int = 3
+
+
+def scene_keys(sigma: float, concentration: float | None, aspect_ratio: float | None = 20.0, **extra) -> dict:
+    keys = {"scene.name": "figure", "fibres.orientation": "isotropic", "fibres.pinned": False,
+            "physics.hydrodynamics": False, "sphere.diameter": float(sigma),
+            "sphere.start_height": float(max(1.0, sigma / 2 + 1.0)),
+            "numerics.max_step": max_step(sigma)}
+    if aspect_ratio is not None:
+        keys["fibres.aspect_ratio"] = float(aspect_ratio)
+    if concentration is not None:
+        keys["fibres.concentration"] = float(concentration)
+        keys["column.height"] = height(sigma, concentration)
+    keys["column.width"] = keys["column.depth"] = width(sigma)
+    keys.update(extra)
+    return keys
+
+
+def full_realizations(sigma: float) -> int:
+    return 25 if sigma <= 2.0 else 10      # the paper averages 25 or 10 realizations
+
+
+# ---------------------------------------------------------------- figure definitions
+
+def fig6_uses() -> list:
+    quick = {0.5, 1.0, 2.0, 4.0, 8.0, 12.0}
+    low = Group("fig6-h64", scene_keys(0.5, None, **{"column.width": 8.0, "column.depth": 8.0,
+                                                       "column.height": 64.0}),
+                {"fibres.concentration": [0.25, 0.5, 0.75, 1.0]}, 25,
+                "Fig. 6, nL^3 <= 1: sigma = 0.5, r = 20, 8 x 8 x 64, no hydrodynamics.")
+    high = Group("fig6-h32", scene_keys(0.5, None, **{"column.width": 8.0, "column.depth": 8.0,
+                                                        "column.height": 32.0}),
+                 {"fibres.concentration": [1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0, 12.0]}, 25,
+                 "Fig. 6, nL^3 > 1: sigma = 0.5, r = 20, 8 x 8 x 32, no hydrodynamics.")
+    pick = lambda v: v["fibres.concentration"] in quick
+    return [Use(low, None, pick, 4), Use(high, None, pick, 4)]
+
+
+def sigma_group(concentration: float, sigma: float, aspect_ratios=(20.0,)) -> Group:
+    tag = f"n{concentration:g}-s{sigma:g}"
+    grid = {"fibres.aspect_ratio": list(aspect_ratios)} if len(aspect_ratios) > 1 else {}
+    keys = scene_keys(sigma, concentration, None if len(aspect_ratios) > 1 else aspect_ratios[0])
+    return Group(f"drag-{tag}", keys, grid, full_realizations(sigma),
+                 f"C_d against sigma (Figs. 9-11): nL^3 = {concentration:g}, sigma = {sigma:g}, "
+                 f"{width(sigma):g} x {width(sigma):g} x {height(sigma, concentration):g}, no hydrodynamics.")
+
+
+RATIOS = (20.0, 50.0, 500.0)
+
+
+def fig9_uses() -> list:
+    quick = {0.1, 0.2, 0.5, 1.0, 2.0}
+    r20 = lambda v: v["fibres.aspect_ratio"] == 20.0
+    # shared with fig11: the nL^3 = 0.6 groups hold r = 20, 50 and 500
+    return [Use(sigma_group(0.6, s, RATIOS), r20, r20 if s in quick else None, 4) for s in SIGMAS]
+
+
+def fig10_uses() -> list:
+    quick = {0.1, 0.2, 0.5, 1.0}
+    return [Use(sigma_group(11.4, s), None, (lambda v: True) if s in quick else None, 3) for s in SIGMAS]
+
+
+def fig11_uses() -> list:
+    quick = {0.5, 1.0, 2.0}
+    every = lambda v: True
+    return [Use(sigma_group(0.6, s, RATIOS), None, every if s in quick else None, 3) for s in SIGMAS]
+
+
+def fig13_uses() -> list:
+    group = Group("fig13-s0.2", scene_keys(0.2, None, **{"column.width": 8.0, "column.depth": 8.0,
+                                                           "column.height": 64.0}),
+                  {"fibres.concentration": [0.5, 1.0, 2.0, 3.0, 5.0, 8.0, 12.0]}, 25,
+                  "Fig. 13: sigma = 0.2, r = 20, 8 x 8 x 64, no hydrodynamics; D_h, D_v.")
+    quick = {0.5, 1.0, 2.0, 5.0}
+    return [Use(group, None, lambda v: v["fibres.concentration"] in quick, 8)]
+
+
+# ---------------------------------------------------------------- running and collecting
+
+@dataclass
+class Run:
+    uses: list
+    sweeps: list = field(default_factory=list)      # restricted Sweeps, one per use
+    kept: list = field(default_factory=list)        # point indices per use
+    wall: float = 0.0
+
+
+def prepare(uses: list, quick: bool, realizations: int | None) -> Run:
+    run = Run([])
+    for use in uses:
+        keep = use.keep_quick if quick else (use.keep_full or (lambda v: True))
+        if keep is None:
+            continue
+        use.group.write()
+        (sweep,) = load_groups([use.group.path])
+        count = realizations or (use.quick_realizations if quick else None)
+        restricted, points = restrict(sweep, count, keep)
+        run.uses.append(use)
+        run.sweeps.append(restricted)
+        run.kept.append(points)
+    return run
+
+
+def collect(run: Run) -> list:
+    """One dict per kept point: grid values, scene, points.csv row, per-realization wall times."""
+    rows = []
+    for use, sweep, points in zip(run.uses, run.sweeps, run.kept):
+        results = read_results(sweep, points)
+        for point in read_points(sweep, points):
+            index = int(point["point"])
+            job = next(j for j in sweep.jobs if j.point == index)
+            walls = [r["wall_seconds"] for r in results if int(r["point"]) == index]
+            rows.append({"group": use.group.name, "scene": job.scene, "point": point, "walls": walls,
+                         "full_realizations": use.group.realizations})
+    return rows
+
+
+def value(row, key):
+    section, name = key.split(".")
+    return row["scene"][section][name]
+
+
+def cost_estimate(uses: list, rows: list, axis) -> tuple[float, bool]:
+    """Rough core-seconds of the full figure: each full point costs the mean wall time per
+    realization of the measured point nearest in log(axis) (same group kind); True when some
+    points lie outside the measured range (then the estimate is a lower bound)."""
+    measured = [(axis(r["scene"]), np.mean(r["walls"])) for r in rows if r["walls"]]
+    if not measured:
+        return math.nan, True
+    xs = np.log([m[0] for m in measured])
+    total, outside = 0.0, False
+    for use in uses:
+        (sweep,) = load_groups([use.group.path])
+        keep = use.keep_full or (lambda v: True)
+        for index, values in enumerate(sweep.points):
+            if not keep(dict(zip(sweep.grid_keys, values))):
+                continue
+            job = next(j for j in sweep.jobs if j.point == index)
+            x = axis(job.scene)
+            nearest = int(np.argmin(np.abs(xs - math.log(x))))
+            outside |= x > 1.01 * max(m[0] for m in measured)
+            total += measured[nearest][1] * use.group.realizations
+    return total, outside
+
+
+def hours(seconds: float) -> str:
+    return f"{seconds / 3600:.1f} core-h" if seconds >= 3600 else f"{seconds / 60:.0f} core-min"
+
+
+def header(title: str, args, run: Run, rows: list, estimate: tuple, name: str) -> list:
+    asked = sorted({int(r["point"]["realizations"]) for r in rows})
+    done = sum(int(r["point"]["completed"]) for r in rows)
+    total = sum(int(r["point"]["realizations"]) for r in rows)
+    command = f"python demos/figures.py {name}{' --quick' if args.quick else ''}"
+    lines = [f"# {title}", ""]
+    if args.quick:
+        lines += [f"**QUICK RUN** (`{command}`): a subset of the points, {'/'.join(map(str, asked))} "
+                  f"realization(s) per point ({done} completed of {total}); the intervals are wide and the "
+                  "paper's statistics (25 or 10 realizations per point) need the full run.", ""]
+    else:
+        lines += [f"Full run (`{command}`): {done} realizations completed of {total}.", ""]
+    sim = sum(sum(r["walls"]) for r in rows)
+    lines += [f"Wall time of this run here: {run.wall:.0f} s on {args.workers or 'the default'} local worker(s) "
+              f"of a shared 2-core machine ({sim:.0f} s of simulation summed over realizations, including any "
+              f"reused from an earlier run). Estimated full run: {hours(estimate[0])}"
+              f"{' or more (points beyond the measured ones are costed as the largest measured one; large spheres cost far more)' if estimate[1] else ''}.",
+              "", "No hydrodynamic interactions, isotropic free fibres. Means over the completed realizations "
+              "with 90 % Student-t intervals (jackknife for the diffusivities).", ""]
+    return lines
+
+
+def save(base: str, md: list, csv_header: list, csv_rows: list, fig) -> None:
+    os.makedirs(os.path.dirname(base), exist_ok=True)
+    with open(base + ".md", "w", encoding="utf-8") as stream:
+        stream.write("\n".join(md) + "\n")
+    write_csv(base + ".csv", csv_header, csv_rows)
+    fig.savefig(base + ".png", dpi=120)
+
+
+def drag_rows(rows):
+    out = []
+    for r in rows:
+        p = r["point"]
+        out.append({"nL3": value(r, "fibres.concentration"), "sigma": value(r, "sphere.diameter"),
+                    "r": value(r, "fibres.aspect_ratio"), "cd1": p["drag_coefficient"] - 1.0,
+                    "cd1_ci": p["drag_coefficient_ci90"], "contacting": p["mean_contacting_fibres"],
+                    "contacting_ci": p["mean_contacting_fibres_ci90"], "asked": int(p["realizations"]),
+                    "completed": int(p["completed"]), "incomplete": int(p["incomplete"]),
+                    "missing": int(p["missing"]), "wall": float(np.mean(r["walls"])) if r["walls"] else math.nan,
+                    "column": f"{value(r, 'column.width'):g} x {value(r, 'column.depth'):g} x "
+                              f"{value(r, 'column.height'):g}",
+                    "max_step": value(r, "numerics.max_step"), "row": r})
+    return out
+
+
+DRAG_CSV = ["nL3", "sigma", "aspect_ratio", "column", "max_step", "realizations", "completed", "incomplete",
+            "missing", "cd_minus_1", "cd_minus_1_ci90", "mean_contacting_fibres", "mean_contacting_fibres_ci90",
+            "wall_seconds_per_realization"]
+
+
+def drag_csv(d):
+    return [d["nL3"], d["sigma"], d["r"], d["column"], d["max_step"], d["asked"], d["completed"], d["incomplete"],
+            d["missing"], d["cd1"], d["cd1_ci"], d["contacting"], d["contacting_ci"], d["wall"]]
+
+
+def errorbar(ax, x, y, err, **kw):
+    err = np.where(np.isfinite(err), err, 0.0)
+    return ax.errorbar(x, y, yerr=err, fmt=kw.pop("fmt", "o"), capsize=3, **kw)
+
+
+def log_errorbar(ax, x, y, err, **kw):
+    """Error bars on a log axis: clip the lower end at a tenth of the value."""
+    y, err = np.asarray(y, float), np.where(np.isfinite(err), err, 0.0)
+    lower = np.minimum(err, 0.9 * y)
+    return ax.errorbar(x, y, yerr=[lower, err], fmt=kw.pop("fmt", "o"), capsize=3, **kw)
+
+
+# ---------------------------------------------------------------- figures
+
+def fig6(args, run, rows):
+    plt = pyplot()
+    d = sorted(drag_rows(rows), key=lambda x: x["nL3"])
+    n = np.array([x["nL3"] for x in d])
+    cd1 = np.array([x["cd1"] for x in d])
+    ci = np.array([x["cd1_ci"] for x in d])
+    dilute = (n <= 1.0) & np.isfinite(cd1)
+    slope = float(np.sum(n[dilute] * cd1[dilute]) / np.sum(n[dilute] ** 2)) if dilute.any() else math.nan
+    fig, ax = plt.subplots(figsize=(7, 5))
+    grid = np.linspace(0, 12.5, 100)
+    ax.plot(grid, PAPER_SLOPE_FIG6 * grid, ":", color="k", label=f"paper: {PAPER_SLOPE_FIG6} nL$^3$ (dilute, no HI)")
+    if math.isfinite(slope):
+        ax.plot(grid, slope * grid, "--", color="tab:blue", alpha=0.7,
+                label=f"fit to nL$^3$ ≤ 1 here: {slope:.3f} nL$^3$")
+    ax.axvline(PAPER_NONLINEAR_FIG6, color="tab:red", ls="-.", lw=1,
+               label=f"paper: departure from linear near nL$^3$ = {PAPER_NONLINEAR_FIG6:g}")
+    errorbar(ax, n, cd1, ci, color="tab:blue", label="tfibre (90 % CI)")
+    ax.set_xlim(0, 12.5)
+    ax.set_ylim(bottom=0)
+    ax.set_xlabel("nL$^3$")
+    ax.set_ylabel("C$_d$ − 1")
+    ax.set_title("Fig. 6: σ = 0.5 L, r = 20, no hydrodynamics" + (" (QUICK RUN)" if args.quick else ""))
+    ax.legend(loc="upper left", fontsize=9)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    md = header("Fig. 6: C_d - 1 against nL^3 (sigma = 0.5, r = 20)", args, run, rows,
+                cost_estimate(run.uses, rows, lambda s: s["fibres"]["concentration"]), "fig6")
+    md += ["| nL^3 | column | completed/total | C_d - 1 | (C_d - 1)/nL^3 | paper 0.072 nL^3 | contacting fibres "
+           "| wall s / realization |", "|---|---|---|---|---|---|---|---|"]
+    for x in d:
+        md.append(f"| {x['nL3']:g} | {x['column']} | {x['completed']}/{x['asked']} | {fmt(x['cd1'], x['cd1_ci'], 3)} | "
+                  f"{fmt(x['cd1'] / x['nL3'], x['cd1_ci'] / x['nL3'], 3)} | {PAPER_SLOPE_FIG6 * x['nL3']:.3f} | "
+                  f"{fmt(x['contacting'], x['contacting_ci'], 3)} | {x['wall']:.1f} |")
+    md += ["", f"Least-squares slope through the origin over nL^3 <= 1: {slope:.4f} (paper: {PAPER_SLOPE_FIG6})."]
+    return md, DRAG_CSV, [drag_csv(x) for x in d], fig
+
+
+def sigma_figure(args, run, rows, concentration, name, number):
+    plt = pyplot()
+    d = sorted(drag_rows(rows), key=lambda x: x["sigma"])
+    s = np.array([x["sigma"] for x in d])
+    cd1 = np.array([x["cd1"] for x in d])
+    ci = np.array([x["cd1_ci"] for x in d])
+    fig, ax = plt.subplots(figsize=(7, 5))
+    finite = cd1[np.isfinite(cd1) & (cd1 > 0)]
+    low = float(finite.min()) / 4 if finite.size else 1e-3
+    high = float(finite.max()) * 4 if finite.size else 1.0
+    high = max(high, 3 * LARGE_SPHERE_SLOPE * concentration)
+    low = min(low, LARGE_SPHERE_SLOPE * concentration / 3)
+    grid = np.geomspace(0.08, 12, 200)
+    asym = theory.small_sphere_drag(concentration, grid) - 1.0
+    show = asym <= high
+    ax.plot(grid[show], asym[show], "--", color="k", label="eq. (4.6): π nL σ²/12 (small sphere, fixed fibres)")
+    ax.axhline(LARGE_SPHERE_SLOPE * concentration, color="tab:green", ls=":",
+               label=f"large sphere: {LARGE_SPHERE_SLOPE} nL$^3$ = {LARGE_SPHERE_SLOPE * concentration:.3g}")
+    ax.axvspan(*PAPER_PEAK, color="tab:orange", alpha=0.15, label="paper: drag peak, σ between 1 and 2 L")
+    log_errorbar(ax, s, cd1, ci, color="tab:blue", label="tfibre (90 % CI)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlim(0.08, 12)
+    ax.set_ylim(low, high)
+    ax.set_xlabel("σ / L")
+    ax.set_ylabel("C$_d$ − 1")
+    ax.set_title(f"Fig. {number}: nL$^3$ = {concentration:g}, r = 20, no hydrodynamics"
+                 + (" (QUICK RUN)" if args.quick else ""))
+    ax.legend(loc="upper left", fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    md = header(f"Fig. {number}: C_d - 1 against sigma/L at nL^3 = {concentration:g} (r = 20)", args, run, rows,
+                cost_estimate(run.uses, rows, lambda sc: sc["sphere"]["diameter"]), name)
+    md += ["| sigma/L | column | max_step | completed/total | C_d - 1 | eq. (4.6) | 0.013 nL^3 | contacting fibres "
+           "| wall s / realization |", "|---|---|---|---|---|---|---|---|---|"]
+    for x in d:
+        md.append(f"| {x['sigma']:g} | {x['column']} | {x['max_step']:g} | {x['completed']}/{x['asked']} | "
+                  f"{fmt(x['cd1'], x['cd1_ci'], 3)} | {theory.small_sphere_drag(concentration, x['sigma']) - 1:.4g} | "
+                  f"{LARGE_SPHERE_SLOPE * concentration:.4g} | {fmt(x['contacting'], x['contacting_ci'], 3)} | "
+                  f"{x['wall']:.1f} |")
+    if d:
+        peak = d[int(np.nanargmax(cd1))]["sigma"] if np.isfinite(cd1).any() else math.nan
+        md += ["", f"Largest C_d - 1 here at sigma/L = {peak:g} (of the points run; paper: a peak between 1 and 2 L)."]
+    return md, DRAG_CSV + ["eq_4_6", "large_sphere"], [
+        drag_csv(x) + [theory.small_sphere_drag(concentration, x["sigma"]) - 1, LARGE_SPHERE_SLOPE * concentration]
+        for x in d], fig
+
+
+def fig11(args, run, rows):
+    plt = pyplot()
+    d = drag_rows(rows)
+    by_r = {}
+    for x in d:
+        by_r.setdefault(x["r"], []).append(x)
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.8))
+    colours = {20.0: "tab:blue", 50.0: "tab:orange", 500.0: "tab:green"}
+    base = {x["sigma"]: x for x in by_r.get(20.0, [])}
+    for r, xs in sorted(by_r.items()):
+        xs.sort(key=lambda x: x["sigma"])
+        s = np.array([x["sigma"] for x in xs])
+        log_errorbar(ax, s * (1 + 0.03 * (list(colours).index(r) - 1)), [x["cd1"] for x in xs],
+                     np.array([x["cd1_ci"] for x in xs]), color=colours.get(r), label=f"r = {r:g}")
+        if r != 20.0:
+            pairs = [(x, base[x["sigma"]]) for x in xs if x["sigma"] in base]
+            ratio = np.array([a["cd1"] / b["cd1"] for a, b in pairs])
+            # first-order propagation of both intervals
+            rel = np.array([math.hypot(a["cd1_ci"] / a["cd1"], b["cd1_ci"] / b["cd1"]) for a, b in pairs])
+            errorbar(bx, np.array([a["sigma"] for a, _ in pairs]) * (1 + 0.03 * (list(colours).index(r) - 1)),
+                     ratio, ratio * rel, color=colours.get(r), label=f"r = {r:g} / r = 20")
+            bx.axhline(math.log(40) / math.log(2 * r), color=colours.get(r), ls="--", lw=1,
+                       label=f"log 40 / log {2 * r:g} = {math.log(40) / math.log(2 * r):.2f}")
+    ax.axhline(LARGE_SPHERE_SLOPE * 0.6, color="k", ls=":", label="large sphere: 0.013 nL$^3$")
+    bx.axhspan(*PAPER_RATIO_500, color="tab:green", alpha=0.15, label="paper: r = 500 / r = 20 is 0.37–0.48")
+    for a in (ax, bx):
+        a.set_xscale("log")
+        a.set_xlabel("σ / L")
+        a.grid(alpha=0.3, which="both")
+    ax.set_yscale("log")
+    ax.set_ylabel("C$_d$ − 1")
+    bx.set_ylabel("(C$_d$ − 1) / (C$_d$ − 1)$_{r=20}$")
+    bx.set_ylim(0, 1.6)
+    ax.set_title("Fig. 11: nL$^3$ = 0.6, no hydrodynamics" + (" (QUICK)" if args.quick else ""))
+    bx.set_title("ratio to r = 20")
+    ax.legend(fontsize=8, loc="upper left")
+    bx.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    md = header("Fig. 11: C_d - 1 against sigma/L for r = 20, 50, 500 at nL^3 = 0.6", args, run, rows,
+                cost_estimate(run.uses, rows, lambda sc: sc["sphere"]["diameter"]), "fig11")
+    md += ["| sigma/L | r | completed/total | C_d - 1 | ratio to r = 20 | log 40 / log 2r | wall s / realization |",
+           "|---|---|---|---|---|---|---|"]
+    csv_rows = []
+    for x in sorted(d, key=lambda x: (x["sigma"], x["r"])):
+        b = base.get(x["sigma"])
+        ratio = x["cd1"] / b["cd1"] if b else math.nan
+        md.append(f"| {x['sigma']:g} | {x['r']:g} | {x['completed']}/{x['asked']} | {fmt(x['cd1'], x['cd1_ci'], 3)} | "
+                  f"{ratio:.2f} | {math.log(40) / math.log(2 * x['r']):.2f} | {x['wall']:.1f} |")
+        csv_rows.append(drag_csv(x) + [ratio, math.log(40) / math.log(2 * x["r"])])
+    md += ["", "Paper: r = 500 / r = 20 between 0.37 and 0.48 (for sigma >= 2, the only r = 500 runs)."]
+    return md, DRAG_CSV + ["ratio_to_r20", "mobility_ratio"], csv_rows, fig
+
+
+def fig13(args, run, rows):
+    plt = pyplot()
+    d = []
+    for r in rows:
+        p = r["point"]
+        sigma, n = value(r, "sphere.diameter"), value(r, "fibres.concentration")
+        speed = 1.0 / p["drag_coefficient"]
+        scale = speed * sigma
+        dh_t, dv_t = theory.small_sphere_diffusivities(n, sigma, speed)
+        d.append({"n": n, "sigma": sigma, "speed": speed, "dh": p["D_h"], "dh_ci": p["D_h_ci90"],
+                  "dv": p["D_v"], "dv_ci": p["D_v_ci90"], "scale": scale, "dh_t": dh_t, "dv_t": dv_t,
+                  "asked": int(p["realizations"]), "completed": int(p["completed"]),
+                  "cd1": (p["drag_coefficient"] - 1.0, p["drag_coefficient_ci90"]),
+                  "wall": float(np.mean(r["walls"])) if r["walls"] else math.nan})
+    d.sort(key=lambda x: x["n"])
+    n = np.array([x["n"] for x in d])
+    fig, ax = plt.subplots(figsize=(7, 5))
+    grid = np.linspace(0, max(n.max() if n.size else 5, 5) * 1.05, 50)
+    errorbar(ax, n, [x["dv"] / x["scale"] for x in d], np.array([x["dv_ci"] / x["scale"] for x in d]),
+             color="tab:red", label="D$_v$ tfibre (90 % CI)")
+    errorbar(ax, n, [x["dh"] / x["scale"] for x in d], np.array([x["dh_ci"] / x["scale"] for x in d]),
+             fmt="s", color="tab:blue", label="D$_h$ tfibre (90 % CI)")
+    ax.plot(n, [x["dv_t"] / x["scale"] for x in d], "--", color="tab:red",
+            label="D$_v$ small-sphere theory (5.5), fixed fibres")
+    ax.plot(n, [x["dh_t"] / x["scale"] for x in d], "--", color="tab:blue",
+            label="D$_h$ small-sphere theory (5.4), fixed fibres")
+    ax.plot(grid, PAPER_DV * grid, ":", color="tab:red", label=f"paper (with HI): D$_v$ = {PAPER_DV} nL$^3$ U$_s$σ")
+    ax.plot(grid, PAPER_DH * grid, ":", color="tab:blue", label=f"paper (with HI): D$_h$ = {PAPER_DH} nL$^3$ U$_s$σ")
+    ax.set_xlim(0, grid[-1])
+    ax.set_xlabel("nL$^3$")
+    ax.set_ylabel("D / (U$_s$ σ)")
+    ax.set_title("Fig. 13: σ = 0.2 L, r = 20, no hydrodynamics" + (" (QUICK RUN)" if args.quick else ""))
+    ax.legend(fontsize=8, loc="upper left")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    md = header("Fig. 13: diffusivities of a sigma = 0.2 sphere against nL^3", args, run, rows,
+                cost_estimate(run.uses, rows, lambda sc: sc["fibres"]["concentration"]), "fig13")
+    md += ["Scaled by U_s sigma (U_s = 1/C_d measured). Theory: `small_sphere_diffusivities` (fixed fibres, "
+           "valid for nL^3 << 1/(9 sigma^2) = 2.8); paper's lines include hydrodynamic interactions.", "",
+           "| nL^3 | completed/total | C_d - 1 | D_h/(U_s sigma) | theory | paper (HI) | D_v/(U_s sigma) | theory "
+           "| paper (HI) | wall s / realization |", "|---|---|---|---|---|---|---|---|---|---|"]
+    rows_csv = []
+    for x in d:
+        s = x["scale"]
+        md.append(f"| {x['n']:g} | {x['completed']}/{x['asked']} | {fmt(*x['cd1'], 3)} | "
+                  f"{fmt(x['dh'] / s, x['dh_ci'] / s, 3)} | {x['dh_t'] / s:.3g} | {PAPER_DH * x['n']:.3g} | "
+                  f"{fmt(x['dv'] / s, x['dv_ci'] / s, 3)} | {x['dv_t'] / s:.3g} | {PAPER_DV * x['n']:.3g} | "
+                  f"{x['wall']:.1f} |")
+        rows_csv.append([x["n"], x["sigma"], x["asked"], x["completed"], x["speed"], x["dh"], x["dh_ci"], x["dh_t"],
+                         x["dv"], x["dv_ci"], x["dv_t"], x["dh"] / s, x["dv"] / s, x["wall"]])
+    return md, ["nL3", "sigma", "realizations", "completed", "speed", "D_h", "D_h_ci90", "D_h_theory", "D_v",
+                "D_v_ci90", "D_v_theory", "D_h_scaled", "D_v_scaled", "wall_seconds_per_realization"], rows_csv, fig
+
+
+FIGURES = {
+    "fig6": (fig6_uses, fig6),
+    "fig9": (fig9_uses, lambda a, r, rows: sigma_figure(a, r, rows, 0.6, "fig9", 9)),
+    "fig10": (fig10_uses, lambda a, r, rows: sigma_figure(a, r, rows, 11.4, "fig10", 10)),
+    "fig11": (fig11_uses, fig11),
+    "fig13": (fig13_uses, fig13),
+}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("figure", choices=[*FIGURES, "all"])
+    parser.add_argument("--quick", action="store_true", help="a subset of the points, few realizations")
+    parser.add_argument("--realizations", type=int, help="only the first N realizations of each point")
+    parser.add_argument("--workers", type=int, help="local worker processes (default: the CPU count)")
+    parser.add_argument("--scheduler", help="address of a running dask.distributed scheduler")
+    parser.add_argument("--out", default=os.path.join(HERE, "results"), help="folder of the tables and plots")
+    parser.add_argument("--quiet", action="store_true")
+    args = parser.parse_args(argv)
+    pyplot()     # fail early, before any simulation, if matplotlib is missing
+    names = list(FIGURES) if args.figure == "all" else [args.figure]
+    for name in names:
+        uses_of, draw = FIGURES[name]
+        run = prepare(uses_of(), args.quick, args.realizations)
+        if not args.quiet:
+            print(f"{name}: {sum(len(s.jobs) for s in run.sweeps)} realization(s) in {len(run.sweeps)} sweep(s)",
+                  file=sys.stderr)
+        run.wall = run_groups(run.sweeps, scheduler=args.scheduler, workers=args.workers, progress=not args.quiet)
+        rows = collect(run)
+        md, csv_header, csv_rows, fig = draw(args, run, rows)
+        base = os.path.join(args.out, name + ("-quick" if args.quick else ""))
+        save(base, md, csv_header, csv_rows, fig)
+        if not args.quiet:
+            print("\n".join(md))
+            print(f"wrote {os.path.relpath(base)}.md/.csv/.png ({run.wall:.0f} s)", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

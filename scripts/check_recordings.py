@@ -1,0 +1,183 @@
+"""Open each committed recording in the real Rerun viewer, headless, and check the screenshot.
+
+    python scripts/check_recordings.py [FILE.rrd ...] [--out FOLDER] [--attempts 3]
+
+For each recording (default: recordings/*.rrd) this
+  1. reads it back (tfibre.record.inspect_recording: a complete tfibre recording);
+  2. checks that its default blueprint is inside and holds the expected views
+     (the 3-D view tracking /sphere, one time series per metric, the text views);
+  3. opens it exactly as a user would, with the stock viewer, offscreen:
+         rerun --headless --renderer vulkan --window-size 1280x800 \
+               --bind 127.0.0.1 --port 0 --screenshot-to OUT.png FILE.rrd
+     (a CPU Vulkan driver is enough: Debian's mesa-vulkan-drivers), and
+  4. checks the screenshot: the 3-D panel (left 3/5 of the window; the
+     summary and scene are tabs beside it) is not empty (fibres: enough
+     pixels off its background; the sphere: enough blue pixels), and each
+     metric panel (right column, top to bottom) shows its series colour.
+The viewer can take its screenshot before it has loaded the data, so a
+failed image check is retried (--attempts). Screenshots are kept in --out.
+Exit status 0 when every recording passes, 1 otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from tfibre import record  # noqa: E402
+
+WINDOW = (1280, 800)
+BACKGROUND = np.array([20, 22, 28])        # the 3-D view's background (record.default_blueprint)
+MIN_FIBRE_FRACTION = 0.02                  # of the 3-D panel's pixels off the background
+MIN_SPHERE_FRACTION = 0.0005               # of the 3-D panel's pixels clearly blue
+MIN_SERIES_PIXELS = 40                     # per metric panel, near the series colour (at 2x)
+# panel boxes as fractions of the window (x0, x1, y0, y1); the right column's four rows
+# share the height between the top bar and the time panel equally. Only the left part of
+# the plots is used: the viewer's start-up notifications cover the top right corner.
+PANEL_3D = (0.02, 0.57, 0.10, 0.93)
+SERIES_X = (0.61, 0.73)
+
+
+def _rerun() -> str:
+    return shutil.which("rerun") or os.path.join(os.path.dirname(sys.executable), "rerun")
+
+
+def check_blueprint(path: str) -> list[str]:
+    """Problems with the recording's default blueprint (empty when it has every expected view)."""
+    import rerun.chunk as rc
+
+    reader = rc.RrdReader(path)
+    stores = reader.blueprints()
+    if not stores:
+        return ["no blueprint in the file"]
+    views, tracking = [], []
+    for chunk in reader.stream(store=stores[0]).to_chunks():
+        batch = chunk.to_record_batch()
+        if "ViewBlueprint:display_name" in batch.schema.names:
+            kinds = batch.column("ViewBlueprint:class_identifier").to_pylist()
+            names = batch.column("ViewBlueprint:display_name").to_pylist()
+            views += [(kind[0], name[0]) for kind, name in zip(kinds, names) if kind and name]
+        if "EyeControls3D:tracking_entity" in batch.schema.names:
+            tracking += [v[0] for v in batch.column("EyeControls3D:tracking_entity").to_pylist() if v]
+    expected = [("3D", None)] + [("TimeSeries", label) for label, _ in record.METRICS.values()] \
+        + [("TextDocument", "summary"), ("TextDocument", "scene")]
+    problems = [f"blueprint: no {kind} view" + (f" {name!r}" if name else "")
+                for kind, name in expected
+                if not any(k == kind and (name is None or n == name) for k, n in views)]
+    if "/sphere" not in tracking:
+        problems.append("blueprint: the 3-D view does not track /sphere")
+    return problems
+
+
+def _box(image: np.ndarray, box) -> np.ndarray:
+    height, width = image.shape[:2]
+    x0, x1, y0, y1 = box
+    return image[int(y0 * height):int(y1 * height), int(x0 * width):int(x1 * width)].astype(int)
+
+
+def check_image(image: np.ndarray) -> tuple[list[str], dict]:
+    """Problems with a screenshot of the default blueprint, and the measured numbers."""
+    image = image[..., :3]
+    problems, numbers = [], {}
+    panel = _box(image, PANEL_3D)
+    off = np.abs(panel - BACKGROUND).sum(axis=2) > 120
+    blue = (panel[..., 2] > 150) & (panel[..., 2] > panel[..., 0] + 80) & (panel[..., 2] > panel[..., 1] + 30)
+    numbers["3d_off_background"] = float(off.mean())
+    numbers["3d_blue"] = float(blue.mean())
+    if off.mean() < MIN_FIBRE_FRACTION:
+        problems.append(f"3-D view looks empty ({100 * off.mean():.2f} % of its pixels drawn)")
+    if blue.mean() < MIN_SPHERE_FRACTION:
+        problems.append(f"3-D view: no sphere ({100 * blue.mean():.3f} % blue pixels)")
+    top, bottom = 0.05, 0.955                       # below the top bar, above the time panel
+    edges = np.linspace(top, bottom, len(record.METRICS) + 1)
+    for row, (name, (label, colour)) in enumerate(record.METRICS.items()):
+        box = (*SERIES_X, edges[row], edges[row + 1])
+        pixels = _box(image, box)
+        near = np.abs(pixels - np.array(colour)).sum(axis=2) < 90
+        numbers[f"series_{name}"] = int(near.sum())
+        if near.sum() < MIN_SERIES_PIXELS:
+            problems.append(f"panel {row + 1} ({label}): its series is not drawn "
+                            f"({int(near.sum())} pixels of its colour)")
+    return problems, numbers
+
+
+def screenshot(path: str, out: str, timeout: float = 180.0) -> str | None:
+    """Take the viewer's screenshot of `path` into `out`; an error message, or None."""
+    command = [_rerun(), "--headless", "--renderer", "vulkan",
+               "--window-size", f"{WINDOW[0]}x{WINDOW[1]}", "--bind", "127.0.0.1", "--port", "0",
+               "--screenshot-to", out, path]
+    if os.path.exists(out):
+        os.remove(out)
+    try:
+        done = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return f"the viewer did not finish within {timeout:.0f} s"
+    if done.returncode != 0 or not os.path.exists(out):
+        tail = (done.stderr or done.stdout).strip().splitlines()[-3:]
+        return f"the viewer failed (exit {done.returncode}): " + " | ".join(tail)
+    return None
+
+
+def check(path: str, folder: str, attempts: int) -> list[str]:
+    import imageio.v3 as iio
+
+    try:
+        info = record.inspect_recording(path)
+    except record.RecordingError as error:
+        return [f"not readable: {error}"]
+    if info["size_bytes"] > 20e6:
+        return [f"{info['size_bytes'] / 1e6:.1f} MB: over the 20 MB limit for committed recordings"]
+    problems = check_blueprint(path)
+    if problems:
+        return problems
+    out = os.path.join(folder, os.path.splitext(os.path.basename(path))[0] + ".png")
+    for attempt in range(1, attempts + 1):
+        error = screenshot(path, out)
+        if error:
+            problems = [error]
+            continue
+        problems, numbers = check_image(iio.imread(out))
+        print(f"    attempt {attempt}: " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
+                                               for k, v in numbers.items()))
+        if not problems:
+            break
+    return problems
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("recordings", nargs="*")
+    parser.add_argument("--out", default=os.path.join(tempfile.gettempdir(), "tfibre-screenshots"),
+                        help="folder for the screenshots (default: tfibre-screenshots in the temp folder)")
+    parser.add_argument("--attempts", type=int, default=3)
+    args = parser.parse_args(argv)
+    paths = args.recordings or sorted(glob.glob(os.path.join(ROOT, "recordings", "*.rrd")))
+    if not paths:
+        print("check_recordings: no recordings found")
+        return 1
+    os.makedirs(args.out, exist_ok=True)
+    failed = 0
+    for path in paths:
+        print(f"{path}:")
+        problems = check(path, args.out, args.attempts)
+        for problem in problems:
+            print(f"    FAIL {problem}")
+        print("    ok" if not problems else "    failed")
+        failed += bool(problems)
+    print(f"check_recordings: {len(paths) - failed} of {len(paths)} recordings pass "
+          f"(screenshots in {args.out})")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,278 @@
+"""Sweeps: seeds, tables, a real dask.distributed LocalCluster, kill-and-resume, bad files, and the
+across-realization statistics (Student-t interval, entrance length, diffusivities)."""
+
+import csv
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+import tfibre
+from tfibre.cli import main
+from tfibre.observables import (confidence_interval, diffusivities, entrance_length, entrance_speed,
+                                jackknife_interval, mean_speed_profile)
+from tfibre.sweep import (SweepError, _payload, _write_result, derive_seed, load_sweep,
+                          run_realization, run_sweep, write_tables)
+
+# 2 points x 2 realizations of a short, dilute column (a realization takes well under a second)
+SWEEP = """\
+[sweep]
+base = "default"
+realizations = 2
+seed = 11
+output = "{output}"
+workers = 2
+
+[sweep.set]
+"column.height" = 16
+
+[grid]
+"fibres.concentration" = [0.5, 1.0]
+"""
+
+
+def _sweep_file(folder: Path, output: str, text: str = SWEEP) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{output}.toml"
+    path.write_text(text.format(output=output))
+    return path
+
+
+def _rows(path, drop=("wall_seconds",)):
+    with open(path, newline="") as stream:
+        rows = list(csv.DictReader(stream))
+    return [{k: v for k, v in row.items() if k not in drop} for row in rows]
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """An uninterrupted local run of SWEEP."""
+    folder = tmp_path_factory.mktemp("sweep")
+    sweep = load_sweep(_sweep_file(folder, "full"))
+    report = run_sweep(sweep, progress=False)
+    return folder, sweep, report
+
+
+# ---------------------------------------------------------------- seeds and jobs
+
+def test_seeds_are_reproducible_distinct_and_independent_of_the_rest_of_the_file(tmp_path):
+    seeds = {(p, r): derive_seed(11, p, r) for p in range(40) for r in range(40)}
+    assert len(set(seeds.values())) == len(seeds)
+    assert all(0 <= s < 2 ** 63 for s in seeds.values())
+    assert derive_seed(11, 3, 5) == seeds[3, 5] and derive_seed(12, 3, 5) != seeds[3, 5]
+    first = load_sweep(_sweep_file(tmp_path, "a"))
+    again = load_sweep(_sweep_file(tmp_path, "b"))   # same file, other output folder
+    assert [j.seed for j in first.jobs] == [j.seed for j in again.jobs]
+    assert [j.seed for j in first.jobs] == [seeds[j.point, j.realization] for j in first.jobs]
+    assert [j.scene["scene"]["seed"] for j in first.jobs] == [j.seed for j in first.jobs]
+    more = load_sweep(_sweep_file(tmp_path, "c", SWEEP.replace("realizations = 2", "realizations = 3")))
+    assert {(j.point, j.realization, j.seed) for j in first.jobs} < {(j.point, j.realization, j.seed)
+                                                                      for j in more.jobs}
+    # a changed scene changes every result key, so stale results are never reused
+    changed = load_sweep(_sweep_file(tmp_path, "d", SWEEP.replace('"column.height" = 16',
+                                                                  '"column.height" = 17')))
+    assert not {j.name for j in first.jobs} & {j.name for j in changed.jobs}
+    assert [j.values for j in first.jobs] == [(0.5,), (0.5,), (1.0,), (1.0,)]
+
+
+# ---------------------------------------------------------------- local run, tables
+
+def test_local_sweep_writes_one_row_per_realization_and_one_per_point(reference):
+    folder, sweep, report = reference
+    assert (report.ran, report.skipped, report.failures, report.missing) == (4, 0, {}, 0)
+    results = _rows(folder / "full" / "results.csv", drop=())
+    assert [(r["point"], r["realization"]) for r in results] == [("0", "0"), ("0", "1"), ("1", "0"), ("1", "1")]
+    assert [int(r["seed"]) for r in results] == [j.seed for j in sweep.jobs]
+    assert [r["fibres.concentration"] for r in results] == ["0.5", "0.5", "1.0", "1.0"]
+    for column in ("status", "drag_coefficient", "mean_contacting_fibres", "fall_distance", "sim_time",
+                   "steps", "events.contact_made_sphere_fibre", "events.broken_by_sliding_off", "wall_seconds"):
+        assert all(r[column] != "" for r in results), column
+    assert len(list((folder / "full" / "realizations").glob("*.json"))) == 4
+    points = _rows(folder / "full" / "points.csv", drop=())
+    assert [p["fibres.concentration"] for p in points] == ["0.5", "1.0"]
+    for point in points:
+        assert (point["realizations"], point["completed"], point["incomplete"], point["missing"]) == ("2", "2", "0", "0")
+        mine = [float(r["drag_coefficient"]) for r in results if r["point"] == point["point"]]
+        mean, half = confidence_interval(mine)
+        assert float(point["drag_coefficient"]) == pytest.approx(mean, rel=1e-12)
+        assert float(point["drag_coefficient_ci90"]) == pytest.approx(half, rel=1e-9, abs=1e-12)
+    profiles = _rows(folder / "full" / "profiles.csv", drop=())
+    assert len(profiles) == 2 * 16 / 0.5 and {p["count"] for p in profiles} == {"2"}
+    # results are complete: a second run does nothing
+    again = run_sweep(sweep, progress=False)
+    assert (again.ran, again.skipped) == (0, 4)
+
+
+def test_sweep_on_a_dask_localcluster_gives_the_same_rows(reference, tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    folder, _, _ = reference
+    sweep = load_sweep(_sweep_file(tmp_path, "dask"))
+    with distributed.LocalCluster(processes=True, n_workers=1, threads_per_worker=1, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        report = run_sweep(sweep, scheduler=cluster.scheduler_address, progress=False)
+    assert (report.ran, report.failures) == (4, {})
+    assert _rows(tmp_path / "dask" / "results.csv") == _rows(folder / "full" / "results.csv")
+    assert _rows(tmp_path / "dask" / "points.csv") == _rows(folder / "full" / "points.csv")
+
+
+def test_killed_sweep_resumes_without_redoing_finished_realizations(reference, tmp_path):
+    folder, _, _ = reference
+    path = _sweep_file(tmp_path, "killed")
+    done = tmp_path / "killed" / "realizations"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(Path(tfibre.__file__).parent.parent), os.environ.get("PYTHONPATH", "")])}
+    process = subprocess.Popen([sys.executable, "-m", "tfibre", "sweep", str(path), "--workers", "1", "--quiet"],
+                               env=env, start_new_session=True, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while not list(done.glob("*.json")) and process.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        os.killpg(process.pid, signal.SIGKILL)   # the sweep and its worker process
+        process.wait()
+    before = {p.name: p.read_bytes() for p in done.glob("*.json")}
+    assert 1 <= len(before) < 4
+    assert not (tmp_path / "killed" / "results.csv").exists()
+
+    report = run_sweep(load_sweep(path), progress=False)
+    assert (report.skipped, report.ran, report.missing) == (len(before), 4 - len(before), 0)
+    assert all((done / name).read_bytes() == data for name, data in before.items())   # not redone
+    assert _rows(tmp_path / "killed" / "results.csv") == _rows(folder / "full" / "results.csv")
+    assert _rows(tmp_path / "killed" / "points.csv") == _rows(folder / "full" / "points.csv")
+
+
+def test_changed_sweep_file_does_not_reuse_stale_results(reference, tmp_path):
+    folder, _, _ = reference
+    shutil.copytree(folder / "full", tmp_path / "copy")
+    text = SWEEP.replace('"column.height" = 16', '"column.height" = 16\n"sphere.diameter" = 0.4')
+    counts = write_tables(load_sweep(_sweep_file(tmp_path, "copy", text)))
+    assert (counts["completed"], counts["missing"]) == (0, 4)
+    assert _rows(tmp_path / "copy" / "results.csv") == []
+    assert {p["missing"] for p in _rows(tmp_path / "copy" / "points.csv")} == {"2"}
+
+
+def test_incomplete_realizations_are_counted_and_left_out_of_the_means(tmp_path):
+    text = SWEEP.replace('[grid]\n"fibres.concentration" = [0.5, 1.0]',
+                         '[grid]\n"numerics.max_events" = [1]\n"fibres.concentration" = [3.0]')
+    sweep = load_sweep(_sweep_file(tmp_path, "cut", text))
+    for job in sweep.jobs:   # in this process: no pool needed for the aggregation check
+        _write_result(sweep, job, run_realization(_payload(sweep, job)))
+    counts = write_tables(sweep)
+    assert (counts["completed"], counts["incomplete"], counts["missing"]) == (0, 2, 0)
+    results = _rows(tmp_path / "cut" / "results.csv")
+    assert {r["status"] for r in results} == {"event_limit"} and {r["drag_coefficient"] for r in results} == {""}
+    (point,) = _rows(tmp_path / "cut" / "points.csv")
+    assert (point["completed"], point["incomplete"], point["drag_coefficient"], point["D_v"]) == ("0", "2", "", "")
+
+
+# ---------------------------------------------------------------- bad sweep files
+
+GOOD = '[sweep]\nbase = "default"\nrealizations = 1\nseed = 1\noutput = "o"\n'
+BAD_SWEEPS = [
+    ("[sweep\n", "not valid TOML"),
+    ('[grid]\n"fibres.concentration" = [1]\n', "[sweep]"),
+    (GOOD.replace("realizations = 1", "realizations = 0"), "sweep.realizations"),
+    (GOOD.replace("realizations = 1", 'realizations = "two"'), "sweep.realizations"),
+    (GOOD.replace("seed = 1", "seed = -1"), "sweep.seed"),
+    (GOOD.replace("seed = 1\n", ""), "sweep.seed"),
+    (GOOD.replace('"default"', '"no-such-scene"'), "sweep.base"),
+    (GOOD + "workers = 0\n", "sweep.workers"),
+    (GOOD + "record = 1\n", "sweep.record"),
+    (GOOD + "colour = 1\n", "sweep.colour"),
+    (GOOD + "[extra]\n", "[extra]"),
+    (GOOD + '[sweep.set]\n"fibres.colour" = 1\n', "fibres.colour"),
+    (GOOD + '[sweep.set]\n"scene.seed" = 1\n', "scene.seed"),
+    (GOOD + '[sweep.set]\n"column.height" = 10\n', "column.height"),
+    (GOOD + '[grid]\n"sphere.diameter" = 0.5\n', "sphere.diameter"),
+    (GOOD + '[grid]\n"sphere.diameter" = []\n', "sphere.diameter"),
+    (GOOD + '[grid]\n"sphere.diameter" = [0.5, -1]\n', "grid point 1 (sphere.diameter = -1)"),
+    (GOOD + '[grid]\n"fibres.orientation" = ["isotropic", "sideways"]\n', "fibres.orientation"),
+    (GOOD + '[grid]\n"nosection.key" = [1]\n', "nosection"),
+    (GOOD + '[grid]\nconcentration = [1]\n', "concentration"),
+    (GOOD + '[sweep.set]\n"sphere.diameter" = 1\n[grid]\n"sphere.diameter" = [1]\n', "sphere.diameter"),
+]
+
+
+@pytest.mark.parametrize("text, named", BAD_SWEEPS)
+def test_bad_sweep_file_gets_one_line_and_exit_2(text, named, tmp_path, capsys):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    assert main(["sweep", str(path), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("tfibre: error: ") and "Traceback" not in err
+    assert named in err
+    assert not (tmp_path / "o").exists()
+    with pytest.raises(SweepError):
+        load_sweep(path)
+
+
+def test_missing_sweep_file_and_bad_workers_get_exit_2(tmp_path, capsys):
+    assert main(["sweep", str(tmp_path / "none.toml")]) == 2
+    path = tmp_path / "ok.toml"
+    path.write_text(GOOD)
+    assert main(["sweep", str(path), "--workers", "0"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 2 and "none.toml" in lines[0] and "--workers" in lines[1]
+
+
+# ---------------------------------------------------------------- statistics
+
+@pytest.mark.parametrize("n", [2, 3, 10, 25])
+def test_confidence_interval_matches_scipy_t_interval(n):
+    values = np.random.default_rng(n).normal(3.0, 0.7, n)
+    mean, half = confidence_interval(values, 0.9)
+    low, high = stats.t.interval(0.9, n - 1, loc=np.mean(values), scale=stats.sem(values))
+    assert mean == pytest.approx(0.5 * (low + high), rel=1e-14)
+    assert half == pytest.approx(0.5 * (high - low), rel=1e-12)
+    assert confidence_interval(list(values) + [None, math.nan]) == pytest.approx((mean, half), rel=1e-14)
+
+
+def test_entrance_length_fit_recovers_a_known_e_folding_depth():
+    rng = np.random.default_rng(3)
+    depth_bin, length, far = 0.5, 3.8, 0.55
+    depths = (np.arange(64) + 0.5) * depth_bin
+    profiles = [list(entrance_speed(depths, far, length) + rng.normal(0, 0.02, depths.size)) for _ in range(25)]
+    profiles[0][-3:] = [None] * 3        # a bin not crossed in one realization
+    centres, mean, half, count = mean_speed_profile(profiles, depth_bin)
+    assert np.allclose(centres, depths) and count[-1] == 24 and count[0] == 25
+    assert np.all(np.abs(mean - entrance_speed(depths, far, length)) < 3 * half + 1e-12)
+    fitted, fitted_far = entrance_length(centres, mean)
+    assert fitted == pytest.approx(length, rel=0.05) and fitted_far == pytest.approx(far, abs=0.01)
+    assert entrance_length(depths, entrance_speed(depths, 0.3, 2.0)) == pytest.approx((2.0, 0.3), rel=1e-6)
+    assert math.isnan(entrance_length(depths, np.ones_like(depths))[0])   # no decay: no length
+
+
+def _random_walks(rng, count, d_h, d_v, speed=0.8, height=40.0, interval=0.25):
+    """Paths [t, x, y, z] of a sphere falling at `speed` with diffusivities d_h, d_v."""
+    steps = int((height + 2.0) / speed / interval) + 40
+    t = np.arange(steps) * interval
+    paths = []
+    for _ in range(count):
+        xy = 3.0 + np.vstack([[0, 0], np.cumsum(rng.normal(0, math.sqrt(2 * d_h * interval), (steps - 1, 2)), 0)])
+        z = height + 1.0 - speed * t + np.concatenate([[0], np.cumsum(rng.normal(0, math.sqrt(2 * d_v * interval),
+                                                                                    steps - 1))])
+        paths.append(np.column_stack([t, xy, z]).tolist())
+    return paths, height
+
+
+def test_diffusivities_recover_known_values_from_synthetic_random_walks():
+    d_h, d_v, count = 0.03, 0.08, 60
+    paths, height = _random_walks(np.random.default_rng(7), count, d_h, d_v)
+    t = stats.t.ppf(0.95, count - 1)
+    for index, truth in ((0, d_h), (1, d_v)):
+        estimate, half = jackknife_interval(lambda p: diffusivities(p, height)[index], paths)
+        error = half / t                                   # the jackknife standard error
+        assert estimate == pytest.approx(diffusivities(paths, height)[index])
+        assert abs(estimate - truth) < 4 * error and error < 0.35 * truth, (index, estimate, error)
+    still = [[[row[0], 3.0, 3.0, height + 1.0 - 0.8 * row[0]] for row in path] for path in paths[:5]]
+    assert diffusivities(still, height) == pytest.approx((0.0, 0.0), abs=1e-12)
+    assert all(math.isnan(v) for v in diffusivities(paths[:1], height))

@@ -1,0 +1,629 @@
+"""Parameter sweeps: many realizations of a scene over a grid of scene keys.
+
+A sweep file (TOML)::
+
+    [sweep]
+    base = "default"          # a built-in scene name, or a scene file (relative to this file)
+    realizations = 10         # per grid point, >= 1
+    seed = 1                  # base seed, >= 0
+    output = "sweep-out"      # folder (relative to this file unless absolute)
+    record = false            # also write one .rrd per realization
+    workers = 4               # local worker processes (default: os.cpu_count())
+
+    [sweep.set]               # fixed overrides of the base scene
+    "column.height" = 32
+
+    [grid]                    # Cartesian product; the last key varies fastest
+    "fibres.concentration" = [0.5, 1.0, 2.0]
+    "sphere.diameter" = [0.2, 0.5]
+
+Seeds: realization r of grid point p gets ``scene.seed = derive_seed(seed, p, r)``,
+the first 64-bit word of ``numpy.random.SeedSequence(seed, spawn_key=(p, r))``
+shifted right by one bit (an integer in [0, 2**63)). They depend only on the
+sweep file, never on the order or the machine the realizations run on.
+
+One job is one realization, ``Simulation(scene).run()`` in a worker process
+(a local process pool, or the workers of a dask.distributed cluster). The
+submitting process writes each finished realization atomically to
+``OUTPUT/realizations/p<point>-r<realization>-<hash>.json`` (the summary plus
+its identifiers), where ``hash`` is a digest of the resolved scene (seed
+included; output paths excluded; the contents of a ``fibres.configuration``
+file included). A rerun skips realizations whose file exists, so a killed
+sweep resumes where it stopped, and a changed sweep file never reuses a stale
+result. At the end ``results.csv`` (one row per finished realization),
+``points.csv`` (one row per grid point: counts, means with 90 % Student-t
+intervals, entrance length, diffusivities) and ``profiles.csv`` (mean speed
+against depth per point) are written, each atomically.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import functools
+import hashlib
+import io
+import itertools
+import json
+import math
+import os
+import sys
+import tempfile
+import uuid
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from .scene import SECTIONS, SceneError, _show, builtin_scenes, load_scene, scene_from_dict
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+__all__ = ["SweepError", "Job", "Sweep", "SweepReport", "derive_seed", "load_sweep",
+           "run_realization", "run_sweep", "write_tables", "EVENT_KINDS"]
+
+LEVEL = 0.9                 # confidence level of every interval in the tables
+SWEEP_KEYS = ("base", "realizations", "seed", "output", "record", "workers", "set")
+RESERVED = {
+    "scene.seed": "it is derived per realization from sweep.seed",
+    "output.recording": "the sweep writes recordings itself (use sweep.record)",
+    "output.summary": "the sweep writes one result file per realization",
+}
+EVENT_KINDS = ("contact_made_sphere_fibre", "contact_made_fibre_fibre", "broken_by_force",
+               "broken_by_sliding_off", "broken_parallel")
+SUMMARY_COLUMNS = ("status", "message", "fibre_count", "drag_coefficient", "mean_contacting_fibres",
+                   "fall_distance", "sim_time", "steps", *(f"events.{k}" for k in EVENT_KINDS),
+                   "max_drift_correction", "max_sphere_rise", "wall_seconds", "version")
+
+
+class SweepError(SceneError):
+    """One-line, user-facing problem with a sweep file (or one of its scenes)."""
+
+
+def derive_seed(base_seed: int, point: int, realization: int) -> int:
+    """Seed of realization ``realization`` of grid point ``point``: an integer in [0, 2**63).
+
+    ``SeedSequence(base_seed, spawn_key=(point, realization)).generate_state(1, uint64)[0] >> 1``:
+    reproducible, independent of execution order, and distinct streams for distinct indices.
+    """
+    state = np.random.SeedSequence(base_seed, spawn_key=(point, realization)).generate_state(1, np.uint64)
+    return int(state[0] >> np.uint64(1))
+
+
+@dataclass(frozen=True)
+class Job:
+    """One realization: grid point index, realization index, seed, resolved scene and its digest."""
+
+    point: int
+    realization: int
+    seed: int
+    values: tuple            # the grid values of the point, in grid-key order
+    scene: dict              # fully resolved scene (Scene.to_dict()), seed included
+    digest: str              # hash of the scene (see scene_digest)
+
+    @property
+    def name(self) -> str:
+        return f"p{self.point:04d}-r{self.realization:04d}-{self.digest}"
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A parsed, validated sweep file."""
+
+    path: str
+    base: str
+    realizations: int
+    seed: int
+    output: str               # absolute folder
+    record: bool
+    workers: int
+    fixed: dict               # "section.key" -> value
+    grid: dict                # "section.key" -> list of values
+    points: tuple             # per point: tuple of grid values
+    jobs: tuple = field(repr=False)
+
+    @property
+    def grid_keys(self) -> tuple:
+        return tuple(self.grid)
+
+    def result_path(self, job: Job) -> str:
+        return os.path.join(self.output, "realizations", job.name + ".json")
+
+    def recording_path(self, job: Job) -> str:
+        return os.path.join(self.output, "recordings", f"p{job.point:04d}-r{job.realization:04d}.rrd")
+
+
+# ---------------------------------------------------------------- parsing
+
+def _flatten(table: dict, where: str) -> dict:
+    """{"section.key": v} from either quoted keys or dotted / nested tables."""
+    out = {}
+    for name, value in table.items():
+        if isinstance(value, dict):
+            for key, inner in value.items():
+                if isinstance(inner, dict):
+                    raise SweepError(f"{where}: {name}.{key}: too deeply nested (valid: \"section.key\" = value)")
+                out[f"{name}.{key}"] = inner
+        else:
+            out[name] = value
+    return out
+
+
+def _check_key(name: str, where: str) -> tuple[str, str]:
+    section, dot, key = name.partition(".")
+    if not dot or "." in key:
+        raise SweepError(f"{where}: {name!r}: not a scene key (valid: \"section.key\", e.g. \"fibres.concentration\")")
+    if section not in SECTIONS:
+        raise SweepError(f"{where}: {name}: unknown section (valid: {', '.join(SECTIONS)})")
+    known = [f.name for f in dataclasses.fields(SECTIONS[section])]
+    if key not in known:
+        raise SweepError(f"{where}: {name}: unknown key (valid: {', '.join(known)})")
+    if name in RESERVED:
+        raise SweepError(f"{where}: {name}: cannot be set in a sweep: {RESERVED[name]}")
+    return section, key
+
+
+def _integer(table: dict, key: str, default: Any, minimum: int, where: str) -> int:
+    value = table.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise SweepError(f"{where}: sweep.{key} = {_show(value)}: not an integer >= {minimum} "
+                         f"(valid: an integer >= {minimum})")
+    return value
+
+
+def scene_digest(scene: dict) -> str:
+    """12 hex digits identifying a resolved scene's result: every key except output paths,
+    plus the bytes of a ``fibres.configuration`` file."""
+    data = json.loads(json.dumps(scene))
+    data["output"] = {k: v for k, v in data["output"].items() if k not in ("recording", "summary")}
+    digest = hashlib.sha256(json.dumps(data, sort_keys=True).encode())
+    if scene["fibres"]["configuration"]:
+        digest.update(_file_digest(scene["fibres"]["configuration"]))
+    return digest.hexdigest()[:12]
+
+
+@functools.lru_cache(maxsize=64)
+def _file_digest(path: str) -> bytes:
+    try:
+        with open(path, "rb") as stream:
+            return hashlib.sha256(stream.read()).digest()
+    except OSError:
+        return b""   # reported when the scene runs
+
+
+def _relative_to(folder: str, name: str, value: Any) -> Any:
+    """A relative fibres.configuration path is read relative to the sweep file."""
+    if name == "fibres.configuration" and isinstance(value, str) and value and not os.path.isabs(value):
+        return os.path.normpath(os.path.join(folder, value))
+    return value
+
+
+def _with(data: dict, overrides: dict) -> dict:
+    data = json.loads(json.dumps(data))
+    for name, value in overrides.items():
+        section, key = name.split(".")
+        data[section][key] = value
+    return data
+
+
+def load_sweep(path: str) -> Sweep:
+    """Parse and validate a sweep file; every scene of the grid is validated (SweepError otherwise)."""
+    path = os.fspath(path)
+    _file_digest.cache_clear()   # configuration files may have changed since the last call
+    if not os.path.isfile(path):
+        raise SweepError(f"{path}: no such file (valid: a sweep TOML file)")
+    try:
+        with open(path, "rb") as stream:
+            data = tomllib.load(stream)
+    except tomllib.TOMLDecodeError as error:
+        raise SweepError(f"{path}: not valid TOML: {error}") from None
+    except OSError as error:
+        raise SweepError(f"{path}: cannot read: {error.strerror or error}") from None
+    for name in data:
+        if name not in ("sweep", "grid"):
+            raise SweepError(f"{path}: [{name}]: unknown table (valid: [sweep], [sweep.set], [grid])")
+    table = data.get("sweep")
+    if not isinstance(table, dict):
+        raise SweepError(f"{path}: missing [sweep] table (valid: [sweep] with base, realizations, seed, output)")
+    for name in table:
+        if name not in SWEEP_KEYS:
+            raise SweepError(f"{path}: sweep.{name}: unknown key (valid: {', '.join(SWEEP_KEYS)})")
+    for name in ("base", "realizations", "seed", "output"):
+        if name not in table:
+            raise SweepError(f"{path}: sweep.{name}: missing (valid: base, realizations, seed and output are required)")
+    folder = os.path.dirname(os.path.abspath(path))
+
+    base = table["base"]
+    builtins = builtin_scenes()
+    if not isinstance(base, str) or not base:
+        raise SweepError(f"{path}: sweep.base = {_show(base)}: not a string "
+                         f"(valid: a built-in scene ({', '.join(builtins)}) or a scene file)")
+    if base not in builtins:
+        candidate = base if os.path.isabs(base) else os.path.join(folder, base)
+        if not os.path.isfile(candidate):
+            raise SweepError(f"{path}: sweep.base = {_show(base)}: no such built-in scene or file "
+                             f"(valid: {', '.join(builtins)}, or a scene file relative to the sweep file)")
+        base = os.path.normpath(candidate)
+    realizations = _integer(table, "realizations", None, 1, path)
+    seed = _integer(table, "seed", None, 0, path)
+    workers = _integer(table, "workers", os.cpu_count() or 1, 1, path)
+    output = table["output"]
+    if not isinstance(output, str) or not output.strip():
+        raise SweepError(f"{path}: sweep.output = {_show(output)}: not a folder name (valid: a non-empty string)")
+    output = os.path.normpath(output if os.path.isabs(output) else os.path.join(folder, output))
+    record = table.get("record", False)
+    if not isinstance(record, bool):
+        raise SweepError(f"{path}: sweep.record = {_show(record)}: wrong type (valid: true or false)")
+
+    fixed_table = table.get("set", {})
+    if not isinstance(fixed_table, dict):
+        raise SweepError(f"{path}: sweep.set = {_show(fixed_table)}: not a table "
+                         f"(valid: [sweep.set] with \"section.key\" = value)")
+    fixed = _flatten(fixed_table, f"{path}: [sweep.set]")
+    for name in fixed:
+        _check_key(name, f"{path}: [sweep.set]")
+    fixed = {name: _relative_to(folder, name, value) for name, value in fixed.items()}
+    grid_table = data.get("grid", {})
+    if not isinstance(grid_table, dict):
+        raise SweepError(f"{path}: grid = {_show(grid_table)}: not a table (valid: [grid] with \"section.key\" = [values])")
+    grid = _flatten(grid_table, f"{path}: [grid]")
+    for name, values in grid.items():
+        _check_key(name, f"{path}: [grid]")
+        if name in fixed:
+            raise SweepError(f"{path}: [grid] {name}: also in [sweep.set] (valid: a key in one of them)")
+        if not isinstance(values, list) or not values:
+            raise SweepError(f"{path}: [grid] {name} = {_show(values)}: not a list of values "
+                             f"(valid: a non-empty array, e.g. [0.5, 1.0])")
+        grid[name] = [_relative_to(folder, name, value) for value in values]
+
+    try:
+        base_scene = load_scene(base)
+    except SceneError as error:
+        raise SweepError(f"{path}: sweep.base: {error}") from None
+    base_data = base_scene.to_dict()
+    base_data["output"]["recording"] = ""
+    base_data["output"]["summary"] = ""
+    try:
+        base_data = scene_from_dict(_with(base_data, fixed), source=f"{path}: [sweep.set]").to_dict()
+    except SceneError as error:
+        raise SweepError(str(error)) from None
+
+    keys = list(grid)
+    points, jobs = [], []
+    for index, values in enumerate(itertools.product(*(grid[k] for k in keys))):
+        overrides = dict(zip(keys, values))
+        label = ", ".join(f"{k} = {_show(v)}" for k, v in overrides.items())
+        source = f"{path}: grid point {index}" + (f" ({label})" if label else "")
+        try:
+            resolved = scene_from_dict(_with(base_data, overrides), source=source).to_dict()
+        except SceneError as error:
+            raise SweepError(str(error)) from None
+        values = tuple(resolved[k.split(".")[0]][k.split(".")[1]] for k in keys)   # as validated
+        points.append(values)
+        for realization in range(realizations):
+            scene = json.loads(json.dumps(resolved))
+            scene["scene"]["seed"] = derive_seed(seed, index, realization)
+            jobs.append(Job(index, realization, scene["scene"]["seed"], values, scene,
+                            scene_digest(scene)))
+    return Sweep(path=path, base=base, realizations=realizations, seed=seed, output=output,
+                 record=record, workers=workers, fixed=fixed, grid=grid,
+                 points=tuple(tuple(p) for p in points), jobs=tuple(jobs))
+
+
+# ---------------------------------------------------------------- one job
+
+def run_realization(payload: dict) -> dict:
+    """Run one realization in a worker: ``payload`` has ``job`` (identifiers), ``scene`` (resolved)
+    and ``recording`` (a .rrd path or ""). Returns the record written as the realization's JSON."""
+    import contextlib
+
+    from .engine import Simulation
+    from .kernels import ensure_taichi
+
+    with contextlib.redirect_stderr(io.StringIO()):   # Taichi's start-up banner, once per worker
+        ensure_taichi()
+    job = payload["job"]
+    scene = scene_from_dict(payload["scene"], source=f"point {job['point']} realization {job['realization']}")
+    observers, temporary = [], ""
+    if payload["recording"]:
+        from .record import Recorder
+
+        folder = os.path.dirname(payload["recording"])
+        os.makedirs(folder, exist_ok=True)
+        temporary = os.path.join(folder, f".tmp-{uuid.uuid4().hex}.rrd")
+        observers.append(Recorder(temporary, scene.output.frame_interval))
+    try:
+        summary = Simulation(scene, observers=observers).run()
+    except BaseException:
+        if temporary and os.path.exists(temporary):
+            os.remove(temporary)
+        raise
+    if temporary:
+        os.replace(temporary, payload["recording"])
+    return {**job, "recording": payload["recording"] or None, "summary": summary}
+
+
+def _payload(sweep: Sweep, job: Job) -> dict:
+    identifiers = {"point": job.point, "realization": job.realization, "seed": job.seed,
+                   "digest": job.digest, "grid": dict(zip(sweep.grid_keys, job.values))}
+    return {"job": identifiers, "scene": job.scene,
+            "recording": sweep.recording_path(job) if sweep.record else ""}
+
+
+# ---------------------------------------------------------------- files
+
+def _write_atomic(path: str, text: str) -> None:
+    """Write through a temporary file in the same folder, then rename (readers never see a partial file)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix=".tmp-", dir=folder)
+    try:
+        os.chmod(temporary, 0o644)   # mkstemp makes it private
+        with os.fdopen(handle, "w", encoding="utf-8", newline="") as stream:
+            stream.write(text)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        if os.path.exists(temporary):
+            os.remove(temporary)
+        raise
+
+
+def _read_result(sweep: Sweep, job: Job) -> dict | None:
+    """The stored record of a job, or None when it has not finished (or its file is unreadable)."""
+    try:
+        with open(sweep.result_path(job), encoding="utf-8") as stream:
+            record = json.load(stream)
+    except (OSError, ValueError):
+        return None
+    if record.get("digest") != job.digest or "summary" not in record:
+        return None
+    return record
+
+
+def _write_result(sweep: Sweep, job: Job, record: dict) -> None:
+    _write_atomic(sweep.result_path(job), json.dumps(record) + "\n")
+
+
+def _csv_text(header: list, rows: list) -> str:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(header)
+    for row in rows:
+        writer.writerow([_cell(v) for v in row])
+    return buffer.getvalue()
+
+
+def _cell(value) -> str:
+    """CSV text: "" for None / nan, exact floats, TOML-style booleans."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return ""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(float(value)) if isinstance(value, float) else str(value)
+
+
+def _summary_columns(summaries: list) -> list:
+    """Every scalar summary value: SUMMARY_COLUMNS first, then any others the summaries hold."""
+    columns = list(SUMMARY_COLUMNS)
+    for summary in summaries:
+        for key, value in summary.items():
+            if key == "events" and isinstance(value, dict):
+                names = [f"events.{kind}" for kind in value]
+            elif key == "seed" or isinstance(value, (dict, list)):
+                continue
+            else:
+                names = [key]
+            columns += [name for name in names if name not in columns]
+    return columns
+
+
+def _summary_value(summary: dict, column: str):
+    if column.startswith("events."):
+        return summary.get("events", {}).get(column[len("events."):])
+    return summary.get(column)
+
+
+def write_tables(sweep: Sweep) -> dict:
+    """Write results.csv, points.csv and profiles.csv from the finished realizations.
+
+    Returns the table paths and the counts {"completed", "incomplete", "missing"}.
+    Realizations whose status is not "completed" are counted as incomplete and
+    left out of every mean; missing ones have not finished yet.
+    """
+    from .observables import (confidence_interval, diffusivities, entrance_length,
+                              jackknife_interval, mean_speed_profile)
+
+    keys = list(sweep.grid_keys)
+    result_rows, point_rows, profile_rows = [], [], []
+    totals = {"completed": 0, "incomplete": 0, "missing": 0}
+    by_point: dict[int, list] = {i: [] for i in range(len(sweep.points))}
+    records = []
+    for job in sweep.jobs:
+        record = _read_result(sweep, job)
+        if record is None:
+            totals["missing"] += 1
+            continue
+        records.append((job, record))
+        by_point[job.point].append(record["summary"])
+        totals["completed" if record["summary"]["status"] == "completed" else "incomplete"] += 1
+    columns = _summary_columns([record["summary"] for _, record in records])
+    for job, record in records:
+        result_rows.append([job.point, job.realization, job.seed, *job.values,
+                            *(_summary_value(record["summary"], c) for c in columns),
+                            job.digest, record.get("recording")])
+    for index, values in enumerate(sweep.points):
+        summaries = by_point[index]
+        done = [s for s in summaries if s["status"] == "completed"]
+        cd = confidence_interval([s["drag_coefficient"] for s in done], LEVEL)
+        contacting = confidence_interval([s["mean_contacting_fibres"] for s in done], LEVEL)
+        height = float(done[0]["scene"]["column"]["height"]) if done else math.nan
+        depth_bin = float(done[0]["speed_profile"]["depth_bin"]) if done else math.nan
+        profiles = [s["speed_profile"]["speeds"] for s in done]
+        paths = [s["path_samples"] for s in done]
+
+        def fit_length(subset):
+            depths, mean, _, _ = mean_speed_profile(subset, depth_bin)
+            return entrance_length(depths, mean)[0]
+
+        if done:
+            depths, mean, half, count = mean_speed_profile(profiles, depth_bin, LEVEL)
+            length, speed_far = entrance_length(depths, mean)
+            length_half = jackknife_interval(fit_length, profiles, LEVEL)[1]
+            horizontal = jackknife_interval(lambda p: diffusivities(p, height)[0], paths, LEVEL)
+            vertical = jackknife_interval(lambda p: diffusivities(p, height)[1], paths, LEVEL)
+            profile_rows += [[index, *values, float(d), m, h, int(c)]
+                             for d, m, h, c in zip(depths, mean, half, count)]
+        else:
+            length = speed_far = length_half = math.nan
+            horizontal = vertical = (math.nan, math.nan)
+        point_rows.append([index, *values, sweep.realizations, len(done), len(summaries) - len(done),
+                           sweep.realizations - len(summaries), *cd, *contacting,
+                           length, length_half, speed_far, *horizontal, *vertical])
+    paths = {name: os.path.join(sweep.output, f"{name}.csv") for name in ("results", "points", "profiles")}
+    _write_atomic(paths["results"], _csv_text(
+        ["point", "realization", "seed", *keys, *columns, "scene_hash", "recording"], result_rows))
+    _write_atomic(paths["points"], _csv_text(
+        ["point", *keys, "realizations", "completed", "incomplete", "missing",
+         "drag_coefficient", "drag_coefficient_ci90", "mean_contacting_fibres", "mean_contacting_fibres_ci90",
+         "entrance_length", "entrance_length_ci90", "entrance_speed_far", "D_h", "D_h_ci90", "D_v", "D_v_ci90"],
+        point_rows))
+    _write_atomic(paths["profiles"], _csv_text(
+        ["point", *keys, "depth", "mean_speed", "mean_speed_ci90", "count"], profile_rows))
+    return {"tables": paths, **totals}
+
+
+# ---------------------------------------------------------------- execution
+
+@dataclass
+class SweepReport:
+    """Outcome of :func:`run_sweep`: counts of jobs, failures (job name -> one-line error) and tables."""
+
+    total: int
+    skipped: int              # already finished before this run
+    ran: int = 0              # finished in this run
+    failures: dict = field(default_factory=dict)
+    completed: int = 0        # over the whole sweep, from the tables
+    incomplete: int = 0
+    missing: int = 0
+    tables: dict = field(default_factory=dict)
+    interrupted: bool = False
+
+
+def _one_line(error: BaseException) -> str:
+    text = " ".join(str(error).split()) or type(error).__name__
+    return f"{type(error).__name__}: {text}"
+
+
+def run_sweep(sweep: Sweep, *, scheduler: str | None = None, workers: int | None = None,
+              progress: bool = True, max_jobs: int | None = None,
+              select: Callable[[Job], bool] | None = None) -> SweepReport:
+    """Run every unfinished realization, write each one as it arrives, then write the tables.
+
+    ``scheduler``: address of a running dask.distributed scheduler (else a local process pool
+    of ``workers`` or ``sweep.workers`` processes). ``max_jobs`` and ``select`` restrict which
+    unfinished jobs run now (the rest stay missing; a later call runs them).
+    A job that raises is reported in ``failures`` and left missing, so a rerun retries it.
+    """
+    todo = [job for job in sweep.jobs if _read_result(sweep, job) is None]
+    report = SweepReport(total=len(sweep.jobs), skipped=len(sweep.jobs) - len(todo))
+    if select is not None:
+        todo = [job for job in todo if select(job)]
+    if max_jobs is not None:
+        todo = todo[:max_jobs]
+    client = _connect(scheduler) if todo and scheduler else None
+    os.makedirs(os.path.join(sweep.output, "realizations"), exist_ok=True)
+    from tqdm import tqdm
+
+    bar = tqdm(total=report.total, initial=report.skipped, desc="realizations", unit="run",
+               file=sys.stderr, disable=not progress or not todo, dynamic_ncols=True)
+
+    def finished(job: Job, record: dict | None, error: BaseException | None) -> None:
+        if error is not None:
+            report.failures[job.name] = _one_line(error)
+        else:
+            _write_result(sweep, job, record)
+            report.ran += 1
+        bar.update(1)
+
+    try:
+        if client is not None:
+            _run_dask(sweep, todo, client, finished)
+        elif todo:
+            _run_local(sweep, todo, workers or sweep.workers, finished)
+    except KeyboardInterrupt:
+        report.interrupted = True
+    finally:
+        bar.close()
+        if client is not None:
+            client.close()
+        counts = write_tables(sweep)
+        report.tables = counts.pop("tables")
+        for name, value in counts.items():
+            setattr(report, name, value)
+    return report
+
+
+def _run_local(sweep: Sweep, todo: list, workers: int, finished) -> None:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    context = multiprocessing.get_context("spawn")   # no fork of a process holding threads
+    pool = ProcessPoolExecutor(max_workers=max(1, min(workers, len(todo))), mp_context=context)
+    try:
+        futures = {pool.submit(run_realization, _payload(sweep, job)): job for job in todo}
+        for future in as_completed(futures):
+            job = futures[future]
+            try:
+                record = future.result()
+            except BrokenProcessPool as error:
+                finished(job, None, RuntimeError(f"a worker process died ({error})"))
+                continue
+            except Exception as error:  # a bug or an unreadable input in one realization
+                finished(job, None, error)
+                continue
+            finished(job, record, None)
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _connect(address: str):
+    """A dask.distributed Client of the running scheduler at ``address`` (SweepError if none)."""
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        raise SweepError(f"--scheduler {address}: dask.distributed is not installed "
+                         f"(valid: pip install 'tfibre[dask]')") from None
+    try:
+        return Client(address, timeout="20s")
+    except (OSError, TimeoutError, ValueError, TypeError) as error:
+        raise SweepError(f"--scheduler {address}: cannot connect to a dask scheduler: {_one_line(error)} "
+                         f"(valid: the address of a running scheduler, e.g. tcp://host:8786)") from None
+
+
+def _run_dask(sweep: Sweep, todo: list, client, finished) -> None:
+    """Submit every job to the cluster; write each result here as it arrives."""
+    from dask.distributed import as_completed
+
+    token = uuid.uuid4().hex[:8]
+    futures = {}
+    for job in todo:
+        future = client.submit(run_realization, _payload(sweep, job), pure=False,
+                               key=f"tfibre-{job.name}-{token}")
+        futures[future] = job
+    for future in as_completed(list(futures)):
+        job = futures[future]
+        try:
+            record = future.result()
+        except Exception as error:  # raised in the worker (or the worker was lost)
+            finished(job, None, error)
+            continue
+        finished(job, record, None)
+        future.release()
