@@ -74,8 +74,10 @@ def assert_complementary(result, A, q, tol=1e-8):
     assert np.all(np.isfinite(N))
     assert np.all(N >= 0.0)
     np.testing.assert_allclose(w, A @ N + q, rtol=0, atol=1e-12 * scale * max(1.0, N.max(initial=0)))
-    assert np.all(w >= -tol * scale)
-    assert np.all(np.abs(N * w) <= tol * scale * max(1.0, N.max(initial=0)))
+    # the regularization is a compliance: a contact carrying N closes at eps * N at most
+    compliance = 1e-10 * float(np.mean(np.diag(A))) * N
+    assert np.all(w >= -tol * scale - 1.01 * compliance)
+    assert np.all(np.abs(N * w) <= tol * scale * max(1.0, N.max(initial=0)) + 1.01 * compliance * N)
     assert result.residual <= 1e-10
     assert result.residual == pytest.approx(
         complementarity_residual(N, regularized(A) @ N + q, scale), abs=1e-15)

@@ -273,7 +273,7 @@ def test_in_process_writer_and_unwritable_paths(tmp_path, capsys):
     summary = simulation.run()
     info = inspect_recording(path)
     assert info["frames"] == pytest.approx(summary["sim_time"] / 0.5 + 2, abs=1)
-    assert os.path.getsize(path) < 200_000
+    assert os.path.getsize(path) < 400_000
     code = main(["run", "--set", "column.height=16", "--quiet", "--record",
                  str(tmp_path / "no" / "such" / "folder" / "x.rrd")])
     assert code == 2

@@ -63,7 +63,7 @@ APPLICATION_ID = "tfibre"
 FORMAT = 2                          # layout version stored in /__properties/tfibre
 CHUNK = 512                         # static fibres per /fibres/static/<k> entity
 FLUSH_FRAMES = 200                  # the writer sends buffered frames at least this often ...
-FLUSH_SECONDS = 0.5                 # ... or after this much wall time (a file) ...
+FLUSH_SECONDS = 2.0                 # ... or after this much wall time (a file) ...
 LIVE_FLUSH_SECONDS = 0.25           # ... (a live viewer)
 LIVE_FLUSH_TIMEOUT = 30.0           # the end of a live stream waits this long for the viewer [s]
 HANDOFF_FRAMES = 64                 # the Recorder hands frames to the writer in batches ...
@@ -750,39 +750,6 @@ def contact_points(model, state) -> np.ndarray:
 
 # ---------------------------------------------------------------- reading
 
-@dataclass
-class Frame:
-    """The recorded state at one time (used when tfibre.render has no Frame of its own).
-
-    time            sim time of the recorded frame (the latest at or before the request)
-    segments        (N, 2, 3) fibre end points, by fibre index
-    fibre_radius    fibre radius d/2 = 1/(2r)
-    sphere_centre   (3,)
-    sphere_radius   sigma/2
-    in_cluster      (N,) bool: in the sphere's cluster (touching ones included)
-    touching        (N,) bool: in contact with the sphere
-    path            (P, 3) sphere centre at every frame up to `time`
-    contacts        (K, 3) contact points
-    column          (3,) column size (width, depth, height)
-    contact_forces  (K,) normal force of each contact (0 for contacts just made)
-    metrics         {name: value} of /metrics/* (nan where not logged yet)
-    event           contact changes up to `time`
-    """
-    time: float
-    segments: np.ndarray
-    fibre_radius: float
-    sphere_centre: np.ndarray
-    sphere_radius: float
-    in_cluster: np.ndarray | None = None
-    touching: np.ndarray | None = None
-    path: np.ndarray | None = None
-    contacts: np.ndarray | None = None
-    column: np.ndarray | None = None
-    contact_forces: np.ndarray | None = None
-    metrics: dict | None = None
-    event: int = 0
-
-
 class _Recording:
     """A loaded tfibre recording: its chunk store and static data."""
 
@@ -921,15 +888,6 @@ def _nanoseconds(time: float) -> int:
     return int(round(float(time) * 1e9))
 
 
-def _frame_class():
-    """tfibre.render.Frame when the renderer defines one, else record.Frame."""
-    try:
-        from .render import Frame as RenderFrame
-    except ImportError:
-        return Frame
-    return RenderFrame
-
-
 def _open(path: str) -> "_Recording":
     """Load a recording; every failure is a RecordingError with a one-line reason."""
     try:
@@ -944,12 +902,11 @@ def _open(path: str) -> "_Recording":
 def read_frames(path: str, times) -> list:
     """The recorded state at each time in `times` (latest-at: the last frame at or before it).
 
-    Returns one Frame per time (tfibre.render.Frame when available, with the
-    extra attributes contact_forces, metrics and event; else record.Frame).
+    Returns one tfibre.render.Frame per time, with contact_forces, metrics and event filled.
     Float data come back at float32 precision. Raises RecordingError for a
     missing, foreign or truncated file and ValueError for a negative time.
     """
-    from dataclasses import fields as dataclass_fields
+    from .render import Frame
 
     times = [float(t) for t in times]
     for t in times:
@@ -973,8 +930,6 @@ def read_frames(path: str, times) -> list:
     props = recording.properties
     column = np.asarray(props.get("column", [np.nan] * 3), np.float64)
     force_scale = float(props.get("force_scale", 1.0))
-    kind = _frame_class()
-    accepted = {f.name for f in dataclass_fields(kind)}
     frames = []
     for request, snap, index in zip(times, snapped, slot):
         i = rows[int(snap)]
@@ -1016,11 +971,7 @@ def read_frames(path: str, times) -> list:
             "contacts": contacts, "column": column, "contact_forces": forces,
             "metrics": metrics, "event": int(event.as_py()) if event is not None and event.is_valid else 0,
         }
-        frame = kind(**{key: value for key, value in values.items() if key in accepted})
-        for key, value in values.items():
-            if key not in accepted:
-                setattr(frame, key, value)
-        frames.append(frame)
+        frames.append(Frame(**values))
     return frames
 
 

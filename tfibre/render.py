@@ -80,6 +80,9 @@ class Frame:
     path: np.ndarray | None = None
     contacts: np.ndarray | None = None
     column: np.ndarray | None = None
+    contact_forces: np.ndarray | None = None   # (K,) normal forces (read from a recording)
+    metrics: dict | None = None                # {name: value} of /metrics/* (from a recording)
+    event: int = 0                             # contact changes up to `time` (from a recording)
 
     def __post_init__(self):
         self.time = float(self.time)
