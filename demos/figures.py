@@ -34,12 +34,11 @@ import argparse
 import math
 import os
 import sys
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from sweeplib import (HERE, fmt, load_groups, pyplot, read_points, read_results, restrict, run_groups,
+from sweeplib import (HERE, fmt, ledger_total, load_groups, pyplot, read_points, read_results, restrict, run_groups,
                       stable_seed, sweep_text, write_csv, write_if_changed)
 from tfibre import theory
 
@@ -179,6 +178,7 @@ def fig13_uses() -> list:
 
 @dataclass
 class Run:
+    every: list                                     # every use of the figure (for the full-run estimate)
     uses: list
     sweeps: list = field(default_factory=list)      # restricted Sweeps, one per use
     kept: list = field(default_factory=list)        # point indices per use
@@ -186,12 +186,13 @@ class Run:
 
 
 def prepare(uses: list, quick: bool, realizations: int | None) -> Run:
-    run = Run([])
+    run = Run(list(uses), [])
+    for use in uses:
+        use.group.write()      # every sweep file of the figure, so each can be run alone
     for use in uses:
         keep = use.keep_quick if quick else (use.keep_full or (lambda v: True))
         if keep is None:
             continue
-        use.group.write()
         (sweep,) = load_groups([use.group.path])
         count = realizations or (use.quick_realizations if quick else None)
         restricted, points = restrict(sweep, count, keep)
@@ -243,6 +244,10 @@ def cost_estimate(uses: list, rows: list, axis) -> tuple[float, bool]:
     return total, outside
 
 
+def ledger_path(name: str, quick: bool) -> str:
+    return os.path.join(RUN_DIR, f"wall_log-{name}{'-quick' if quick else ''}.json")
+
+
 def hours(seconds: float) -> str:
     return f"{seconds / 3600:.1f} core-h" if seconds >= 3600 else f"{seconds / 60:.0f} core-min"
 
@@ -260,13 +265,24 @@ def header(title: str, args, run: Run, rows: list, estimate: tuple, name: str) -
     else:
         lines += [f"Full run (`{command}`): {done} realizations completed of {total}.", ""]
     sim = sum(sum(r["walls"]) for r in rows)
-    lines += [f"Wall time of this run here: {run.wall:.0f} s on {args.workers or 'the default'} local worker(s) "
-              f"of a shared 2-core machine ({sim:.0f} s of simulation summed over realizations, including any "
-              f"reused from an earlier run). Estimated full run: {hours(estimate[0])}"
+    total, ran, calls = ledger_total(ledger_path(name, args.quick))
+    lines += [f"Wall time here: {total:.0f} s in all over {calls} invocation(s) of this command that ran {ran} "
+              f"realization(s) (this invocation: {run.wall:.0f} s), on {args.workers or os.cpu_count()} local "
+              f"worker(s) of a shared 2-core machine; {sim:.0f} s of simulation summed over the realizations in the "
+              f"table (some may have been run by another figure sharing its sweeps). "
+              f"Estimated full run: {hours(estimate[0])}"
               f"{' or more (points beyond the measured ones are costed as the largest measured one; large spheres cost far more)' if estimate[1] else ''}.",
               "", "No hydrodynamic interactions, isotropic free fibres. Means over the completed realizations "
               "with 90 % Student-t intervals (jackknife for the diffusivities).", ""]
     return lines
+
+
+def suffix(args, rows) -> str:
+    """Title suffix of a quick run: its realization count per point."""
+    if not args.quick:
+        return ""
+    asked = sorted({int(r["point"]["realizations"]) for r in rows})
+    return f"\nQUICK RUN: {'/'.join(map(str, asked))} realizations per point"
 
 
 def save(base: str, md: list, csv_header: list, csv_rows: list, fig) -> None:
@@ -301,6 +317,17 @@ DRAG_CSV = ["nL3", "sigma", "aspect_ratio", "column", "max_step", "realizations"
 def drag_csv(d):
     return [d["nL3"], d["sigma"], d["r"], d["column"], d["max_step"], d["asked"], d["completed"], d["incomplete"],
             d["missing"], d["cd1"], d["cd1_ci"], d["contacting"], d["contacting_ci"], d["wall"]]
+
+
+def sigma_axis(ax) -> None:
+    """Log sigma axis from 0.08 to 12 with plain tick labels."""
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter
+
+    ax.set_xscale("log")
+    ax.set_xlim(0.08, 12)
+    ax.xaxis.set_major_locator(FixedLocator([0.1, 0.2, 0.5, 1, 2, 5, 10]))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.xaxis.set_minor_formatter(NullFormatter())
 
 
 def errorbar(ax, x, y, err, **kw):
@@ -338,12 +365,12 @@ def fig6(args, run, rows):
     ax.set_ylim(bottom=0)
     ax.set_xlabel("nL$^3$")
     ax.set_ylabel("C$_d$ − 1")
-    ax.set_title("Fig. 6: σ = 0.5 L, r = 20, no hydrodynamics" + (" (QUICK RUN)" if args.quick else ""))
+    ax.set_title("Fig. 6: σ = 0.5 L, r = 20, no hydrodynamics" + suffix(args, rows))
     ax.legend(loc="upper left", fontsize=9)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     md = header("Fig. 6: C_d - 1 against nL^3 (sigma = 0.5, r = 20)", args, run, rows,
-                cost_estimate(run.uses, rows, lambda s: s["fibres"]["concentration"]), "fig6")
+                cost_estimate(run.every, rows, lambda s: s["fibres"]["concentration"]), "fig6")
     md += ["| nL^3 | column | completed/total | C_d - 1 | (C_d - 1)/nL^3 | paper 0.072 nL^3 | contacting fibres "
            "| wall s / realization |", "|---|---|---|---|---|---|---|---|"]
     for x in d:
@@ -374,19 +401,18 @@ def sigma_figure(args, run, rows, concentration, name, number):
                label=f"large sphere: {LARGE_SPHERE_SLOPE} nL$^3$ = {LARGE_SPHERE_SLOPE * concentration:.3g}")
     ax.axvspan(*PAPER_PEAK, color="tab:orange", alpha=0.15, label="paper: drag peak, σ between 1 and 2 L")
     log_errorbar(ax, s, cd1, ci, color="tab:blue", label="tfibre (90 % CI)")
-    ax.set_xscale("log")
+    sigma_axis(ax)
     ax.set_yscale("log")
-    ax.set_xlim(0.08, 12)
     ax.set_ylim(low, high)
     ax.set_xlabel("σ / L")
     ax.set_ylabel("C$_d$ − 1")
     ax.set_title(f"Fig. {number}: nL$^3$ = {concentration:g}, r = 20, no hydrodynamics"
-                 + (" (QUICK RUN)" if args.quick else ""))
-    ax.legend(loc="upper left", fontsize=8)
+                 + suffix(args, rows))
+    ax.legend(loc="lower right", fontsize=8)
     ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
     md = header(f"Fig. {number}: C_d - 1 against sigma/L at nL^3 = {concentration:g} (r = 20)", args, run, rows,
-                cost_estimate(run.uses, rows, lambda sc: sc["sphere"]["diameter"]), name)
+                cost_estimate(run.every, rows, lambda sc: sc["sphere"]["diameter"]), name)
     md += ["| sigma/L | column | max_step | completed/total | C_d - 1 | eq. (4.6) | 0.013 nL^3 | contacting fibres "
            "| wall s / realization |", "|---|---|---|---|---|---|---|---|---|"]
     for x in d:
@@ -428,20 +454,20 @@ def fig11(args, run, rows):
     ax.axhline(LARGE_SPHERE_SLOPE * 0.6, color="k", ls=":", label="large sphere: 0.013 nL$^3$")
     bx.axhspan(*PAPER_RATIO_500, color="tab:green", alpha=0.15, label="paper: r = 500 / r = 20 is 0.37–0.48")
     for a in (ax, bx):
-        a.set_xscale("log")
+        sigma_axis(a)
         a.set_xlabel("σ / L")
         a.grid(alpha=0.3, which="both")
     ax.set_yscale("log")
     ax.set_ylabel("C$_d$ − 1")
     bx.set_ylabel("(C$_d$ − 1) / (C$_d$ − 1)$_{r=20}$")
     bx.set_ylim(0, 1.6)
-    ax.set_title("Fig. 11: nL$^3$ = 0.6, no hydrodynamics" + (" (QUICK)" if args.quick else ""))
+    ax.set_title("Fig. 11: nL$^3$ = 0.6, no hydrodynamics" + suffix(args, rows))
     bx.set_title("ratio to r = 20")
     ax.legend(fontsize=8, loc="upper left")
     bx.legend(fontsize=7, loc="upper right")
     fig.tight_layout()
     md = header("Fig. 11: C_d - 1 against sigma/L for r = 20, 50, 500 at nL^3 = 0.6", args, run, rows,
-                cost_estimate(run.uses, rows, lambda sc: sc["sphere"]["diameter"]), "fig11")
+                cost_estimate(run.every, rows, lambda sc: sc["sphere"]["diameter"]), "fig11")
     md += ["| sigma/L | r | completed/total | C_d - 1 | ratio to r = 20 | log 40 / log 2r | wall s / realization |",
            "|---|---|---|---|---|---|---|"]
     csv_rows = []
@@ -471,27 +497,34 @@ def fig13(args, run, rows):
                   "wall": float(np.mean(r["walls"])) if r["walls"] else math.nan})
     d.sort(key=lambda x: x["n"])
     n = np.array([x["n"] for x in d])
-    fig, ax = plt.subplots(figsize=(7, 5))
-    grid = np.linspace(0, max(n.max() if n.size else 5, 5) * 1.05, 50)
-    errorbar(ax, n, [x["dv"] / x["scale"] for x in d], np.array([x["dv_ci"] / x["scale"] for x in d]),
-             color="tab:red", label="D$_v$ tfibre (90 % CI)")
-    errorbar(ax, n, [x["dh"] / x["scale"] for x in d], np.array([x["dh_ci"] / x["scale"] for x in d]),
-             fmt="s", color="tab:blue", label="D$_h$ tfibre (90 % CI)")
+    fig, ax = plt.subplots(figsize=(10, 5))
+    grid = np.geomspace(0.3, max(n.max() if n.size else 5, 5) * 1.5, 50)
+    log_errorbar(ax, n, [x["dv"] / x["scale"] for x in d], np.array([x["dv_ci"] / x["scale"] for x in d]),
+                 color="tab:red", label="D$_v$ tfibre (90 % CI)")
+    log_errorbar(ax, n * 1.03, [x["dh"] / x["scale"] for x in d], np.array([x["dh_ci"] / x["scale"] for x in d]),
+                 fmt="s", color="tab:blue", label="D$_h$ tfibre (90 % CI)")
     ax.plot(n, [x["dv_t"] / x["scale"] for x in d], "--", color="tab:red",
             label="D$_v$ small-sphere theory (5.5), fixed fibres")
     ax.plot(n, [x["dh_t"] / x["scale"] for x in d], "--", color="tab:blue",
             label="D$_h$ small-sphere theory (5.4), fixed fibres")
     ax.plot(grid, PAPER_DV * grid, ":", color="tab:red", label=f"paper (with HI): D$_v$ = {PAPER_DV} nL$^3$ U$_s$σ")
     ax.plot(grid, PAPER_DH * grid, ":", color="tab:blue", label=f"paper (with HI): D$_h$ = {PAPER_DH} nL$^3$ U$_s$σ")
-    ax.set_xlim(0, grid[-1])
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter
+
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlim(grid[0], grid[-1])
+    ax.xaxis.set_major_locator(FixedLocator([0.5, 1, 2, 5, 10, 20]))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.xaxis.set_minor_formatter(NullFormatter())
     ax.set_xlabel("nL$^3$")
     ax.set_ylabel("D / (U$_s$ σ)")
-    ax.set_title("Fig. 13: σ = 0.2 L, r = 20, no hydrodynamics" + (" (QUICK RUN)" if args.quick else ""))
-    ax.legend(fontsize=8, loc="upper left")
-    ax.grid(alpha=0.3)
+    ax.set_title("Fig. 13: σ = 0.2 L, r = 20, no hydrodynamics" + suffix(args, rows))
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
     md = header("Fig. 13: diffusivities of a sigma = 0.2 sphere against nL^3", args, run, rows,
-                cost_estimate(run.uses, rows, lambda sc: sc["fibres"]["concentration"]), "fig13")
+                cost_estimate(run.every, rows, lambda sc: sc["fibres"]["concentration"]), "fig13")
     md += ["Scaled by U_s sigma (U_s = 1/C_d measured). Theory: `small_sphere_diffusivities` (fixed fibres, "
            "valid for nL^3 << 1/(9 sigma^2) = 2.8); paper's lines include hydrodynamic interactions.", "",
            "| nL^3 | completed/total | C_d - 1 | D_h/(U_s sigma) | theory | paper (HI) | D_v/(U_s sigma) | theory "
@@ -536,7 +569,8 @@ def main(argv=None) -> int:
         if not args.quiet:
             print(f"{name}: {sum(len(s.jobs) for s in run.sweeps)} realization(s) in {len(run.sweeps)} sweep(s)",
                   file=sys.stderr)
-        run.wall = run_groups(run.sweeps, scheduler=args.scheduler, workers=args.workers, progress=not args.quiet)
+        run.wall = run_groups(run.sweeps, scheduler=args.scheduler, workers=args.workers, progress=not args.quiet,
+                              ledger=ledger_path(name, args.quick))
         rows = collect(run)
         md, csv_header, csv_rows, fig = draw(args, run, rows)
         base = os.path.join(args.out, name + ("-quick" if args.quick else ""))

@@ -81,8 +81,13 @@ def restrict(sweep, realizations: int | None = None, keep=None):
     return dataclasses.replace(sweep, realizations=count, jobs=jobs), points
 
 
-def run_groups(sweeps: list, *, scheduler: str | None, workers: int | None, progress: bool = True) -> float:
+def run_groups(sweeps: list, *, scheduler: str | None, workers: int | None, progress: bool = True,
+               ledger: str | None = None) -> float:
     """Run every sweep (a ``Sweep``, already restricted); return the wall time [s].
+
+    ``ledger``: a JSON file to which this call appends {"wall", "ran", "workers", "scheduler",
+    "when"} when it ran any realization, so the wall time of a result built over several
+    (resumed) invocations can be reported (:func:`ledger_total`).
 
     Locally the sweeps run one after another, each on a pool of ``workers``
     processes. With a Dask ``scheduler`` they are submitted concurrently (one
@@ -90,10 +95,13 @@ def run_groups(sweeps: list, *, scheduler: str | None, workers: int | None, prog
     """
     start = time.perf_counter()
     failures = {}
+    ran = []
 
     def one(sweep, show):
         report = run_sweep(sweep, scheduler=scheduler, workers=workers, progress=show)
+        ran.append(report.ran)
         if report.interrupted:
+            _append_ledger(ledger, time.perf_counter() - start, sum(ran), workers, scheduler)
             raise KeyboardInterrupt
         failures.update({f"{sweep.path}: {name}": error for name, error in report.failures.items()})
         return report
@@ -111,7 +119,34 @@ def run_groups(sweeps: list, *, scheduler: str | None, workers: int | None, prog
         print(f"failed: {name}: {error}", file=sys.stderr)
     if failures:
         print(f"{len(failures)} realization(s) failed; run the same command again to retry them", file=sys.stderr)
-    return time.perf_counter() - start
+    wall = time.perf_counter() - start
+    _append_ledger(ledger, wall, sum(ran), workers, scheduler)
+    return wall
+
+
+def _append_ledger(path, wall, ran, workers, scheduler) -> None:
+    if not path or not ran:
+        return
+    entries = read_ledger(path)
+    entries.append({"wall": wall, "ran": ran, "workers": workers or os.cpu_count(),
+                    "scheduler": scheduler, "when": time.strftime("%Y-%m-%d %H:%M:%S")})
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w", encoding="utf-8") as stream:
+        json.dump(entries, stream, indent=1)
+
+
+def read_ledger(path) -> list:
+    try:
+        with open(path, encoding="utf-8") as stream:
+            return json.load(stream)
+    except (OSError, ValueError):
+        return []
+
+
+def ledger_total(path) -> tuple[float, int, int]:
+    """(wall seconds, realizations run, invocations) summed over a ledger."""
+    entries = read_ledger(path)
+    return sum(e["wall"] for e in entries), sum(e["ran"] for e in entries), len(entries)
 
 
 def read_points(sweep, points=None) -> list[dict]:

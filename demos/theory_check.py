@@ -24,15 +24,16 @@ import glob
 import math
 import os
 import sys
-import time
 
 import numpy as np
 
-from sweeplib import HERE, fmt, load_groups, read_points, read_results, restrict, run_groups, write_csv
+from sweeplib import (HERE, fmt, ledger_total, load_groups, read_points, read_results, restrict, run_groups,
+                      write_csv)
 from tfibre import theory
 from tfibre.observables import confidence_interval
 
 TIMESTEP = os.path.join(HERE, "sweeps", "theory_check_timestep.toml")
+LEDGER = os.path.join(HERE, "runs", "theory_check", "wall_log.json")
 SWEEPS = sorted(glob.glob(os.path.join(HERE, "sweeps", "theory_check_sigma*.toml")),
                 key=lambda p: float(p.rsplit("sigma", 1)[1][:-5]))
 
@@ -70,6 +71,11 @@ def analyse(sweep) -> dict:
         "collisions_per_L": collisions, "collisions_theory": theory.small_sphere_collision_rate(n, sigma),
         "collisions_window": theory.small_sphere_collision_rate(n, sigma) * (height - 15.0),
         "cd1": (cd - 1.0, cd_half), "cd1_theory": cd_theory, "speed": speed,
+        # finite-length corrections (not in the theory): the fibre ends add pi n a^2 to the
+        # collision cross-section (rate x (1 + sigma/L)); treating an end as a point obstacle
+        # (dT = a (-log tan(phi0/2) - cos phi0)) adds pi n a^3/3, i.e. C_d - 1 x (1 + sigma/2L)
+        "collisions_ends": theory.small_sphere_collision_rate(n, sigma) * (1.0 + sigma),
+        "cd1_ends": cd_theory * (1.0 + sigma / 2.0),
         "dh": (point["D_h"], point["D_h_ci90"]), "dh_theory": dh_theory,
         "dv": (point["D_v"], point["D_v_ci90"]), "dv_theory": dv_theory,
         "wall_seconds": float(np.sum([r["wall_seconds"] for r in results])) if results else math.nan,
@@ -114,6 +120,7 @@ def timestep_report(rows: list) -> str:
 def report(rows: list, args, wall: float) -> str:
     worker_seconds = sum(r["wall_seconds"] for r in rows)
     asked = rows[0]["asked"] if rows else 0
+    total, ran, calls = ledger_total(LEDGER)
     lines = [
         "# Small-sphere theory against simulation (pinned fibres)",
         "",
@@ -125,8 +132,9 @@ def report(rows: list, args, wall: float) -> str:
         "Diffusivities in L U0. \"agree\": the theory lies inside the simulation's 90 % interval.",
         "",
         f"Command: `python demos/theory_check.py{' --realizations ' + str(args.realizations) if args.realizations else ''}` "
-        f"({wall:.0f} s wall here on {args.workers or 'the default'} local workers, a shared 2-core machine; "
-        f"{worker_seconds:.0f} s of simulation summed over realizations). "
+        f"({total:.0f} s wall here in all, over {calls} invocation(s) that ran {ran} realizations, on 2 local "
+        f"workers of a shared 2-core machine (this invocation: {wall:.0f} s); {worker_seconds:.0f} s of "
+        f"simulation summed over the realizations of the table). "
         f"Sweeps: `demos/sweeps/theory_check_sigma*.toml`, {asked} realizations per point.",
         "",
         "| sigma/L | nL^3 | realizations completed/total | C_d - 1 sim | C_d - 1 theory | D_h sim | D_h theory "
@@ -143,8 +151,9 @@ def report(rows: list, args, wall: float) -> str:
         "Set-up and checks per point:",
         "",
         "| sigma/L | column (W x D x H, L) | r | max_step | regime margin | collisions / L sim | theory pi nL sigma/4 "
-        "| collisions in window (theory) | U_s | not completed | sim s / realization |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| with ends x (1 + sigma) | collisions in window (theory) | C_d - 1 with ends x (1 + sigma/2) (estimate) "
+        "| U_s | not completed | sim s / realization |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         others = ", ".join(f"{k} {v}" for k, v in r["statuses"].items() if k != "completed") or "none"
@@ -154,8 +163,22 @@ def report(rows: list, args, wall: float) -> str:
         lines.append(
             f"| {r['sigma']:g} | {r['column']} | {r['aspect_ratio']:g} | {r['max_step']:g} | {r['margin']:.2f} "
             f"({'in' if r['regime'] else 'OUT of'} regime) | {fmt(*r['collisions_per_L'], 3)} | "
-            f"{r['collisions_theory']:.3f} | {r['collisions_window']:.0f} | {r['speed']:.4f} | {others} | "
+            f"{r['collisions_theory']:.3f} | {r['collisions_ends']:.3f} | {r['collisions_window']:.0f} | "
+            f"{r['cd1_ends']:.4f} | {r['speed']:.4f} | {others} | "
             f"{r['wall_seconds'] / max(total, 1):.1f} |")
+    checks = [r["agree"][k] for r in rows for k in ("cd1", "dh", "dv")]
+    lines += [
+        "",
+        f"Agreement within the 90 % interval: {sum(checks)} of {len(checks)} comparisons (at 90 % about "
+        f"{0.1 * len(checks):.1f} misses are expected by chance alone if the theory were exact). The theory is "
+        "the leading order in sigma/L, 1/r and n L sigma^2. The collision rate shows the first "
+        "finite-length correction directly: the ends of a fibre add pi n a^2 to its collision cross-section "
+        "2 L a sin(theta), a fraction sigma/L more collisions (column \"with ends\"). Treating an end as a point "
+        "obstacle (delay a (-log tan(phi0/2) - cos phi0) for a first touch at angle phi0 from the vertical) "
+        "adds a fraction sigma/(2L) to C_d - 1 (column \"C_d - 1 with ends\": an estimate, which neglects the "
+        "side collisions cut short by sliding off a fibre end). Realizations that did not complete (a sphere "
+        "caged between pinned fibres: status \"stalled\") are left out of every mean.",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -172,7 +195,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     sweeps = [restrict(s, args.realizations)[0] for s in load_groups(args.sweeps)]
     timestep = [] if args.no_timestep else [restrict(s, args.realizations)[0] for s in load_groups([TIMESTEP])]
-    wall = run_groups(sweeps + timestep, scheduler=args.scheduler, workers=args.workers, progress=not args.quiet)
+    wall = run_groups(sweeps + timestep, scheduler=args.scheduler, workers=args.workers, progress=not args.quiet,
+                      ledger=LEDGER)
     rows = [analyse(s) for s in sweeps]
     text = report(rows, args, wall)
     if timestep:
