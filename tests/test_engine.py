@@ -233,3 +233,37 @@ def test_side_contact_reaching_a_fibre_end_does_not_chatter():
     assert summary["events"]["side_contact_reached_end"] >= 1
     assert sum(summary["events"].values()) < 500
     assert summary["steps"] < 4000
+
+
+def test_contact_turn_caps_the_step_while_the_sphere_slides_round_a_fibre(tmp_path):
+    path = tmp_path / "one.npz"
+    np.savez(path, centres=np.array([[3.0, 3.0, 10.0]]), directions=np.array([[1.0, 0, 0]]),
+             sphere_position=np.array([3.0, 3.02, 10.5]))
+    turn, sigma = 0.05, 0.1
+    angles = []
+
+    class Normals:
+        previous = None
+        def start(self, model, state): pass
+        def step(self, model, state, info):
+            # pinned fibre along x through (y, z) = (3, 10): the normal is the yz offset
+            offset = state.sphere_position[1:] - np.array([3.0, 10.0])
+            normal = offset / np.linalg.norm(offset)
+            if len(state.contacts) and self.previous is not None:
+                angles.append(float(np.arccos(np.clip(normal @ self.previous, -1, 1))))
+            self.previous = normal if len(state.contacts) else None
+        def finish(self, *args): pass
+
+    def run(value):
+        angles.clear()
+        scene = _scene(f"fibres.configuration={path}", "fibres.pinned=true", f"sphere.diameter={sigma}",
+                       f"numerics.contact_turn={value}", "column.height=16")
+        summary = Simulation(scene, observers=(Normals(),)).run()
+        assert summary["status"] == "completed"
+        return summary, max(angles)
+
+    capped, capped_angle = run(turn)
+    uncapped, uncapped_angle = run(0.0)
+    assert capped_angle <= 1.1 * turn           # first order: the frozen step turns a little less
+    assert uncapped_angle > 3 * turn            # an uncapped 1/40 step turns the normal far more
+    assert capped["steps"] > uncapped["steps"]

@@ -171,6 +171,7 @@ BAD = [
     ({"numerics": {"stall_distance": -1.0}}, ["numerics.stall_distance = -1.0", "> 0"]),
     ({"numerics": {"max_events": 0}}, ["numerics.max_events = 0", ">= 1"]),
     ({"output": {"frame_interval": 0.0}}, ["output.frame_interval = 0.0", "> 0"]),
+    ({"numerics": {"contact_turn": 2.0}}, ["numerics.contact_turn = 2.0", "[0, 1]"]),
     ({"output": {"recording": 5}}, ["output.recording = 5", "string"]),
     ({"fibres": {"concentration": 1000.0}}, ["fibres.concentration = 1000.0", "too large", "2,000,000"]),
 ]

@@ -546,7 +546,7 @@ class Simulation:
         try:
             while True:
                 velocities, info = self.solve()
-                horizon = numerics.max_step
+                horizon = min(numerics.max_step, self._sliding_step(velocities, info))
                 if velocities.sphere[2] < 0.0:
                     horizon = min(horizon, state.sphere_position[2] / -velocities.sphere[2])
                 dt, events = self.next_events(velocities, max(horizon, 0.0))
@@ -591,6 +591,32 @@ class Simulation:
         for observer in self.observers:
             observer.finish(model, state, summary)
         return summary
+
+    def _sliding_step(self, velocities: Velocities, info: StepInfo) -> float:
+        """Step cap while the sphere slides on fibres: its contact normals turn by <= contact_turn.
+
+        A normal of a sphere-fibre contact turns at |U - v_contact|_tangential / (sigma/2);
+        with velocities frozen over a step the path cuts the curve, so the error of the
+        frozen-velocity step is first order in that angle.
+        """
+        turn = self.scene.numerics.contact_turn
+        state, model = self.state, self.model
+        contacts = state.contacts
+        rows = np.flatnonzero(contacts.kind == SPHERE_FIBRE)
+        if turn <= 0.0 or rows.size == 0:
+            return math.inf
+        _, lam, normal, _ = contact_geometry(model, state, rows)
+        fibre = contacts.pairs[rows, 1]
+        velocity = np.zeros((len(rows), 3))
+        slot = {int(f): k for k, f in enumerate(velocities.moving)}
+        for row, f in enumerate(fibre):
+            k = slot.get(int(f))
+            if k is not None:
+                velocity[row] = velocities.fibre[k] + lam[row, 1] * velocities.spin[k]
+        relative = velocities.sphere - velocity
+        tangential = relative - np.einsum("ij,ij->i", relative, normal)[:, None] * normal
+        rate = np.linalg.norm(tangential, axis=1).max() / (0.5 * model.sphere_diameter)
+        return turn / rate if rate > 0.0 else math.inf
 
     def _stall(self, info: StepInfo, piled_up: bool, since: float) -> None:
         state = self.state

@@ -93,9 +93,12 @@ class Physics:
 class Numerics:
     """Integrator controls: ``max_step`` (L/U0), contact ``gap_tolerance`` (L), LCP residual
     ``lcp_tolerance`` (dimensionless), stall detection (the sphere moving less than
-    ``stall_distance`` L in ``stall_time`` L/U0), and a cap ``max_events`` on contact events."""
+    ``stall_distance`` L in ``stall_time`` L/U0), and a cap ``max_events`` on contact events.
+    ``contact_turn`` (radians) caps the step while the sphere slides on a fibre: the
+    contact normal may turn by at most this angle per step (0 = no cap)."""
 
     max_step: float = 0.025
+    contact_turn: float = 0.1
     gap_tolerance: float = 1e-9
     lcp_tolerance: float = 1e-10
     stall_time: float = 20.0
@@ -189,6 +192,7 @@ _RULES: dict[tuple[str, str], _Rule] = {
     ("numerics", "lcp_tolerance"): (lambda v: 0 < v <= 1e-3, "tolerance out of range", "> 0 and <= 1e-3"),
     ("numerics", "stall_time"): (lambda v: v > 0, "stall time must be positive", "> 0"),
     ("numerics", "stall_distance"): (lambda v: v > 0, "stall distance must be positive", "> 0"),
+    ("numerics", "contact_turn"): (lambda v: 0 <= v <= 1, "contact turn must be in [0, 1] radian", "[0, 1]"),
     ("numerics", "max_events"): (lambda v: v >= 1, "at least one event is needed", "an integer >= 1"),
     ("output", "frame_interval"): (lambda v: v > 0, "frame interval must be positive", "> 0"),
     ("output", "sample_interval"): (lambda v: v > 0, "sample interval must be positive", "> 0"),
