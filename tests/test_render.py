@@ -238,8 +238,6 @@ def test_run_snapshots_writes_a_png_of_panels(tmp_path):
     assert np.any(np.all(image == render.SPHERE_COLOUR, axis=2))
 
 
-@pytest.mark.skipif(not hasattr(__import__("tfibre.record").record, "read_frames"),
-                    reason="tfibre.record.read_frames (reading recordings back) not there yet")
 def test_render_subcommand_draws_panels_from_a_recording(tmp_path):
     recording, out = tmp_path / "r.rrd", tmp_path / "r.png"
     result = _run("run", "--set", "column.height=16", "--quiet", "--record", str(recording),
@@ -275,9 +273,10 @@ def test_bad_render_options_exit_2_with_one_line(args, named, capsys):
     assert len(err) == 1 and named in err[0]
 
 
-def test_video_without_ffmpeg_is_one_clear_line(tmp_path, capsys):
-    if render.video_unavailable_reason() is None:
-        pytest.skip("imageio's ffmpeg plugin is installed")
+def test_video_without_ffmpeg_is_one_clear_line(tmp_path, capsys, monkeypatch):
+    if render.video_unavailable_reason() is None:   # plugin installed here: simulate its absence
+        monkeypatch.setattr(render, "video_unavailable_reason",
+                            lambda: "imageio's ffmpeg plugin is not installed (pip install imageio-ffmpeg)")
     assert main(["run", "--video", str(tmp_path / "v.mp4")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "ffmpeg" in err[0]

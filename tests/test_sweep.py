@@ -112,7 +112,7 @@ def test_local_sweep_writes_one_row_per_realization_and_one_per_point(reference)
 
 
 def test_sweep_on_a_dask_localcluster_gives_the_same_rows(reference, tmp_path):
-    distributed = pytest.importorskip("dask.distributed")
+    import dask.distributed as distributed   # in the test extra: never skipped
     folder, _, _ = reference
     sweep = load_sweep(_sweep_file(tmp_path, "dask"))
     with distributed.LocalCluster(processes=True, n_workers=1, threads_per_worker=1, host="127.0.0.1",
