@@ -59,6 +59,8 @@ from urllib.parse import urlsplit
 
 import numpy as np
 
+from .render import CLUSTER_COLOUR, PATH_COLOUR, SPHERE_COLOUR, TOUCHING_COLOUR  # one palette
+
 APPLICATION_ID = "tfibre"
 FORMAT = 2                          # layout version stored in /__properties/tfibre
 CHUNK = 512                         # static fibres per /fibres/static/<k> entity
@@ -73,10 +75,6 @@ CD_MIN_WINDOW = 0.5                 # running C_d uses the window once this far 
 
 STATIC, CLUSTER, TOUCHING = 0, 1, 2  # fibre class ids
 FIBRE_COLOUR = (150, 160, 175)      # on the viewer's dark background
-CLUSTER_COLOUR = (240, 130, 30)     # the cluster, touching and sphere colours match tfibre.render
-TOUCHING_COLOUR = (205, 25, 150)
-SPHERE_COLOUR = (40, 110, 230)
-PATH_COLOUR = (90, 150, 240)
 CONTACT_COLOUR = (255, 40, 40)
 FORCE_COLOUR = (250, 220, 40)
 COLUMN_COLOUR = (90, 95, 110)
