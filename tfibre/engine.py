@@ -217,6 +217,17 @@ class Velocities:
     fibre: np.ndarray                  # (m, 3) dx/dt
     spin: np.ndarray                   # (m, 3) dp/dt
 
+    def of(self, fibres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(dx/dt, dp/dt) of the given fibres, zero for those not moving."""
+        fibres = np.asarray(fibres, np.int64)
+        velocity = np.zeros((len(fibres), 3))
+        spin = np.zeros((len(fibres), 3))
+        if len(self.moving):
+            slot = np.minimum(np.searchsorted(self.moving, fibres), len(self.moving) - 1)  # sorted
+            moves = self.moving[slot] == fibres
+            velocity[moves], spin[moves] = self.fibre[slot[moves]], self.spin[slot[moves]]
+        return velocity, spin
+
 
 @dataclass
 class ContactEvents:
@@ -324,21 +335,12 @@ class Simulation:
 
         # sphere against every fibre it can reach
         reach = 0.5 * model.sphere_diameter + geo.HALF_LENGTH + np.linalg.norm(U) * horizon
-        points = [centre]
-        radii = [reach]
         speed = np.linalg.norm(velocities.fibre, axis=1) if len(moving) else np.zeros(0)
-        for i in range(len(moving)):
-            points.append(state.centres[moving[i]])
-            radii.append(2 * geo.HALF_LENGTH + speed[i] * horizon)
-        found = self.grid.query(np.array(points), np.array(radii), state.centres, static) if n else \
+        points = np.vstack([centre[None], state.centres[moving]])
+        radii = np.concatenate([[reach], 2 * geo.HALF_LENGTH + speed * horizon])
+        found = self.grid.query(points, radii, state.centres, static) if n else \
             np.zeros((0, 2), np.int32)
-
-        velocity = np.zeros((n, 3))            # dx/dt of every fibre (zero when static)
-        spin = np.zeros((n, 3))                # dp/dt
-        velocity[moving], spin[moving] = velocities.fibre, velocities.spin
-
-        def vel(fibres):
-            return velocity[fibres], spin[fibres]
+        vel = velocities.of
 
         # sphere-fibre candidates: static ones from the grid, moving ones directly
         sphere_static = found[found[:, 0] == 0, 1].astype(np.int64)
@@ -606,13 +608,8 @@ class Simulation:
         if turn <= 0.0 or rows.size == 0:
             return math.inf
         _, lam, normal, _ = contact_geometry(model, state, rows)
-        fibre = contacts.pairs[rows, 1]
-        velocity = np.zeros((len(rows), 3))
-        slot = {int(f): k for k, f in enumerate(velocities.moving)}
-        for row, f in enumerate(fibre):
-            k = slot.get(int(f))
-            if k is not None:
-                velocity[row] = velocities.fibre[k] + lam[row, 1] * velocities.spin[k]
+        fibre_velocity, fibre_spin = velocities.of(contacts.pairs[rows, 1])
+        velocity = fibre_velocity + lam[:, 1:2] * fibre_spin
         relative = velocities.sphere - velocity
         tangential = relative - np.einsum("ij,ij->i", relative, normal)[:, None] * normal
         rate = np.linalg.norm(tangential, axis=1).max() / (0.5 * model.sphere_diameter)
