@@ -1,6 +1,6 @@
 """The paper's figures without hydrodynamic interactions: tables (markdown + CSV) and PNG plots.
 
-    python demos/figures.py fig6|fig9|fig10|fig11|fig13|all [--quick] [--realizations N]
+    python demos/figures.py fig6|fig9|fig10|fig11|fig13|all [--quick] [--realizations N] [--max-sigma S]
                             [--workers N] [--scheduler tcp://host:8786] [--out demos/results]
 
 fig6   C_d - 1 against nL^3 up to 12 (sigma = 0.5, r = 20, 8 x 8 column, 64 L high for
@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+import single_encounter
 from sweeplib import (HERE, fmt, ledger_total, load_groups, pyplot, read_points, read_results, restrict, run_groups,
                       stable_seed, sweep_text, write_csv, write_if_changed)
 from tfibre import theory
@@ -182,16 +183,20 @@ class Run:
     uses: list
     sweeps: list = field(default_factory=list)      # restricted Sweeps, one per use
     kept: list = field(default_factory=list)        # point indices per use
+    skipped: list = field(default_factory=list)     # sphere diameters left out by --max-sigma
     wall: float = 0.0
 
 
-def prepare(uses: list, quick: bool, realizations: int | None) -> Run:
+def prepare(uses: list, quick: bool, realizations: int | None, max_sigma: float | None = None) -> Run:
     run = Run(list(uses), [])
     for use in uses:
         use.group.write()      # every sweep file of the figure, so each can be run alone
     for use in uses:
         keep = use.keep_quick if quick else (use.keep_full or (lambda v: True))
         if keep is None:
+            continue
+        if max_sigma is not None and use.group.fixed["sphere.diameter"] > max_sigma:
+            run.skipped.append(use.group.fixed["sphere.diameter"])
             continue
         (sweep,) = load_groups([use.group.path])
         count = realizations or (use.quick_realizations if quick else None)
@@ -263,7 +268,13 @@ def header(title: str, args, run: Run, rows: list, estimate: tuple, name: str) -
                   f"realization(s) per point ({done} completed of {total}); the intervals are wide and the "
                   "paper's statistics (25 or 10 realizations per point) need the full run.", ""]
     else:
+        if run.skipped:
+            command += f" --max-sigma {args.max_sigma:g}"
         lines += [f"Full run (`{command}`): {done} realizations completed of {total}.", ""]
+        if run.skipped:
+            left = ", ".join(f"{s:g}" for s in sorted(set(run.skipped)))
+            lines += [f"**Not run here:** sigma/L = {left} (--max-sigma {args.max_sigma:g}); these points need the "
+                      "cluster (see the estimate below and the README).", ""]
     sim = sum(sum(r["walls"]) for r in rows)
     total, ran, calls = ledger_total(ledger_path(name, args.quick))
     lines += [f"Wall time here: {total:.0f} s in all over {calls} invocation(s) of this command that ran {ran} "
@@ -344,6 +355,16 @@ def log_errorbar(ax, x, y, err, **kw):
 
 # ---------------------------------------------------------------- figures
 
+ENCOUNTER_HITS = 2000
+
+
+def free_encounters(sigma: float, aspect_ratio: float = 20.0) -> dict:
+    """The dilute limit for free fibres from demos/single_encounter.py (per nL^3, U_s = 1)."""
+    from multiprocessing import Pool
+
+    with Pool(2) as pool:
+        return single_encounter.statistics(sigma, aspect_ratio, False, ENCOUNTER_HITS, seed=1, pool=pool)
+
 def fig6(args, run, rows):
     plt = pyplot()
     d = sorted(drag_rows(rows), key=lambda x: x["nL3"])
@@ -352,9 +373,12 @@ def fig6(args, run, rows):
     ci = np.array([x["cd1_ci"] for x in d])
     dilute = (n <= 1.0) & np.isfinite(cd1)
     slope = float(np.sum(n[dilute] * cd1[dilute]) / np.sum(n[dilute] ** 2)) if dilute.any() else math.nan
+    encounter, encounter_half = free_encounters(0.5)["drag"]
     fig, ax = plt.subplots(figsize=(7, 5))
     grid = np.linspace(0, 12.5, 100)
     ax.plot(grid, PAPER_SLOPE_FIG6 * grid, ":", color="k", label=f"paper: {PAPER_SLOPE_FIG6} nL$^3$ (dilute, no HI)")
+    ax.plot(grid, encounter * grid, "-", color="tab:gray", lw=1,
+            label=f"single-encounter quadrature, free fibres: {encounter:.3f} nL$^3$")
     if math.isfinite(slope):
         ax.plot(grid, slope * grid, "--", color="tab:blue", alpha=0.7,
                 label=f"fit to nL$^3$ ≤ 1 here: {slope:.3f} nL$^3$")
@@ -377,7 +401,9 @@ def fig6(args, run, rows):
         md.append(f"| {x['nL3']:g} | {x['column']} | {x['completed']}/{x['asked']} | {fmt(x['cd1'], x['cd1_ci'], 3)} | "
                   f"{fmt(x['cd1'] / x['nL3'], x['cd1_ci'] / x['nL3'], 3)} | {PAPER_SLOPE_FIG6 * x['nL3']:.3f} | "
                   f"{fmt(x['contacting'], x['contacting_ci'], 3)} | {x['wall']:.1f} |")
-    md += ["", f"Least-squares slope through the origin over nL^3 <= 1: {slope:.4f} (paper: {PAPER_SLOPE_FIG6})."]
+    md += ["", f"Least-squares slope through the origin over nL^3 <= 1: {slope:.4f} (paper: {PAPER_SLOPE_FIG6}). "
+           f"The dilute limit of the paper's equations for free fibres, integrated one encounter at a time "
+           f"(`demos/single_encounter.py`, {ENCOUNTER_HITS} encounters): {fmt(encounter, encounter_half, 2)}."]
     return md, DRAG_CSV, [drag_csv(x) for x in d], fig
 
 
@@ -483,6 +509,7 @@ def fig11(args, run, rows):
 
 def fig13(args, run, rows):
     plt = pyplot()
+    encounter = free_encounters(0.2)
     d = []
     for r in rows:
         p = r["point"]
@@ -490,7 +517,10 @@ def fig13(args, run, rows):
         speed = 1.0 / p["drag_coefficient"]
         scale = speed * sigma
         dh_t, dv_t = theory.small_sphere_diffusivities(n, sigma, speed)
+        # free-fibre dilute limit: (5.2)-(5.5) scalings of the single-encounter moments
+        dh_q, dv_q = n * speed * encounter["D_h"][0], n * speed**3 * encounter["D_v"][0]
         d.append({"n": n, "sigma": sigma, "speed": speed, "dh": p["D_h"], "dh_ci": p["D_h_ci90"],
+                  "dh_q": dh_q, "dv_q": dv_q,
                   "dv": p["D_v"], "dv_ci": p["D_v_ci90"], "scale": scale, "dh_t": dh_t, "dv_t": dv_t,
                   "asked": int(p["realizations"]), "completed": int(p["completed"]),
                   "cd1": (p["drag_coefficient"] - 1.0, p["drag_coefficient_ci90"]),
@@ -507,6 +537,10 @@ def fig13(args, run, rows):
             label="D$_v$ small-sphere theory (5.5), fixed fibres")
     ax.plot(n, [x["dh_t"] / x["scale"] for x in d], "--", color="tab:blue",
             label="D$_h$ small-sphere theory (5.4), fixed fibres")
+    ax.plot(n, [x["dv_q"] / x["scale"] for x in d], "-", color="tab:red", lw=1, alpha=0.6,
+            label="D$_v$ single-encounter quadrature, free fibres")
+    ax.plot(n, [x["dh_q"] / x["scale"] for x in d], "-", color="tab:blue", lw=1, alpha=0.6,
+            label="D$_h$ single-encounter quadrature, free fibres")
     ax.plot(grid, PAPER_DV * grid, ":", color="tab:red", label=f"paper (with HI): D$_v$ = {PAPER_DV} nL$^3$ U$_s$σ")
     ax.plot(grid, PAPER_DH * grid, ":", color="tab:blue", label=f"paper (with HI): D$_h$ = {PAPER_DH} nL$^3$ U$_s$σ")
     from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter
@@ -526,20 +560,26 @@ def fig13(args, run, rows):
     md = header("Fig. 13: diffusivities of a sigma = 0.2 sphere against nL^3", args, run, rows,
                 cost_estimate(run.every, rows, lambda sc: sc["fibres"]["concentration"]), "fig13")
     md += ["Scaled by U_s sigma (U_s = 1/C_d measured). Theory: `small_sphere_diffusivities` (fixed fibres, "
-           "valid for nL^3 << 1/(9 sigma^2) = 2.8); paper's lines include hydrodynamic interactions.", "",
-           "| nL^3 | completed/total | C_d - 1 | D_h/(U_s sigma) | theory | paper (HI) | D_v/(U_s sigma) | theory "
-           "| paper (HI) | wall s / realization |", "|---|---|---|---|---|---|---|---|---|---|"]
+           "valid for nL^3 << 1/(9 sigma^2) = 2.8); paper's lines include hydrodynamic interactions. \"free "
+           "quadrature\": the dilute limit for free fibres, first order in n, from single encounters integrated "
+           f"independently (`demos/single_encounter.py`, {ENCOUNTER_HITS} encounters; per nL^3 at U_s = 1: "
+           f"D_h {fmt(*encounter['D_h'], 2)}, D_v {fmt(*encounter['D_v'], 2)}), scaled by the measured U_s.", "",
+           "| nL^3 | completed/total | C_d - 1 | D_h/(U_s sigma) | theory | free quadrature | paper (HI) "
+           "| D_v/(U_s sigma) | theory | free quadrature | paper (HI) | wall s / realization |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     rows_csv = []
     for x in d:
         s = x["scale"]
         md.append(f"| {x['n']:g} | {x['completed']}/{x['asked']} | {fmt(*x['cd1'], 3)} | "
-                  f"{fmt(x['dh'] / s, x['dh_ci'] / s, 3)} | {x['dh_t'] / s:.3g} | {PAPER_DH * x['n']:.3g} | "
-                  f"{fmt(x['dv'] / s, x['dv_ci'] / s, 3)} | {x['dv_t'] / s:.3g} | {PAPER_DV * x['n']:.3g} | "
+                  f"{fmt(x['dh'] / s, x['dh_ci'] / s, 3)} | {x['dh_t'] / s:.3g} | {x['dh_q'] / s:.3g} | "
+                  f"{PAPER_DH * x['n']:.3g} | {fmt(x['dv'] / s, x['dv_ci'] / s, 3)} | {x['dv_t'] / s:.3g} | "
+                  f"{x['dv_q'] / s:.3g} | {PAPER_DV * x['n']:.3g} | "
                   f"{x['wall']:.1f} |")
         rows_csv.append([x["n"], x["sigma"], x["asked"], x["completed"], x["speed"], x["dh"], x["dh_ci"], x["dh_t"],
-                         x["dv"], x["dv_ci"], x["dv_t"], x["dh"] / s, x["dv"] / s, x["wall"]])
+                         x["dv"], x["dv_ci"], x["dv_t"], x["dh"] / s, x["dv"] / s, x["dh_q"], x["dv_q"], x["wall"]])
     return md, ["nL3", "sigma", "realizations", "completed", "speed", "D_h", "D_h_ci90", "D_h_theory", "D_v",
-                "D_v_ci90", "D_v_theory", "D_h_scaled", "D_v_scaled", "wall_seconds_per_realization"], rows_csv, fig
+                "D_v_ci90", "D_v_theory", "D_h_scaled", "D_v_scaled", "D_h_free_quadrature", "D_v_free_quadrature",
+                "wall_seconds_per_realization"], rows_csv, fig
 
 
 FIGURES = {
@@ -559,13 +599,14 @@ def main(argv=None) -> int:
     parser.add_argument("--workers", type=int, help="local worker processes (default: the CPU count)")
     parser.add_argument("--scheduler", help="address of a running dask.distributed scheduler")
     parser.add_argument("--out", default=os.path.join(HERE, "results"), help="folder of the tables and plots")
+    parser.add_argument("--max-sigma", type=float, help="leave out the points with sigma/L above this")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     pyplot()     # fail early, before any simulation, if matplotlib is missing
     names = list(FIGURES) if args.figure == "all" else [args.figure]
     for name in names:
         uses_of, draw = FIGURES[name]
-        run = prepare(uses_of(), args.quick, args.realizations)
+        run = prepare(uses_of(), args.quick, args.realizations, args.max_sigma)
         if not args.quiet:
             print(f"{name}: {sum(len(s.jobs) for s in run.sweeps)} realization(s) in {len(run.sweeps)} sweep(s)",
                   file=sys.stderr)

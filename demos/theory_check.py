@@ -25,8 +25,11 @@ import math
 import os
 import sys
 
+from multiprocessing import Pool
+
 import numpy as np
 
+import single_encounter
 from sweeplib import (HERE, fmt, ledger_total, load_groups, read_points, read_results, restrict, run_groups,
                       write_csv)
 from tfibre import theory
@@ -82,6 +85,46 @@ def analyse(sweep) -> dict:
     }
     row["agree"] = {name: agree(*row[name], row[name + "_theory"]) for name in ("cd1", "dh", "dv")}
     return row
+
+
+def add_encounters(rows: list, hits: int, workers: int | None) -> None:
+    """The same comparison against demos/single_encounter.py: single encounters with a pinned fibre
+    integrated at the row's own sigma (fibre ends included), first order in n, at the measured U_s."""
+    with Pool(workers) as pool:
+        for row in rows:
+            s = single_encounter.statistics(row["sigma"], row["aspect_ratio"], True, hits, seed=1, pool=pool)
+            n, speed = row["nL3"], row["speed"]
+            row["encounter"] = {"cd1": tuple(n * v for v in s["drag"]),
+                                "collisions": tuple(n * v for v in s["collisions"]),
+                                "dh": tuple(n * speed * v for v in s["D_h"]),
+                                "dv": tuple(n * speed**3 * v for v in s["D_v"]), "hits": hits}
+            # both are estimates: agreement when the difference lies inside the combined interval
+            row["agree_encounter"] = {
+                name: abs(row[name][0] - row["encounter"][name][0]) <= math.hypot(row[name][1],
+                                                                                  row["encounter"][name][1])
+                for name in ("cd1", "dh", "dv")}
+
+
+def encounter_report(rows: list) -> str:
+    if not rows or "encounter" not in rows[0]:
+        return ""
+    lines = ["", "Against the single-encounter quadrature (`demos/single_encounter.py`: one sphere meeting one pinned "
+             f"fibre, integrated with solve_ivp at the same sigma, fibre ends included, first order in n; "
+             f"{rows[0]['encounter']['hits']} integrated encounters per row, 90 % intervals; scaled by n and the "
+             "measured U_s as in (5.4)-(5.5)). \"agree\": the difference lies inside the two intervals combined "
+             "in quadrature.", "",
+             "| sigma/L | C_d - 1 sim | C_d - 1 quadrature | collisions / L sim | quadrature | D_h sim | D_h quadrature "
+             "| D_v sim | D_v quadrature | agree |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        e = r["encounter"]
+        failed = [label for name, label in (("cd1", "C_d"), ("dh", "D_h"), ("dv", "D_v"))
+                  if not r["agree_encounter"][name]]
+        lines.append(f"| {r['sigma']:g} | {fmt(*r['cd1'], 3)} | {fmt(*e['cd1'], 3)} | {fmt(*r['collisions_per_L'], 3)} "
+                     f"| {fmt(*e['collisions'], 3)} | {fmt(*r['dh'], 3)} | {fmt(*e['dh'], 3)} | {fmt(*r['dv'], 3)} | "
+                     f"{fmt(*e['dv'], 3)} | {'yes' if not failed else 'no (' + ', '.join(failed) + ')'} |")
+    checks = [r["agree_encounter"][k] for r in rows for k in ("cd1", "dh", "dv")]
+    lines += ["", f"Agreement with the quadrature: {sum(checks)} of {len(checks)}."]
+    return "\n".join(lines) + "\n"
 
 
 def yes_no(row) -> str:
@@ -191,6 +234,8 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default=os.path.join(HERE, "results", "theory_check.md"))
     parser.add_argument("--notes", help="a markdown file appended to the report (discussion)")
     parser.add_argument("--no-timestep", action="store_true", help="skip the max_step convergence sweep")
+    parser.add_argument("--hits", type=int, default=4000,
+                        help="integrated encounters per sigma for the single-encounter quadrature (0: skip it)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     sweeps = [restrict(s, args.realizations)[0] for s in load_groups(args.sweeps)]
@@ -198,7 +243,9 @@ def main(argv=None) -> int:
     wall = run_groups(sweeps + timestep, scheduler=args.scheduler, workers=args.workers, progress=not args.quiet,
                       ledger=LEDGER)
     rows = [analyse(s) for s in sweeps]
-    text = report(rows, args, wall)
+    if args.hits:
+        add_encounters(rows, args.hits, args.workers)
+    text = report(rows, args, wall) + encounter_report(rows)
     if timestep:
         text += timestep_report(timestep_rows(timestep[0]))
     if args.notes:
