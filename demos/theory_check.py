@@ -9,10 +9,13 @@ intervals: Student t for C_d, jackknife for D_h and D_v, from the sweep's
 points.csv) are set against small_sphere_drag (4.6) and
 small_sphere_diffusivities (5.4, 5.5) at the measured mean speed U_s = 1/C_d.
 Realizations whose sphere got caged between pinned fibres (status "stalled")
-are counted and left out of every mean.
+are counted and left out of every mean. The same simulated values are also set
+against demos/single_encounter.py at the same sigma (one sphere meeting one
+pinned fibre, integrated independently, fibre ends included): the first order
+in n without the sigma -> 0 limit of the theory.
 
     python demos/theory_check.py [--realizations N] [--workers 2] [--scheduler tcp://host:8786]
-                                 [--out demos/results/theory_check.md]
+                                 [--hits 4000] [--out demos/results/theory_check.md]
 
 Writes the markdown table (--out) and a CSV beside it.
 """
@@ -36,6 +39,7 @@ from tfibre import theory
 from tfibre.observables import confidence_interval
 
 TIMESTEP = os.path.join(HERE, "sweeps", "theory_check_timestep.toml")
+DILUTION = os.path.join(HERE, "sweeps", "theory_check_dilution.toml")
 LEDGER = os.path.join(HERE, "runs", "theory_check", "wall_log.json")
 SWEEPS = sorted(glob.glob(os.path.join(HERE, "sweeps", "theory_check_sigma*.toml")),
                 key=lambda p: float(p.rsplit("sigma", 1)[1][:-5]))
@@ -160,6 +164,28 @@ def timestep_report(rows: list) -> str:
     return "\n".join(lines) + "\n"
 
 
+def dilution_report(sweep, rows: list) -> str:
+    """C_d - 1 per nL^3 against n L sigma^2 at one sigma, against the quadrature at that sigma."""
+    scene = sweep.jobs[0].scene
+    sigma = scene["sphere"]["diameter"]
+    match = [r for r in rows if r["sigma"] == sigma and "encounter" in r]
+    per_n = tuple(v / match[0]["nL3"] for v in match[0]["encounter"]["cd1"]) if match else None
+    lines = ["", f"Dilution (`demos/sweeps/theory_check_dilution.toml`: sigma/L = {sigma:g}, pinned, the set-up of "
+             f"the sigma = {sigma:g} row at three concentrations, {sweep.realizations} realizations each, new seeds; "
+             "theory and quadrature are first order in n):", "",
+             "| n L sigma^2 | nL^3 | completed/total | C_d - 1 sim | (C_d - 1)/nL^3 sim | quadrature | (4.6) | "
+             "sim / quadrature |", "|---|---|---|---|---|---|---|---|"]
+    for point in read_points(sweep):
+        n = point["fibres.concentration"]
+        cd1, half = point["drag_coefficient"] - 1.0, point["drag_coefficient_ci90"]
+        q = per_n[0] if per_n else math.nan
+        lines.append(f"| {n * sigma**2:.4g} | {n:g} | {int(point['completed'])}/{int(point['realizations'])} | "
+                     f"{fmt(cd1, half, 3)} | {fmt(cd1 / n, half / n, 3)} | "
+                     f"{fmt(*per_n, 3) if per_n else 'not computed'} | "
+                     f"{(theory.small_sphere_drag(n, sigma) - 1.0) / n:.4g} | {cd1 / n / q:.2f} ± {half / n / q:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
 def report(rows: list, args, wall: float) -> str:
     worker_seconds = sum(r["wall_seconds"] for r in rows)
     asked = rows[0]["asked"] if rows else 0
@@ -233,14 +259,16 @@ def main(argv=None) -> int:
     parser.add_argument("--scheduler", help="address of a running dask.distributed scheduler")
     parser.add_argument("--out", default=os.path.join(HERE, "results", "theory_check.md"))
     parser.add_argument("--notes", help="a markdown file appended to the report (discussion)")
-    parser.add_argument("--no-timestep", action="store_true", help="skip the max_step convergence sweep")
+    parser.add_argument("--no-timestep", action="store_true",
+                        help="skip the side checks (max_step convergence and dilution sweeps)")
     parser.add_argument("--hits", type=int, default=4000,
                         help="integrated encounters per sigma for the single-encounter quadrature (0: skip it)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     sweeps = [restrict(s, args.realizations)[0] for s in load_groups(args.sweeps)]
     timestep = [] if args.no_timestep else [restrict(s, args.realizations)[0] for s in load_groups([TIMESTEP])]
-    wall = run_groups(sweeps + timestep, scheduler=args.scheduler, workers=args.workers, progress=not args.quiet,
+    dilution = [] if args.no_timestep else [restrict(s, args.realizations)[0] for s in load_groups([DILUTION])]
+    wall = run_groups(sweeps + timestep + dilution, scheduler=args.scheduler, workers=args.workers, progress=not args.quiet,
                       ledger=LEDGER)
     rows = [analyse(s) for s in sweeps]
     if args.hits:
@@ -248,6 +276,8 @@ def main(argv=None) -> int:
     text = report(rows, args, wall) + encounter_report(rows)
     if timestep:
         text += timestep_report(timestep_rows(timestep[0]))
+    if dilution:
+        text += dilution_report(dilution[0], rows)
     if args.notes:
         with open(args.notes, encoding="utf-8") as stream:
             text += "\n" + stream.read()
