@@ -57,11 +57,12 @@ FREE_STEP = 5e-3                  # and in free fall (the gap is not monotonic: 
 class Encounter:
     """One sphere (diameter sigma), one fibre (length 1, aspect ratio r), no hydrodynamic interactions."""
 
-    def __init__(self, sigma: float, aspect_ratio: float, pinned: bool):
+    def __init__(self, sigma: float, aspect_ratio: float, pinned: bool, mobility_scale: float = 1.0):
         self.sigma, self.pinned = sigma, pinned
         self.mu_sphere = 1.0 / (3.0 * math.pi * sigma)                       # (2.1)
-        self.mu_translation = math.log(2.0 * aspect_ratio) / (4.0 * math.pi)  # (2.2), times (I + pp)
-        self.mu_rotation = 3.0 * math.log(2.0 * aspect_ratio) / math.pi       # (2.3)
+        # (2.2), times (I + pp), and (2.3); mobility_scale != 1 only for the diagnostic --fibre-mobility-scale
+        self.mu_translation = mobility_scale * math.log(2.0 * aspect_ratio) / (4.0 * math.pi)
+        self.mu_rotation = mobility_scale * 3.0 * math.log(2.0 * aspect_ratio) / math.pi
         self.weight = np.array([0.0, 0.0, -3.0 * math.pi * sigma])            # U0 = 1
 
     def nearest(self, y):
@@ -131,9 +132,9 @@ def segment_distance_2d(point, a, b):
 def hit_sample(task):
     """Draw offsets until the vertical path passes within sigma/2 of the fibre; integrate that one.
     Returns (draws, delay, dx, dy, contact time, contacts)."""
-    sigma, aspect_ratio, pinned, seed, index = task
+    sigma, aspect_ratio, pinned, seed, index, scale = task
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
-    encounter = Encounter(sigma, aspect_ratio, pinned)
+    encounter = Encounter(sigma, aspect_ratio, pinned, scale)
     half = 0.5 + sigma / 2
     draws = 0
     while True:
@@ -153,8 +154,8 @@ def ratio(values, draws):
     return estimate, Z90 * spread
 
 
-def statistics(sigma, aspect_ratio, pinned, hits, seed, pool):
-    tasks = [(sigma, aspect_ratio, pinned, seed, i) for i in range(hits)]
+def statistics(sigma, aspect_ratio, pinned, hits, seed, pool, mobility_scale=1.0):
+    tasks = [(sigma, aspect_ratio, pinned, seed, i, mobility_scale) for i in range(hits)]
     out = np.array(pool.map(hit_sample, tasks, chunksize=max(1, hits // 64)))
     draws, delay, dx, dy, contact, contacts = out.T
     area = (1 + sigma) ** 2
@@ -176,13 +177,16 @@ def main(argv=None) -> int:
     parser.add_argument("--hits", type=int, default=2000, help="integrated encounters per row")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--workers", type=int, default=os.cpu_count())
+    parser.add_argument("--fibre-mobility-scale", type=float, default=1.0,
+                        help="diagnostic: multiply the fibre mobilities (2.2)-(2.3) by this (default 1: the paper's)")
     args = parser.parse_args(argv)
     started = time.perf_counter()
     rows = []
     with Pool(args.workers) as pool:
         for kind in args.fibres:
             for sigma in args.sigma:
-                s = statistics(sigma, args.aspect_ratio, kind == "pinned", args.hits, args.seed, pool)
+                s = statistics(sigma, args.aspect_ratio, kind == "pinned", args.hits, args.seed, pool,
+                               args.fibre_mobility_scale)
                 rows.append((kind, sigma, s))
                 print(f"{kind} sigma={sigma:g}: (C_d-1)/nL^3 = {fmt(*s['drag'])}", file=sys.stderr)
     wall = time.perf_counter() - started
@@ -190,6 +194,8 @@ def main(argv=None) -> int:
     lines = ["# Single encounters: the dilute limit of the paper's equations, integrated independently", "",
              f"Command: `{command}` ({wall:.0f} s on {args.workers} workers). r = {args.aspect_ratio:g}, isotropic "
              f"fibres, no hydrodynamic interactions, {args.hits} integrated encounters per row; 90 % intervals. "
+             + (f"**Fibre mobilities scaled by {args.fibre_mobility_scale:g} (diagnostic, not the paper's "
+                "equations).** " if args.fibre_mobility_scale != 1.0 else "") +
              "Every column is per nL^3 (first order in n, U_s = 1). Theory (`tfibre.theory`, fixed fibres, sigma -> 0): "
              "eq. (4.6) pi sigma^2/12, collision rate pi sigma/4, (5.4) D_h, (5.5) D_v.", "",
              "| fibres | sigma/L | (C_d - 1)/nL^3 | eq. (4.6) | contacting fibres / nL^3 | collisions per L / nL^3 "
