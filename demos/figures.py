@@ -35,6 +35,7 @@ import math
 import os
 import sys
 from dataclasses import dataclass, field
+from multiprocessing import Pool
 
 import numpy as np
 
@@ -358,12 +359,11 @@ def log_errorbar(ax, x, y, err, **kw):
 ENCOUNTER_HITS = 2000
 
 
-def free_encounters(sigma: float, aspect_ratio: float = 20.0) -> dict:
+def free_encounters(sigma: float, workers: int | None, aspect_ratio: float = 20.0) -> dict:
     """The dilute limit for free fibres from demos/single_encounter.py (per nL^3, U_s = 1)."""
-    from multiprocessing import Pool
-
-    with Pool(2) as pool:
+    with Pool(workers) as pool:
         return single_encounter.statistics(sigma, aspect_ratio, False, ENCOUNTER_HITS, seed=1, pool=pool)
+
 
 def fig6(args, run, rows):
     plt = pyplot()
@@ -373,7 +373,7 @@ def fig6(args, run, rows):
     ci = np.array([x["cd1_ci"] for x in d])
     dilute = (n <= 1.0) & np.isfinite(cd1)
     slope = float(np.sum(n[dilute] * cd1[dilute]) / np.sum(n[dilute] ** 2)) if dilute.any() else math.nan
-    encounter, encounter_half = free_encounters(0.5)["drag"]
+    encounter, encounter_half = free_encounters(0.5, args.workers)["drag"]
     fig, ax = plt.subplots(figsize=(7, 5))
     grid = np.linspace(0, 12.5, 100)
     ax.plot(grid, PAPER_SLOPE_FIG6 * grid, ":", color="k", label=f"paper: {PAPER_SLOPE_FIG6} nL$^3$ (dilute, no HI)")
@@ -509,7 +509,7 @@ def fig11(args, run, rows):
 
 def fig13(args, run, rows):
     plt = pyplot()
-    encounter = free_encounters(0.2)
+    encounter = free_encounters(0.2, args.workers)
     d = []
     for r in rows:
         p = r["point"]

@@ -91,16 +91,18 @@ class Encounter:
         return np.concatenate([sphere, centre, turn])
 
     def gap(self, t, y, touching):
+        """Event: the sphere reaches the fibre (terminal, falling through zero)."""
         return self.nearest(y)[0] - self.sigma / 2
 
     def lift(self, t, y, touching):
+        """Event: the free separation rate turns positive, so the contact force would be negative."""
         return self.nearest(y)[1] @ (self.mu_sphere * self.weight)
+
+    gap.terminal, gap.direction = True, -1     # solve_ivp reads these through the bound methods
+    lift.terminal, lift.direction = True, 1
 
     def run(self, offset, direction):
         """(delay, dx, dy, contact time, contacts) of a sphere starting above a fibre at the origin."""
-        gap, lift = self.gap, self.lift
-        gap.__func__.terminal, gap.__func__.direction = True, -1
-        lift.__func__.terminal, lift.__func__.direction = True, 1
         start = 0.5 + self.sigma
         y = np.concatenate([[offset[0], offset[1], start], np.zeros(3), direction])
         t, contact_time, contacts = 0.0, 0.0, 0
@@ -108,12 +110,12 @@ class Encounter:
             p = y[6:9] / np.linalg.norm(y[6:9])
             bottom = y[5] - 0.5 * abs(p[2]) - self.sigma      # below the fibre: no touch is left
             falling = solve_ivp(self.rates, (t, t + max(y[2] - bottom, 0.0) + 1e-9), y, args=(False,),
-                                events=gap, rtol=1e-10, atol=1e-12, max_step=FREE_STEP)
+                                events=self.gap, rtol=1e-10, atol=1e-12, max_step=FREE_STEP)
             t, y = falling.t[-1], falling.y[:, -1]
             if falling.status != 1:
                 break
             contacts += 1
-            sliding = solve_ivp(self.rates, (t, t + 100.0), y, args=(True,), events=lift,
+            sliding = solve_ivp(self.rates, (t, t + 100.0), y, args=(True,), events=self.lift,
                                 rtol=1e-10, atol=1e-12, max_step=CONTACT_STEP)
             contact_time += sliding.t[-1] - t
             t, y = sliding.t[-1], sliding.y[:, -1]
