@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from tfibre.contacts import Grid, brute_force_neighbours
+from tfibre.broadphase import Grid, brute_force_neighbours
 
 LOWER, UPPER = np.zeros(3), np.full(3, 8.0)
 

@@ -8,7 +8,8 @@ from scipy.integrate import solve_ivp
 
 from tfibre import mobility
 from tfibre.contacts import line_parameters, sphere_fibre_geometry
-from tfibre.engine import Simulation, contact_geometry
+from tfibre.constraints import contact_geometry
+from tfibre.engine import Simulation
 from tfibre.scene import load_scene
 from tfibre.state import SPHERE
 

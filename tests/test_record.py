@@ -20,7 +20,7 @@ import pytest
 
 from tfibre import record
 from tfibre.cli import main
-from tfibre.engine import Simulation, sphere_cluster
+from tfibre.engine import Simulation
 from tfibre.record import RecordingError, Recorder, contact_points, inspect_recording, read_frames
 from tfibre.scene import load_scene
 from tfibre.state import SPHERE
@@ -43,7 +43,7 @@ class Spy:
         if self.recorder.frames == self._seen:
             return
         self._seen = self.recorder.frames
-        cluster, _ = sphere_cluster(model, state)
+        cluster = state.contacts.sphere_cluster()
         pairs = state.contacts.pairs
         self.frames.append({
             "time": state.time,

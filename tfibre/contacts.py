@@ -15,18 +15,22 @@ which at t = h is exactly the renormalized orientation of the engine's step.
 * Sphere-fibre: the gap |c - closest point of the segment| - sigma/2 reaches
   zero, on the fibre's side or at an end. Found by conservative advancement
   with a Lipschitz bound on the gap, so a touch is never stepped over.
-* Broad phase: moving bodies against the static fibres binned once in a
-  uniform grid (a Taichi kernel), with a NumPy brute-force reference.
+* End-side, fibres in one plane: the triple product vanishes identically,
+  so contacts form when an end of one fibre reaches the other's side
+  (`planar_end_side_times`).
+The broad phase (which pairs to test) is in broadphase.py.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 HALF_LENGTH = 0.5
-PARALLEL_LIMIT = 1e-10   # |p_a ^ p_b| below which two fibres count as parallel
+# |p_a ^ p_b| below which the closest-point formulas treat two lines as parallel: a fixed
+# degeneracy threshold, 1/100 of the default numerics.parallel_limit at which held side
+# contacts are dropped, so no held contact reaches it.
+PARALLEL_LIMIT = 1e-10
+BISECTIONS = 64          # bisection to machine precision on any step up to 1 L/U0
 
 
 # ---------------------------------------------------------------- geometry
@@ -105,7 +109,7 @@ def end_side_geometry(tips, xb, pb, reference):
 
 # ---------------------------------------------------------------- narrow phase
 
-def _bisect(function, low, high, iterations=64):
+def _bisect(function, low, high, iterations=BISECTIONS):
     """Vectorized bisection for a sign change of function between low and high."""
     f_low = function(low)
     for _ in range(iterations):
@@ -282,75 +286,57 @@ def end_slide_off_times(xa, va, pa, wa, end, xb, vb, pb, wb, horizon, samples=16
     return _first_exit_times(overshoot, len(xa), horizon, samples)
 
 
-# ---------------------------------------------------------------- broad phase
 
-@dataclass
-class Grid:
-    """Uniform grid of fibre centres, binned once; exact for fibres moved less than `skin`.
 
-    cell_size and skin in L. `binned_centres` are the centres at binning time.
+def planar_end_side_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, plane_normal, samples=16):
+    """Earliest time at which an end of one fibre of a pair reaches the other's side, in a plane.
+
+    For fibres whose axes lie in the plane with unit normal e, the triple
+    product is identically zero; the generic first contact is an end meeting
+    a side. For the end tip = x_a + s p_a/2 (s = +1, -1) of fibre a on fibre b,
+    the signed in-plane distance f(t) = (tip - x_b).(p_b ^ e) changes sign
+    with the tip's projection |lam_b| = |(tip - x_b).p_b| <= 1/2; likewise the
+    ends of b on a. The first sign change is found on `samples` points per
+    step, then bisected to the last instant on the original side (a shorter
+    excursion is missed; its depth is second order in horizon/samples).
+
+    Inputs (P, 3) as in fibre_crossing_times. Returns (time (P,), swap (P,)
+    bool: the end is b's, end (P,) +1/-1, reference (P, 3) the unit normal
+    from the side fibre's axis to the end at contact); time = inf where none.
     """
-    origin: np.ndarray
-    shape: np.ndarray
-    cell_size: float
-    skin: float
-    cell_start: np.ndarray
-    cell_fibres: np.ndarray
-    binned_centres: np.ndarray
+    count = len(xa)
+    time = np.full(count, np.inf)
+    swap = np.zeros(count, bool)
+    end = np.zeros(count)
+    reference = np.zeros((count, 3))
+    if count == 0:
+        return time, swap, end, reference
+    e = np.asarray(plane_normal, np.float64)
+    grid = np.linspace(0.0, horizon, samples + 1)
+    bodies = ((xa, va, pa, wa, xb, vb, pb, wb, False), (xb, vb, pb, wb, xa, va, pa, wa, True))
+    for x1, v1, p1, w1, x2, v2, p2, w2, swapped in bodies:
+        for s in (1.0, -1.0):
+            def distance(t, rows):
+                tt = t[..., None]
+                tip = x1[rows] + v1[rows] * tt + 0.5 * s * _normalize(p1[rows] + w1[rows] * tt)
+                offset = tip - x2[rows] - v2[rows] * tt
+                axis = _normalize(p2[rows] + w2[rows] * tt)
+                return _dot(offset, np.cross(axis, e)), _dot(offset, axis)
 
-    @classmethod
-    def build(cls, centres: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-              cell_size: float = 1.0, skin: float = 0.5) -> "Grid":
-        lower = np.asarray(lower, np.float64)
-        shape = np.maximum(np.ceil((np.asarray(upper) - lower) / cell_size).astype(np.int32), 1)
-        cells = cls._cell_index(centres, lower, shape, cell_size)
-        order = np.argsort(cells, kind="stable").astype(np.int32)
-        counts = np.bincount(cells, minlength=int(np.prod(shape)))
-        start = np.zeros(counts.size + 1, np.int32)
-        np.cumsum(counts, out=start[1:])
-        return cls(lower, shape, float(cell_size), float(skin), start, order, centres.copy())
-
-    @staticmethod
-    def _cell_index(centres, origin, shape, cell_size):
-        ijk = np.floor((centres - origin) / cell_size).astype(np.int64)
-        ijk = np.clip(ijk, 0, shape - 1)
-        return ((ijk[:, 0] * shape[1] + ijk[:, 1]) * shape[2] + ijk[:, 2]).astype(np.int64)
-
-    def stale(self, centres: np.ndarray, fibres: np.ndarray) -> bool:
-        """True if any of `fibres` has moved more than the skin since binning."""
-        if fibres.size == 0:
-            return False
-        moved = np.linalg.norm(centres[fibres] - self.binned_centres[fibres], axis=1)
-        return bool(np.any(moved > self.skin))
-
-    def query(self, points: np.ndarray, radii: np.ndarray, centres: np.ndarray,
-              include: np.ndarray) -> np.ndarray:
-        """(query, fibre) pairs with |centre - point| <= radius and include[fibre], sorted."""
-        from . import kernels   # imported lazily: importing tfibre never loads Taichi
-        kernels.ensure_taichi()
-        points = np.ascontiguousarray(points, np.float64).reshape(-1, 3)
-        radii = np.ascontiguousarray(radii, np.float64)
-        include_i = np.ascontiguousarray(include, np.int32)
-        centres = np.ascontiguousarray(centres, np.float64)
-        capacity = max(256, 64 * len(points))
-        while True:
-            pairs = np.zeros((capacity, 2), np.int32)
-            count = np.zeros(1, np.int32)
-            kernels.grid_neighbours(points, radii, centres, include_i, self.cell_start,
-                                    self.cell_fibres, self.origin, self.shape.astype(np.int32),
-                                    self.cell_size, self.skin, pairs, count)
-            found = int(count[0])
-            if found <= capacity:
-                break
-            capacity = found
-        pairs = pairs[:found]
-        order = np.lexsort((pairs[:, 1], pairs[:, 0]))
-        return pairs[order]
-
-
-def brute_force_neighbours(points, radii, centres, include):
-    """NumPy reference for Grid.query: every included fibre within each radius, sorted."""
-    points = np.asarray(points, np.float64).reshape(-1, 3)
-    distance = np.linalg.norm(centres[None, :, :] - points[:, None, :], axis=2)
-    q, f = np.nonzero((distance <= np.asarray(radii)[:, None]) & np.asarray(include, bool)[None, :])
-    return np.column_stack([q, f]).astype(np.int32)
+            f, _ = distance(np.broadcast_to(grid[:, None], (samples + 1, count)), np.arange(count))
+            start = np.sign(f[0])
+            crossed = (np.sign(f[1:]) == -start[None]) & (start[None] != 0.0)
+            rows = np.flatnonzero(crossed.any(axis=0))
+            if rows.size == 0:
+                continue
+            first = np.argmax(crossed[:, rows], axis=0)
+            low, _ = _bisect(lambda t: distance(t, rows)[0], grid[first], grid[first + 1])
+            _, along = distance(low, rows)
+            inside = np.abs(along) <= HALF_LENGTH
+            better = inside & (low < time[rows])
+            hit = rows[better]
+            time[hit], swap[hit], end[hit] = low[better], swapped, s
+            t_hit = low[better][:, None]
+            axis = _normalize(p2[hit] + w2[hit] * t_hit)
+            reference[hit] = start[hit, None] * np.cross(axis, e)
+    return time, swap, end, reference

@@ -61,3 +61,77 @@ def fibre_velocity(
     velocity = fibre_translational_mobility(aspect_ratio) * (f + f_par)
     spin = fibre_rotational_mobility(aspect_ratio) * (m - m_par)
     return velocity, spin
+
+
+# ---------------------------------------------------------------- the mobility interface
+#
+# A mobility answers, for a configuration (State) and the bodies that may move:
+#   movers(state, cluster)        which fibres may move in this step (sorted indices);
+#   coupled(movers, touched)      the movers whose velocities depend on contact forces;
+#   free_velocity(state, bodies)  the generalized velocity (3 + 6 m,) with no contact force
+#                                 (the sphere's weight; later the disturbance flow);
+#   apply(state, bodies, F)       M F for generalized forces F (3 + 6 m, k), as a linear
+#                                 operator (matrix-free: M is never formed).
+# Generalized coordinates: the sphere's velocity (3), then per fibre of `bodies` its centre
+# velocity dx/dt (3) and dp/dt (3); a generalized force is then (F_sphere, sum N, sum lambda N).
+# The contact solve (solver.solve_contacts) sees only this interface and the Jacobians.
+
+
+class IsolatedBodies:
+    """Slender-body mobilities of isolated bodies (2.1)-(2.3), no hydrodynamic interactions.
+
+    With `rule = "cluster"` only the fibres connected to the sphere through
+    contacts move (section 2.5: the others feel no force); `"all"` declares
+    every fibre movable (a benchmark option: the extra fibres carry no force
+    and do not move). A pinned bed (`pinned`) lets no fibre move.
+    """
+
+    def __init__(self, aspect_ratio: float, sphere_diameter: float, fibre_count: int,
+                 pinned: bool = False, rule: str = "cluster"):
+        self.translational = fibre_translational_mobility(aspect_ratio)
+        self.rotational = fibre_rotational_mobility(aspect_ratio)
+        self.sphere = sphere_mobility(sphere_diameter)
+        self.weight = sphere_weight(sphere_diameter)
+        self.fibre_count = fibre_count
+        self.pinned = pinned
+        self.rule = rule
+        self._all = np.arange(fibre_count, dtype=np.int64)
+
+    def movers(self, state, cluster: np.ndarray) -> np.ndarray:
+        """Fibres free to move: the sphere's cluster, all fibres, or none (pinned)."""
+        if self.pinned:
+            return self._all[:0]
+        return self._all if self.rule == "all" else cluster
+
+    def coupled(self, movers: np.ndarray, touched: np.ndarray) -> np.ndarray:
+        """Movers whose velocities contact forces change: with M block-diagonal, the touched ones."""
+        if self.rule == "cluster":
+            return movers                   # every fibre of the cluster is touched
+        return np.intersect1d(movers, touched)
+
+    def free_velocity(self, state, bodies: np.ndarray) -> np.ndarray:
+        """(3 + 6 m,) the sphere falling at W/(3 pi sigma) = (0, 0, -1) U0; fibres at rest."""
+        velocity = np.zeros(3 + 6 * len(bodies))
+        velocity[2] = -self.weight * self.sphere
+        return velocity
+
+    def apply(self, state, bodies: np.ndarray, forces: np.ndarray) -> np.ndarray:
+        """M F for generalized forces F (3 + 6 m, k): sphere F/(3 pi sigma); fibres (2.2), (2.3)."""
+        rows = forces.T                                       # (k, 3 + 6 m)
+        count = rows.shape[0]
+        out = np.empty(forces.shape)
+        out[0:3] = self.sphere * rows[:, 0:3].T
+        if len(bodies):
+            p = state.directions[bodies]                      # (m, 3)
+            blocks = rows[:, 3:].reshape(count, len(bodies), 2, 3)
+            jx, jp = blocks[:, :, 0, :], blocks[:, :, 1, :]
+            vx = self.translational * (jx + np.einsum("kmi,mi->km", jx, p)[..., None] * p)
+            vp = self.rotational * (jp - np.einsum("kmi,mi->km", jp, p)[..., None] * p)
+            out[3:] = np.stack([vx, vp], axis=2).reshape(count, -1).T
+        return out
+
+
+def for_scene(scene, fibre_count: int) -> IsolatedBodies:
+    """The mobility a scene asks for (today: isolated bodies; hydrodynamics plugs in here)."""
+    return IsolatedBodies(scene.fibres.aspect_ratio, scene.sphere.diameter, fibre_count,
+                          pinned=scene.fibres.pinned, rule=scene.numerics.moving_fibres)

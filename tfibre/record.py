@@ -633,7 +633,7 @@ class Recorder:
         return time / fall if fall > 1e-9 else math.nan
 
     def _frame(self, model, state) -> None:
-        from .engine import contact_geometry, sphere_cluster
+        from .constraints import contact_geometry
         from .state import SPHERE
 
         time = float(state.time)
@@ -641,7 +641,7 @@ class Recorder:
         event = self._events
         rows = []
         if self._cluster_keys is not self._keys:       # the contacts changed: recompute
-            self._cluster, _ = sphere_cluster(model, state)
+            self._cluster = state.contacts.sphere_cluster()
             self._cluster_keys = self._keys
         cluster = self._cluster
         active = np.zeros(model.fibre_count, bool)
@@ -736,7 +736,7 @@ class Recorder:
 
 def contact_points(model, state) -> np.ndarray:
     """(K, 3) contact points on body b (the fibre) of every active contact."""
-    from .engine import contact_geometry
+    from .constraints import contact_geometry
 
     rows = np.arange(len(state.contacts))
     if rows.size == 0:

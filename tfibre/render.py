@@ -524,12 +524,11 @@ def frame_from_state(model, state, info=None, path: np.ndarray | None = None) ->
     with a StepInfo the fibres that moved in that step count as moving too.
     `path` is the sphere path so far (default: the current centre only).
     """
-    from .engine import sphere_cluster
     from .record import contact_points
     from .state import SPHERE
 
     count = model.fibre_count
-    cluster, _ = sphere_cluster(model, state)
+    cluster = state.contacts.sphere_cluster()
     in_cluster = np.zeros(count, bool)
     in_cluster[cluster] = True
     if info is not None and len(info.moving):

@@ -104,6 +104,19 @@ class Numerics:
     stall_time: float = 20.0
     stall_distance: float = 0.01
     max_events: int = 10_000_000
+    # contact events and the constraint solve (README, "Scene reference", for each)
+    break_rate: float = 1e-9          # a zero-force contact separating faster than this breaks [U0]
+    parallel_limit: float = 1e-8      # |p_a ^ p_b| below which a side contact is dropped as parallel
+    end_margin: float = 1e-9          # an end contact turns into a side contact this far inside [L]
+    event_window: float = 1e-12       # events within this relative time of the earliest happen together
+    slide_samples: int = 16           # samples per step of the slide-off search
+    touch_tolerance: float = 1e-11    # sphere-fibre gap counted as touching [L]
+    touch_iterations: int = 200       # conservative-advancement iterations per step
+    lcp_regularization: float = 1e-10 # contact compliance, relative to the mean Delassus diagonal
+    projection_sweeps: int = 8        # drift projection: linearized LCP sweeps per step
+    zero_step: float = 1e-13          # a step shorter than this makes no progress [L/U0]
+    max_zero_steps: int = 20_000      # consecutive zero steps before a run is declared stalled
+    moving_fibres: str = "cluster"    # "cluster" (section 2.5) or "all" (benchmark: every fibre moves)
 
 
 @dataclass(frozen=True)
@@ -194,6 +207,21 @@ _RULES: dict[tuple[str, str], _Rule] = {
     ("numerics", "stall_distance"): (lambda v: v > 0, "stall distance must be positive", "> 0"),
     ("numerics", "contact_turn"): (lambda v: 0 <= v <= 1, "contact turn must be in [0, 1] radian", "[0, 1]"),
     ("numerics", "max_events"): (lambda v: v >= 1, "at least one event is needed", "an integer >= 1"),
+    ("numerics", "break_rate"): (lambda v: 0 < v <= 1e-3, "break rate out of range", "> 0 and <= 1e-3"),
+    ("numerics", "parallel_limit"): (lambda v: 0 < v <= 1e-3, "parallel limit out of range", "> 0 and <= 1e-3"),
+    ("numerics", "end_margin"): (lambda v: 0 < v <= 1e-3, "end margin out of range", "> 0 and <= 1e-3"),
+    ("numerics", "event_window"): (lambda v: 0 <= v <= 1e-6, "event window out of range", ">= 0 and <= 1e-6"),
+    ("numerics", "slide_samples"): (lambda v: 1 <= v <= 4096, "slide samples out of range", "an integer in [1, 4096]"),
+    ("numerics", "touch_tolerance"): (lambda v: 0 < v <= 1e-6, "touch tolerance out of range", "> 0 and <= 1e-6"),
+    ("numerics", "touch_iterations"): (lambda v: 1 <= v <= 100_000, "touch iterations out of range",
+                                       "an integer in [1, 100000]"),
+    ("numerics", "lcp_regularization"): (lambda v: 0 < v <= 1e-4, "regularization out of range", "> 0 and <= 1e-4"),
+    ("numerics", "projection_sweeps"): (lambda v: 1 <= v <= 1000, "projection sweeps out of range",
+                                        "an integer in [1, 1000]"),
+    ("numerics", "zero_step"): (lambda v: 0 < v <= 1e-6, "zero step out of range", "> 0 and <= 1e-6"),
+    ("numerics", "max_zero_steps"): (lambda v: v >= 1, "at least one zero step is needed", "an integer >= 1"),
+    ("numerics", "moving_fibres"): (lambda v: v in ("cluster", "all"), "unknown moving-fibre rule",
+                                    '"cluster" or "all"'),
     ("output", "frame_interval"): (lambda v: v > 0, "frame interval must be positive", "> 0"),
     ("output", "sample_interval"): (lambda v: v > 0, "sample interval must be positive", "> 0"),
     ("output", "depth_bin"): (lambda v: 0 < v <= 16, "depth bin must be positive and at most 16 L", "(0, 16]"),

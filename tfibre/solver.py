@@ -166,3 +166,74 @@ def solve_lcp(
             f"(closing rate {violation:.3e} remains; {size} contacts)"
         )
     return LCPResult(force, rate, iterations, residual)
+
+
+# ---------------------------------------------------------------- the velocity solve of a step
+
+@dataclass
+class ContactSolve:
+    """Velocities of a step and the contact forces behind them."""
+    velocities: object          # state.Velocities
+    cluster: np.ndarray         # the sphere's cluster during the step
+    forces: np.ndarray          # (K,) normal forces of the contacts kept
+    force_pairs: np.ndarray     # (K, 2) their pairs
+    broken: int                 # contacts dropped by this solve (force, parallel)
+
+
+def solve_contacts(model, state, mobility, numerics, counters) -> ContactSolve:
+    """Normal forces and velocities: the LCP on J M J^T with the mobility as an operator.
+
+    Free velocities u0 from the mobility, separation rates q = J u0 plus a
+    Baumgarte term closing positive gaps over one maximum step; forces N from
+    the LCP; velocities u0 + M J^T N. A zero-force contact separating faster
+    than numerics.break_rate breaks; a side contact whose fibres have become
+    parallel (|p_a ^ p_b| < numerics.parallel_limit) is dropped, and if it
+    carried force the system is solved again without it.
+    """
+    from .constraints import assemble, rows_on
+    from .state import Velocities
+
+    contacts = state.contacts
+    dropped = 0
+    while True:
+        cluster = contacts.sphere_cluster()
+        movers = mobility.movers(state, cluster)
+        rows = rows_on(state, movers)
+        touched = contacts.pairs[rows].ravel()
+        bodies = mobility.coupled(movers, touched[touched >= 0])
+        system = assemble(model, state, rows, bodies, mobility)
+        free = mobility.free_velocity(state, bodies)
+        baumgarte = np.maximum(system.gap - numerics.gap_tolerance, 0.0) / numerics.max_step
+        q = system.jacobian @ free + baumgarte
+        result = solve_lcp(system.delassus, q, tolerance=numerics.lcp_tolerance,
+                           regularization=numerics.lcp_regularization)
+        force = result.force
+        broken = (force <= 0.0) & (result.rate > numerics.break_rate)
+        parallel = system.cross_norm < numerics.parallel_limit
+        drop = broken | parallel
+        if not np.any(drop):
+            pairs_active, movers_after = contacts.pairs[rows], movers
+            break
+        counters.broken_by_force += int(np.count_nonzero(broken))
+        counters.broken_parallel += int(np.count_nonzero(parallel & ~broken))
+        dropped += int(np.count_nonzero(drop))
+        keep = np.ones(len(contacts), bool)
+        keep[rows[drop]] = False
+        contacts.keep(keep)
+        if np.any(parallel & ~broken):    # a parallel contact carried force: solve again without it
+            continue
+        force = force[~drop]
+        pairs_active = contacts.pairs[np.searchsorted(np.flatnonzero(keep), rows[~drop])]
+        cluster = contacts.sphere_cluster()
+        movers_after = mobility.movers(state, cluster)
+        break
+    generalized = free + system.mobility_jt @ result.force
+    sphere_velocity = generalized[0:3].copy()
+    blocks = generalized[3:].reshape(len(bodies), 2, 3)
+    if len(bodies) != len(movers):        # movers the contacts do not push keep their free velocity
+        everyone = mobility.free_velocity(state, movers)[3:].reshape(len(movers), 2, 3).copy()
+        everyone[np.searchsorted(movers, bodies)] = blocks
+        blocks = everyone
+    kept = np.isin(movers, movers_after)
+    velocities = Velocities(sphere_velocity, movers[kept], blocks[kept, 0], blocks[kept, 1])
+    return ContactSolve(velocities, cluster, force, pairs_active, dropped)

@@ -12,6 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
 from . import mobility
 from .contacts import sphere_fibre_geometry
 from .scene import Scene, SceneError, load_configuration
@@ -54,7 +57,14 @@ class Model:
         return np.array([0.0, 0.0, -self.sphere_weight * self.sphere_mobility])
 
 
-SPHERE_FIBRE, SIDE_SIDE, END_SIDE = 0, 1, 2   # contact kinds
+SPHERE_FIBRE, SIDE_SIDE, END_SIDE = 0, 1, 2   # contact kinds: constraints.TYPES[kind] owns each
+
+
+def pair_keys(pairs: np.ndarray, fibre_count: int) -> np.ndarray:
+    """One integer per unordered body pair (the sphere is body -1): (lo + 1)(N + 1) + hi + 1."""
+    pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
+    low, high = np.minimum(pairs[:, 0], pairs[:, 1]), np.maximum(pairs[:, 0], pairs[:, 1])
+    return (low + 1) * (fibre_count + 1) + (high + 1)
 
 
 @dataclass
@@ -98,6 +108,25 @@ class Contacts:
     def sphere_contacts(self) -> np.ndarray:
         return self.pairs[:, 0] == SPHERE
 
+    def touching_sphere(self) -> np.ndarray:
+        """Fibres in contact with the sphere (in contact order)."""
+        return self.pairs[self.pairs[:, 0] == SPHERE, 1]
+
+    def sphere_cluster(self) -> np.ndarray:
+        """Sorted fibres connected to the sphere through contacts (section 2.5)."""
+        pairs = self.pairs
+        empty = np.zeros(0, np.int64)
+        if len(pairs) == 0:
+            return empty
+        nodes, inverse = np.unique(pairs, return_inverse=True)   # SPHERE (-1) sorts first
+        if nodes[0] != SPHERE:
+            return empty
+        inverse = inverse.reshape(pairs.shape)
+        graph = coo_matrix((np.ones(len(pairs)), (inverse[:, 0], inverse[:, 1])),
+                           shape=(len(nodes), len(nodes)))
+        _, labels = connected_components(graph, directed=False)
+        return nodes[(labels == labels[0]) & (nodes != SPHERE)]
+
 
 @dataclass
 class State:
@@ -111,6 +140,102 @@ class State:
     def copy(self) -> "State":
         return State(self.time, self.sphere_position.copy(), self.centres.copy(),
                      self.directions.copy(), self.contacts.copy())
+
+
+@dataclass
+class Velocities:
+    """Frozen velocities of a step: the sphere, and the fibres `moving` (sorted)."""
+    sphere: np.ndarray                 # (3,) [U0]
+    moving: np.ndarray                 # (m,) fibre indices
+    fibre: np.ndarray                  # (m, 3) dx/dt [U0]
+    spin: np.ndarray                   # (m, 3) dp/dt [U0/L]
+
+    def of(self, fibres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(dx/dt, dp/dt) of the given fibres, zero for those not moving."""
+        fibres = np.asarray(fibres, np.int64)
+        velocity = np.zeros((len(fibres), 3))
+        spin = np.zeros((len(fibres), 3))
+        if len(self.moving):
+            slot = np.minimum(np.searchsorted(self.moving, fibres), len(self.moving) - 1)  # sorted
+            moves = self.moving[slot] == fibres
+            velocity[moves], spin[moves] = self.fibre[slot[moves]], self.spin[slot[moves]]
+        return velocity, spin
+
+
+@dataclass
+class ContactView:
+    """The contacts at the end of a step, for observers: K rows."""
+    pairs: np.ndarray      # (K, 2) body a (SPHERE = -1 or a fibre), fibre b
+    kinds: np.ndarray      # (K,) SPHERE_FIBRE, SIDE_SIDE, END_SIDE
+    points: np.ndarray     # (K, 3) contact point on fibre b [L]
+    normals: np.ndarray    # (K, 3) unit, from b to a
+    forces: np.ndarray     # (K,) normal force of the step's solve, 0 for contacts made since [mu U0 L]
+
+
+@dataclass
+class StepReport:
+    """What one step did, for observers (recorders, renderers, user callbacks).
+
+    `contacts`, `cluster_now` and `touching` describe the state at the end of
+    the step; they are computed on first use, and are valid while the
+    observer's `step` call runs (the state moves on after it).
+    """
+    time: float                  # at the end of the step [L/U0]
+    dt: float                    # [L/U0]
+    cluster: np.ndarray          # fibres touching the sphere directly or through a cluster, during the step
+    moving: np.ndarray           # fibres that moved in this step
+    forces: np.ndarray           # normal forces of the contacts active during the step
+    force_pairs: np.ndarray      # (K, 2) their pairs
+    sphere_velocity: np.ndarray  # (3,) [U0]
+    made: int = 0                # contacts made at the end of the step
+    broken: int = 0              # contacts broken in the step (by force, sliding off, parallel)
+    _geometry: object = None     # callable(rows) -> (gap, lam, normal, cross_norm) of the end state
+    _state: object = None
+    _cache: dict = field(default_factory=dict)
+
+    @property
+    def contact_changes(self) -> int:
+        return self.made + self.broken
+
+    @property
+    def contacts(self) -> ContactView:
+        if "contacts" not in self._cache:
+            self._cache["contacts"] = contact_view(self._state, self._geometry, self.forces, self.force_pairs)
+        return self._cache["contacts"]
+
+    @property
+    def cluster_now(self) -> np.ndarray:
+        """The sphere's cluster of the contact set at the end of the step (sorted)."""
+        if "cluster" not in self._cache:
+            self._cache["cluster"] = self._state.contacts.sphere_cluster()
+        return self._cache["cluster"]
+
+    @property
+    def touching(self) -> np.ndarray:
+        return self._state.contacts.touching_sphere()
+
+
+def contact_view(state: "State", geometry, forces=None, force_pairs=None) -> ContactView:
+    """The ContactView of `state`: geometry(rows) gives each contact's lam and normal;
+    forces of the pairs in `force_pairs` (others 0)."""
+    contacts = state.contacts
+    count = len(contacts)
+    pairs = contacts.pairs.copy()
+    if count == 0:
+        return ContactView(pairs, contacts.kind.copy(), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+    _, lam, normal, _ = geometry(np.arange(count))
+    fibre = pairs[:, 1]
+    points = state.centres[fibre] + lam[:, 1:2] * state.directions[fibre]
+    force = np.zeros(count)
+    if force_pairs is not None and len(force_pairs):
+        n = len(state.centres)
+        known = pair_keys(force_pairs, n)
+        keys = pair_keys(pairs, n)
+        order = np.argsort(known)
+        slot = np.minimum(np.searchsorted(known[order], keys), len(known) - 1)
+        hit = known[order][slot] == keys
+        force[hit] = np.asarray(forces, np.float64)[order][slot[hit]]
+    return ContactView(pairs, contacts.kind.copy(), points, normal, np.maximum(force, 0.0))
 
 
 def random_directions(count: int, orientation: str, rng: np.random.Generator) -> np.ndarray:

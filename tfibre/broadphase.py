@@ -1,0 +1,183 @@
+"""Broad phase: which body pairs can touch within a step (every candidate pair, one place).
+
+Fibre centres are binned in a uniform grid (cell 1 L), rebinned only when a
+fibre has moved further than the skin (0.5 L) since binning; a Taichi kernel
+(kernels.grid_neighbours) answers "every fibre within radius r of a point",
+exactly, with the current centres. Candidates of one step, with frozen
+velocities over a step of length h:
+
+* sphere-fibre: centre distance <= sigma/2 + L/2 + (|U| + |v_f|) h;
+* fibre-fibre (a moving, b static or moving): centre distance <= L + (|v_a| + |v_b|) h
+  (two segments of length L meet only if their centres are within L).
+
+Moving-static and moving-moving pairs both come from grid queries about the
+moving fibres, so the cost grows with the number of movers, not its square.
+The cell size and skin change only the cost, never the candidates.
+`brute_force_neighbours` is the NumPy reference of the grid query.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .contacts import HALF_LENGTH
+
+CELL_SIZE = 1.0   # [L]
+SKIN = 0.5        # [L]
+QUERY_SLACK = 1e-9  # relative widening of the moving-moving query radius before the exact test
+
+
+@dataclass
+class Grid:
+    """Uniform grid of fibre centres, binned once; exact for fibres moved less than `skin`.
+
+    cell_size and skin in L. `binned_centres` are the centres at binning time.
+    """
+    origin: np.ndarray
+    shape: np.ndarray
+    cell_size: float
+    skin: float
+    cell_start: np.ndarray
+    cell_fibres: np.ndarray
+    binned_centres: np.ndarray
+
+    @classmethod
+    def build(cls, centres: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+              cell_size: float = 1.0, skin: float = 0.5) -> "Grid":
+        lower = np.asarray(lower, np.float64)
+        shape = np.maximum(np.ceil((np.asarray(upper) - lower) / cell_size).astype(np.int32), 1)
+        cells = cls._cell_index(centres, lower, shape, cell_size)
+        order = np.argsort(cells, kind="stable").astype(np.int32)
+        counts = np.bincount(cells, minlength=int(np.prod(shape)))
+        start = np.zeros(counts.size + 1, np.int32)
+        np.cumsum(counts, out=start[1:])
+        return cls(lower, shape, float(cell_size), float(skin), start, order, centres.copy())
+
+    @staticmethod
+    def _cell_index(centres, origin, shape, cell_size):
+        ijk = np.floor((centres - origin) / cell_size).astype(np.int64)
+        ijk = np.clip(ijk, 0, shape - 1)
+        return ((ijk[:, 0] * shape[1] + ijk[:, 1]) * shape[2] + ijk[:, 2]).astype(np.int64)
+
+    def stale(self, centres: np.ndarray, fibres: np.ndarray) -> bool:
+        """True if any of `fibres` has moved more than the skin since binning."""
+        if fibres.size == 0:
+            return False
+        moved = np.linalg.norm(centres[fibres] - self.binned_centres[fibres], axis=1)
+        return bool(np.any(moved > self.skin))
+
+    def query(self, points: np.ndarray, radii: np.ndarray, centres: np.ndarray,
+              include: np.ndarray) -> np.ndarray:
+        """(query, fibre) pairs with |centre - point| <= radius and include[fibre], sorted."""
+        from . import kernels   # imported lazily: importing tfibre never loads Taichi
+        kernels.ensure_taichi()
+        points = np.ascontiguousarray(points, np.float64).reshape(-1, 3)
+        radii = np.ascontiguousarray(radii, np.float64)
+        include_i = np.ascontiguousarray(include, np.int32)
+        centres = np.ascontiguousarray(centres, np.float64)
+        capacity = max(256, 64 * len(points))
+        while True:
+            pairs = np.zeros((capacity, 2), np.int32)
+            count = np.zeros(1, np.int32)
+            kernels.grid_neighbours(points, radii, centres, include_i, self.cell_start,
+                                    self.cell_fibres, self.origin, self.shape.astype(np.int32),
+                                    self.cell_size, self.skin, pairs, count)
+            found = int(count[0])
+            if found <= capacity:
+                break
+            capacity = found
+        pairs = pairs[:found]
+        order = np.lexsort((pairs[:, 1], pairs[:, 0]))
+        return pairs[order]
+
+
+def brute_force_neighbours(points, radii, centres, include):
+    """NumPy reference for Grid.query: every included fibre within each radius, sorted."""
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    distance = np.linalg.norm(centres[None, :, :] - points[:, None, :], axis=2)
+    q, f = np.nonzero((distance <= np.asarray(radii)[:, None]) & np.asarray(include, bool)[None, :])
+    return np.column_stack([q, f]).astype(np.int32)
+
+
+@dataclass
+class Candidates:
+    """Pairs to test in a step: fibres the sphere can reach, and fibre pairs (a moving)."""
+    sphere_fibres: np.ndarray   # (S,) fibre indices
+    pair_a: np.ndarray          # (P,) fibre indices (moving)
+    pair_b: np.ndarray          # (P,) fibre indices (static or moving)
+
+
+class BroadPhase:
+    """The grid of all fibres and the candidate search of each step."""
+
+    def __init__(self, centres: np.ndarray, column_size: np.ndarray):
+        self.column_size = np.asarray(column_size, np.float64)
+        self.fibre_count = len(centres)
+        self.grid = self._build(centres)
+        self.rebins = 0                                   # rebinnings after fibres moved beyond the skin
+        self._static = np.ones(self.fibre_count, np.int32)
+        self._was_moving = np.zeros(0, np.int64)
+
+    def _build(self, centres: np.ndarray) -> Grid:
+        lower = np.array([-1.0, -1.0, -1.0])
+        upper = self.column_size + 1.0
+        if len(centres):
+            lower = np.minimum(lower, centres.min(axis=0) - 1.0)
+            upper = np.maximum(upper, centres.max(axis=0) + 1.0)
+        return Grid.build(centres, lower, upper, cell_size=CELL_SIZE, skin=SKIN)
+
+    def candidates(self, state, sphere_diameter: float, sphere_velocity: np.ndarray,
+                   moving: np.ndarray, speeds: np.ndarray, horizon: float) -> Candidates:
+        """Candidate pairs for a step of `horizon` with the sphere at `sphere_velocity` and
+        fibres `moving` (sorted) at translational `speeds` (m,); the others static.
+
+        Sphere candidates: static ones in grid order, then moving ones; fibre pairs:
+        moving-static by (moving fibre, partner), then moving-moving (a < b) likewise."""
+        n = self.fibre_count
+        static = self._static
+        static[self._was_moving] = 1
+        static[moving] = 0
+        self._was_moving = moving
+        centre, centres = state.sphere_position, state.centres
+        reach = 0.5 * sphere_diameter + HALF_LENGTH + np.linalg.norm(sphere_velocity) * horizon
+        points = np.vstack([centre[None], centres[moving]])
+        radii = np.concatenate([[reach], 2 * HALF_LENGTH + speeds * horizon])
+        found = self.grid.query(points, radii, centres, static) if n else np.zeros((0, 2), np.int32)
+
+        sphere_fibres = found[found[:, 0] == 0, 1].astype(np.int64)
+        if len(moving):
+            distance = np.linalg.norm(centres[moving] - centre, axis=1)
+            near = distance <= reach + speeds * horizon
+            sphere_fibres = np.concatenate([sphere_fibres, moving[near]])
+
+        pair_a = pair_b = np.zeros(0, np.int64)
+        if len(moving):
+            with_static = found[found[:, 0] > 0]
+            pair_a = moving[with_static[:, 0] - 1]
+            pair_b = with_static[:, 1].astype(np.int64)
+        if len(moving) > 1:
+            a, b = self._moving_pairs(centres, moving, speeds, horizon)
+            pair_a, pair_b = np.concatenate([pair_a, a]), np.concatenate([pair_b, b])
+        return Candidates(sphere_fibres, pair_a, pair_b)
+
+    def _moving_pairs(self, centres, moving, speeds, horizon):
+        """Moving pairs a < b with |x_a - x_b| <= L + (|v_a| + |v_b|) h, ordered by (a, b)."""
+        include = 1 - self._static
+        radii = (2 * HALF_LENGTH + (speeds + speeds.max()) * horizon) * (1 + QUERY_SLACK) + QUERY_SLACK
+        found = self.grid.query(centres[moving], radii, centres, include)
+        slot = np.full(self.fibre_count, -1, np.int64)
+        slot[moving] = np.arange(len(moving))
+        first, second = found[:, 0].astype(np.int64), slot[found[:, 1]]
+        later = second > first
+        first, second = first[later], second[later]
+        distance = np.linalg.norm(centres[moving[first]] - centres[moving[second]], axis=1)
+        close = distance <= 2 * HALF_LENGTH + (speeds[first] + speeds[second]) * horizon
+        return moving[first[close]], moving[second[close]]
+
+    def refresh(self, centres: np.ndarray, moved: np.ndarray) -> None:
+        """Rebin when a fibre of `moved` has gone further than the skin since binning."""
+        if self.grid.stale(centres, moved):
+            self.grid = self._build(centres)
+            self.rebins += 1

@@ -1,0 +1,72 @@
+"""Confinement: how positions and orientations advance, and the drift projection.
+
+A confinement owns the update of the configuration from a generalized
+displacement (the step's velocities times dt, or the projection's shift) and
+which contact kinds can form first: `Free3D` now; a plane for the monolayer
+(section 7) restricts the same update and detects end-side first contacts.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .constraints import assemble, contact_geometry, rows_on
+from .solver import solve_lcp
+from .state import END_SIDE, SIDE_SIDE, SPHERE_FIBRE
+
+
+class Free3D:
+    """Free motion in three dimensions: x += dx, p = (p + dp)/|p + dp| (2.12).
+
+    First contacts: sphere-fibre, and fibre side-side by the triple product
+    (an end meets a side first only on a set of measure zero in 3-D)."""
+    plane_normal = None
+    first_contact_kinds = (SPHERE_FIBRE, SIDE_SIDE)
+
+    def displace(self, state, fibres: np.ndarray, sphere: np.ndarray, centres: np.ndarray,
+                 directions: np.ndarray) -> None:
+        """Move the sphere by `sphere` (3,), fibres by `centres` (m, 3) and turn their
+        directions by `directions` (m, 3), renormalized."""
+        state.sphere_position = state.sphere_position + sphere
+        if len(fibres):
+            state.centres[fibres] += centres
+            p = state.directions[fibres] + directions
+            state.directions[fibres] = p / np.linalg.norm(p, axis=1, keepdims=True)
+
+    def advance(self, state, velocities, dt: float) -> None:
+        """The step with frozen velocities (2.1)-(2.3), (2.12)."""
+        self.displace(state, velocities.moving, velocities.sphere * dt, velocities.fibre * dt,
+                      velocities.spin * dt)
+        state.time += dt
+
+    def project(self, model, state, mobility, movers: np.ndarray, numerics) -> float:
+        """Drift correction: push held contacts back to gap >= gap_tolerance.
+
+        Solves the position-level LCP  g + A d >= eps, d >= 0, complementary, and
+        moves the bodies by M J^T d (linearized, up to numerics.projection_sweeps
+        times, until every gap is at least eps/2). Returns the largest shift [L].
+        """
+        eps = numerics.gap_tolerance
+        largest = 0.0
+        for _ in range(numerics.projection_sweeps):
+            rows = rows_on(state, movers)
+            if rows.size == 0:
+                break
+            gap, _, _, _ = contact_geometry(model, state, rows)
+            if np.min(gap) >= 0.5 * eps:
+                break
+            touched = state.contacts.pairs[rows].ravel()
+            bodies = mobility.coupled(movers, touched[touched >= 0])
+            system = assemble(model, state, rows, bodies, mobility)
+            result = solve_lcp(system.delassus, system.gap - eps, tolerance=numerics.lcp_tolerance,
+                               regularization=numerics.lcp_regularization)
+            shift = system.mobility_jt @ result.force
+            largest = max(largest, float(np.max(np.abs(shift))))
+            blocks = shift[3:].reshape(len(bodies), 2, 3)
+            self.displace(state, bodies, shift[0:3], blocks[:, 0], blocks[:, 1])
+        return largest
+
+
+def for_scene(scene) -> Free3D:
+    """The confinement a scene asks for (a plane for scene.kind = "monolayer", later)."""
+    return Free3D()

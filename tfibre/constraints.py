@@ -1,0 +1,291 @@
+"""Contact constraints: one type per contact kind (section 2.2).
+
+A contact is a row of `state.Contacts`: a pair (body a, fibre b), a kind, a
+sign and a carried reference normal. Its kind names one ConstraintType here,
+which owns everything kind-specific:
+
+* `geometry`: gap [L], contact parameters lam_a, lam_b [L] along the two
+  bodies, the unit normal n (pushing a away from b) and |p_a ^ p_b|;
+* the Jacobian rows follow from that geometry: a normal point contact has
+  gap rate  n.(v_a + lam_a dp_a/dt) - n.(v_b + lam_b dp_b/dt)  (the sphere has
+  no lam), so `jacobian` is shared by every normal type; a tangential
+  (friction) or bilateral (lubrication) type adds rows of its own;
+* `held_events`: times within a step at which a held contact changes kind or
+  ends (`Transition`s), and `transition`, what happens then;
+* `first_contacts`: times at which a candidate pair first touches.
+
+The engine and the solver see only kinds, geometry and Jacobians.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import contacts as geo
+from .state import END_SIDE, SIDE_SIDE, SPHERE, SPHERE_FIBRE
+
+
+@dataclass
+class ContactGeometry:
+    """Geometry of K contacts: gap (K,) [L], lam (K, 2) on body a and b [L], normal (K, 3)
+    unit from b to a, cross_norm (K,) |p_a ^ p_b| (1 for sphere contacts)."""
+    gap: np.ndarray
+    lam: np.ndarray
+    normal: np.ndarray
+    cross_norm: np.ndarray
+
+    @classmethod
+    def empty(cls, count: int) -> "ContactGeometry":
+        return cls(np.zeros(count), np.zeros((count, 2)), np.zeros((count, 3)), np.ones(count))
+
+
+@dataclass
+class Transition:
+    """Held contacts `rows` that change at `times` (inf: not in this step) by `name`;
+    `data` is what the type needs to apply it (e.g. the triple-product sign)."""
+    kind: int
+    name: str
+    rows: np.ndarray
+    times: np.ndarray
+    data: np.ndarray | None = None
+
+
+class ConstraintType(ABC):
+    """Base of the contact kinds: a normal point contact, unilateral (force >= 0)."""
+    kind: int = -1
+    name: str = ""
+
+    @abstractmethod
+    def geometry(self, model, state, rows: np.ndarray) -> tuple:
+        """(gap (K,), lam (K, 2), normal (K, 3), cross_norm (K,)) of the contacts `rows`."""
+
+    def held_events(self, state, rows, velocity_of, horizon, numerics) -> list[Transition]:
+        """Changes of the held contacts `rows` of this kind within [0, horizon]."""
+        return []
+
+    def transition(self, model, state, transition: Transition, keep: np.ndarray, counters) -> None:
+        """Apply a due transition: change rows of state.contacts in place, clear `keep` to drop."""
+
+    def after_step(self, state, rows: np.ndarray) -> None:
+        """Refresh what the contacts `rows` carry from step to step (after the projection)."""
+
+
+class SphereFibre(ConstraintType):
+    """The sphere on fibre b, on its side or at an end: gap = |c - closest point| - sigma/2.
+
+    It ends only by force: the closest point moves from the side to an end
+    continuously, so side and end are one type."""
+    kind, name = SPHERE_FIBRE, "sphere-fibre"
+
+    def geometry(self, model, state, rows):
+        fibre = state.contacts.pairs[rows, 1]
+        gap, lam_b, normal = geo.sphere_fibre_geometry(
+            state.sphere_position, model.sphere_diameter, state.centres[fibre], state.directions[fibre])
+        lam = np.zeros((len(rows), 2))
+        lam[:, 1] = lam_b
+        return gap, lam, normal, np.ones(len(rows))
+
+    def first_contacts(self, model, state, fibres, sphere_velocity, velocity_of, horizon, numerics):
+        """(times, touched) of the sphere against `fibres` (conservative advancement)."""
+        v, w = velocity_of(fibres)
+        return geo.sphere_touch_times(state.sphere_position, sphere_velocity, model.sphere_diameter,
+                                      state.centres[fibres], v, state.directions[fibres], w, horizon,
+                                      touch_tolerance=numerics.touch_tolerance,
+                                      max_iterations=numerics.touch_iterations)
+
+
+class SideSide(ConstraintType):
+    """Fibres a and b touching along their sides: the lines meet; n = sign (p_a ^ p_b)/|p_a ^ p_b|.
+
+    sign is the triple product's sign before the contact formed, so the gap
+    (x_a - x_b).n stays positive while the fibres keep their sides."""
+    kind, name = SIDE_SIDE, "side-side"
+
+    def geometry(self, model, state, rows):
+        pairs, sign = state.contacts.pairs[rows], state.contacts.sign[rows]
+        a, b = pairs[:, 0], pairs[:, 1]
+        x, p = state.centres, state.directions
+        gap, lam_a, lam_b, normal, cross_norm = geo.fibre_fibre_geometry(x[a], p[a], x[b], p[b], sign)
+        return gap, np.column_stack([lam_a, lam_b]), normal, cross_norm
+
+    def first_contacts(self, state, a, b, velocity_of, horizon, numerics):
+        """(times, sign) at which the segments a, b pass through each other (the cubic, 2.2)."""
+        va, wa = velocity_of(a)
+        vb, wb = velocity_of(b)
+        return geo.fibre_crossing_times(state.centres[a], va, state.directions[a], wa,
+                                        state.centres[b], vb, state.directions[b], wb, horizon)
+
+    def held_events(self, state, rows, velocity_of, horizon, numerics):
+        a, b = state.contacts.pairs[rows, 0], state.contacts.pairs[rows, 1]
+        (va, wa), (vb, wb) = velocity_of(a), velocity_of(b)
+        x, p = state.centres, state.directions
+        t = geo.slide_off_times(x[a], va, p[a], wa, x[b], vb, p[b], wb, horizon,
+                                samples=numerics.slide_samples)
+        return [Transition(self.kind, "reached_end", rows, t)]
+
+    def transition(self, model, state, transition, keep, counters):
+        """A contact point reached an end: the end now rests on the other side (END_SIDE),
+        or, where both points passed an end, the fibres part."""
+        contacts, rows = state.contacts, transition.rows
+        _, lam, normal, _ = self.geometry(model, state, rows)
+        over_a, over_b = np.abs(lam[:, 0]) - 0.5, np.abs(lam[:, 1]) - 0.5
+        both = (over_a > 0.0) & (over_b > 0.0)          # two ends meet: the fibres part
+        keep[rows[both]] = False
+        counters.slid_off += int(np.count_nonzero(both))
+        on_a = ~both & (over_a >= over_b)                # the end of a now rests on b's side
+        on_b = ~both & ~on_a                             # the end of b rests on a's side
+        contacts.kind[rows[~both]] = END_SIDE
+        contacts.sign[rows[on_a]] = np.sign(lam[on_a, 0])
+        contacts.reference[rows[on_a]] = normal[on_a]
+        contacts.pairs[rows[on_b]] = contacts.pairs[rows[on_b]][:, ::-1]
+        contacts.sign[rows[on_b]] = np.sign(lam[on_b, 1])
+        contacts.reference[rows[on_b]] = -normal[on_b]
+        counters.reached_end += int(np.count_nonzero(~both))
+
+
+class EndSide(ConstraintType):
+    """The end x_a + sign p_a/2 of fibre a pressed on the side of b; n (carried as `reference`)
+    is the unit vector from b's axis to that end.
+
+    Formed from a side contact whose point reached an end of a (in 3-D an end
+    meets a side first only on a set of measure zero) or, for fibres in one
+    plane, on its own (`first_contacts`). Ends when the end leaves b's side,
+    and becomes a side contact again when the lines cross inside both fibres."""
+    kind, name = END_SIDE, "end-side"
+
+    def geometry(self, model, state, rows):
+        contacts = state.contacts
+        a, b = contacts.pairs[rows, 0], contacts.pairs[rows, 1]
+        sign = contacts.sign[rows]
+        tips = state.centres[a] + 0.5 * sign[:, None] * state.directions[a]
+        gap, lam_b, normal = geo.end_side_geometry(tips, state.centres[b], state.directions[b],
+                                                   contacts.reference[rows])
+        return gap, np.column_stack([0.5 * sign, lam_b]), normal, np.ones(len(rows))
+
+    def first_contacts(self, state, a, b, velocity_of, horizon, numerics, plane_normal):
+        """(times, end, reference) at which an end of fibre a first reaches the side of b, for
+        fibres in the plane with unit normal `plane_normal`. end = +1/-1 names the end."""
+        va, wa = velocity_of(a)
+        vb, wb = velocity_of(b)
+        return geo.planar_end_side_times(state.centres[a], va, state.directions[a], wa,
+                                         state.centres[b], vb, state.directions[b], wb,
+                                         horizon, plane_normal, samples=numerics.slide_samples)
+
+    def held_events(self, state, rows, velocity_of, horizon, numerics):
+        contacts = state.contacts
+        a, b = contacts.pairs[rows, 0], contacts.pairs[rows, 1]
+        (va, wa), (vb, wb) = velocity_of(a), velocity_of(b)
+        x, p = state.centres, state.directions
+        left = geo.end_slide_off_times(x[a], va, p[a], wa, contacts.sign[rows], x[b], vb, p[b], wb,
+                                       horizon, samples=numerics.slide_samples)
+        crossed, sign = geo.fibre_crossing_times(x[a], va, p[a], wa, x[b], vb, p[b], wb, horizon,
+                                                 end_margin=numerics.end_margin)
+        return [Transition(self.kind, "left_side", rows, left),
+                Transition(self.kind, "crossed", rows, crossed, sign)]
+
+    def transition(self, model, state, transition, keep, counters):
+        contacts, rows = state.contacts, transition.rows
+        if transition.name == "crossed":     # the lines cross inside both: a side contact again
+            contacts.kind[rows] = SIDE_SIDE
+            contacts.sign[rows] = transition.data
+            counters.end_became_side += len(rows)
+        else:                                # the end slid off b
+            keep[rows] = False
+            counters.slid_off += len(rows)
+
+    def after_step(self, state, rows):
+        """Carry the normal along: the unit vector from b's axis to a's end now."""
+        contacts = state.contacts
+        a, b = contacts.pairs[rows, 0], contacts.pairs[rows, 1]
+        tips = state.centres[a] + 0.5 * contacts.sign[rows, None] * state.directions[a]
+        lam_b = np.clip(np.einsum("ij,ij->i", tips - state.centres[b], state.directions[b]), -0.5, 0.5)
+        separation = tips - state.centres[b] - lam_b[:, None] * state.directions[b]
+        length = np.linalg.norm(separation, axis=1)
+        fine = length > 0.0
+        contacts.reference[rows[fine]] = separation[fine] / length[fine, None]
+
+
+SPHERE_FIBRE_TYPE, SIDE_SIDE_TYPE, END_SIDE_TYPE = SphereFibre(), SideSide(), EndSide()
+TYPES: tuple[ConstraintType, ...] = (SPHERE_FIBRE_TYPE, SIDE_SIDE_TYPE, END_SIDE_TYPE)  # by kind
+
+
+def contact_geometry(model, state, rows: np.ndarray):
+    """(gap, lam, normal, cross_norm) of the contacts `rows`, each from its own type."""
+    rows = np.asarray(rows, np.int64)
+    out = ContactGeometry.empty(len(rows))
+    kinds = state.contacts.kind[rows]
+    for constraint in TYPES:
+        mine = kinds == constraint.kind
+        if np.any(mine):
+            gap, lam, normal, cross_norm = constraint.geometry(model, state, rows[mine])
+            out.gap[mine], out.lam[mine], out.normal[mine], out.cross_norm[mine] = gap, lam, normal, cross_norm
+    return out.gap, out.lam, out.normal, out.cross_norm
+
+
+def rows_of_kind(state, rows: np.ndarray, kind: int) -> np.ndarray:
+    return rows[state.contacts.kind[rows] == kind]
+
+
+def jacobian(pairs: np.ndarray, lam: np.ndarray, normal: np.ndarray, bodies: np.ndarray,
+             fibre_count: int) -> np.ndarray:
+    """Contact Jacobian J (K, 3 + 6 m) of normal point contacts: gap rates = J v.
+
+    Degrees of freedom: the sphere (3), then for each fibre of `bodies`
+    (sorted) its centre velocity (3) and dp/dt (3). Sphere-fibre row: sphere
+    n, fibre -n and -lam n. Fibre-fibre row: a: n, lam_a n; b: -n, -lam_b n.
+    Bodies not in `bodies` do not move.
+    """
+    count = len(pairs)
+    slot = np.full(fibre_count, -1, np.int64)
+    slot[bodies] = np.arange(len(bodies))
+    matrix = np.zeros((count, 3 + 6 * len(bodies)))
+    index = np.arange(count)
+    with_sphere = pairs[:, 0] == SPHERE
+    matrix[with_sphere, 0:3] = normal[with_sphere]
+    for column, side in ((0, 1.0), (1, -1.0)):
+        body = pairs[:, column]
+        s = np.where(body >= 0, slot[np.maximum(body, 0)], -1)
+        use = s >= 0
+        base = 3 + 6 * s[use]
+        for axis in range(3):
+            matrix[index[use], base + axis] = side * normal[use, axis]
+            matrix[index[use], base + 3 + axis] = side * lam[use, column] * normal[use, axis]
+    return matrix
+
+
+@dataclass
+class ContactSystem:
+    """Geometry and Jacobian of the contacts `rows` acting on the bodies (sphere + `bodies`)."""
+    rows: np.ndarray         # indices into state.contacts
+    bodies: np.ndarray       # fibres whose velocities enter (sorted)
+    gap: np.ndarray          # (K,) [L]
+    lam: np.ndarray          # (K, 2) contact parameters on body a and b
+    normal: np.ndarray       # (K, 3) unit, pushes body a away from b
+    jacobian: np.ndarray     # (K, 3 + 6 m)
+    mobility_jt: np.ndarray  # (3 + 6 m, K) M J^T
+    cross_norm: np.ndarray   # (K,) |p_a ^ p_b| (1 for sphere contacts)
+
+    @property
+    def delassus(self) -> np.ndarray:
+        """J M J^T (K, K) [1/L]."""
+        return self.jacobian @ self.mobility_jt
+
+
+def assemble(model, state, rows: np.ndarray, bodies: np.ndarray, mobility) -> ContactSystem:
+    """The contact system of `rows` over the sphere and `bodies`, with M J^T from `mobility`."""
+    gap, lam, normal, cross_norm = contact_geometry(model, state, rows)
+    matrix = jacobian(state.contacts.pairs[rows], lam, normal, bodies, model.fibre_count)
+    mobility_jt = mobility.apply(state, bodies, matrix.T)
+    return ContactSystem(rows, bodies, gap, lam, normal, matrix, mobility_jt, cross_norm)
+
+
+def rows_on(state, movers: np.ndarray) -> np.ndarray:
+    """Contacts acting on the sphere or on a fibre of `movers`."""
+    pairs = state.contacts.pairs
+    if len(pairs) == 0:
+        return np.zeros(0, np.int64)
+    on = (pairs[:, 0] == SPHERE) | np.isin(pairs[:, 0], movers) | np.isin(pairs[:, 1], movers)
+    return np.flatnonzero(on)

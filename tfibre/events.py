@@ -1,0 +1,156 @@
+"""Contact events of a step (section 2.2): the earliest new contact or change of a held one.
+
+`find_events` cuts the step to the earliest event: a new contact of a
+candidate pair (broadphase) found by its constraint type's `first_contacts`,
+or a change of a held contact found by its type's `held_events`. Events
+within `numerics.event_window` (relative; absolute zero_step/100) of the
+earliest happen together. `apply_events` then updates the contact set at the
+end of the step: the types' transitions first, then removals, then the new
+contacts (appended in candidate order).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .constraints import END_SIDE_TYPE, SIDE_SIDE_TYPE, SPHERE_FIBRE_TYPE, TYPES, Transition
+from .state import END_SIDE, SIDE_SIDE, SPHERE, SPHERE_FIBRE, pair_keys
+
+
+@dataclass
+class NewContact:
+    pair: tuple                 # (body a, fibre b)
+    kind: int
+    sign: float
+    reference: np.ndarray | None = None
+
+
+@dataclass
+class ContactEvents:
+    """Contact changes due at the end of a step."""
+    made: list = field(default_factory=list)          # [NewContact]
+    transitions: list = field(default_factory=list)   # [Transition] restricted to the due rows
+
+
+def find_events(model, state, velocities, horizon: float, broadphase, confinement, numerics):
+    """(dt, ContactEvents): the earliest event time in [0, horizon] and what happens then."""
+    moving = velocities.moving
+    velocity_of = velocities.of
+    step = horizon
+    found = []           # (NewContact, time)
+    speeds = np.linalg.norm(velocities.fibre, axis=1) if len(moving) else np.zeros(0)
+    candidates = broadphase.candidates(state, model.sphere_diameter, velocities.sphere, moving,
+                                       speeds, horizon)
+    existing = pair_keys(state.contacts.pairs, model.fibre_count)
+
+    # the sphere against every fibre it can reach
+    fibres = candidates.sphere_fibres
+    if fibres.size:
+        fibres = fibres[~np.isin(pair_keys(np.column_stack([np.full(fibres.size, SPHERE), fibres]),
+                                           model.fibre_count), existing)]
+    if fibres.size:
+        t, touched = SPHERE_FIBRE_TYPE.first_contacts(model, state, fibres, velocities.sphere,
+                                                      velocity_of, horizon, numerics)
+        finite = np.isfinite(t)
+        if np.any(finite):
+            step = min(step, float(np.min(t[finite])))
+            hit = finite & touched
+            found += [(NewContact((SPHERE, int(f)), SPHERE_FIBRE, 1.0), time)
+                      for f, time in zip(fibres[hit], t[hit])]
+
+    # fibre pairs with a moving fibre: side-side crossings (3-D), end-side (fibres in a plane)
+    lo, hi = np.minimum(candidates.pair_a, candidates.pair_b), np.maximum(candidates.pair_a, candidates.pair_b)
+    if lo.size:
+        fresh = ~np.isin(pair_keys(np.column_stack([lo, hi]), model.fibre_count), existing)
+        lo, hi = lo[fresh], hi[fresh]
+    if lo.size and SIDE_SIDE in confinement.first_contact_kinds:
+        t, sign = SIDE_SIDE_TYPE.first_contacts(state, lo, hi, velocity_of, horizon, numerics)
+        finite = np.isfinite(t)
+        if np.any(finite):
+            step = min(step, float(np.min(t[finite])))
+            found += [(NewContact((int(a), int(b)), SIDE_SIDE, float(s)), time)
+                      for a, b, s, time in zip(lo[finite], hi[finite], sign[finite], t[finite])]
+    if lo.size and END_SIDE in confinement.first_contact_kinds:
+        t, swap, end, reference = END_SIDE_TYPE.first_contacts(state, lo, hi, velocity_of, horizon,
+                                                               numerics, confinement.plane_normal)
+        finite = np.flatnonzero(np.isfinite(t))
+        if finite.size:
+            step = min(step, float(np.min(t[finite])))
+            for k in finite:   # the end's fibre is body a of an END_SIDE contact
+                pair = (int(hi[k]), int(lo[k])) if swap[k] else (int(lo[k]), int(hi[k]))
+                found.append((NewContact(pair, END_SIDE, float(end[k]), reference[k]), t[k]))
+
+    # held contacts on a moving fibre: each type's own events
+    held = []
+    contacts = state.contacts
+    if len(contacts) and len(moving):
+        pairs = contacts.pairs
+        on = (pairs[:, 0] != SPHERE) & (np.isin(pairs[:, 0], moving) | np.isin(pairs[:, 1], moving))
+        for constraint in TYPES:
+            rows = np.flatnonzero(on & (contacts.kind == constraint.kind))
+            if rows.size == 0:
+                continue
+            transitions = constraint.held_events(state, rows, velocity_of, horizon, numerics)
+            for transition in transitions:
+                held.append(transition)
+            times = np.concatenate([transition.times for transition in transitions]) if transitions else []
+            if np.any(np.isfinite(times)):
+                step = min(step, float(np.min(times)))
+
+    limit = step * (1 + numerics.event_window) + numerics.zero_step / 100
+    made = [contact for contact, time in found if time <= limit]
+    due = []
+    for transition in held:
+        now = transition.times <= limit
+        if np.any(now):
+            due.append(Transition(transition.kind, transition.name, transition.rows[now],
+                                  transition.times[now],
+                                  None if transition.data is None else transition.data[now]))
+    return step, ContactEvents(made, due)
+
+
+def apply_events(model, state, events: ContactEvents, counters) -> None:
+    """Update the contact set at the end of a step (positions already advanced)."""
+    contacts = state.contacts
+    keep = np.ones(len(contacts), bool)
+    for transition in events.transitions:
+        TYPES[transition.kind].transition(model, state, transition, keep, counters)
+    if not np.all(keep):
+        contacts.keep(keep)
+    if events.made:
+        references = [np.zeros(3) if c.reference is None else c.reference for c in events.made]
+        contacts.add([c.pair for c in events.made], [c.sign for c in events.made],
+                     [c.kind for c in events.made], references)
+        spheres = sum(1 for c in events.made if c.kind == SPHERE_FIBRE)
+        counters.made_sphere_fibre += spheres
+        counters.made_fibre_fibre += len(events.made) - spheres
+
+
+def refresh_held(state) -> None:
+    """Let each type refresh what its contacts carry from step to step."""
+    for constraint in TYPES:
+        rows = np.flatnonzero(state.contacts.kind == constraint.kind)
+        if rows.size:
+            constraint.after_step(state, rows)
+
+
+def sliding_step_limit(model, state, velocities, turn: float) -> float:
+    """Step cap while the sphere slides on fibres: its contact normals turn by <= `turn` [rad].
+
+    A normal of a sphere-fibre contact turns at |U - v_contact|_tangential / (sigma/2);
+    with velocities frozen over a step the path cuts the curve, so the error of the
+    frozen-velocity step is first order in that angle (numerics.contact_turn; 0: no cap).
+    """
+    contacts = state.contacts
+    rows = np.flatnonzero(contacts.kind == SPHERE_FIBRE)
+    if turn <= 0.0 or rows.size == 0:
+        return np.inf
+    _, lam, normal, _ = SPHERE_FIBRE_TYPE.geometry(model, state, rows)
+    fibre_velocity, fibre_spin = velocities.of(contacts.pairs[rows, 1])
+    velocity = fibre_velocity + lam[:, 1:2] * fibre_spin
+    relative = velocities.sphere - velocity
+    tangential = relative - np.einsum("ij,ij->i", relative, normal)[:, None] * normal
+    rate = np.linalg.norm(tangential, axis=1).max() / (0.5 * model.sphere_diameter)
+    return turn / rate if rate > 0.0 else np.inf
