@@ -39,10 +39,10 @@ def broad_phase(name, queries, repeats):
     radii = np.full(queries, 1.05)
     include = np.ones(len(state.centres), np.int32)
     grid = simulation.grid
-    grid.query(points, radii, state.centres, include)            # compile / warm up
+    grid.query(points, radii, state.centres, include, method="grid")            # compile / warm up
     start = time.perf_counter()
     for _ in range(repeats):
-        fast = grid.query(points, radii, state.centres, include)
+        fast = grid.query(points, radii, state.centres, include, method="grid")
     grid_time = (time.perf_counter() - start) / repeats
     start = time.perf_counter()
     for _ in range(max(1, repeats // 10)):

@@ -33,7 +33,7 @@ def move_within(rng, centres, fraction, distance):
 
 
 def assert_same_pairs(grid, points, radii, centres, include):
-    found = grid.query(points, radii, centres, include)
+    found = grid.query(points, radii, centres, include, method="grid")
     expected = brute_force_neighbours(points, radii, centres, include)
     assert found.dtype == expected.dtype == np.int32
     assert found.shape == expected.shape
@@ -59,7 +59,7 @@ def test_query_pairs_are_sorted_by_query_then_fibre():
     centres = fibre_set(rng, 2000)
     grid = Grid.build(centres, LOWER, UPPER)
     points, radii = queries(rng, 100)
-    found = grid.query(points, radii, centres, np.ones(len(centres), bool))
+    found = grid.query(points, radii, centres, np.ones(len(centres), bool), method="grid")
     keys = found[:, 0].astype(np.int64) * len(centres) + found[:, 1]
     assert np.all(np.diff(keys) > 0)
 
@@ -150,7 +150,7 @@ def test_stale_detects_a_move_beyond_the_skin_only_for_the_fibres_asked_about():
     only[17] = True
     point, radius = far[17:18], np.array([0.5])
     assert brute_force_neighbours(point, radius, far, only).tolist() == [[0, 17]]
-    assert grid.query(point, radius, far, only).shape == (0, 2)
+    assert grid.query(point, radius, far, only, method="grid").shape == (0, 2)
 
 
 def test_rebuilt_grid_is_exact_again_after_large_moves():

@@ -20,8 +20,9 @@ import pytest
 
 from tfibre import record
 from tfibre.cli import main
+from tfibre.constraints import contact_geometry
 from tfibre.engine import Simulation
-from tfibre.record import RecordingError, Recorder, contact_points, inspect_recording, read_frames
+from tfibre.record import RecordingError, Recorder, inspect_recording, read_frames
 from tfibre.scene import load_scene
 from tfibre.state import SPHERE
 
@@ -29,6 +30,16 @@ from tfibre.state import SPHERE
 DENSE = ["fibres.concentration=3", "column.width=4", "column.depth=4", "column.height=16"]
 SHORT = ["column.height=16", "column.width=4", "column.depth=4"]
 RERUN = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+
+
+def _contact_points(model, state):
+    """Contact points on fibre b, from the contact geometry itself (not the step report)."""
+    rows = np.arange(len(state.contacts))
+    if rows.size == 0:
+        return np.zeros((0, 3), np.float32)
+    _, lam, _, _ = contact_geometry(model, state, rows)
+    fibre = state.contacts.pairs[:, 1]
+    return (state.centres[fibre] + lam[:, 1:2] * state.directions[fibre]).astype(np.float32)
 
 
 class Spy:
@@ -51,7 +62,7 @@ class Spy:
             "sphere": state.sphere_position.astype(np.float32),
             "cluster": cluster.copy(),
             "touching": np.sort(pairs[pairs[:, 0] == SPHERE, 1]) if len(pairs) else np.zeros(0, int),
-            "contacts": contact_points(model, state),
+            "contacts": _contact_points(model, state),
             "speed": None if info is None else float(np.linalg.norm(info.sphere_velocity)),
         })
 

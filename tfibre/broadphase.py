@@ -26,7 +26,8 @@ from .contacts import HALF_LENGTH
 
 CELL_SIZE = 1.0   # [L]
 SKIN = 0.5        # [L]
-QUERY_SLACK = 1e-9  # relative widening of the moving-moving query radius before the exact test
+QUERY_SLACK = 1e-9
+BRUTE_FORCE_PAIRS = 8192  # grid queries of at most this many (query, fibre) pairs use the brute force  # relative widening of the moving-moving query radius before the exact test
 
 
 @dataclass
@@ -69,8 +70,14 @@ class Grid:
         return bool(np.any(moved > self.skin))
 
     def query(self, points: np.ndarray, radii: np.ndarray, centres: np.ndarray,
-              include: np.ndarray) -> np.ndarray:
-        """(query, fibre) pairs with |centre - point| <= radius and include[fibre], sorted."""
+              include: np.ndarray, method: str = "auto") -> np.ndarray:
+        """(query, fibre) pairs with |centre - point| <= radius and include[fibre], sorted.
+
+        method "grid": the Taichi kernel; "brute": brute_force_neighbours; "auto": the
+        brute force where queries x fibres <= BRUTE_FORCE_PAIRS (a kernel launch costs
+        more than the brute force there), else the grid. All give the same pairs."""
+        if method == "brute" or (method == "auto" and len(points) * len(centres) <= BRUTE_FORCE_PAIRS):
+            return brute_force_neighbours(points, radii, centres, include)
         from . import kernels   # imported lazily: importing tfibre never loads Taichi
         kernels.ensure_taichi()
         points = np.ascontiguousarray(points, np.float64).reshape(-1, 3)
@@ -96,8 +103,10 @@ class Grid:
 def brute_force_neighbours(points, radii, centres, include):
     """NumPy reference for Grid.query: every included fibre within each radius, sorted."""
     points = np.asarray(points, np.float64).reshape(-1, 3)
-    distance = np.linalg.norm(centres[None, :, :] - points[:, None, :], axis=2)
-    q, f = np.nonzero((distance <= np.asarray(radii)[:, None]) & np.asarray(include, bool)[None, :])
+    radii = np.asarray(radii, np.float64)
+    offset = np.asarray(centres, np.float64)[None, :, :] - points[:, None, :]
+    squared = offset[..., 0] * offset[..., 0] + offset[..., 1] * offset[..., 1] + offset[..., 2] * offset[..., 2]
+    q, f = np.nonzero((squared <= (radii * radii)[:, None]) & np.asarray(include, bool)[None, :])
     return np.column_stack([q, f]).astype(np.int32)
 
 

@@ -16,7 +16,8 @@ import argparse
 import json
 import os
 import sys
-import tempfile
+
+from .files import write_json_atomic
 
 EXIT_BAD_INPUT = 2
 EXIT_INCOMPLETE = 3
@@ -31,17 +32,6 @@ class _Parser(argparse.ArgumentParser):
 def _fail(message: str) -> int:
     sys.stderr.write(f"tfibre: error: {message}\n")
     return EXIT_BAD_INPUT
-
-
-def write_json_atomic(path: str, data: dict) -> None:
-    """Write JSON through a temporary file in the same folder, then rename."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=folder)
-    with os.fdopen(handle, "w") as stream:
-        json.dump(data, stream, indent=2)
-        stream.write("\n")
-    os.replace(temporary, path)
 
 
 def _command_scenes(args) -> int:

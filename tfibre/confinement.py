@@ -12,7 +12,7 @@ import numpy as np
 
 from .constraints import assemble, contact_geometry, rows_on
 from .solver import solve_lcp
-from .state import END_SIDE, SIDE_SIDE, SPHERE_FIBRE
+from .state import SIDE_SIDE, SPHERE_FIBRE
 
 
 class Free3D:

@@ -117,7 +117,6 @@ class Simulation:
     def step(self) -> StepReport:
         """One step of the loop (see the module docstring); returns its report."""
         model, state, numerics = self.model, self.state, self.scene.numerics
-        contacts = state.contacts
         solve = solve_contacts(model, state, self.mobility, numerics, self.counters)
         velocities = solve.velocities
         horizon = min(numerics.max_step, sliding_step_limit(model, state, velocities, numerics.contact_turn))

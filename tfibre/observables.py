@@ -59,6 +59,44 @@ def mean_contacting_fibres(times, depths, cluster_sizes, column_height) -> float
     return float(np.sum(weight * cluster_sizes[1:]) / (t_bottom - t_top))
 
 
+class RunningDrag:
+    """The drag coefficient so far, step by step (the recordings' running C_d).
+
+    1 / mean speed over the measurement window once the sphere is
+    `min_window` L inside it (the final value is the summary's C_d), before
+    that over the fall from the start. Window crossings are linear within a
+    step, as in crossing_time.
+    """
+
+    def __init__(self, column_height: float, start_time: float, start_z: float, min_window: float = 0.5):
+        self.height = float(column_height)
+        self.window = measurement_window(self.height)
+        self.min_window = min_window
+        self.start_z = float(start_z)
+        self.previous = (float(start_time), float(start_z))
+        self.crossings = [None, None]      # times the centre reached the window top, bottom
+
+    def update(self, time: float, z: float) -> None:
+        t1, z1 = float(time), float(z)
+        t0, z0 = self.previous
+        self.previous = (t1, z1)
+        for slot, depth in enumerate(self.window):
+            level = self.height - depth
+            if self.crossings[slot] is None and z1 <= level:
+                fraction = (z0 - level) / (z0 - z1) if z0 > z1 else 1.0
+                self.crossings[slot] = t0 + fraction * (t1 - t0)
+
+    def value(self, time: float, z: float) -> float:
+        (top, bottom), (t_top, t_bottom) = self.window, self.crossings
+        if t_bottom is not None and t_top is not None:
+            return (t_bottom - t_top) / (bottom - top)
+        depth = self.height - z
+        if t_top is not None and depth - top >= self.min_window:
+            return (time - t_top) / (depth - top)
+        fall = self.start_z - z
+        return time / fall if fall > 1e-9 else math.nan
+
+
 def sample_path(times, positions, interval) -> np.ndarray:
     """(S, 4) rows [t, x, y, z] of the piecewise-linear path at t = 0, interval, 2 interval, ..."""
     sample_times = np.arange(0.0, times[-1] + 1e-12, interval)

@@ -517,26 +517,26 @@ def video_unavailable_reason() -> str | None:
 
 # ---------------------------------------------------------------- live simulation
 
-def frame_from_state(model, state, info=None, path: np.ndarray | None = None) -> Frame:
-    """A Frame of a live simulation's state.
+def frame_from_state(model, state, report=None, path: np.ndarray | None = None) -> Frame:
+    """A Frame of a live simulation's state at the end of the step that `report` describes.
 
-    The cluster is recomputed from the state's contacts (engine.sphere_cluster);
-    with a StepInfo the fibres that moved in that step count as moving too.
-    `path` is the sphere path so far (default: the current centre only).
+    The cluster, touching fibres and contact points come from the step's
+    report (state.StepReport); the fibres that moved in that step count as
+    in the cluster too. Without a report the state must have no contacts (a
+    start). `path` is the sphere path so far (default: the current centre only).
     """
-    from .record import contact_points
-    from .state import SPHERE
-
     count = model.fibre_count
-    cluster = state.contacts.sphere_cluster()
     in_cluster = np.zeros(count, bool)
-    in_cluster[cluster] = True
-    if info is not None and len(info.moving):
-        in_cluster[np.asarray(info.moving, np.int64)] = True
     touching = np.zeros(count, bool)
-    pairs = state.contacts.pairs
-    if len(pairs):
-        touching[pairs[pairs[:, 0] == SPHERE, 1]] = True
+    contacts = np.zeros((0, 3), np.float32)
+    if report is not None:
+        in_cluster[report.cluster_now] = True
+        if len(report.moving):
+            in_cluster[np.asarray(report.moving, np.int64)] = True
+        touching[report.touching] = True
+        contacts = report.contacts.points.astype(np.float32)
+    elif len(state.contacts):
+        raise ValueError("frame_from_state: a state with contacts needs its step's report")
     segments = np.stack([state.centres - 0.5 * state.directions,
                          state.centres + 0.5 * state.directions], axis=1)
     return Frame(time=state.time, segments=segments, fibre_radius=0.5 / model.aspect_ratio,
@@ -544,7 +544,7 @@ def frame_from_state(model, state, info=None, path: np.ndarray | None = None) ->
                  sphere_radius=0.5 * model.sphere_diameter, in_cluster=in_cluster,
                  touching=touching,
                  path=state.sphere_position[None] if path is None else path,
-                 contacts=contact_points(model, state), column=np.asarray(model.column_size))
+                 contacts=contacts, column=np.asarray(model.column_size))
 
 
 class Snapshots:
@@ -563,13 +563,14 @@ class Snapshots:
         self.frames: list[Frame] = []
         self._pending = list(self.times)
         self._trail: list[np.ndarray] = []
+        self._report = None
 
-    def _capture(self, model, state, info) -> None:
+    def _capture(self, model, state, report) -> None:
         due = 0
         while due < len(self._pending) and self._pending[due] <= state.time + 1e-12:
             due += 1
         if due:
-            frame = frame_from_state(model, state, info, np.array(self._trail))
+            frame = frame_from_state(model, state, report, np.array(self._trail))
             self.frames += [frame] * due
             del self._pending[:due]
 
@@ -577,17 +578,18 @@ class Snapshots:
         self._trail = [state.sphere_position.copy()]
         self._capture(model, state, None)
 
-    def step(self, model, state, info) -> None:
+    def step(self, model, state, report) -> None:
         self._trail.append(state.sphere_position.copy())
+        self._report = report
         if self._pending:
-            self._capture(model, state, info)
+            self._capture(model, state, report)
 
     def finish(self, model, state, summary) -> None:
         if self._pending:
             late = ", ".join(f"{t:g}" for t in self._pending)
             sys.stderr.write(f"tfibre: snapshot time(s) {late} after the end of the run "
                              f"(t = {state.time:.4g}): drawn at the end\n")
-            self.frames += [frame_from_state(model, state, None, np.array(self._trail))] \
+            self.frames += [frame_from_state(model, state, self._report, np.array(self._trail))] \
                 * len(self._pending)
             self._pending = []
         write_png(self.path, render_panels(self.frames, self.view))
@@ -608,9 +610,10 @@ class Video:
         self._writer = None
         self._next = 0.0
         self._trail: list[np.ndarray] = []
+        self._report = None
 
-    def _append(self, model, state, info) -> None:
-        image = render_panels([frame_from_state(model, state, info, np.array(self._trail))],
+    def _append(self, model, state, report) -> None:
+        image = render_panels([frame_from_state(model, state, report, np.array(self._trail))],
                               self.view)
         pad_rows, pad_columns = image.shape[0] % 2, image.shape[1] % 2   # even sizes for H.264
         if pad_rows or pad_columns:
@@ -627,12 +630,13 @@ class Video:
         self._trail = [state.sphere_position.copy()]
         self._append(model, state, None)
 
-    def step(self, model, state, info) -> None:
+    def step(self, model, state, report) -> None:
         self._trail.append(state.sphere_position.copy())
+        self._report = report
         if state.time + 1e-12 >= self._next:
-            self._append(model, state, info)
+            self._append(model, state, report)
 
     def finish(self, model, state, summary) -> None:
-        self._append(model, state, None)
+        self._append(model, state, self._report)
         self._writer.close()
         self.written = f"video ({self._count} frames) -> {self.path}"

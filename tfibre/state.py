@@ -85,6 +85,8 @@ class Contacts:
     kind: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     reference: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
+    version: int = 0     # incremented whenever contacts are added or removed
+
     def __len__(self) -> int:
         return len(self.sign)
 
@@ -96,13 +98,16 @@ class Contacts:
         self.sign = np.concatenate([self.sign, np.asarray(sign, np.float64).reshape(count)])
         self.kind = np.concatenate([self.kind, np.broadcast_to(np.asarray(kind, np.int64), (count,))])
         self.reference = np.concatenate([self.reference, reference])
+        self.version += 1
 
     def keep(self, mask: np.ndarray) -> None:
         self.pairs, self.sign = self.pairs[mask], self.sign[mask]
         self.kind, self.reference = self.kind[mask], self.reference[mask]
+        self.version += 1
 
     def copy(self) -> "Contacts":
-        return Contacts(self.pairs.copy(), self.sign.copy(), self.kind.copy(), self.reference.copy())
+        return Contacts(self.pairs.copy(), self.sign.copy(), self.kind.copy(), self.reference.copy(),
+                        self.version)
 
     @property
     def sphere_contacts(self) -> np.ndarray:
@@ -113,19 +118,29 @@ class Contacts:
         return self.pairs[self.pairs[:, 0] == SPHERE, 1]
 
     def sphere_cluster(self) -> np.ndarray:
-        """Sorted fibres connected to the sphere through contacts (section 2.5)."""
-        pairs = self.pairs
-        empty = np.zeros(0, np.int64)
-        if len(pairs) == 0:
-            return empty
-        nodes, inverse = np.unique(pairs, return_inverse=True)   # SPHERE (-1) sorts first
-        if nodes[0] != SPHERE:
-            return empty
-        inverse = inverse.reshape(pairs.shape)
-        graph = coo_matrix((np.ones(len(pairs)), (inverse[:, 0], inverse[:, 1])),
-                           shape=(len(nodes), len(nodes)))
-        _, labels = connected_components(graph, directed=False)
-        return nodes[(labels == labels[0]) & (nodes != SPHERE)]
+        """Sorted fibres connected to the sphere through contacts (section 2.5), cached by version."""
+        cached = getattr(self, "_cluster", None)
+        if cached is not None and cached[0] == self.version:
+            return cached[1]
+        cluster = _connected_to_sphere(self.pairs)
+        self._cluster = (self.version, cluster)
+        return cluster
+
+
+def _connected_to_sphere(pairs: np.ndarray) -> np.ndarray:
+    empty = np.zeros(0, np.int64)
+    if len(pairs) == 0:
+        return empty
+    if np.all(pairs[:, 0] == SPHERE):           # sphere contacts only: the touched fibres
+        return np.unique(pairs[:, 1])
+    nodes, inverse = np.unique(pairs, return_inverse=True)   # SPHERE (-1) sorts first
+    if nodes[0] != SPHERE:
+        return empty
+    inverse = inverse.reshape(pairs.shape)
+    graph = coo_matrix((np.ones(len(pairs)), (inverse[:, 0], inverse[:, 1])),
+                       shape=(len(nodes), len(nodes)))
+    _, labels = connected_components(graph, directed=False)
+    return nodes[(labels == labels[0]) & (nodes != SPHERE)]
 
 
 @dataclass

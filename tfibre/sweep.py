@@ -48,13 +48,13 @@ import json
 import math
 import os
 import sys
-import tempfile
 import uuid
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
 
+from .files import write_atomic
 from .scene import SECTIONS, SceneError, _show, builtin_scenes, load_scene, scene_from_dict
 
 try:
@@ -355,22 +355,6 @@ def _payload(sweep: Sweep, job: Job) -> dict:
 
 # ---------------------------------------------------------------- files
 
-def _write_atomic(path: str, text: str) -> None:
-    """Write through a temporary file in the same folder, then rename (readers never see a partial file)."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=".tmp-", dir=folder)
-    try:
-        os.chmod(temporary, 0o644)   # mkstemp makes it private
-        with os.fdopen(handle, "w", encoding="utf-8", newline="") as stream:
-            stream.write(text)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        if os.path.exists(temporary):
-            os.remove(temporary)
-        raise
 
 
 def _read_result(sweep: Sweep, job: Job) -> dict | None:
@@ -386,7 +370,7 @@ def _read_result(sweep: Sweep, job: Job) -> dict | None:
 
 
 def _write_result(sweep: Sweep, job: Job, record: dict) -> None:
-    _write_atomic(sweep.result_path(job), json.dumps(record) + "\n")
+    write_atomic(sweep.result_path(job), json.dumps(record) + "\n")
 
 
 def _csv_text(header: list, rows: list) -> str:
@@ -485,14 +469,14 @@ def write_tables(sweep: Sweep) -> dict:
                            sweep.realizations - len(summaries), *cd, *contacting,
                            length, length_half, speed_far, *horizontal, *vertical])
     paths = {name: os.path.join(sweep.output, f"{name}.csv") for name in ("results", "points", "profiles")}
-    _write_atomic(paths["results"], _csv_text(
+    write_atomic(paths["results"], _csv_text(
         ["point", "realization", "seed", *keys, *columns, "scene_hash", "recording"], result_rows))
-    _write_atomic(paths["points"], _csv_text(
+    write_atomic(paths["points"], _csv_text(
         ["point", *keys, "realizations", "completed", "incomplete", "missing",
          "drag_coefficient", "drag_coefficient_ci90", "mean_contacting_fibres", "mean_contacting_fibres_ci90",
          "entrance_length", "entrance_length_ci90", "entrance_speed_far", "D_h", "D_h_ci90", "D_v", "D_v_ci90"],
         point_rows))
-    _write_atomic(paths["profiles"], _csv_text(
+    write_atomic(paths["profiles"], _csv_text(
         ["point", *keys, "depth", "mean_speed", "mean_speed_ci90", "count"], profile_rows))
     return {"tables": paths, **totals}
 

@@ -1,0 +1,30 @@
+"""Atomic file writes: readers never see a partial summary, table or checkpoint."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+
+
+def write_atomic(path: str, text: str) -> None:
+    """Write `text` through a temporary file in the same folder, fsync it, then rename."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix=".tmp-", dir=folder)
+    try:
+        os.chmod(temporary, 0o644)   # mkstemp makes it private
+        with os.fdopen(handle, "w", encoding="utf-8", newline="") as stream:
+            stream.write(text)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        if os.path.exists(temporary):
+            os.remove(temporary)
+        raise
+
+
+def write_json_atomic(path: str, data: dict) -> None:
+    """JSON (indent 2, trailing newline) through write_atomic."""
+    write_atomic(path, json.dumps(data, indent=2) + "\n")

@@ -1,0 +1,177 @@
+"""The Recorder: a simulation observer that gathers each frame from the step reports."""
+
+from __future__ import annotations
+
+import math
+import os
+import time as wallclock
+
+import numpy as np
+
+from .layout import CD_MIN_WINDOW, CHUNK, CLUSTER, TOUCHING, _segments
+from .writer import _ChildWriter, _InProcessWriter
+
+HANDOFF_FRAMES = 64                 # the Recorder hands frames to the writer in batches ...
+HANDOFF_SECONDS = 0.2               # ... at least this often
+
+
+class Recorder:
+    """Observer that writes a tfibre recording (see the module docstring for the layout).
+
+    `path`: a `.rrd` file (None or "" for none); `live`: a gRPC URL (see
+    `live_url`) to stream to as well. `background` (default True): make the
+    Rerun calls in a child process. `play`: the blueprint's initial play state
+    ("playing" from the start, "following" at the end, "paused"). Raises OSError if the file cannot be
+    created. After `finish`, `error` is None or why the recording failed.
+    """
+
+    def __init__(self, path: str | None, frame_interval: float, *, live: str | None = None,
+                 background: bool = True, play: str = "playing"):
+        self.path = path or None
+        self.play = play
+        self.live = live
+        self.frame_interval = float(frame_interval)
+        self.error = None
+        self.frames = 0
+        if not self.path and not live:
+            raise ValueError("Recorder needs a path or a live URL")
+        if self.path:
+            folder = os.path.dirname(os.path.abspath(self.path))
+            if not os.path.isdir(folder):
+                raise OSError(2, "no such folder for the recording", self.path)
+            with open(self.path, "wb"):      # OSError now rather than in the writer
+                pass
+        writer = _InProcessWriter
+        if background:
+            writer = _ChildWriter
+        try:
+            self._writer = writer(self.path, live)
+        except OSError:     # no child process here (e.g. no interpreter to start): in-process
+            self._writer = _InProcessWriter(self.path, live)
+        self.written = f"streamed live to {live}" if live else None   # printed by `tfibre run`
+
+    # -- observer protocol
+    def start(self, model, state) -> None:
+        from ..observables import RunningDrag
+
+        n = model.fibre_count
+        self.fibre_count = n
+        self._fibre_radius = float(0.5 / model.aspect_ratio)
+        self.force_scale = 1.0 / float(model.sphere_weight)
+        self._writer.handle(("start", {
+            "fibre_count": n, "fibre_radius": self._fibre_radius,
+            "sphere_radius": float(0.5 * model.sphere_diameter),
+            "column": [float(v) for v in model.column_size], "force_scale": self.force_scale,
+            "frame_interval": self.frame_interval, "scene": model.scene.to_toml(),
+            "sphere_start": [float(v) for v in state.sphere_position], "play": self.play}))
+        self._active = np.zeros(n, bool)         # in /fibres/moving at the last frame
+        self._moved = np.ones(n, bool)           # moved since the last frame (all: first frame)
+        self._events = 0                          # contact changes (made or broken) so far
+        self._report = None
+        self._speed = float(np.linalg.norm(model.free_fall_velocity))
+        self._drag = RunningDrag(model.column_size[2], state.time, state.sphere_position[2],
+                                 CD_MIN_WINDOW)
+        self._last_frame = None                   # (time, events, position)
+        self._history = []                        # (time, events) of the last frames
+        self._batch = []                          # frames not yet handed to the writer
+        self._last_handoff = wallclock.perf_counter()
+        self._had_contacts = False
+        self._next_frame = 0.0
+        self._frame(state, None)
+
+    def step(self, model, state, report) -> None:
+        if len(report.moving):
+            self._moved[np.asarray(report.moving, np.int64)] = True
+        self._events += report.contact_changes
+        self._report = report
+        self._drag.update(state.time, state.sphere_position[2])
+        if state.time + 1e-12 >= self._next_frame:
+            self._frame(state, report)
+
+    def finish(self, model, state, summary) -> None:
+        if self._last_frame is None or state.time > self._last_frame[0]:
+            self._frame(state, self._report)
+        self._hand_off()
+        self._writer.handle(("finish", summary))
+        self.error = self._writer.close()
+        if self.error:
+            import sys
+            sys.stderr.write(f"tfibre: warning: the recording failed: {self.error}\n")
+
+    # -- helpers
+    def _frame(self, state, report) -> None:
+        """Gather one frame from the step's report (None: the start, no contacts yet)."""
+        time = float(state.time)
+        self._next_frame = (math.floor(time / self.frame_interval + 1e-9) + 1) * self.frame_interval
+        event = self._events
+        rows = []
+        n = self.fibre_count
+        cluster = report.cluster_now if report is not None else np.zeros(0, np.int64)
+        active = np.zeros(n, bool)
+        active[cluster] = True
+        touching = report.touching if report is not None else np.zeros(0, np.int64)
+
+        # fibres: the static chunks whose content changed, and the cluster
+        changed = np.flatnonzero((self._moved & ~active) | (active ^ self._active))
+        for chunk in np.unique(changed // CHUNK):
+            lo, hi = chunk * CHUNK, min((chunk + 1) * CHUNK, n)
+            indices = np.arange(lo, hi)[~active[lo:hi]]
+            rows.append((f"/fibres/static/{chunk}", len(indices), {
+                "strips": _segments(state.centres[indices], state.directions[indices]),
+                "fibre_index": indices.astype(np.int32)}))
+        if cluster.size or self._active.any():
+            classes = np.full(cluster.size, CLUSTER, np.uint16)
+            classes[np.isin(cluster, touching)] = TOUCHING
+            rows.append(("/fibres/moving", cluster.size, {
+                "strips": _segments(state.centres[cluster], state.directions[cluster]),
+                "class_ids": classes, "fibre_index": cluster.astype(np.int32)}))
+        self._active = active
+        self._moved[:] = False
+
+        # the sphere and its path
+        position = state.sphere_position.astype(np.float32)
+        previous = position if self._last_frame is None else self._last_frame[2]
+        rows.append(("/sphere", 1, {"positions": position[None]}))
+        rows.append(("/sphere/path", 1, {"strips": np.stack([previous, position])[None]}))
+
+        # contacts and their normal forces (on the fibre, body b)
+        contacts = report.contacts if report is not None else None
+        count = 0 if contacts is None else len(contacts.pairs)
+        if count or self._had_contacts:
+            points = vectors = np.zeros((0, 3), np.float32)
+            if count:
+                vectors = (-contacts.normals * (contacts.forces * self.force_scale)[:, None]).astype(np.float32)
+                points = contacts.points.astype(np.float32)
+            rows.append(("/contacts", count, {"positions": points}))
+            rows.append(("/contacts/forces", count, {"origins": points, "vectors": vectors}))
+            self._had_contacts = count > 0
+
+        # metrics
+        # events per unit time since the latest frame at least half an interval back
+        # (the final frame can come just after the one before)
+        rate = 0.0
+        for then, events_then in reversed(self._history):
+            if time - then >= 0.5 * self.frame_interval:
+                rate = (event - events_then) / (time - then)
+                break
+        self._history = (self._history + [(time, event)])[-3:]
+        speed = float(np.linalg.norm(report.sphere_velocity)) if report is not None else self._speed
+        metrics = {"sphere_speed": speed,
+                   "running_cd": self._drag.value(time, float(state.sphere_position[2])),
+                   "contacting_fibres": float(cluster.size),
+                   "events_per_time": rate}
+        for name, value in metrics.items():
+            if math.isfinite(value):
+                rows.append((f"/metrics/{name}", 1, {"scalars": np.array([value])}))
+        self._batch.append((time, event, rows))
+        if (len(self._batch) >= HANDOFF_FRAMES
+                or wallclock.perf_counter() - self._last_handoff > HANDOFF_SECONDS):
+            self._hand_off()
+        self._last_frame = (time, event, position)
+        self.frames += 1
+
+    def _hand_off(self) -> None:
+        if self._batch:
+            self._writer.handle(("frames", self._batch))
+            self._batch = []
+        self._last_handoff = wallclock.perf_counter()

@@ -1,0 +1,309 @@
+"""Writing: every Rerun call that makes a recording, in a child process or in-process."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time as wallclock
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+from ..render import CLUSTER_COLOUR, PATH_COLOUR, SPHERE_COLOUR, TOUCHING_COLOUR  # one palette
+from .layout import (_FIBRE_INDEX, APPLICATION_ID, CHUNK, CLUSTER, COLUMN_COLOUR, CONTACT_COLOUR,
+                     FIBRE_COLOUR, FORCE_COLOUR, FORMAT, METRICS, STATIC, TOUCHING,
+                     default_blueprint, metric_ranges)
+
+FLUSH_FRAMES = 200                  # the writer sends buffered frames at least this often ...
+FLUSH_SECONDS = 2.0                 # ... or after this much wall time (a file) ...
+LIVE_FLUSH_SECONDS = 0.25           # ... (a live viewer)
+LIVE_FLUSH_TIMEOUT = 30.0           # the end of a live stream waits this long for the viewer [s]
+
+# ---------------------------------------------------------------- writing
+#
+# The Recorder (an observer in the simulation's process) computes each frame's
+# arrays with NumPy and hands them to a _Writer, which owns the recording
+# stream and makes every Rerun call. By default the _Writer runs in a child
+# process fed through a pipe (_ChildWriter), so importing the SDK, building
+# the blueprint and encoding chunks overlap the simulation instead of adding
+# to it; `background=False` keeps it in-process.
+
+@dataclass
+class _Columns:
+    """Buffered rows of one entity, sent with send_columns."""
+    times: list = field(default_factory=list)
+    events: list = field(default_factory=list)
+    fields: dict = field(default_factory=dict)      # name -> list of per-row arrays
+    lengths: list = field(default_factory=list)
+
+    def add(self, time: float, event: int, length: int, values: dict) -> None:
+        self.times.append(time)
+        self.events.append(event)
+        self.lengths.append(length)
+        for name, value in values.items():
+            self.fields.setdefault(name, []).append(value)
+
+
+class _Writer:
+    """Owns the recording stream: static data, buffered frames, the summary."""
+
+    def __init__(self, path: str | None, live: str | None):
+        import rerun as rr
+
+        self._rr = rr
+        self.stream = rr.RecordingStream(APPLICATION_ID, make_default=False)
+        sinks = []
+        if path:
+            try:
+                sinks.append(rr.FileSink(path))
+            except RuntimeError as error:
+                raise OSError(0, f"cannot write the recording ({error})", path) from None
+        if live:
+            sinks.append(rr.GrpcSink(live))
+        self.stream.set_sinks(*sinks)
+        self._live = bool(live)
+        self._flush_seconds = LIVE_FLUSH_SECONDS if live else FLUSH_SECONDS
+        self._info = None
+        self._buffers: dict[str, _Columns] = {}
+        self._frames = 0
+        self._last_flush = wallclock.perf_counter()
+
+    def handle(self, message: tuple) -> None:
+        getattr(self, message[0])(*message[1:])
+
+    def start(self, info: dict) -> None:
+        rr, stream = self._rr, self.stream
+        fibre_radius = info["fibre_radius"]
+        stream.send_property("tfibre", rr.AnyValues(
+            format=FORMAT, fibre_count=info["fibre_count"], fibre_radius=fibre_radius,
+            sphere_radius=info["sphere_radius"], column=np.asarray(info["column"], np.float64),
+            force_scale=info["force_scale"], frame_interval=info["frame_interval"]))
+        stream.log("/scene", rr.TextDocument(info["scene"], media_type="text/plain"), static=True)
+        stream.log("/fibres", rr.AnnotationContext([
+            (STATIC, "static fibre", FIBRE_COLOUR),
+            (CLUSTER, "in the sphere's cluster", CLUSTER_COLOUR),
+            (TOUCHING, "touching the sphere", TOUCHING_COLOUR)]), static=True)
+        for chunk in range(max(1, -(-info["fibre_count"] // CHUNK))):
+            stream.log(f"/fibres/static/{chunk}",
+                       rr.LineStrips3D.from_fields(radii=[fibre_radius], class_ids=[STATIC]),
+                       static=True)
+        stream.log("/fibres/moving", rr.LineStrips3D.from_fields(radii=[fibre_radius], show_labels=False),
+                   static=True)
+        stream.log("/sphere", rr.Points3D.from_fields(radii=[info["sphere_radius"]],
+                                                      colors=[SPHERE_COLOUR]), static=True)
+        stream.log("/sphere/path", rr.LineStrips3D.from_fields(radii=[0.015], colors=[PATH_COLOUR]),
+                   static=True)
+        stream.log("/contacts", rr.Points3D.from_fields(radii=[max(0.03, 1.5 * fibre_radius)],
+                                                        colors=[CONTACT_COLOUR]), static=True)
+        stream.log("/contacts/forces", rr.Arrows3D.from_fields(radii=[0.012], colors=[FORCE_COLOUR]),
+                   static=True)
+        for name, (label, colour) in METRICS.items():
+            stream.log(f"/metrics/{name}", rr.SeriesLines(names=label, colors=colour, widths=2.0),
+                       static=True)
+        width, depth, height = info["column"]
+        corners = np.array([[0, 0], [width, 0], [width, depth], [0, depth], [0, 0]], np.float32)
+        stream.log("/column", rr.LineStrips3D(
+            [np.column_stack([corners, np.full(5, z, np.float32)]) for z in (0.0, height)]
+            + [[[x, y, 0.0], [x, y, height]] for x, y in corners[:4]],
+            radii=0.01, colors=COLUMN_COLOUR), static=True)
+        self._info = info
+        self._extremes = {name: (math.inf, -math.inf) for name in METRICS}
+        if self._live:       # a live viewer needs the layout now; a file gets it at the end
+            self._send_blueprint()
+
+    def _send_blueprint(self) -> None:
+        info = self._info
+        self.stream.send_blueprint(
+            default_blueprint(info["column"], info["sphere_start"],
+                              ranges=metric_ranges(self._extremes), play=info.get("play", "playing")),
+            make_active=False, make_default=True)   # as save(path, default_blueprint=...)
+
+    def frames(self, batch: list) -> None:
+        for time, event, rows in batch:
+            self.frame(time, event, rows)
+
+    def frame(self, time: float, event: int, rows: list) -> None:
+        """rows: (entity, length, {field: array}) logged at (time, event)."""
+        for entity, length, values in rows:
+            self._buffers.setdefault(entity, _Columns()).add(time, event, length, values)
+            name = entity[len("/metrics/"):]
+            if name in self._extremes:
+                low, high = self._extremes[name]
+                value = float(values["scalars"][0])
+                self._extremes[name] = (min(low, value), max(high, value))
+        self._frames += 1
+        if (self._frames % FLUSH_FRAMES == 0
+                or wallclock.perf_counter() - self._last_flush > self._flush_seconds):
+            self.flush()
+
+    def flush(self) -> None:
+        rr, stream = self._rr, self.stream
+        archetypes = (("strips", rr.LineStrips3D), ("positions", rr.Points3D),
+                      ("vectors", rr.Arrows3D), ("scalars", rr.Scalars))
+        for entity, buffer in self._buffers.items():
+            lengths = np.asarray(buffer.lengths)
+            values = {name: np.concatenate(rows) for name, rows in buffer.fields.items()}
+            index = values.pop("fibre_index", None)
+            kind = next(kind for name, kind in archetypes if name in values)
+            columns = list(kind.columns(**values).partition(lengths))
+            if index is not None:
+                columns += list(rr.DynamicArchetype.columns(
+                    _FIBRE_INDEX, components={"fibre_index": index}).partition(lengths))
+            stream.send_columns(entity, indexes=[
+                rr.TimeColumn("sim_time", duration=np.asarray(buffer.times)),
+                rr.TimeColumn("event", sequence=np.asarray(buffer.events, np.int64))],
+                columns=columns)
+        self._buffers = {}
+        self._last_flush = wallclock.perf_counter()
+
+    def finish(self, summary: dict | None) -> None:
+        self.flush()
+        if not self._live and self._info is not None:
+            self._send_blueprint()
+        if summary is not None:
+            self.stream.log("/summary", self._rr.TextDocument(json.dumps(summary, indent=2),
+                                                              media_type="text/plain"), static=True)
+        problem = None
+        try:    # a live viewer that went away must not hang the run (nor lose the file's footer)
+            self.stream.flush(timeout_sec=LIVE_FLUSH_TIMEOUT if self._live else 1e38)
+        except Exception as error:  # noqa: BLE001 - the SDK raises RuntimeError on gRPC failures
+            problem = str(error).strip().splitlines()[0] if str(error).strip() else repr(error)
+        self.stream.disconnect()
+        if problem:
+            raise RuntimeError(f"live stream: {problem}")
+
+
+class _NoPandas:
+    """Import hook for the writer process: pyarrow imports pandas, when installed, on its first
+    conversion (about 0.3 s of CPU); nothing the writer calls needs it."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name == "pandas" or name.startswith("pandas."):
+            raise ImportError("pandas is not used by the recording writer")
+        return None
+
+
+def _writer_main() -> int:
+    """Child process: run a _Writer on pickled messages from stdin (until EOF)."""
+    import pickle
+    import sys
+
+    if "pandas" not in sys.modules:
+        sys.meta_path.insert(0, _NoPandas())
+
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C stops the run; keep what arrived
+    source = sys.stdin.buffer
+    path, live = pickle.load(source)
+    try:
+        writer = _Writer(path, live)
+    except OSError as error:
+        sys.stderr.write(f"{error.strerror}\n")
+        return 1
+    finished = False
+    try:
+        while not finished:
+            try:
+                message = pickle.load(source)
+            except EOFError:
+                break
+            writer.handle(message)
+            finished = message[0] == "finish"
+        if not finished:      # the simulation's process went away: keep what arrived (no summary)
+            writer.finish(None)
+    except Exception as error:  # noqa: BLE001 - one line for the Recorder's warning
+        sys.stderr.write(f"{type(error).__name__}: {error}\n")
+        return 1
+    return 0
+
+
+class _ChildWriter:
+    """A _Writer in a child process: messages are pickled here and written by a thread."""
+
+    def __init__(self, path: str | None, live: str | None):
+        import pickle
+        import queue
+        import subprocess
+        import sys
+        import threading
+
+        import tempfile
+
+        self._pickle = pickle
+        self._errors = tempfile.TemporaryFile()
+        package_root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(
+            [package_root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+        self.process = subprocess.Popen(
+            [sys.executable, "-c", "import os, sys, tfibre.record.writer as w; code = w._writer_main(); "
+             "sys.stderr.flush(); os._exit(code)"],
+            stdin=subprocess.PIPE, stderr=self._errors, env=env)
+        self._queue: queue.Queue = queue.Queue()
+        self._dead = False
+        self._thread = threading.Thread(target=self._send, daemon=True)
+        self._thread.start()
+        self._put((path, live))
+
+    def _put(self, message) -> None:
+        self._queue.put(self._pickle.dumps(message, protocol=self._pickle.HIGHEST_PROTOCOL))
+
+    def _send(self) -> None:
+        pipe = self.process.stdin
+        while True:
+            data = self._queue.get()
+            if data is None:
+                break
+            try:
+                pipe.write(data)
+            except (BrokenPipeError, OSError):      # the writer died: drop what comes
+                self._dead = True
+                break
+        try:
+            pipe.close()
+        except OSError:
+            pass
+
+    def handle(self, message: tuple) -> None:
+        if not self._dead:
+            self._put(message)
+
+    def close(self, timeout: float = 600.0) -> str | None:
+        """Wait for the child to finish; an error message, or None."""
+        self._queue.put(None)
+        self._thread.join(timeout)
+        try:
+            self.process.wait(timeout=timeout)
+        except Exception as error:  # noqa: BLE001 - a hung writer must not hang the run
+            self.process.kill()
+            return f"the recording writer did not finish ({error})"
+        self._errors.seek(0)
+        errors = self._errors.read()
+        self._errors.close()
+        if self.process.returncode != 0:
+            lines = errors.decode(errors="replace").strip().splitlines()
+            return lines[-1] if lines else f"the recording writer exited with {self.process.returncode}"
+        return None
+
+
+class _InProcessWriter:
+    """A _Writer in this process; the first error stops it (the run goes on) and is reported."""
+
+    def __init__(self, path: str | None, live: str | None):
+        self._writer = _Writer(path, live)
+        self._error = None
+
+    def handle(self, message: tuple) -> None:
+        if self._error is None:
+            try:
+                self._writer.handle(message)
+            except Exception as error:  # noqa: BLE001 - a failed recording must not stop the run
+                self._error = f"{type(error).__name__}: {error}"
+
+    def close(self, timeout: float = 0.0) -> str | None:
+        return self._error
+
+
