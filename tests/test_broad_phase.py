@@ -199,3 +199,64 @@ def test_small_lattice_sets_match_brute_force_with_ties_and_moves(
     current = centres + steps[np.array(choice, int)].reshape(-1, 3)
     assert not grid.stale(current, np.arange(len(centres)))
     assert_same_pairs(grid, points, radii, current, include)
+
+
+def _brute_candidates(centres, sphere, sphere_diameter, sphere_velocity, moving, speeds, horizon):
+    """Every candidate pair by the defining distance bounds, over all pairs (the m^2 oracle)."""
+    reach = 0.5 * sphere_diameter + 0.5 + np.linalg.norm(sphere_velocity) * horizon
+    speed = np.zeros(len(centres))
+    speed[moving] = speeds
+    distance = np.linalg.norm(centres - sphere, axis=1)
+    sphere_fibres = set(np.flatnonzero(distance <= reach + speed * horizon).tolist())
+    pairs = set()
+    is_moving = np.zeros(len(centres), bool)
+    is_moving[moving] = True
+    for a in moving:
+        gap = np.linalg.norm(centres - centres[a], axis=1)
+        for b in np.flatnonzero(gap <= 1.0 + (speed[a] + speed) * horizon):
+            if b != a and (not is_moving[b] or a < b):
+                pairs.add((int(a), int(b)))
+    return sphere_fibres, pairs
+
+
+@pytest.mark.parametrize("seed,movers", [(0, 0), (1, 1), (2, 40), (3, 400)])
+def test_candidate_pairs_equal_the_all_pairs_oracle(seed, movers):
+    from tfibre.broadphase import BroadPhase
+    from tfibre.state import Contacts, State
+
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(LOWER, UPPER, (1500, 3))
+    moving = np.sort(rng.choice(len(centres), movers, replace=False)).astype(np.int64)
+    speeds = rng.uniform(0.0, 3.0, movers)
+    state = State(0.0, np.array([4.0, 4.0, 4.0]), centres, np.tile([1.0, 0, 0], (1500, 1)), Contacts())
+    broad = BroadPhase(centres, UPPER)
+    found = broad.candidates(state, 0.5, np.array([0.0, 0.0, -1.0]), moving, speeds, 0.3)
+    sphere_fibres, pairs = _brute_candidates(centres, state.sphere_position, 0.5,
+                                             np.array([0.0, 0.0, -1.0]), moving, speeds, 0.3)
+    assert set(found.sphere_fibres.tolist()) == sphere_fibres
+    assert len(found.sphere_fibres) == len(sphere_fibres)
+    got = list(zip(found.pair_a.tolist(), found.pair_b.tolist()))
+    assert set(got) == pairs and len(got) == len(pairs)
+    # order: moving-static by (moving fibre, partner), then moving-moving by (a, b)
+    static = [(a, b) for a, b in got if b not in set(moving.tolist())]
+    both = [(a, b) for a, b in got if b in set(moving.tolist())]
+    assert got == static + both and static == sorted(static) and both == sorted(both)
+    # the same query again after other fibres stopped (the static mask follows the movers)
+    again = broad.candidates(state, 0.5, np.zeros(3), moving[: movers // 2], speeds[: movers // 2], 0.3)
+    _, pairs = _brute_candidates(centres, state.sphere_position, 0.5, np.zeros(3),
+                                 moving[: movers // 2], speeds[: movers // 2], 0.3)
+    assert set(zip(again.pair_a.tolist(), again.pair_b.tolist())) == pairs
+
+
+def test_auto_query_uses_the_brute_force_only_where_it_is_cheaper_and_agrees():
+    from tfibre.broadphase import BRUTE_FORCE_PAIRS
+
+    rng = np.random.default_rng(5)
+    centres = fibre_set(rng, 3000)
+    grid = Grid.build(centres, LOWER - 2, UPPER + 2)
+    include = np.ones(3000, np.int32)
+    for count in (1, 2, 50):
+        points, radii = queries(rng, count)
+        assert (count * 3000 <= BRUTE_FORCE_PAIRS) == (count <= 2)
+        np.testing.assert_array_equal(grid.query(points, radii, centres, include),
+                                      grid.query(points, radii, centres, include, method="grid"))

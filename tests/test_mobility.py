@@ -50,3 +50,42 @@ def test_fibre_moves_twice_as_fast_along_its_axis_as_across_it():
     along, _ = mobility.fibre_velocity(p, p, np.zeros(3), 20.0)
     across, _ = mobility.fibre_velocity(p, np.array([1.0, 0, 0]), np.zeros(3), 20.0)
     assert along[2] == pytest.approx(2 * across[0])
+
+
+def _dense_mobility(directions, aspect_ratio, sphere_diameter):
+    """The block-diagonal mobility matrix of the sphere and fibres, written out."""
+    blocks = [np.eye(3) / (3 * math.pi * sphere_diameter)]
+    for p in directions:
+        pp = np.outer(p, p)
+        blocks.append(math.log(2 * aspect_ratio) / (4 * math.pi) * (np.eye(3) + pp))
+        blocks.append(3 * math.log(2 * aspect_ratio) / math.pi * (np.eye(3) - pp))
+    size = 3 * len(blocks)
+    dense = np.zeros((size, size))
+    for k, block in enumerate(blocks):
+        dense[3 * k:3 * k + 3, 3 * k:3 * k + 3] = block
+    return dense
+
+
+def test_isolated_bodies_operator_equals_the_dense_block_diagonal_matrix():
+    from tfibre.state import Contacts, State
+
+    rng = np.random.default_rng(8)
+    directions = rng.standard_normal((7, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    state = State(0.0, np.zeros(3), rng.uniform(0, 5, (7, 3)), directions, Contacts())
+    operator = mobility.IsolatedBodies(aspect_ratio=35.0, sphere_diameter=0.3, fibre_count=7)
+    bodies = np.array([1, 4, 5])
+    forces = rng.standard_normal((3 + 6 * len(bodies), 4))
+    expected = _dense_mobility(directions[bodies], 35.0, 0.3) @ forces
+    np.testing.assert_allclose(operator.apply(state, bodies, forces), expected, rtol=1e-13, atol=1e-14)
+    free = operator.free_velocity(state, bodies)
+    assert free.shape == (3 + 6 * 3,) and free[2] == pytest.approx(-1.0) and not free[3:].any()
+
+
+def test_which_fibres_move_is_the_mobility_s_choice():
+    cluster = np.array([2, 3])
+    assert mobility.IsolatedBodies(20, 0.5, 6).movers(None, cluster).tolist() == [2, 3]
+    assert mobility.IsolatedBodies(20, 0.5, 6, pinned=True).movers(None, cluster).size == 0
+    everyone = mobility.IsolatedBodies(20, 0.5, 6, rule="all")
+    assert everyone.movers(None, cluster).tolist() == list(range(6))
+    assert everyone.coupled(np.arange(6), np.array([3, 2, 3])).tolist() == [2, 3]

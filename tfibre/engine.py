@@ -34,7 +34,7 @@ from .broadphase import BroadPhase
 from .events import apply_events, find_events, refresh_held, sliding_step_limit
 from .scene import Scene
 from .solver import LCPError, solve_contacts
-from .state import Model, State, StepReport, initial_state
+from .state import Model, State, StepReport, contact_changes, initial_state
 
 StepInfo = StepReport   # the name observers used before the report had its own type
 
@@ -108,6 +108,8 @@ class Simulation:
         self.message = ""
         self.max_projection = 0.0           # largest drift corrected [L]
         self.max_sphere_rise = 0.0          # largest upward sphere displacement in one step [L]
+        self.pivots = 0                     # LCP pivots of the velocity solves
+        self._warm_start = None
 
     @property
     def rebins(self) -> int:
@@ -117,7 +119,10 @@ class Simulation:
     def step(self) -> StepReport:
         """One step of the loop (see the module docstring); returns its report."""
         model, state, numerics = self.model, self.state, self.scene.numerics
-        solve = solve_contacts(model, state, self.mobility, numerics, self.counters)
+        before = state.contacts.pairs.copy()
+        solve = solve_contacts(model, state, self.mobility, numerics, self.counters, self._warm_start)
+        self._warm_start = solve.warm_start(model.fibre_count)
+        self.pivots += solve.pivots
         velocities = solve.velocities
         horizon = min(numerics.max_step, sliding_step_limit(model, state, velocities, numerics.contact_turn))
         if velocities.sphere[2] < 0.0:
@@ -126,10 +131,8 @@ class Simulation:
                                  self.confinement, numerics)
         z_before = state.sphere_position[2]
         self.confinement.advance(state, velocities, dt)
-        held = len(state.contacts)
         apply_events(model, state, events, self.counters)
-        made = len(events.made)
-        slid_off = held + made - len(state.contacts)
+        made, broken = contact_changes(before, state.contacts.pairs, model.fibre_count)
         movers = self.mobility.movers(state, state.contacts.sphere_cluster())
         shift = self.confinement.project(model, state, self.mobility, movers, numerics)
         self.max_projection = max(self.max_projection, shift)
@@ -139,8 +142,9 @@ class Simulation:
         self.max_sphere_rise = max(self.max_sphere_rise, state.sphere_position[2] - z_before)
         self.trajectory.append(state.time, state.sphere_position, len(solve.cluster))
         return StepReport(state.time, dt, solve.cluster, velocities.moving, solve.forces,
-                          solve.force_pairs, velocities.sphere, made=made,
-                          broken=solve.broken + slid_off, _geometry=self._geometry, _state=state)
+                          solve.force_pairs, velocities.sphere, made_pairs=made, broken_pairs=broken,
+                          transitions={f"{t.name}": len(t.rows) for t in events.transitions},
+                          _geometry=self._geometry, _state=state)
 
     def _geometry(self, rows):
         from .constraints import contact_geometry

@@ -143,6 +143,7 @@ def summarize(simulation, wall_seconds: float) -> dict:
         "max_drift_correction": simulation.max_projection,
         "max_sphere_rise": simulation.max_sphere_rise,
         "grid_rebins": simulation.rebins,
+        "lcp_pivots": simulation.pivots,
         # [t, x, y, z] every output.sample_interval, and mean speed per depth bin (nan -> null)
         "path_samples": sample_path(times, positions, scene.output.sample_interval).tolist(),
         "speed_profile": {"depth_bin": scene.output.depth_bin,

@@ -177,10 +177,15 @@ class ContactSolve:
     cluster: np.ndarray         # the sphere's cluster during the step
     forces: np.ndarray          # (K,) normal forces of the contacts kept
     force_pairs: np.ndarray     # (K, 2) their pairs
-    broken: int                 # contacts dropped by this solve (force, parallel)
+    pivots: int                 # LCP pivots of the last solve
+
+    def warm_start(self, fibre_count: int) -> np.ndarray:
+        """Pair keys of the contacts that carry force: the next step's starting guess."""
+        from .state import pair_keys
+        return pair_keys(self.force_pairs[self.forces > 0.0], fibre_count)
 
 
-def solve_contacts(model, state, mobility, numerics, counters) -> ContactSolve:
+def solve_contacts(model, state, mobility, numerics, counters, warm_start=None) -> ContactSolve:
     """Normal forces and velocities: the LCP on J M J^T with the mobility as an operator.
 
     Free velocities u0 from the mobility, separation rates q = J u0 plus a
@@ -189,12 +194,15 @@ def solve_contacts(model, state, mobility, numerics, counters) -> ContactSolve:
     than numerics.break_rate breaks; a side contact whose fibres have become
     parallel (|p_a ^ p_b| < numerics.parallel_limit) is dropped, and if it
     carried force the system is solved again without it.
+    `warm_start`: pair keys (state.pair_keys) of the contacts that carried force
+    in the previous step; the pivoting starts from them and from every contact
+    closing under the free velocities (q < 0, the cold start). The LCP's
+    solution is unique, so the start changes only the number of pivots.
     """
     from .constraints import assemble, rows_on
-    from .state import Velocities
+    from .state import Velocities, pair_keys
 
     contacts = state.contacts
-    dropped = 0
     while True:
         cluster = contacts.sphere_cluster()
         movers = mobility.movers(state, cluster)
@@ -205,8 +213,11 @@ def solve_contacts(model, state, mobility, numerics, counters) -> ContactSolve:
         free = mobility.free_velocity(state, bodies)
         baumgarte = np.maximum(system.gap - numerics.gap_tolerance, 0.0) / numerics.max_step
         q = system.jacobian @ free + baumgarte
+        initial = None
+        if warm_start is not None and len(rows):
+            initial = np.isin(pair_keys(contacts.pairs[rows], model.fibre_count), warm_start) | (q < 0)
         result = solve_lcp(system.delassus, q, tolerance=numerics.lcp_tolerance,
-                           regularization=numerics.lcp_regularization)
+                           regularization=numerics.lcp_regularization, initial_active=initial)
         force = result.force
         broken = (force <= 0.0) & (result.rate > numerics.break_rate)
         parallel = system.cross_norm < numerics.parallel_limit
@@ -216,7 +227,6 @@ def solve_contacts(model, state, mobility, numerics, counters) -> ContactSolve:
             break
         counters.broken_by_force += int(np.count_nonzero(broken))
         counters.broken_parallel += int(np.count_nonzero(parallel & ~broken))
-        dropped += int(np.count_nonzero(drop))
         keep = np.ones(len(contacts), bool)
         keep[rows[drop]] = False
         contacts.keep(keep)
@@ -236,4 +246,4 @@ def solve_contacts(model, state, mobility, numerics, counters) -> ContactSolve:
         blocks = everyone
     kept = np.isin(movers, movers_after)
     velocities = Velocities(sphere_velocity, movers[kept], blocks[kept, 0], blocks[kept, 1])
-    return ContactSolve(velocities, cluster, force, pairs_active, dropped)
+    return ContactSolve(velocities, cluster, force, pairs_active, result.iterations)

@@ -202,15 +202,17 @@ class StepReport:
     forces: np.ndarray           # normal forces of the contacts active during the step
     force_pairs: np.ndarray      # (K, 2) their pairs
     sphere_velocity: np.ndarray  # (3,) [U0]
-    made: int = 0                # contacts made at the end of the step
-    broken: int = 0              # contacts broken in the step (by force, sliding off, parallel)
+    made_pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))    # made in the step
+    broken_pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))  # broken in it
+    transitions: dict = field(default_factory=dict)   # held contacts that changed kind, by event name
     _geometry: object = None     # callable(rows) -> (gap, lam, normal, cross_norm) of the end state
     _state: object = None
     _cache: dict = field(default_factory=dict)
 
     @property
     def contact_changes(self) -> int:
-        return self.made + self.broken
+        """Contacts made or broken in the step (by force, sliding off an end, parallel)."""
+        return len(self.made_pairs) + len(self.broken_pairs)
 
     @property
     def contacts(self) -> ContactView:
@@ -228,6 +230,12 @@ class StepReport:
     @property
     def touching(self) -> np.ndarray:
         return self._state.contacts.touching_sphere()
+
+
+def contact_changes(before: np.ndarray, after: np.ndarray, fibre_count: int):
+    """(made, broken): the pairs of `after` not in `before`, and of `before` not in `after`."""
+    keys_before, keys_after = pair_keys(before, fibre_count), pair_keys(after, fibre_count)
+    return after[~np.isin(keys_after, keys_before)], before[~np.isin(keys_before, keys_after)]
 
 
 def contact_view(state: "State", geometry, forces=None, force_pairs=None) -> ContactView:

@@ -1,0 +1,269 @@
+"""Constraint types: Jacobian rows against finite-difference gap rates, event times against
+brute-force sampling of the gap, transitions between kinds, and the drift projection."""
+
+import numpy as np
+import pytest
+
+from tfibre import constraints
+from tfibre.confinement import Free3D
+from tfibre.constraints import TYPES, contact_geometry, jacobian
+from tfibre.events import ContactEvents, apply_events, find_events
+from tfibre.broadphase import BroadPhase
+from tfibre.engine import Counters
+from tfibre.mobility import IsolatedBodies
+from tfibre.scene import load_scene
+from tfibre.state import END_SIDE, SIDE_SIDE, SPHERE, SPHERE_FIBRE, Contacts, Model, State, Velocities
+
+SIGMA = 0.5
+
+
+def _world(centres, directions, sphere=(50.0, 50.0, 50.0), pinned=False):
+    scene = load_scene(None, [f"sphere.diameter={SIGMA}", f"fibres.pinned={'true' if pinned else 'false'}"])
+    centres = np.asarray(centres, float).reshape(-1, 3)
+    directions = np.asarray(directions, float).reshape(-1, 3)
+    directions = directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    model = Model.from_scene(scene, len(centres))
+    state = State(0.0, np.asarray(sphere, float), centres.copy(), directions.copy(), Contacts())
+    return scene, model, state
+
+
+def _unit(rng):
+    v = rng.standard_normal(3)
+    return v / np.linalg.norm(v)
+
+
+def _perpendicular(rng, p):
+    w = rng.standard_normal(3)
+    return w - np.dot(w, p) * p
+
+
+def _moved(state, velocities, t):
+    """The state after time t with frozen velocities (p renormalized), contacts unchanged."""
+    moved = state.copy()
+    Free3D().advance(moved, velocities, t)
+    return moved
+
+
+def _gap_rate_by_finite_differences(model, state, velocities, h=1e-6):
+    rows = np.arange(len(state.contacts))
+    plus = contact_geometry(model, _moved(state, velocities, h), rows)[0]
+    minus = contact_geometry(model, _moved(state, velocities, -h), rows)[0]
+    return (plus - minus) / (2 * h)
+
+
+def _jacobian_rate(model, state, velocities):
+    rows = np.arange(len(state.contacts))
+    _, lam, normal, _ = contact_geometry(model, state, rows)
+    J = jacobian(state.contacts.pairs, lam, normal, velocities.moving, model.fibre_count)
+    v = np.concatenate([velocities.sphere, np.stack([velocities.fibre, velocities.spin], 1).ravel()])
+    return J @ v
+
+
+def _random_velocities(rng, state, fibres):
+    spin = np.array([_perpendicular(rng, state.directions[f]) for f in fibres]).reshape(-1, 3)
+    return Velocities(rng.standard_normal(3), np.asarray(fibres, np.int64),
+                      rng.standard_normal((len(fibres), 3)), spin)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_sphere_fibre_row_is_the_gap_rate_on_the_side_and_at_an_end(seed):
+    rng = np.random.default_rng(seed)
+    p = _unit(rng)
+    lam = rng.uniform(-0.45, 0.45) if seed % 2 == 0 else 0.5 * np.sign(rng.uniform(-1, 1))
+    outward = _perpendicular(rng, p) if seed % 2 == 0 else p * np.sign(lam) + 0.3 * _perpendicular(rng, p)
+    outward /= np.linalg.norm(outward)
+    sphere = np.array([5.0, 5.0, 5.0]) + lam * p + (0.5 * SIGMA + rng.uniform(0, 0.2)) * outward
+    _, model, state = _world([5.0, 5.0, 5.0], p, sphere)
+    state.contacts.add([(SPHERE, 0)], [1.0], SPHERE_FIBRE)
+    velocities = _random_velocities(rng, state, [0])
+    np.testing.assert_allclose(_jacobian_rate(model, state, velocities),
+                               _gap_rate_by_finite_differences(model, state, velocities), rtol=1e-6, atol=1e-8)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_side_side_row_is_the_gap_rate_of_fibres_in_contact(seed):
+    rng = np.random.default_rng(10 + seed)
+    pa, pb = _unit(rng), _unit(rng)
+    la, lb = rng.uniform(-0.45, 0.45, 2)
+    point = np.array([5.0, 5.0, 5.0])
+    xa, xb = point - la * pa, point - lb * pb          # the lines meet at `point`
+    _, model, state = _world([xa, xb], [pa, pb])
+    state.contacts.add([(0, 1)], [1.0 if seed % 2 else -1.0], SIDE_SIDE)
+    velocities = _random_velocities(rng, state, [0, 1])
+    np.testing.assert_allclose(_jacobian_rate(model, state, velocities),
+                               _gap_rate_by_finite_differences(model, state, velocities), rtol=1e-6, atol=1e-8)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_end_side_row_is_the_gap_rate_of_an_end_on_a_side(seed):
+    rng = np.random.default_rng(20 + seed)
+    pa, pb = _unit(rng), _unit(rng)
+    end = 1.0 if seed % 2 else -1.0
+    lb = rng.uniform(-0.4, 0.4)
+    normal = _perpendicular(rng, pb)
+    normal /= np.linalg.norm(normal)
+    xb = np.array([5.0, 5.0, 5.0])
+    tip = xb + lb * pb + rng.uniform(0.0, 1e-3) * normal
+    xa = tip - 0.5 * end * pa
+    _, model, state = _world([xa, xb], [pa, pb])
+    state.contacts.add([(0, 1)], [end], END_SIDE, normal[None])
+    velocities = _random_velocities(rng, state, [0, 1])
+    np.testing.assert_allclose(_jacobian_rate(model, state, velocities),
+                               _gap_rate_by_finite_differences(model, state, velocities), rtol=1e-6, atol=1e-8)
+
+
+def test_each_kind_names_its_own_type():
+    assert [t.kind for t in TYPES] == [SPHERE_FIBRE, SIDE_SIDE, END_SIDE]
+    assert len({t.name for t in TYPES}) == len(TYPES)
+
+
+def _first_time_by_sampling(function, horizon, samples=200_001):
+    t = np.linspace(0.0, horizon, samples)
+    values = np.array([function(x) for x in t])
+    start = np.sign(values[0])
+    changed = np.flatnonzero(np.sign(values) != start)
+    return t[changed[0]] if changed.size else np.inf
+
+
+def test_sphere_fibre_first_contact_matches_sampling_of_the_gap():
+    rng = np.random.default_rng(3)
+    scene, model, state = _world([5.0, 5.0, 5.0], [1.0, 0.2, 0.1], sphere=(5.1, 5.0, 5.6))
+    U = np.array([0.05, 0.0, -1.0])
+    v, w = np.array([[0.1, 0.0, 0.2]]), np.array([_perpendicular(rng, state.directions[0])]) * 0.5
+    velocities = Velocities(U, np.array([0]), v, w)
+    t, touched = constraints.SPHERE_FIBRE_TYPE.first_contacts(
+        model, state, np.array([0]), U, velocities.of, 0.5, scene.numerics)
+
+    def gap(time):
+        moved = _moved(state, velocities, time)
+        moved.contacts.add([(SPHERE, 0)], [1.0], SPHERE_FIBRE)
+        return contact_geometry(model, moved, np.array([0]))[0][0]
+
+    assert touched[0]
+    assert t[0] == pytest.approx(_first_time_by_sampling(gap, 0.5), abs=5e-6)
+
+
+def test_side_side_first_contact_matches_sampling_of_the_triple_product():
+    scene, model, state = _world([[5.0, 5.0, 5.0], [5.0, 5.0, 5.3]], [[1, 0, 0], [0.3, 1, 0]])
+    velocities = Velocities(np.zeros(3), np.array([0, 1]), np.array([[0, 0, 0.4], [0.1, 0, -0.5]]),
+                            np.array([[0, 0.3, 0.0], [0.0, 0.0, 0.2]]))
+    t, sign = constraints.SIDE_SIDE_TYPE.first_contacts(state, np.array([0]), np.array([1]),
+                                                       velocities.of, 0.5, scene.numerics)
+
+    def triple(time):
+        moved = _moved(state, velocities, time)
+        x, p = moved.centres, moved.directions
+        return np.dot(x[0] - x[1], np.cross(p[0], p[1]))
+
+    assert np.isfinite(t[0])
+    assert t[0] == pytest.approx(_first_time_by_sampling(triple, 0.5), abs=5e-6)
+    assert sign[0] == np.sign(triple(0.0))
+
+
+def test_end_side_slide_off_and_crossing_times_match_sampling():
+    # the end of fibre 0 rests on fibre 1's side and slides along it towards 1's end
+    scene, model, state = _world([[5.0, 5.0, 5.5 + 1e-9], [5.0, 5.0, 5.0]], [[0, 0.2, 1], [1, 0, 0]])
+    state.centres[0] = state.centres[1] + np.array([0.3, 0.0, 0.0]) + 0.5 * state.directions[0]
+    state.contacts.add([(0, 1)], [-1.0], END_SIDE, np.array([[0.0, 0.0, 1.0]]))
+    velocities = Velocities(np.zeros(3), np.array([0, 1]), np.array([[1.0, 0, 0], [0, 0, 0]]),
+                            np.zeros((2, 3)))
+    transitions = constraints.END_SIDE_TYPE.held_events(state, np.array([0]), velocities.of, 0.5,
+                                                        scene.numerics)
+    left = next(t for t in transitions if t.name == "left_side")
+
+    def overshoot(time):
+        moved = _moved(state, velocities, time)
+        tip = moved.centres[0] - 0.5 * moved.directions[0]
+        return abs(np.dot(tip - moved.centres[1], moved.directions[1])) - 0.5
+
+    assert left.times[0] == pytest.approx(_first_time_by_sampling(overshoot, 0.5), abs=5e-6)
+    assert left.times[0] == pytest.approx(0.2, abs=1e-9)
+
+
+def test_planar_end_side_first_contact_matches_sampling_for_coplanar_fibres():
+    # both fibres in the plane y = 5: the triple product is identically zero
+    scene, model, state = _world([[5.0, 5.0, 5.0], [5.2, 5.0, 5.8]], [[1, 0, 0], [0.2, 0, 1]])
+    velocities = Velocities(np.zeros(3), np.array([0, 1]), np.array([[0, 0, 0], [0.05, 0, -0.8]]),
+                            np.array([[0, 0, 0.0], [0.1, 0, -0.02]]))
+    plane = np.array([0.0, 1.0, 0.0])
+    t_side, _ = constraints.SIDE_SIDE_TYPE.first_contacts(state, np.array([0]), np.array([1]),
+                                                         velocities.of, 0.5, scene.numerics)
+    assert not np.isfinite(t_side[0])      # why the end-side type detects first contact itself
+    t, swap, end, reference = constraints.END_SIDE_TYPE.first_contacts(
+        state, np.array([0]), np.array([1]), velocities.of, 0.5, scene.numerics, plane)
+
+    def distance(time):   # fibre 1's lower end against fibre 0's line, in the plane
+        moved = _moved(state, velocities, time)
+        tip = moved.centres[1] - 0.5 * moved.directions[1]
+        return np.dot(tip - moved.centres[0], np.cross(moved.directions[0], plane))
+
+    assert swap[0] and end[0] == -1.0
+    assert t[0] == pytest.approx(_first_time_by_sampling(distance, 0.5), abs=5e-6)
+    np.testing.assert_allclose(reference[0], [0, 0, 1], atol=1e-12)   # from fibre 0 up to the end
+    # the contact it makes has zero gap and a Jacobian that is the gap rate
+    moved = _moved(state, velocities, t[0])
+    moved.contacts.add([(1, 0)], [end[0]], END_SIDE, reference)
+    assert contact_geometry(model, moved, np.array([0]))[0][0] == pytest.approx(0.0, abs=1e-9)
+
+
+def _counters_after(state, model, events):
+    counters = Counters()
+    apply_events(model, state, events, counters)
+    return counters
+
+
+def test_side_contact_reaching_an_end_of_a_becomes_end_on_b_and_reverses_for_b():
+    # fibre 0 along x crossing fibre 1 along y; the contact point moves at 1 L/U0 towards
+    # an end 0.1 L away: of fibre 0 (it stays body a), or of fibre 1 (the pair turns round)
+    cases = (([[4.6, 5.0, 5.0], [5.0, 5.0, 5.0]], [[0, 0, 0], [1.0, 0, 0]], (0, 1)),
+             ([[5.0, 5.0, 5.0], [5.0, 4.6, 5.0]], [[0, 1.0, 0], [0, 0, 0]], (1, 0)))
+    for centres, fibre_velocity, expect_pair in cases:
+        scene, model, state = _world(centres, [[1, 0, 0], [0, 1, 0]])
+        state.contacts.add([(0, 1)], [1.0], SIDE_SIDE)
+        velocities = Velocities(np.array([0, 0, -1.0]), np.array([0, 1]),
+                                np.array(fibre_velocity), np.zeros((2, 3)))
+        broad = BroadPhase(state.centres, model.column_size)
+        dt, events = find_events(model, state, velocities, 0.5, broad, Free3D(), scene.numerics)
+        assert dt == pytest.approx(0.1, abs=1e-6)
+        assert [t.name for t in events.transitions] == ["reached_end"]
+        Free3D().advance(state, velocities, dt)
+        counters = _counters_after(state, model, events)
+        assert state.contacts.kind.tolist() == [END_SIDE] and counters.reached_end == 1
+        assert tuple(state.contacts.pairs[0]) == expect_pair
+        gap, _, normal, _ = contact_geometry(model, state, np.array([0]))
+        assert gap[0] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_end_contact_whose_lines_cross_inside_becomes_a_side_contact_and_one_sliding_off_breaks():
+    scene, model, state = _world([[5.0, 5.0, 5.0], [5.0, 5.0, 5.0]], [[1, 0, 0], [0, 1, 0]])
+    state.contacts.add([(0, 1), (0, 1)], [1.0, 1.0], END_SIDE, np.array([[0, 0, 1.0], [0, 0, 1.0]]))
+    from tfibre.constraints import Transition
+    events = ContactEvents([], [Transition(END_SIDE, "crossed", np.array([0]), np.array([0.0]),
+                                           np.array([-1.0])),
+                                Transition(END_SIDE, "left_side", np.array([1]), np.array([0.0]))])
+    counters = _counters_after(state, model, events)
+    assert len(state.contacts) == 1 and state.contacts.kind.tolist() == [SIDE_SIDE]
+    assert state.contacts.sign.tolist() == [-1.0]
+    assert counters.end_became_side == 1 and counters.slid_off == 1
+
+
+def test_projection_pushes_a_penetrating_contact_back_to_the_gap_tolerance():
+    scene, model, state = _world([5.0, 5.0, 5.0], [1.0, 0.0, 0.0], sphere=(5.1, 5.0, 5.0 + 0.5 * SIGMA - 1e-4))
+    state.contacts.add([(SPHERE, 0)], [1.0], SPHERE_FIBRE)
+    mobility = IsolatedBodies(20, SIGMA, 1)
+    before = state.copy()
+    shift = Free3D().project(model, state, mobility, np.array([0]), scene.numerics)
+    gap = contact_geometry(model, state, np.array([0]))[0][0]
+    assert scene.numerics.gap_tolerance * 0.5 <= gap <= 2 * scene.numerics.gap_tolerance
+    # the sphere and the fibre centre move apart along the normal (z) in the ratio of their
+    # mobilities, 1/(3 pi sigma) against log(2r)/(4 pi) (the fibre lies along x)
+    sphere_move = state.sphere_position[2] - before.sphere_position[2]
+    fibre_move = before.centres[0, 2] - state.centres[0, 2]
+    assert sphere_move > 0 and fibre_move > 0 and shift >= sphere_move
+    assert sphere_move / fibre_move == pytest.approx(mobility.sphere / mobility.translational, rel=1e-6)
+    assert sphere_move + fibre_move + 0.1 * (mobility.rotational * 0.1 * fibre_move / mobility.translational) \
+        == pytest.approx(1e-4 + scene.numerics.gap_tolerance, rel=1e-3)
+    # a contact that is not penetrating is left alone
+    again = state.copy()
+    assert Free3D().project(model, again, mobility, np.array([0]), scene.numerics) == 0.0
+    np.testing.assert_array_equal(again.sphere_position, state.sphere_position)

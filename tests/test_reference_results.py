@@ -1,0 +1,40 @@
+"""Contact-only results pinned bit for bit: every built-in scene's C_d, steps and events.
+
+The values are those of the engine before its redesign (commit 44b5cb9); a change
+to any of them must come with the bug fix that explains it (and a test of that bug).
+scripts/pin_summaries.py checks more cases (theory-check sweeps, recorded scenes).
+"""
+
+import pytest
+
+from tfibre.engine import Simulation
+from tfibre.scene import load_scene
+
+PINNED = {
+    "default": (1.0219142092509084, 1031, {"contact_made_sphere_fibre": 11, "contact_made_fibre_fibre": 1, "broken_by_force": 12, "broken_by_sliding_off": 0, "broken_parallel": 0, "side_contact_reached_end": 0, "end_contact_became_side": 0}),
+    "paper-dilute": (1.0027597371730508, 2626, {"contact_made_sphere_fibre": 15, "contact_made_fibre_fibre": 0, "broken_by_force": 15, "broken_by_sliding_off": 0, "broken_parallel": 0, "side_contact_reached_end": 0, "end_contact_became_side": 0}),
+    "paper-n0.5": (1.0143369589826066, 2644, {"contact_made_sphere_fibre": 18, "contact_made_fibre_fibre": 0, "broken_by_force": 18, "broken_by_sliding_off": 0, "broken_parallel": 0, "side_contact_reached_end": 0, "end_contact_became_side": 0}),
+    "paper-n1": (1.0108190026481156, 2692, {"contact_made_sphere_fibre": 44, "contact_made_fibre_fibre": 4, "broken_by_force": 47, "broken_by_sliding_off": 0, "broken_parallel": 0, "side_contact_reached_end": 1, "end_contact_became_side": 0}),
+    "paper-n12": (1.374057614616284, 2066, {"contact_made_sphere_fibre": 243, "contact_made_fibre_fibre": 140, "broken_by_force": 339, "broken_by_sliding_off": 0, "broken_parallel": 0, "side_contact_reached_end": 14, "end_contact_became_side": 0}),
+    "paper-n2": (1.0204198944306404, 1419, {"contact_made_sphere_fibre": 43, "contact_made_fibre_fibre": 7, "broken_by_force": 49, "broken_by_sliding_off": 0, "broken_parallel": 0, "side_contact_reached_end": 1, "end_contact_became_side": 0}),
+    "pinned-bed": (1.000059542867997, 1017, {"contact_made_sphere_fibre": 2, "contact_made_fibre_fibre": 0, "broken_by_force": 2, "broken_by_sliding_off": 0, "broken_parallel": 0, "side_contact_reached_end": 0, "end_contact_became_side": 0}),
+    "vertical": (0.9999999999999665, 1011, {"contact_made_sphere_fibre": 2, "contact_made_fibre_fibre": 0, "broken_by_force": 2, "broken_by_sliding_off": 0, "broken_parallel": 0, "side_contact_reached_end": 0, "end_contact_became_side": 0}),
+}
+
+
+@pytest.mark.parametrize("name", sorted(PINNED))
+def test_built_in_scene_gives_its_pinned_result_bit_for_bit(name):
+    drag, steps, events = PINNED[name]
+    summary = Simulation(load_scene(name)).run()
+    assert summary["status"] == "completed"
+    assert (summary["drag_coefficient"], summary["steps"], summary["events"]) == (drag, steps, events)
+
+
+def test_declaring_every_fibre_movable_changes_nothing_but_rounding():
+    """Without hydrodynamics a fibre that no contact pushes does not move, so the "all" rule
+    (a benchmark option) gives the cluster rule's run up to renormalization round-off."""
+    sets = ["column.height=16", "column.width=4", "column.depth=4", "fibres.concentration=2"]
+    cluster = Simulation(load_scene(None, sets)).run()
+    everyone = Simulation(load_scene(None, sets + ['numerics.moving_fibres="all"'])).run()
+    assert everyone["events"] == cluster["events"] and everyone["steps"] == cluster["steps"]
+    assert everyone["drag_coefficient"] == pytest.approx(cluster["drag_coefficient"], rel=1e-9)
