@@ -1,44 +1,113 @@
-"""Benchmark: wall time per realization and events per second; broad phase Taichi grid vs NumPy.
+"""Benchmark: wall time per realization, old commit against this tree; candidate search against movers.
 
-    python benchmarks/engine.py [--seeds 3] [--out benchmarks/results.md]
+    python benchmarks/engine.py [--seeds 3] [--against 44b5cb9] [--out benchmarks/results.md]
 
-Runs, one realization at a time on this machine, the paper-n1 scene
-(nL^3 = 1, 8 x 8 x 64, 4,096 fibres) and paper-n12 (nL^3 = 12, 8 x 8 x 32,
-24,576 fibres) without hydrodynamics, and times the broad-phase query that
-the engine makes every step (sphere plus moving fibres against all fibres)
-with the Taichi grid kernel and with the NumPy brute force, side by side.
+1. Realizations of paper-n1 (nL^3 = 1, 8 x 8 x 64, 4,096 fibres) and
+   paper-n12 (nL^3 = 12, 8 x 8 x 32, 24,576 fibres), no hydrodynamics, run by
+   this tree and by the commit `--against` (checked out in a temporary git
+   worktree), interleaved one realization at a time in fresh processes on the
+   same machine. The time is the summary's `wall_seconds` (the event loop,
+   without start-up); the C_d of both must be equal (the redesign changed no result).
+2. The candidate search of one step (broadphase.BroadPhase.candidates) on
+   paper-n12 with m movers (1k, 5k, all 24,576) at random speeds, against the
+   m^2 all-pairs search the engine made before for the moving-moving pairs.
+3. A realization of paper-n1 with every fibre declared movable
+   (numerics.moving_fibres = "all"): the whole loop with 4,096 movers.
+4. The broad-phase query, Taichi grid against NumPy brute force, side by side.
 Targets on the 2-core machine: < 15 s per realization at nL^3 = 1, < 90 s at 12.
 """
 
 import argparse
+import json
 import os
 import platform
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
 
-from tfibre.contacts import Grid, brute_force_neighbours
-from tfibre.engine import Simulation
-from tfibre.scene import load_scene
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+RUN = ("import json, sys; from tfibre.engine import Simulation; from tfibre.scene import load_scene; "
+       "s = Simulation(load_scene(sys.argv[1], sys.argv[2:])).run(); "
+       "print(json.dumps({k: s[k] for k in ('wall_seconds', 'drag_coefficient', 'steps', 'events')}))")
 
 
-def realizations(name, seeds):
+def run_in(tree, name, sets):
+    env = dict(os.environ, PYTHONPATH=tree, TI_LOG_LEVEL="error")
+    out = subprocess.run([sys.executable, "-c", RUN, name, *sets], capture_output=True, text=True,
+                         env=env, cwd=tree, check=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def old_against_new(against, seeds):
     rows = []
-    for seed in range(1, seeds + 1):
-        summary = Simulation(load_scene(name, [f"scene.seed={seed}"])).run()
-        events = sum(summary["events"].values())
-        rows.append((summary["wall_seconds"], events, summary["steps"], summary["drag_coefficient"]))
-    return np.array(rows, dtype=float)
+    with tempfile.TemporaryDirectory() as folder:
+        tree = os.path.join(folder, "old")
+        subprocess.run(["git", "-C", ROOT, "worktree", "add", "--detach", "-q", tree, against], check=True)
+        try:
+            for name, fibres in (("paper-n1", 4096), ("paper-n12", 24576)):
+                old, new = [], []
+                for seed in range(1, seeds + 1):
+                    sets = [f"scene.seed={seed}"]
+                    old.append(run_in(tree, name, sets))
+                    new.append(run_in(ROOT, name, sets))
+                    assert old[-1]["drag_coefficient"] == new[-1]["drag_coefficient"], (name, seed)
+                    assert old[-1]["steps"] == new[-1]["steps"], (name, seed)
+                    print(name, seed, old[-1]["wall_seconds"], new[-1]["wall_seconds"], flush=True)
+                rows.append((name, fibres, old, new))
+        finally:
+            subprocess.run(["git", "-C", ROOT, "worktree", "remove", "--force", tree], check=True)
+    return rows
+
+
+def candidate_search(movers_list, repeats):
+    from tfibre.broadphase import BroadPhase
+    from tfibre.engine import Simulation
+    from tfibre.scene import load_scene
+
+    simulation = Simulation(load_scene("paper-n12"))
+    state = simulation.state
+    n = len(state.centres)
+    rng = np.random.default_rng(0)
+    rows = []
+    for m in movers_list:
+        moving = np.sort(rng.choice(n, min(m, n), replace=False)).astype(np.int64)
+        speeds = rng.uniform(0.0, 1.0, len(moving))
+        broad = BroadPhase(state.centres, simulation.model.column_size)
+        broad.candidates(state, 0.5, np.array([0, 0, -1.0]), moving, speeds, 0.025)   # warm up
+        start = time.perf_counter()
+        for _ in range(repeats):
+            found = broad.candidates(state, 0.5, np.array([0, 0, -1.0]), moving, speeds, 0.025)
+        grid_time = (time.perf_counter() - start) / repeats
+        pairs = m * (m - 1) // 2
+        old_time = None
+        if pairs <= 2e7:   # the m^2 search the engine made before (np.triu_indices over movers)
+            start = time.perf_counter()
+            ia, ib = np.triu_indices(len(moving), 1)
+            gap = np.linalg.norm(state.centres[moving[ia]] - state.centres[moving[ib]], axis=1)
+            close = gap <= 1.0 + (speeds[ia] + speeds[ib]) * 0.025
+            old_time = time.perf_counter() - start
+            moving_moving = int(np.count_nonzero(np.isin(found.pair_b, moving)))
+            assert moving_moving == int(np.count_nonzero(close))
+        rows.append((len(moving), len(found.pair_a), grid_time, old_time, pairs))
+        print(rows[-1], flush=True)
+    return rows
 
 
 def broad_phase(name, queries, repeats):
+    from tfibre.broadphase import brute_force_neighbours
+    from tfibre.engine import Simulation
+    from tfibre.scene import load_scene
+
     simulation = Simulation(load_scene(name))
     state = simulation.state
     rng = np.random.default_rng(0)
     points = state.centres[rng.choice(len(state.centres), queries, replace=False)]
     radii = np.full(queries, 1.05)
     include = np.ones(len(state.centres), np.int32)
-    grid = simulation.grid
+    grid = simulation.broadphase.grid
     grid.query(points, radii, state.centres, include, method="grid")            # compile / warm up
     start = time.perf_counter()
     for _ in range(repeats):
@@ -55,27 +124,51 @@ def broad_phase(name, queries, repeats):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--against", default="44b5cb9", help="the commit to compare with")
     parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results.md"))
     args = parser.parse_args()
-    lines = [f"# Engine benchmark ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)", "",
-             f"Command: `python benchmarks/engine.py --seeds {args.seeds}`", "",
-             "| scene | fibres | realizations | wall s / realization (mean, max) | events / realization | steps / realization | events / s | steps / s |",
+    load = os.getloadavg()[0]
+    lines = [f"# Engine benchmark ({platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+             f"load average {load:.1f} at the start)", "",
+             f"Command: `python benchmarks/engine.py --seeds {args.seeds} --against {args.against}`", "",
+             f"Wall time per realization (the event loop), commit {args.against} against this tree, "
+             "interleaved, same seeds; C_d and steps checked equal:", "",
+             "| scene | fibres | realizations | old s (mean, max) | new s (mean, max) | new / old | "
+             "events / realization | steps / realization |",
              "|---|---|---|---|---|---|---|---|"]
-    for name, fibres in (("paper-n1", 4096), ("paper-n12", 24576)):
-        rows = realizations(name, args.seeds)
-        wall, events, steps = rows[:, 0], rows[:, 1], rows[:, 2]
-        lines.append(f"| {name} | {fibres} | {args.seeds} | {wall.mean():.2f}, {wall.max():.2f} | {events.mean():.0f} | "
-                     f"{steps.mean():.0f} | {events.sum() / wall.sum():.1f} | {steps.sum() / wall.sum():.0f} |")
-        print(lines[-1], flush=True)
-    lines += ["", "Broad phase, one query batch (radius 1.05 L) against all fibres, same results checked equal:", "",
+    for name, fibres, old, new in old_against_new(args.against, args.seeds):
+        t_old = np.array([r["wall_seconds"] for r in old])
+        t_new = np.array([r["wall_seconds"] for r in new])
+        events = np.mean([sum(r["events"].values()) for r in new])
+        steps = np.mean([r["steps"] for r in new])
+        lines.append(f"| {name} | {fibres} | {args.seeds} | {t_old.mean():.2f}, {t_old.max():.2f} | "
+                     f"{t_new.mean():.2f}, {t_new.max():.2f} | {t_new.sum() / t_old.sum():.2f} | "
+                     f"{events:.0f} | {steps:.0f} |")
+    lines += ["", "Candidate search of one step on paper-n12 (24,576 fibres) with m movers at random "
+              "speeds in [0, 1] U0, step 0.025 (mean of 20):", "",
+              "| movers m | candidate pairs | BroadPhase.candidates ms | per mover us | "
+              "m^2 search before (moving-moving only) ms | m(m-1)/2 pairs |", "|---|---|---|---|---|---|"]
+    for m, pairs, grid_time, old_time, all_pairs in candidate_search((1000, 5000, 24576), 20):
+        before = f"{old_time * 1e3:.1f}" if old_time is not None else f"not run ({all_pairs:.1e} pairs)"
+        lines.append(f"| {m} | {pairs} | {grid_time * 1e3:.1f} | {grid_time / m * 1e6:.2f} | {before} | "
+                     f"{all_pairs:.2e} |")
+    everyone = run_in(ROOT, "paper-n1", ['numerics.moving_fibres="all"'])
+    cluster = run_in(ROOT, "paper-n1", [])
+    lines += ["", f"paper-n1 (seed 1) with every fibre movable (numerics.moving_fibres = \"all\", 4,096 movers): "
+              f"{everyone['wall_seconds']:.1f} s, {everyone['steps']} steps, C_d {everyone['drag_coefficient']:.10f}; "
+              f"cluster rule: {cluster['wall_seconds']:.1f} s, {cluster['steps']} steps, "
+              f"C_d {cluster['drag_coefficient']:.10f}."]
+    lines += ["", "Broad phase, one query batch (radius 1.05 L) against all fibres, same results checked equal "
+              "(the engine uses the brute force where queries x fibres <= 8192):", "",
               "| scene | queries | Taichi grid ms | NumPy brute force ms | ratio |", "|---|---|---|---|---|"]
     for name in ("paper-n1", "paper-n12"):
         for queries in (1, 30):
             grid_time, brute_time = broad_phase(name, queries, 200)
-            lines.append(f"| {name} | {queries} | {grid_time * 1e3:.3f} | {brute_time * 1e3:.3f} | {brute_time / grid_time:.1f} |")
-            print(lines[-1], flush=True)
+            lines.append(f"| {name} | {queries} | {grid_time * 1e3:.3f} | {brute_time * 1e3:.3f} | "
+                         f"{brute_time / grid_time:.1f} |")
     with open(args.out, "w") as stream:
         stream.write("\n".join(lines) + "\n")
+    print("\n".join(lines))
 
 
 if __name__ == "__main__":

@@ -219,7 +219,7 @@ def _brute_candidates(centres, sphere, sphere_diameter, sphere_velocity, moving,
     return sphere_fibres, pairs
 
 
-@pytest.mark.parametrize("seed,movers", [(0, 0), (1, 1), (2, 40), (3, 400)])
+@pytest.mark.parametrize("seed,movers", [(0, 0), (1, 1), (2, 40), (3, 90), (4, 91), (5, 400)])
 def test_candidate_pairs_equal_the_all_pairs_oracle(seed, movers):
     from tfibre.broadphase import BroadPhase
     from tfibre.state import Contacts, State

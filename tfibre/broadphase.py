@@ -11,7 +11,8 @@ velocities over a step of length h:
   (two segments of length L meet only if their centres are within L).
 
 Moving-static and moving-moving pairs both come from grid queries about the
-moving fibres, so the cost grows with the number of movers, not its square.
+moving fibres, so the cost grows with the number of movers, not its square
+(a few movers, m^2 <= BRUTE_FORCE_PAIRS, are paired among themselves directly).
 The cell size and skin change only the cost, never the candidates.
 `brute_force_neighbours` is the NumPy reference of the grid query.
 """
@@ -173,12 +174,15 @@ class BroadPhase:
 
     def _moving_pairs(self, centres, moving, speeds, horizon):
         """Moving pairs a < b with |x_a - x_b| <= L + (|v_a| + |v_b|) h, ordered by (a, b)."""
-        include = 1 - self._static
         radii = (2 * HALF_LENGTH + (speeds + speeds.max()) * horizon) * (1 + QUERY_SLACK) + QUERY_SLACK
-        found = self.grid.query(centres[moving], radii, centres, include)
-        slot = np.full(self.fibre_count, -1, np.int64)
-        slot[moving] = np.arange(len(moving))
-        first, second = found[:, 0].astype(np.int64), slot[found[:, 1]]
+        if len(moving) ** 2 <= BRUTE_FORCE_PAIRS:      # few movers: among themselves directly
+            found = brute_force_neighbours(centres[moving], radii, centres[moving], np.ones(len(moving)))
+            first, second = found[:, 0].astype(np.int64), found[:, 1].astype(np.int64)
+        else:                                          # many: through the grid, linear in m
+            found = self.grid.query(centres[moving], radii, centres, 1 - self._static, method="grid")
+            slot = np.full(self.fibre_count, -1, np.int64)
+            slot[moving] = np.arange(len(moving))
+            first, second = found[:, 0].astype(np.int64), slot[found[:, 1]]
         later = second > first
         first, second = first[later], second[later]
         distance = np.linalg.norm(centres[moving[first]] - centres[moving[second]], axis=1)

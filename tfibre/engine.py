@@ -119,7 +119,7 @@ class Simulation:
     def step(self) -> StepReport:
         """One step of the loop (see the module docstring); returns its report."""
         model, state, numerics = self.model, self.state, self.scene.numerics
-        before = state.contacts.pairs.copy()
+        before, version = state.contacts.pairs.copy(), state.contacts.version
         solve = solve_contacts(model, state, self.mobility, numerics, self.counters, self._warm_start)
         self._warm_start = solve.warm_start(model.fibre_count)
         self.pivots += solve.pivots
@@ -132,7 +132,8 @@ class Simulation:
         z_before = state.sphere_position[2]
         self.confinement.advance(state, velocities, dt)
         apply_events(model, state, events, self.counters)
-        made, broken = contact_changes(before, state.contacts.pairs, model.fibre_count)
+        made, broken = (contact_changes(before, state.contacts.pairs, model.fibre_count)
+                        if state.contacts.version != version else (before[:0], before[:0]))
         movers = self.mobility.movers(state, state.contacts.sphere_cluster())
         shift = self.confinement.project(model, state, self.mobility, movers, numerics)
         self.max_projection = max(self.max_projection, shift)
