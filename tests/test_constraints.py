@@ -54,7 +54,7 @@ def _gap_rate_by_finite_differences(model, state, velocities, h=1e-6):
 def _jacobian_rate(model, state, velocities):
     rows = np.arange(len(state.contacts))
     _, lam, normal, _ = contact_geometry(model, state, rows)
-    J = jacobian(state.contacts.pairs, lam, normal, velocities.moving, model.fibre_count)
+    J = jacobian(state.contacts.pairs, lam, normal, velocities.moving, model.fibre_count, state.contacts.kind)
     v = np.concatenate([velocities.sphere, np.stack([velocities.fibre, velocities.spin], 1).ravel()])
     return J @ v
 
@@ -267,3 +267,17 @@ def test_projection_pushes_a_penetrating_contact_back_to_the_gap_tolerance():
     again = state.copy()
     assert Free3D().project(model, again, mobility, np.array([0]), scene.numerics) == 0.0
     np.testing.assert_array_equal(again.sphere_position, state.sphere_position)
+
+
+def test_jacobian_by_type_equals_the_shared_normal_point_rows(monkeypatch):
+    rng = np.random.default_rng(40)
+    pairs = np.array([[SPHERE, 0], [0, 1], [2, 1], [1, 3]])
+    kinds = np.array([SPHERE_FIBRE, SIDE_SIDE, END_SIDE, SIDE_SIDE])
+    lam, normal = rng.uniform(-0.5, 0.5, (4, 2)), rng.standard_normal((4, 3))
+    bodies = np.array([0, 1, 3])                     # fibre 2 does not move
+    shared = jacobian(pairs, lam, normal, bodies, 4, kinds)
+    monkeypatch.setattr(constraints, "_ALL_NORMAL_POINT", False)
+    np.testing.assert_array_equal(jacobian(pairs, lam, normal, bodies, 4, kinds), shared)
+    assert shared.shape == (4, 3 + 6 * 3)
+    np.testing.assert_array_equal(shared[0, 0:3], normal[0])
+    np.testing.assert_array_equal(shared[2, 3 + 6:3 + 6 + 3], -normal[2])    # fibre 1 is body b

@@ -6,10 +6,10 @@ which owns everything kind-specific:
 
 * `geometry`: gap [L], contact parameters lam_a, lam_b [L] along the two
   bodies, the unit normal n (pushing a away from b) and |p_a ^ p_b|;
-* the Jacobian rows follow from that geometry: a normal point contact has
-  gap rate  n.(v_a + lam_a dp_a/dt) - n.(v_b + lam_b dp_b/dt)  (the sphere has
-  no lam), so `jacobian` is shared by every normal type; a tangential
-  (friction) or bilateral (lubrication) type adds rows of its own;
+* `jacobian_rows`: its rows of J from that geometry; a normal point contact
+  has gap rate  n.(v_a + lam_a dp_a/dt) - n.(v_b + lam_b dp_b/dt)  (the
+  sphere has no lam), which the three types of today share; a tangential
+  (friction) or bilateral (lubrication) type defines rows of its own;
 * `held_events`: times within a step at which a held contact changes kind or
   ends (`Transition`s), and `transition`, what happens then;
 * `first_contacts`: times at which a candidate pair first touches.
@@ -53,6 +53,25 @@ class Transition:
     data: np.ndarray | None = None
 
 
+def normal_point_rows(matrix, index, pairs, lam, normal, slot) -> None:
+    """Fill rows `index` of J: gap rate n.(v_a + lam_a dp_a/dt) - n.(v_b + lam_b dp_b/dt).
+
+    pairs (k, 2), lam (k, 2), normal (k, 3) of these rows; slot[f] is fibre f's
+    place among the moving bodies (-1: it does not move). The sphere (body a =
+    SPHERE) has columns 0:3 and no lam; fibre s has 3 + 6 s (dx/dt) and 6 + 6 s (dp/dt).
+    """
+    with_sphere = pairs[:, 0] == SPHERE
+    matrix[index[with_sphere], 0:3] = normal[with_sphere]
+    for column, side in ((0, 1.0), (1, -1.0)):
+        body = pairs[:, column]
+        s = np.where(body >= 0, slot[np.maximum(body, 0)], -1)
+        use = s >= 0
+        base = 3 + 6 * s[use]
+        for axis in range(3):
+            matrix[index[use], base + axis] = side * normal[use, axis]
+            matrix[index[use], base + 3 + axis] = side * lam[use, column] * normal[use, axis]
+
+
 class ConstraintType(ABC):
     """Base of the contact kinds: a normal point contact, unilateral (force >= 0)."""
     kind: int = -1
@@ -61,6 +80,10 @@ class ConstraintType(ABC):
     @abstractmethod
     def geometry(self, model, state, rows: np.ndarray) -> tuple:
         """(gap (K,), lam (K, 2), normal (K, 3), cross_norm (K,)) of the contacts `rows`."""
+
+    def jacobian_rows(self, matrix, index, pairs, lam, normal, slot) -> None:
+        """Fill rows `index` of J (see normal_point_rows; a normal point contact)."""
+        normal_point_rows(matrix, index, pairs, lam, normal, slot)
 
     def held_events(self, state, rows, velocity_of, horizon, numerics) -> list[Transition]:
         """Changes of the held contacts `rows` of this kind within [0, horizon]."""
@@ -210,6 +233,7 @@ class EndSide(ConstraintType):
 
 SPHERE_FIBRE_TYPE, SIDE_SIDE_TYPE, END_SIDE_TYPE = SphereFibre(), SideSide(), EndSide()
 TYPES: tuple[ConstraintType, ...] = (SPHERE_FIBRE_TYPE, SIDE_SIDE_TYPE, END_SIDE_TYPE)  # by kind
+_ALL_NORMAL_POINT = all(type(t).jacobian_rows is ConstraintType.jacobian_rows for t in TYPES)
 
 
 def contact_geometry(model, state, rows: np.ndarray):
@@ -230,29 +254,26 @@ def rows_of_kind(state, rows: np.ndarray, kind: int) -> np.ndarray:
 
 
 def jacobian(pairs: np.ndarray, lam: np.ndarray, normal: np.ndarray, bodies: np.ndarray,
-             fibre_count: int) -> np.ndarray:
-    """Contact Jacobian J (K, 3 + 6 m) of normal point contacts: gap rates = J v.
+             fibre_count: int, kinds: np.ndarray | None = None) -> np.ndarray:
+    """Contact Jacobian J (K, 3 + 6 m): gap rates = J v, each row from its contact's type.
 
     Degrees of freedom: the sphere (3), then for each fibre of `bodies`
-    (sorted) its centre velocity (3) and dp/dt (3). Sphere-fibre row: sphere
-    n, fibre -n and -lam n. Fibre-fibre row: a: n, lam_a n; b: -n, -lam_b n.
-    Bodies not in `bodies` do not move.
+    (sorted) its centre velocity (3) and dp/dt (3); bodies not in `bodies`
+    do not move. kinds (K,): the contacts' kinds (default: all normal point
+    contacts, whose rows every type of today shares).
     """
     count = len(pairs)
     slot = np.full(fibre_count, -1, np.int64)
     slot[bodies] = np.arange(len(bodies))
     matrix = np.zeros((count, 3 + 6 * len(bodies)))
     index = np.arange(count)
-    with_sphere = pairs[:, 0] == SPHERE
-    matrix[with_sphere, 0:3] = normal[with_sphere]
-    for column, side in ((0, 1.0), (1, -1.0)):
-        body = pairs[:, column]
-        s = np.where(body >= 0, slot[np.maximum(body, 0)], -1)
-        use = s >= 0
-        base = 3 + 6 * s[use]
-        for axis in range(3):
-            matrix[index[use], base + axis] = side * normal[use, axis]
-            matrix[index[use], base + 3 + axis] = side * lam[use, column] * normal[use, axis]
+    if kinds is None or _ALL_NORMAL_POINT:      # one pass where every type has normal point rows
+        normal_point_rows(matrix, index, pairs, lam, normal, slot)
+        return matrix
+    for constraint in TYPES:
+        mine = kinds == constraint.kind
+        if np.any(mine):
+            constraint.jacobian_rows(matrix, index[mine], pairs[mine], lam[mine], normal[mine], slot)
     return matrix
 
 
@@ -277,7 +298,8 @@ class ContactSystem:
 def assemble(model, state, rows: np.ndarray, bodies: np.ndarray, mobility) -> ContactSystem:
     """The contact system of `rows` over the sphere and `bodies`, with M J^T from `mobility`."""
     gap, lam, normal, cross_norm = contact_geometry(model, state, rows)
-    matrix = jacobian(state.contacts.pairs[rows], lam, normal, bodies, model.fibre_count)
+    matrix = jacobian(state.contacts.pairs[rows], lam, normal, bodies, model.fibre_count,
+                      state.contacts.kind[rows])
     mobility_jt = mobility.apply(state, bodies, matrix.T)
     return ContactSystem(rows, bodies, gap, lam, normal, matrix, mobility_jt, cross_norm)
 

@@ -31,7 +31,9 @@ import numpy as np
 from . import confinement as confinements
 from . import mobility as mobilities
 from .broadphase import BroadPhase
+from .constraints import contact_geometry
 from .events import apply_events, find_events, refresh_held, sliding_step_limit
+from .observables import summarize
 from .scene import Scene
 from .solver import LCPError, solve_contacts
 from .state import Model, State, StepReport, contact_changes, initial_state
@@ -148,13 +150,10 @@ class Simulation:
                           _geometry=self._geometry, _state=state)
 
     def _geometry(self, rows):
-        from .constraints import contact_geometry
         return contact_geometry(self.model, self.state, rows)
 
     def run(self) -> dict:
         """Run until the sphere reaches the column bottom or the run stalls; return the summary."""
-        from .observables import summarize   # local: observables imports engine types
-
         model, state, numerics = self.model, self.state, self.scene.numerics
         start_wall = wallclock.perf_counter()
         for observer in self.observers:

@@ -31,6 +31,9 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
+from .constraints import assemble, rows_on
+from .state import Velocities, pair_keys
+
 
 class LCPError(RuntimeError):
     """The complementarity solve did not converge."""
@@ -181,7 +184,6 @@ class ContactSolve:
 
     def warm_start(self, fibre_count: int) -> np.ndarray:
         """Pair keys of the contacts that carry force: the next step's starting guess."""
-        from .state import pair_keys
         return pair_keys(self.force_pairs[self.forces > 0.0], fibre_count)
 
 
@@ -199,9 +201,6 @@ def solve_contacts(model, state, mobility, numerics, counters, warm_start=None) 
     closing under the free velocities (q < 0, the cold start). The LCP's
     solution is unique, so the start changes only the number of pivots.
     """
-    from .constraints import assemble, rows_on
-    from .state import Velocities, pair_keys
-
     contacts = state.contacts
     while True:
         cluster = contacts.sphere_cluster()
