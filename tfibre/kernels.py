@@ -12,11 +12,14 @@ import contextlib
 import os
 import sys
 import threading
+import warnings
 
 os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")  # keep stdout for results
 os.environ.setdefault("TI_LOG_LEVEL", "warn")
 
-import taichi as ti  # noqa: E402
+with warnings.catch_warnings():   # Taichi's own use of locale.getdefaultlocale (Python 3.11+)
+    warnings.simplefilter("ignore", DeprecationWarning)
+    import taichi as ti  # noqa: E402
 
 _lock = threading.Lock()
 _initialized = False
@@ -31,9 +34,16 @@ def ensure_taichi(arch: str | None = None) -> None:
         if _initialized:
             return
         name = arch or os.environ.get("TFIBRE_ARCH", "cpu")
-        with contextlib.redirect_stdout(sys.stderr):  # ti.init prints a banner
+        verbose = os.environ.get("TFIBRE_VERBOSE", "") not in ("", "0")
+        # ti.init prints a banner on stdout: to stderr with TFIBRE_VERBOSE (`tfibre --verbose`),
+        # else nowhere, so that results on stdout stay clean and stderr quiet
+        banner = sys.stderr if verbose else open(os.devnull, "w")
+        with contextlib.redirect_stdout(banner), warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
             ti.init(arch=getattr(ti, name), default_fp=ti.f64, default_ip=ti.i32,
                     offline_cache=True)
+        if banner is not sys.stderr:
+            banner.close()
         _initialized = True
 
 

@@ -7,6 +7,7 @@ overrides, and validated; every problem raises :class:`SceneError` with a
 one-line message naming the key, the value and the valid range.
 """
 
+import copy
 import dataclasses
 import math
 import os
@@ -351,10 +352,44 @@ def _parse_override(text: str) -> tuple[str, str, Any]:
     return section, key, _check_value(section, key, value, where)
 
 
-def load_scene(source: str | None = None, overrides: Sequence[str] = ()) -> Scene:
-    """Load a scene: ``None`` (built-in "default"), a built-in name, or a TOML file path,
-    then apply ``"section.key=value"`` overrides (the value is TOML, else a bare string).
-    A relative ``fibres.configuration`` in a file is resolved against the file's folder."""
+def _override_items(overrides) -> list:
+    """(section, key, checked value) of "section.key=value" strings or a {"section.key": value} map."""
+    if isinstance(overrides, Mapping):
+        items = []
+        for name, value in overrides.items():
+            section, _, key = str(name).partition(".")
+            if section not in SECTIONS:
+                raise SceneError(f"override {name!r}: [{section}]: unknown section "
+                                 f"(valid: {', '.join(SECTIONS)})")
+            if key not in _fields(section):
+                raise SceneError(f"override {name!r}: {section}.{key}: unknown key "
+                                 f"(valid: {', '.join(_fields(section))})")
+            items.append((section, key, _check_value(section, key, value, f"override {name!r}")))
+        return items
+    return [_parse_override(text) for text in ([overrides] if isinstance(overrides, str) else overrides)]
+
+
+def load_scene(source: "str | os.PathLike | Mapping | Scene | None" = None,
+               overrides: "Sequence[str] | Mapping[str, Any]" = ()) -> Scene:
+    """Load a validated Scene.
+
+    source: None (the built-in "default"), a built-in name (`tfibre scenes`), a
+    TOML file path, a dict of tables ({"fibres": {"concentration": 2.0}};
+    missing keys take their defaults) or a Scene. overrides: "section.key=value"
+    strings (the value read as TOML, else a bare string; as `--set`) or a
+    mapping {"section.key": value}. A relative ``fibres.configuration`` in a
+    file is resolved against the file's folder. Raises SceneError (a
+    ValueError) naming the key, the value and the valid range.
+    """
+    if isinstance(source, Scene):
+        source = source.to_dict()
+    if isinstance(source, Mapping):
+        data, label = copy.deepcopy(dict(source)), "<dict>"
+        for section, key, value in _override_items(overrides):
+            table = data.setdefault(section, {})
+            if isinstance(table, dict):
+                table[key] = value
+        return scene_from_dict(data, source=label)
     source = "default" if source is None else os.fspath(source)
     builtins = _builtin_files()
     if source in builtins:
@@ -372,8 +407,7 @@ def load_scene(source: str | None = None, overrides: Sequence[str] = ()) -> Scen
             if conf and not os.path.isabs(conf):
                 fibres["configuration"] = os.path.normpath(
                     os.path.join(os.path.dirname(os.path.abspath(source)), conf))
-    for text in [overrides] if isinstance(overrides, str) else overrides:
-        section, key, value = _parse_override(text)
+    for section, key, value in _override_items(overrides):
         table = data.setdefault(section, {})
         if isinstance(table, dict):  # otherwise scene_from_dict reports the bad table
             table[key] = value

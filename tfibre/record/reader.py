@@ -239,6 +239,35 @@ def read_frames(path: str, times) -> list:
     return frames
 
 
+def read_timeline(path: str) -> dict:
+    """Every frame's time, sphere centre, contact-change count and metrics, as arrays.
+
+    Returns {"times": (F,) [L/U0], "sphere_path": (F, 3) [L], "events": (F,),
+    "metrics": {name: (F,)}, "scene": TOML text, "summary": dict, "fibre_count": N}.
+    RecordingError for a bad file."""
+    recording = _open(path)
+    sphere = recording.store.reader("sim_time", contents=["/sphere"]).to_arrow_table()
+    events = (np.asarray(sphere.column("event").combine_chunks().to_numpy(zero_copy_only=False), np.int64)
+              if "event" in sphere.column_names else np.zeros(recording.sphere_times.size, np.int64))
+    table = recording.store.reader("sim_time", contents=["/metrics/**"], fill_latest_at=False,
+                                   using_index_values=recording.sphere_times).to_arrow_table()
+    rows = {int(t): i for i, t in enumerate(_durations(table))}
+    metrics = {}
+    for name in METRICS:
+        column = f"/metrics/{name}:Scalars:scalars"
+        values = np.full(recording.sphere_times.size, np.nan)
+        if column in table.column_names:
+            for k, t in enumerate(recording.sphere_times):
+                if int(t) in rows:
+                    cell = _ints_or_floats(table.column(column)[rows[int(t)]])
+                    if len(cell):
+                        values[k] = cell[0]
+        metrics[name] = values
+    return {"times": recording.sphere_times * 1e-9, "sphere_path": recording.sphere_positions.copy(),
+            "events": events, "metrics": metrics, "scene": recording.scene_toml,
+            "summary": recording.summary, "fibre_count": recording.fibre_count}
+
+
 def _cell(table, column: str, row: int):
     return table.column(column)[row] if column in table.column_names else None
 
