@@ -61,7 +61,11 @@ class Summary:
 
     @classmethod
     def from_dict(cls, data: Mapping) -> "Summary":
+        """From the summary JSON; a key this type does not know is an error (ValueError)."""
         values = dict(data)
+        unknown = set(values) - {f.name for f in dataclasses.fields(cls)}
+        if unknown:
+            raise ValueError(f"summary keys {sorted(unknown)} are not fields of tfibre.Summary")
         values["path_samples"] = np.asarray(values["path_samples"], np.float64).reshape(-1, 4)
         return cls(**{f.name: values[f.name] for f in dataclasses.fields(cls)})
 
@@ -90,15 +94,37 @@ class Callback:
         pass
 
 
-def simulation(scene: Scene, *, observers: Iterable = (), callback: Callable | None = None,
+def simulation(scene: Scene | str | Mapping | None = None, *, observers: Iterable = (),
+               callback: Callable | None = None, record: str | None = None, live: str | None = None,
                progress: bool = False):
-    """A ready-to-run engine.Simulation of `scene` with the observers given (see `run`)."""
+    """A ready-to-run engine.Simulation of `scene` with its observers (see `run`).
+
+    The Simulation is built (and the scene's initial configuration checked)
+    before the recording file is created. Raises SceneError for a bad scene
+    and OSError for a recording that cannot be created."""
     from .engine import Simulation
 
+    if not isinstance(scene, Scene):
+        scene = load_scene(scene)
     observers = list(observers)
     if callback is not None:
         observers.append(Callback(callback))
-    return Simulation(scene, observers=observers, progress=progress)
+    sim = Simulation(scene, observers=observers, progress=progress)
+    record = record if record is not None else scene.output.recording
+    if record or live:
+        from .record import Recorder
+        sim.observers.insert(0, Recorder(record or None, scene.output.frame_interval, live=live))
+    return sim
+
+
+def finish(sim, summary_path: str | None = None) -> Summary:
+    """Run a Simulation to its end; write the summary JSON to `summary_path` (atomically) if given."""
+    from .files import write_json_atomic
+
+    summary = sim.run()
+    if summary_path:
+        write_json_atomic(summary_path, summary)
+    return Summary.from_dict(summary)
 
 
 def run(scene: Scene | str | Mapping | None = None, *, observers: Iterable = (),
@@ -108,27 +134,16 @@ def run(scene: Scene | str | Mapping | None = None, *, observers: Iterable = (),
 
     scene: a Scene, or anything load_scene takes. observers: objects with
     start(model, state), step(model, state, report) and finish(model, state,
-    summary) (tfibre.render.Snapshots, tfibre.render.Video, tfibre.record.Recorder,
-    your own). callback: f(report, state) after every step, in order
-    (report: tfibre.state.StepReport; valid during the call). record: a .rrd
-    path (default: the scene's output.recording); live: a Rerun viewer URL
+    summary) (tfibre.render.Snapshots, tfibre.render.Video, your own).
+    callback: f(report, state) after every step, in order (report: a
+    tfibre.state.StepReport, valid during the call). record: a .rrd path
+    (default: the scene's output.recording); live: a Rerun viewer URL
     (tfibre.record.live_url). summary_path: also write the summary JSON there,
     atomically. progress: a progress bar on stderr for runs over 3 s.
     """
-    from .files import write_json_atomic
-    from .record import Recorder
-
-    if not isinstance(scene, Scene):
-        scene = load_scene(scene)
-    observers = list(observers)
-    record = record if record is not None else scene.output.recording
-    if record or live:
-        observers.insert(0, Recorder(record or None, scene.output.frame_interval, live=live))
-    sim = simulation(scene, observers=observers, callback=callback, progress=progress)
-    summary = sim.run()
-    if summary_path:
-        write_json_atomic(summary_path, summary)
-    return Summary.from_dict(summary)
+    sim = simulation(scene, observers=observers, callback=callback, record=record, live=live,
+                     progress=progress)
+    return finish(sim, summary_path)
 
 
 # ---------------------------------------------------------------- recordings
@@ -225,5 +240,5 @@ def read_table(path: str, *, as_frame: bool | None = None):
 
 
 __all__ = ["Scene", "SceneError", "Summary", "RecordingData", "Callback", "load_scene", "run",
-           "simulation", "read_recording", "inspect_recording", "render_recording", "run_sweep",
+           "simulation", "finish", "read_recording", "inspect_recording", "render_recording", "run_sweep",
            "read_table"]

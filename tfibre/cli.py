@@ -7,7 +7,9 @@ and no drag coefficient is reported. `tfibre sweep`: 0 every realization has a
 result (whatever its status), 2 a bad sweep file, 3 some realizations failed
 and are missing (a rerun retries them), 130 interrupted. `tfibre inspect` and
 `tfibre render`: 2 for a recording that is missing, not a tfibre recording, or
-truncated.
+truncated. 141: the output pipe closed (e.g. `tfibre scenes | head -1`).
+Every command goes through the Python API (tfibre.api); this module parses
+arguments and prints.
 """
 
 from __future__ import annotations
@@ -16,11 +18,11 @@ import argparse
 import json
 import os
 import sys
-
-from .files import write_json_atomic
+import warnings
 
 EXIT_BAD_INPUT = 2
 EXIT_INCOMPLETE = 3
+EXIT_BROKEN_PIPE = 141    # 128 + SIGPIPE, as a shell reports a command killed by a closed pipe
 
 
 class _Parser(argparse.ArgumentParser):
@@ -82,10 +84,11 @@ def _live_url(address):
 
 
 def _command_inspect(args) -> int:
-    from .record import RecordingError, format_inspection, inspect_recording
+    from . import api
+    from .record import RecordingError, format_inspection
 
     try:
-        info = inspect_recording(args.recording)
+        info = api.inspect_recording(args.recording)
     except (RecordingError, OSError) as error:
         return _fail(f"{args.recording}: {getattr(error, 'strerror', None) or error}")
     print(json.dumps(info, indent=2) if args.json else format_inspection(info))
@@ -93,7 +96,8 @@ def _command_inspect(args) -> int:
 
 
 def _command_run(args) -> int:
-    from .scene import SceneError, load_scene
+    from . import api
+    from .scene import SceneError
 
     if args.live and args.scene is None and ":" not in args.live and not args.live.isdigit():
         args.scene, args.live = args.live, ""       # `tfibre run --live SCENE`
@@ -103,31 +107,24 @@ def _command_run(args) -> int:
     except ValueError as error:
         return _fail(str(error))
     try:
-        scene = load_scene(args.scene, args.set or ())
-        from .engine import Simulation
-        from .record import Recorder
-
-        observers = []
+        scene = api.load_scene(args.scene, args.set or ())
         record_path = args.record or scene.output.recording
-        simulation = Simulation(scene, progress=not args.quiet)
-        if record_path or live:
-            observers.append(Recorder(record_path, scene.output.frame_interval, live=live))
-        observers += [make(scene) for make in render_observers]
-        simulation.observers = observers
+        summary_path = args.summary or scene.output.summary or f"{scene.scene.name}.summary.json"
+        observers = [make(scene) for make in render_observers]
+        simulation = api.simulation(scene, observers=observers, record=record_path, live=live,
+                                    progress=not args.quiet)
     except SceneError as error:
         return _fail(str(error))
     except OSError as error:
         return _fail(f"{error.filename or ''}: {error.strerror or error}".strip(": "))
-    summary = simulation.run()
-    summary_path = args.summary or scene.output.summary or f"{scene.scene.name}.summary.json"
-    write_json_atomic(summary_path, summary)
+    summary = api.finish(simulation, summary_path=summary_path)
     if not args.quiet:
-        _print_summary(summary, summary_path, record_path)
+        _print_summary(summary.to_dict(), summary_path, record_path)
         for observer in simulation.observers:
             if getattr(observer, "written", None):
                 print(f"  {observer.written}")
-    if summary["status"] != "completed":
-        sys.stderr.write(f"tfibre: run incomplete ({summary['status']}): {summary['message']}\n")
+    if not summary.completed:
+        sys.stderr.write(f"tfibre: run incomplete ({summary.status}): {summary.message}\n")
         return EXIT_INCOMPLETE
     return 0
 
@@ -160,8 +157,9 @@ def _add_view_options(parser) -> None:
 
 
 def _command_render(args) -> int:
-    from . import record
-    from .render import parse_times, render_panels, write_png
+    from . import api
+    from .record import RecordingError
+    from .render import parse_times
 
     try:
         times = parse_times(args.time, "--time")
@@ -170,19 +168,11 @@ def _command_render(args) -> int:
         return _fail(str(error))
     if not os.path.isfile(args.recording):
         return _fail(f"{args.recording}: no such file")
-    read_frames = getattr(record, "read_frames", None)
-    if read_frames is None:
-        return _fail("reading recordings back is not available in this version "
-                     "(tfibre.record.read_frames)")
-    errors = (OSError, ValueError) + tuple(
-        error for error in (getattr(record, "RecordingError", None),) if isinstance(error, type))
-    try:
-        frames = read_frames(args.recording, times)
-    except errors as error:
-        return _fail(f"{args.recording}: {error}")
     out = args.out or os.path.splitext(os.path.basename(args.recording))[0] + ".png"
     try:
-        write_png(out, render_panels(frames, view))
+        frames = api.render_recording(args.recording, times, out, view)
+    except (RecordingError, ValueError) as error:
+        return _fail(f"{args.recording}: {error}")
     except OSError as error:
         return _fail(f"{out}: {error.strerror or error}")
     print(f"{len(frames)} panel(s) at t = {', '.join(f'{f.time:g}' for f in frames)} -> {out}")
@@ -190,15 +180,15 @@ def _command_render(args) -> int:
 
 
 def _command_sweep(args) -> int:
+    from . import api
     from .scene import SceneError
-    from .sweep import load_sweep, run_sweep
 
     if args.workers is not None and args.workers < 1:
         return _fail(f"--workers {args.workers}: at least one worker is needed (valid: an integer >= 1)")
     try:
-        sweep = load_sweep(args.sweep_file)
-        report = run_sweep(sweep, scheduler=args.scheduler, workers=args.workers,
-                           progress=not args.quiet)
+        report = api.run_sweep(args.sweep_file, scheduler=args.scheduler, workers=args.workers,
+                               progress=not args.quiet)
+        sweep = report.sweep
     except SceneError as error:
         return _fail(str(error))
     except OSError as error:
@@ -227,6 +217,8 @@ def build_parser() -> argparse.ArgumentParser:
                      "of rigid slender fibres (Harlen, Sundararajakumar & Koch 1999).")
     from . import __version__
     parser.add_argument("--version", action="version", version=f"tfibre {__version__}")
+    parser.add_argument("--verbose", action="store_true",
+                        help="let library messages through (the Taichi banner, dependency warnings)")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     run = commands.add_parser("run", help="run one scene (default: the embedded default scene)")
@@ -282,8 +274,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """Run the command line; returns the exit status (see the module docstring)."""
     args = build_parser().parse_args(argv)
-    return args.handler(args)
+    if args.verbose:
+        os.environ["TFIBRE_VERBOSE"] = "1"
+    with warnings.catch_warnings():
+        if not args.verbose:      # dependencies' warnings (deprecations and the like) stay quiet
+            warnings.simplefilter("ignore")
+        try:
+            code = args.handler(args)
+            sys.stdout.flush()
+        except BrokenPipeError:   # `tfibre ... | head`: the reader left; stop quietly
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            return EXIT_BROKEN_PIPE
+    return code
 
 
 if __name__ == "__main__":

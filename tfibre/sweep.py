@@ -318,25 +318,17 @@ def load_sweep(path: str) -> Sweep:
 def run_realization(payload: dict) -> dict:
     """Run one realization in a worker: ``payload`` has ``job`` (identifiers), ``scene`` (resolved)
     and ``recording`` (a .rrd path or ""). Returns the record written as the realization's JSON."""
-    import contextlib
+    from . import api
 
-    from .engine import Simulation
-    from .kernels import ensure_taichi
-
-    with contextlib.redirect_stderr(io.StringIO()):   # Taichi's start-up banner, once per worker
-        ensure_taichi()
     job = payload["job"]
     scene = scene_from_dict(payload["scene"], source=f"point {job['point']} realization {job['realization']}")
-    observers, temporary = [], ""
+    temporary = ""
     if payload["recording"]:
-        from .record import Recorder
-
         folder = os.path.dirname(payload["recording"])
         os.makedirs(folder, exist_ok=True)
         temporary = os.path.join(folder, f".tmp-{uuid.uuid4().hex}.rrd")
-        observers.append(Recorder(temporary, scene.output.frame_interval))
     try:
-        summary = Simulation(scene, observers=observers).run()
+        summary = api.run(scene, record=temporary).to_dict()
     except BaseException:
         if temporary and os.path.exists(temporary):
             os.remove(temporary)
@@ -496,6 +488,7 @@ class SweepReport:
     missing: int = 0
     tables: dict = field(default_factory=dict)
     interrupted: bool = False
+    sweep: Any = None         # the Sweep that ran
 
 
 def _one_line(error: BaseException) -> str:
@@ -514,7 +507,7 @@ def run_sweep(sweep: Sweep, *, scheduler: str | None = None, workers: int | None
     A job that raises is reported in ``failures`` and left missing, so a rerun retries it.
     """
     todo = [job for job in sweep.jobs if _read_result(sweep, job) is None]
-    report = SweepReport(total=len(sweep.jobs), skipped=len(sweep.jobs) - len(todo))
+    report = SweepReport(total=len(sweep.jobs), skipped=len(sweep.jobs) - len(todo), sweep=sweep)
     if select is not None:
         todo = [job for job in todo if select(job)]
     if max_jobs is not None:
