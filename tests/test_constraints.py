@@ -8,13 +8,23 @@ from tfibre import constraints
 from tfibre.confinement import Free3D
 from tfibre.constraints import TYPES, contact_geometry, jacobian
 from tfibre.events import ContactEvents, apply_events, find_events
-from tfibre.broadphase import BroadPhase
+from tfibre.broadphase import BroadPhase, Candidates
 from tfibre.engine import Counters
 from tfibre.mobility import IsolatedBodies
 from tfibre.scene import load_scene
 from tfibre.state import END_SIDE, SIDE_SIDE, SPHERE, SPHERE_FIBRE, Contacts, Model, State, Velocities
 
 SIGMA = 0.5
+NONE = np.zeros(0, np.int64)
+
+
+class InPlane(Free3D):
+    """A stand-in planar confinement: free motion (the test's velocities stay in the plane),
+    with end-side first contacts as the monolayer will have them."""
+    first_contact_kinds = (SPHERE_FIBRE, END_SIDE)
+
+    def __init__(self, normal):
+        self.plane_normal = np.asarray(normal, float)
 
 
 def _world(centres, directions, sphere=(50.0, 50.0, 50.0), pinned=False):
@@ -131,33 +141,34 @@ def test_sphere_fibre_first_contact_matches_sampling_of_the_gap():
     U = np.array([0.05, 0.0, -1.0])
     v, w = np.array([[0.1, 0.0, 0.2]]), np.array([_perpendicular(rng, state.directions[0])]) * 0.5
     velocities = Velocities(U, np.array([0]), v, w)
-    t, touched = constraints.SPHERE_FIBRE_TYPE.first_contacts(
-        model, state, np.array([0]), U, velocities.of, 0.5, scene.numerics)
+    found, bound = constraints.SPHERE_FIBRE_TYPE.first_contacts(
+        model, state, Candidates(np.array([0]), NONE, NONE), velocities, 0.5, scene.numerics, Free3D())
 
     def gap(time):
         moved = _moved(state, velocities, time)
         moved.contacts.add([(SPHERE, 0)], [1.0], SPHERE_FIBRE)
         return contact_geometry(model, moved, np.array([0]))[0][0]
 
-    assert touched[0]
-    assert t[0] == pytest.approx(_first_time_by_sampling(gap, 0.5), abs=5e-6)
+    assert [c.pair for c, _ in found] == [(SPHERE, 0)] and found[0][1] == bound
+    assert bound == pytest.approx(_first_time_by_sampling(gap, 0.5), abs=5e-6)
 
 
 def test_side_side_first_contact_matches_sampling_of_the_triple_product():
     scene, model, state = _world([[5.0, 5.0, 5.0], [5.0, 5.0, 5.3]], [[1, 0, 0], [0.3, 1, 0]])
     velocities = Velocities(np.zeros(3), np.array([0, 1]), np.array([[0, 0, 0.4], [0.1, 0, -0.5]]),
                             np.array([[0, 0.3, 0.0], [0.0, 0.0, 0.2]]))
-    t, sign = constraints.SIDE_SIDE_TYPE.first_contacts(state, np.array([0]), np.array([1]),
-                                                       velocities.of, 0.5, scene.numerics)
+    found, bound = constraints.SIDE_SIDE_TYPE.first_contacts(
+        model, state, Candidates(NONE, np.array([0]), np.array([1])), velocities, 0.5, scene.numerics, Free3D())
 
     def triple(time):
         moved = _moved(state, velocities, time)
         x, p = moved.centres, moved.directions
         return np.dot(x[0] - x[1], np.cross(p[0], p[1]))
 
-    assert np.isfinite(t[0])
-    assert t[0] == pytest.approx(_first_time_by_sampling(triple, 0.5), abs=5e-6)
-    assert sign[0] == np.sign(triple(0.0))
+    (contact, time), = found
+    assert contact.pair == (0, 1) and contact.kind == SIDE_SIDE and time == bound
+    assert time == pytest.approx(_first_time_by_sampling(triple, 0.5), abs=5e-6)
+    assert contact.sign == np.sign(triple(0.0))
 
 
 def test_end_side_slide_off_and_crossing_times_match_sampling():
@@ -186,24 +197,50 @@ def test_planar_end_side_first_contact_matches_sampling_for_coplanar_fibres():
     velocities = Velocities(np.zeros(3), np.array([0, 1]), np.array([[0, 0, 0], [0.05, 0, -0.8]]),
                             np.array([[0, 0, 0.0], [0.1, 0, -0.02]]))
     plane = np.array([0.0, 1.0, 0.0])
-    t_side, _ = constraints.SIDE_SIDE_TYPE.first_contacts(state, np.array([0]), np.array([1]),
-                                                         velocities.of, 0.5, scene.numerics)
-    assert not np.isfinite(t_side[0])      # why the end-side type detects first contact itself
-    t, swap, end, reference = constraints.END_SIDE_TYPE.first_contacts(
-        state, np.array([0]), np.array([1]), velocities.of, 0.5, scene.numerics, plane)
+    pair = Candidates(NONE, np.array([0]), np.array([1]))
+    side, _ = constraints.SIDE_SIDE_TYPE.first_contacts(model, state, pair, velocities, 0.5,
+                                                        scene.numerics, Free3D())
+    assert side == []                      # why the end-side type detects first contact itself
+    found, bound = constraints.END_SIDE_TYPE.first_contacts(model, state, pair, velocities, 0.5,
+                                                            scene.numerics, InPlane(plane))
+    (contact, t), = found
 
     def distance(time):   # fibre 1's lower end against fibre 0's line, in the plane
         moved = _moved(state, velocities, time)
         tip = moved.centres[1] - 0.5 * moved.directions[1]
         return np.dot(tip - moved.centres[0], np.cross(moved.directions[0], plane))
 
-    assert swap[0] and end[0] == -1.0
-    assert t[0] == pytest.approx(_first_time_by_sampling(distance, 0.5), abs=5e-6)
-    np.testing.assert_allclose(reference[0], [0, 0, 1], atol=1e-12)   # from fibre 0 up to the end
+    assert contact.pair == (1, 0) and contact.kind == END_SIDE and contact.sign == -1.0
+    assert t == bound == pytest.approx(_first_time_by_sampling(distance, 0.5), abs=5e-6)
+    np.testing.assert_allclose(contact.reference, [0, 0, 1], atol=1e-12)   # from fibre 0 up to the end
     # the contact it makes has zero gap and a Jacobian that is the gap rate
-    moved = _moved(state, velocities, t[0])
-    moved.contacts.add([(1, 0)], [end[0]], END_SIDE, reference)
+    moved = _moved(state, velocities, t)
+    moved.contacts.add([contact.pair], [contact.sign], END_SIDE, contact.reference[None])
     assert contact_geometry(model, moved, np.array([0]))[0][0] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_planar_confinement_forms_end_side_contacts_through_the_event_loop():
+    """find_events and apply_events with a confinement whose kinds include END_SIDE: the
+    end-side contact forms, with its kind, pair, end and normal, and holds at zero gap."""
+    scene, model, state = _world([[5.0, 5.0, 5.0], [5.2, 5.0, 5.8]], [[1, 0, 0], [0.2, 0, 1]])
+    velocities = Velocities(np.zeros(3), np.array([0, 1]), np.array([[0, 0, 0], [0.05, 0, -0.8]]),
+                            np.array([[0, 0, 0.0], [0.1, 0, -0.02]]))
+    plane = InPlane(np.array([0.0, 1.0, 0.0]))
+    broad = BroadPhase(state.centres, model.column_size)
+    dt, events = find_events(model, state, velocities, 0.5, broad, plane, scene.numerics)
+    assert [c.kind for c in events.made] == [END_SIDE] and 0.3 < dt < 0.5
+    plane.advance(state, velocities, dt)
+    counters = _counters_after(state, model, events)
+    assert counters.made_fibre_fibre == 1 and state.contacts.kind.tolist() == [END_SIDE]
+    assert state.contacts.pairs.tolist() == [[1, 0]] and state.contacts.sign.tolist() == [-1.0]
+    gap, lam, normal, _ = contact_geometry(model, state, np.array([0]))
+    assert abs(gap[0]) < 1e-9 and lam[0, 0] == -0.5
+    np.testing.assert_allclose(normal[0], [0, 0, 1], atol=1e-12)
+    # the 3-D confinement does not look for end-side first contacts (measure zero there)
+    again = _world([[5.0, 5.0, 5.0], [5.2, 5.0, 5.8]], [[1, 0, 0], [0.2, 0, 1]])[2]
+    dt3, events3 = find_events(model, again, velocities, 0.5, BroadPhase(again.centres, model.column_size),
+                               Free3D(), scene.numerics)
+    assert events3.made == [] and dt3 == 0.5
 
 
 def _counters_after(state, model, events):

@@ -48,15 +48,15 @@ class InvariantChecker:
                            np.cross(state.directions[a], state.directions[b]))
         return inside, np.sign(triple)
 
-    def step(self, model, state, info):
+    def step(self, model, state, report):
         self.steps += 1
         gap, _, _ = sphere_fibre_geometry(state.sphere_position, model.sphere_diameter,
                                           state.centres, state.directions)
         self.min_gap = min(self.min_gap, float(gap.min()))
-        if len(info.forces):
-            assert np.all(info.forces >= 0.0)
-            self.forces += int(np.count_nonzero(info.forces > 0))
-        self.max_upward_speed = max(self.max_upward_speed, float(info.sphere_velocity[2]))
+        if len(report.forces):
+            assert np.all(report.forces >= 0.0)
+            self.forces += int(np.count_nonzero(report.forces > 0))
+        self.max_upward_speed = max(self.max_upward_speed, float(report.sphere_velocity[2]))
         self.max_rise = max(self.max_rise, state.sphere_position[2] - self.previous.sphere_position[2])
         # crossing oracle: any pair with a moving member whose lines meet inside both fibres
         # at both ends of the step must keep the sign of its triple product
@@ -163,7 +163,7 @@ def test_single_collision_matches_independent_integration(tmp_path, max_step):
 
     class Path:
         def start(self, model, state): pass
-        def step(self, model, state, info):
+        def step(self, model, state, report):
             times.append(state.time)
             positions.append(np.concatenate([state.sphere_position, state.centres[0], state.directions[0]]))
         def finish(self, *args): pass
@@ -203,9 +203,9 @@ def test_only_fibres_of_the_sphere_cluster_ever_move():
 
     class Clusters:
         def start(self, model, state): pass
-        def step(self, model, state, info):
-            in_cluster.update(info.moving.tolist())
-            assert set(info.moving.tolist()) <= set(info.cluster.tolist())
+        def step(self, model, state, report):
+            in_cluster.update(report.moving.tolist())
+            assert set(report.moving.tolist()) <= set(report.cluster.tolist())
         def finish(self, *args): pass
 
     simulation = Simulation(scene, observers=(Clusters(),))
@@ -246,7 +246,7 @@ def test_contact_turn_caps_the_step_while_the_sphere_slides_round_a_fibre(tmp_pa
     class Normals:
         previous = None
         def start(self, model, state): pass
-        def step(self, model, state, info):
+        def step(self, model, state, report):
             # pinned fibre along x through (y, z) = (3, 10): the normal is the yz offset
             offset = state.sphere_position[1:] - np.array([3.0, 10.0])
             normal = offset / np.linalg.norm(offset)

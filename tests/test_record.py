@@ -50,7 +50,7 @@ class Spy:
         self.frames = []
         self._seen = 0
 
-    def _capture(self, model, state, info):
+    def _capture(self, model, state, report):
         if self.recorder.frames == self._seen:
             return
         self._seen = self.recorder.frames
@@ -63,14 +63,14 @@ class Spy:
             "cluster": cluster.copy(),
             "touching": np.sort(pairs[pairs[:, 0] == SPHERE, 1]) if len(pairs) else np.zeros(0, int),
             "contacts": _contact_points(model, state),
-            "speed": None if info is None else float(np.linalg.norm(info.sphere_velocity)),
+            "speed": None if report is None else float(np.linalg.norm(report.sphere_velocity)),
         })
 
     def start(self, model, state):
         self._capture(model, state, None)
 
-    def step(self, model, state, info):
-        self._capture(model, state, info)
+    def step(self, model, state, report):
+        self._capture(model, state, report)
 
     def finish(self, model, state, summary):
         self._capture(model, state, None)

@@ -276,3 +276,13 @@ def test_diffusivities_recover_known_values_from_synthetic_random_walks():
     still = [[[row[0], 3.0, 3.0, height + 1.0 - 0.8 * row[0]] for row in path] for path in paths[:5]]
     assert diffusivities(still, height) == pytest.approx((0.0, 0.0), abs=1e-12)
     assert all(math.isnan(v) for v in diffusivities(paths[:1], height))
+
+
+def test_numerics_keys_added_later_keep_stored_digests_at_their_defaults():
+    """Realizations stored before the engine redesign added numerics keys keep their digest
+    (the new keys at their defaults reproduce those results); another value changes it."""
+    from tfibre.scene import load_scene
+    from tfibre.sweep import scene_digest
+
+    assert scene_digest(load_scene("default").to_dict()) == "152370effbef"   # as stored before
+    assert scene_digest(load_scene("default", ["numerics.break_rate=1e-8"]).to_dict()) != "152370effbef"

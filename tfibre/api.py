@@ -25,6 +25,9 @@ from .scene import Scene, SceneError, load_scene
 
 # ---------------------------------------------------------------- summaries
 
+_ADDED_LATER = {"lcp_pivots": None}   # summary keys newer than tfibre 0.1.0's first recordings
+
+
 @dataclass(frozen=True)
 class Summary:
     """The result of one realization: the summary JSON as a typed object (to_dict() gives the JSON).
@@ -51,7 +54,7 @@ class Summary:
     max_drift_correction: float
     max_sphere_rise: float
     grid_rebins: int
-    lcp_pivots: int
+    lcp_pivots: int | None       # None in summaries written before it was counted
     path_samples: np.ndarray
     speed_profile: dict
 
@@ -62,7 +65,7 @@ class Summary:
     @classmethod
     def from_dict(cls, data: Mapping) -> "Summary":
         """From the summary JSON; a key this type does not know is an error (ValueError)."""
-        values = dict(data)
+        values = {**_ADDED_LATER, **dict(data)}
         unknown = set(values) - {f.name for f in dataclasses.fields(cls)}
         if unknown:
             raise ValueError(f"summary keys {sorted(unknown)} are not fields of tfibre.Summary")

@@ -27,13 +27,13 @@ from .contacts import HALF_LENGTH
 
 CELL_SIZE = 1.0   # [L]
 SKIN = 0.5        # [L]
-QUERY_SLACK = 1e-9
-BRUTE_FORCE_PAIRS = 8192  # grid queries of at most this many (query, fibre) pairs use the brute force  # relative widening of the moving-moving query radius before the exact test
+QUERY_SLACK = 1e-9         # relative widening of the moving-moving query radius before the exact test
+BRUTE_FORCE_PAIRS = 8192   # grid queries of at most this many (query, fibre) pairs use the brute force
 
 
 @dataclass
 class Grid:
-    """Uniform grid of fibre centres, binned once; exact for fibres moved less than `skin`.
+    """Uniform grid of fibre centres; exact for fibres moved less than `skin` since binning.
 
     cell_size and skin in L. `binned_centres` are the centres at binning time.
     """
@@ -173,16 +173,23 @@ class BroadPhase:
         return Candidates(sphere_fibres, pair_a, pair_b)
 
     def _moving_pairs(self, centres, moving, speeds, horizon):
-        """Moving pairs a < b with |x_a - x_b| <= L + (|v_a| + |v_b|) h, ordered by (a, b)."""
-        radii = (2 * HALF_LENGTH + (speeds + speeds.max()) * horizon) * (1 + QUERY_SLACK) + QUERY_SLACK
-        if len(moving) ** 2 <= BRUTE_FORCE_PAIRS:      # few movers: among themselves directly
-            found = brute_force_neighbours(centres[moving], radii, centres[moving], np.ones(len(moving)))
-            first, second = found[:, 0].astype(np.int64), found[:, 1].astype(np.int64)
+        """Moving pairs a < b with |x_a - x_b| <= L + (|v_a| + |v_b|) h, ordered by (a, b).
+
+        Each mover queries L + 2 |v| h (slightly widened): of a pair within
+        L + (|v_a| + |v_b|) h, the faster fibre's query finds the other; the exact
+        test then keeps the pairs within the bound, each once."""
+        m = len(moving)
+        radii = (2 * HALF_LENGTH + 2 * speeds * horizon) * (1 + QUERY_SLACK) + QUERY_SLACK
+        if m * m <= BRUTE_FORCE_PAIRS:                 # few movers: among themselves directly
+            found = brute_force_neighbours(centres[moving], radii, centres[moving], np.ones(m))
+            one, other = found[:, 0].astype(np.int64), found[:, 1].astype(np.int64)
         else:                                          # many: through the grid, linear in m
             found = self.grid.query(centres[moving], radii, centres, 1 - self._static, method="grid")
             slot = np.full(self.fibre_count, -1, np.int64)
-            slot[moving] = np.arange(len(moving))
-            first, second = found[:, 0].astype(np.int64), slot[found[:, 1]]
+            slot[moving] = np.arange(m)
+            one, other = found[:, 0].astype(np.int64), slot[found[:, 1]]
+        keys = np.unique(np.minimum(one, other) * m + np.maximum(one, other))
+        first, second = keys // m, keys % m
         later = second > first
         first, second = first[later], second[later]
         distance = np.linalg.norm(centres[moving[first]] - centres[moving[second]], axis=1)

@@ -12,7 +12,9 @@ which owns everything kind-specific:
   (friction) or bilateral (lubrication) type defines rows of its own;
 * `held_events`: times within a step at which a held contact changes kind or
   ends (`Transition`s), and `transition`, what happens then;
-* `first_contacts`: times at which a candidate pair first touches.
+* `first_contacts`: the new contacts of its kind among a step's candidate
+  pairs (broadphase) and the times they form; the confinement says which
+  kinds can form first (confinement.first_contact_kinds).
 
 The engine and the solver see only kinds, geometry and Jacobians.
 """
@@ -40,6 +42,15 @@ class ContactGeometry:
     @classmethod
     def empty(cls, count: int) -> "ContactGeometry":
         return cls(np.zeros(count), np.zeros((count, 2)), np.zeros((count, 3)), np.ones(count))
+
+
+@dataclass
+class NewContact:
+    """A contact that forms during the step: the pair (body a, fibre b), kind, sign, reference."""
+    pair: tuple
+    kind: int
+    sign: float
+    reference: np.ndarray | None = None
 
 
 @dataclass
@@ -85,6 +96,14 @@ class ConstraintType(ABC):
         """Fill rows `index` of J (see normal_point_rows; a normal point contact)."""
         normal_point_rows(matrix, index, pairs, lam, normal, slot)
 
+    def first_contacts(self, model, state, candidates, velocities, horizon, numerics,
+                       confinement) -> tuple[list, float]:
+        """([(NewContact, time)], bound): contacts of this kind that form within [0, horizon]
+        among `candidates` (sphere_fibres, pair_a, pair_b: pairs not yet in contact), and the
+        earliest time the step must stop at (inf: none; it can come before any contact
+        when an approach is not resolved)."""
+        return [], np.inf
+
     def held_events(self, state, rows, velocity_of, horizon, numerics) -> list[Transition]:
         """Changes of the held contacts `rows` of this kind within [0, horizon]."""
         return []
@@ -111,13 +130,22 @@ class SphereFibre(ConstraintType):
         lam[:, 1] = lam_b
         return gap, lam, normal, np.ones(len(rows))
 
-    def first_contacts(self, model, state, fibres, sphere_velocity, velocity_of, horizon, numerics):
-        """(times, touched) of the sphere against `fibres` (conservative advancement)."""
-        v, w = velocity_of(fibres)
-        return geo.sphere_touch_times(state.sphere_position, sphere_velocity, model.sphere_diameter,
-                                      state.centres[fibres], v, state.directions[fibres], w, horizon,
-                                      touch_tolerance=numerics.touch_tolerance,
-                                      max_iterations=numerics.touch_iterations)
+    def first_contacts(self, model, state, candidates, velocities, horizon, numerics, confinement):
+        """The sphere against the candidate fibres: conservative advancement of the gap."""
+        fibres = candidates.sphere_fibres
+        if fibres.size == 0:
+            return [], np.inf
+        v, w = velocities.of(fibres)
+        t, touched = geo.sphere_touch_times(state.sphere_position, velocities.sphere, model.sphere_diameter,
+                                            state.centres[fibres], v, state.directions[fibres], w, horizon,
+                                            touch_tolerance=numerics.touch_tolerance,
+                                            max_iterations=numerics.touch_iterations)
+        finite = np.isfinite(t)
+        if not np.any(finite):
+            return [], np.inf
+        hit = finite & touched
+        found = [(NewContact((SPHERE, int(f)), SPHERE_FIBRE, 1.0), time) for f, time in zip(fibres[hit], t[hit])]
+        return found, float(np.min(t[finite]))
 
 
 class SideSide(ConstraintType):
@@ -134,12 +162,20 @@ class SideSide(ConstraintType):
         gap, lam_a, lam_b, normal, cross_norm = geo.fibre_fibre_geometry(x[a], p[a], x[b], p[b], sign)
         return gap, np.column_stack([lam_a, lam_b]), normal, cross_norm
 
-    def first_contacts(self, state, a, b, velocity_of, horizon, numerics):
-        """(times, sign) at which the segments a, b pass through each other (the cubic, 2.2)."""
-        va, wa = velocity_of(a)
-        vb, wb = velocity_of(b)
-        return geo.fibre_crossing_times(state.centres[a], va, state.directions[a], wa,
-                                        state.centres[b], vb, state.directions[b], wb, horizon)
+    def first_contacts(self, model, state, candidates, velocities, horizon, numerics, confinement):
+        """Candidate fibre pairs whose segments pass through each other: the cubic (2.2)."""
+        a, b = candidates.pair_a, candidates.pair_b
+        if a.size == 0:
+            return [], np.inf
+        (va, wa), (vb, wb) = velocities.of(a), velocities.of(b)
+        t, sign = geo.fibre_crossing_times(state.centres[a], va, state.directions[a], wa,
+                                           state.centres[b], vb, state.directions[b], wb, horizon)
+        finite = np.isfinite(t)
+        if not np.any(finite):
+            return [], np.inf
+        found = [(NewContact((int(i), int(j)), SIDE_SIDE, float(s)), time)
+                 for i, j, s, time in zip(a[finite], b[finite], sign[finite], t[finite])]
+        return found, float(np.min(t[finite]))
 
     def held_events(self, state, rows, velocity_of, horizon, numerics):
         a, b = state.contacts.pairs[rows, 0], state.contacts.pairs[rows, 1]
@@ -188,14 +224,24 @@ class EndSide(ConstraintType):
                                                    contacts.reference[rows])
         return gap, np.column_stack([0.5 * sign, lam_b]), normal, np.ones(len(rows))
 
-    def first_contacts(self, state, a, b, velocity_of, horizon, numerics, plane_normal):
-        """(times, end, reference) at which an end of fibre a first reaches the side of b, for
-        fibres in the plane with unit normal `plane_normal`. end = +1/-1 names the end."""
-        va, wa = velocity_of(a)
-        vb, wb = velocity_of(b)
-        return geo.planar_end_side_times(state.centres[a], va, state.directions[a], wa,
-                                         state.centres[b], vb, state.directions[b], wb,
-                                         horizon, plane_normal, samples=numerics.slide_samples)
+    def first_contacts(self, model, state, candidates, velocities, horizon, numerics, confinement):
+        """Candidate pairs of fibres in the confinement's plane: an end of one reaching the
+        other's side (contacts.planar_end_side_times); the end's fibre becomes body a."""
+        a, b = candidates.pair_a, candidates.pair_b
+        if a.size == 0 or confinement.plane_normal is None:
+            return [], np.inf
+        (va, wa), (vb, wb) = velocities.of(a), velocities.of(b)
+        t, swap, end, reference = geo.planar_end_side_times(
+            state.centres[a], va, state.directions[a], wa, state.centres[b], vb, state.directions[b], wb,
+            horizon, confinement.plane_normal, samples=numerics.slide_samples)
+        finite = np.flatnonzero(np.isfinite(t))
+        if finite.size == 0:
+            return [], np.inf
+        found = []
+        for k in finite:
+            pair = (int(b[k]), int(a[k])) if swap[k] else (int(a[k]), int(b[k]))
+            found.append((NewContact(pair, END_SIDE, float(end[k]), reference[k]), t[k]))
+        return found, float(np.min(t[finite]))
 
     def held_events(self, state, rows, velocity_of, horizon, numerics):
         contacts = state.contacts
@@ -247,10 +293,6 @@ def contact_geometry(model, state, rows: np.ndarray):
             gap, lam, normal, cross_norm = constraint.geometry(model, state, rows[mine])
             out.gap[mine], out.lam[mine], out.normal[mine], out.cross_norm[mine] = gap, lam, normal, cross_norm
     return out.gap, out.lam, out.normal, out.cross_norm
-
-
-def rows_of_kind(state, rows: np.ndarray, kind: int) -> np.ndarray:
-    return rows[state.contacts.kind[rows] == kind]
 
 
 def jacobian(pairs: np.ndarray, lam: np.ndarray, normal: np.ndarray, bodies: np.ndarray,

@@ -25,10 +25,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from .scene import Numerics
+
+DEFAULTS = Numerics()     # the defaults of the numerics keys the functions below take
 HALF_LENGTH = 0.5
 # |p_a ^ p_b| below which the closest-point formulas treat two lines as parallel: a fixed
-# degeneracy threshold, 1/100 of the default numerics.parallel_limit at which held side
-# contacts are dropped, so no held contact reaches it.
+# degeneracy threshold, 10 times below the smallest numerics.parallel_limit allowed (1e-9;
+# default 1e-8) at which held side contacts are dropped, so no held contact reaches it.
 PARALLEL_LIMIT = 1e-10
 BISECTIONS = 64          # bisection to machine precision on any step up to 1 L/U0
 
@@ -197,7 +200,7 @@ def fibre_crossing_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, end_margin=0.0
 
 def sphere_touch_times(sphere_position, sphere_velocity, sphere_diameter,
                        centres, velocities, directions, spins, horizon,
-                       touch_tolerance=1e-11, max_iterations=200):
+                       touch_tolerance=DEFAULTS.touch_tolerance, max_iterations=DEFAULTS.touch_iterations):
     """Earliest time in [0, horizon] at which the sphere touches each fibre.
 
     Conservative advancement: the gap changes no faster than
@@ -256,7 +259,7 @@ def _first_exit_times(overshoot, count, horizon, samples):
     return time
 
 
-def slide_off_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, samples=16):
+def slide_off_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, samples=DEFAULTS.slide_samples):
     """Earliest time in [0, horizon] at which a held side contact point reaches a fibre end.
 
     The overshoot max(|lam_a|, |lam_b|) - 1/2 of the lines' closest points is
@@ -272,7 +275,7 @@ def slide_off_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, samples=16):
     return _first_exit_times(overshoot, len(xa), horizon, samples)
 
 
-def end_slide_off_times(xa, va, pa, wa, end, xb, vb, pb, wb, horizon, samples=16):
+def end_slide_off_times(xa, va, pa, wa, end, xb, vb, pb, wb, horizon, samples=DEFAULTS.slide_samples):
     """Earliest time at which the end x_a + end p_a/2 of a held END_SIDE contact leaves b's side.
 
     The end leaves when its projection onto b's axis passes an end of b.
@@ -286,9 +289,8 @@ def end_slide_off_times(xa, va, pa, wa, end, xb, vb, pb, wb, horizon, samples=16
     return _first_exit_times(overshoot, len(xa), horizon, samples)
 
 
-
-
-def planar_end_side_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, plane_normal, samples=16):
+def planar_end_side_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, plane_normal,
+                          samples=DEFAULTS.slide_samples):
     """Earliest time at which an end of one fibre of a pair reaches the other's side, in a plane.
 
     For fibres whose axes lie in the plane with unit normal e, the triple

@@ -38,9 +38,6 @@ from .scene import Scene
 from .solver import LCPError, solve_contacts
 from .state import Model, State, StepReport, contact_changes, initial_state
 
-StepInfo = StepReport   # the name observers used before the report had its own type
-
-
 class Observer(Protocol):
     def start(self, model: Model, state: State) -> None: ...
     def step(self, model: Model, state: State, report: StepReport) -> None: ...
@@ -144,9 +141,10 @@ class Simulation:
         self.steps += 1
         self.max_sphere_rise = max(self.max_sphere_rise, state.sphere_position[2] - z_before)
         self.trajectory.append(state.time, state.sphere_position, len(solve.cluster))
-        return StepReport(state.time, dt, solve.cluster, velocities.moving, solve.forces,
+        moved = velocities.moving[np.any(velocities.fibre != 0.0, axis=1) | np.any(velocities.spin != 0.0, axis=1)]
+        return StepReport(state.time, dt, solve.cluster, moved, solve.forces,
                           solve.force_pairs, velocities.sphere, made_pairs=made, broken_pairs=broken,
-                          transitions={f"{t.name}": len(t.rows) for t in events.transitions},
+                          transitions={t.name: len(t.rows) for t in events.transitions},
                           _geometry=self._geometry, _state=state)
 
     def _geometry(self, rows):
@@ -199,11 +197,11 @@ class Simulation:
             observer.finish(model, state, summary)
         return summary
 
-    def _stall(self, info: StepReport, piled_up: bool, since: float) -> None:
+    def _stall(self, report: StepReport, piled_up: bool, since: float) -> None:
         state = self.state
         depth = self.model.column_size[2] - state.sphere_position[2]
-        bodies = info.cluster[:12].tolist()
-        more = "" if len(info.cluster) <= 12 else f" and {len(info.cluster) - 12} more"
+        bodies = report.cluster[:12].tolist()
+        more = "" if len(report.cluster) <= 12 else f" and {len(report.cluster) - 12} more"
         if piled_up:
             reason = f"more than {self.scene.numerics.max_zero_steps} events at one instant"
         else:

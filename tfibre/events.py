@@ -15,22 +15,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .constraints import END_SIDE_TYPE, SIDE_SIDE_TYPE, SPHERE_FIBRE_TYPE, TYPES, Transition
-from .state import END_SIDE, SIDE_SIDE, SPHERE, SPHERE_FIBRE, pair_keys
-
-
-@dataclass
-class NewContact:
-    pair: tuple                 # (body a, fibre b)
-    kind: int
-    sign: float
-    reference: np.ndarray | None = None
+from .broadphase import Candidates
+from .constraints import SPHERE_FIBRE_TYPE, TYPES, Transition
+from .state import SPHERE, SPHERE_FIBRE, pair_keys
 
 
 @dataclass
 class ContactEvents:
     """Contact changes due at the end of a step."""
-    made: list = field(default_factory=list)          # [NewContact]
+    made: list = field(default_factory=list)          # [constraints.NewContact]
     transitions: list = field(default_factory=list)   # [Transition] restricted to the due rows
 
 
@@ -45,42 +38,23 @@ def find_events(model, state, velocities, horizon: float, broadphase, confinemen
                                        speeds, horizon)
     existing = pair_keys(state.contacts.pairs, model.fibre_count)
 
-    # the sphere against every fibre it can reach
+    # new contacts: each kind that can form first (the confinement says which) among the
+    # candidate pairs not yet in contact
     fibres = candidates.sphere_fibres
     if fibres.size:
         fibres = fibres[~np.isin(pair_keys(np.column_stack([np.full(fibres.size, SPHERE), fibres]),
                                            model.fibre_count), existing)]
-    if fibres.size:
-        t, touched = SPHERE_FIBRE_TYPE.first_contacts(model, state, fibres, velocities.sphere,
-                                                      velocity_of, horizon, numerics)
-        finite = np.isfinite(t)
-        if np.any(finite):
-            step = min(step, float(np.min(t[finite])))
-            hit = finite & touched
-            found += [(NewContact((SPHERE, int(f)), SPHERE_FIBRE, 1.0), time)
-                      for f, time in zip(fibres[hit], t[hit])]
-
-    # fibre pairs with a moving fibre: side-side crossings (3-D), end-side (fibres in a plane)
     lo, hi = np.minimum(candidates.pair_a, candidates.pair_b), np.maximum(candidates.pair_a, candidates.pair_b)
     if lo.size:
         fresh = ~np.isin(pair_keys(np.column_stack([lo, hi]), model.fibre_count), existing)
         lo, hi = lo[fresh], hi[fresh]
-    if lo.size and SIDE_SIDE in confinement.first_contact_kinds:
-        t, sign = SIDE_SIDE_TYPE.first_contacts(state, lo, hi, velocity_of, horizon, numerics)
-        finite = np.isfinite(t)
-        if np.any(finite):
-            step = min(step, float(np.min(t[finite])))
-            found += [(NewContact((int(a), int(b)), SIDE_SIDE, float(s)), time)
-                      for a, b, s, time in zip(lo[finite], hi[finite], sign[finite], t[finite])]
-    if lo.size and END_SIDE in confinement.first_contact_kinds:
-        t, swap, end, reference = END_SIDE_TYPE.first_contacts(state, lo, hi, velocity_of, horizon,
-                                                               numerics, confinement.plane_normal)
-        finite = np.flatnonzero(np.isfinite(t))
-        if finite.size:
-            step = min(step, float(np.min(t[finite])))
-            for k in finite:   # the end's fibre is body a of an END_SIDE contact
-                pair = (int(hi[k]), int(lo[k])) if swap[k] else (int(lo[k]), int(hi[k]))
-                found.append((NewContact(pair, END_SIDE, float(end[k]), reference[k]), t[k]))
+    fresh_candidates = Candidates(fibres, lo, hi)
+    for constraint in TYPES:
+        if constraint.kind in confinement.first_contact_kinds:
+            made, bound = constraint.first_contacts(model, state, fresh_candidates, velocities, horizon,
+                                                    numerics, confinement)
+            step = min(step, bound)
+            found += made
 
     # held contacts on a moving fibre: each type's own events
     held = []

@@ -25,6 +25,18 @@ def write_atomic(path: str, text: str) -> None:
         raise
 
 
+def replace_atomic(source: str, destination: str) -> None:
+    """Move a finished file into place: fsync it, rename it over `destination`, fsync the folder."""
+    with open(source, "rb+") as stream:
+        os.fsync(stream.fileno())
+    os.replace(source, destination)
+    folder = os.open(os.path.dirname(os.path.abspath(destination)), os.O_RDONLY)
+    try:
+        os.fsync(folder)
+    finally:
+        os.close(folder)
+
+
 def write_json_atomic(path: str, data: dict) -> None:
     """JSON (indent 2, trailing newline) through write_atomic."""
     write_atomic(path, json.dumps(data, indent=2) + "\n")

@@ -589,7 +589,8 @@ class Snapshots:
             late = ", ".join(f"{t:g}" for t in self._pending)
             sys.stderr.write(f"tfibre: snapshot time(s) {late} after the end of the run "
                              f"(t = {state.time:.4g}): drawn at the end\n")
-            self.frames += [frame_from_state(model, state, self._report, np.array(self._trail))] \
+            report = None if self._report is None else self._report.refreshed()
+            self.frames += [frame_from_state(model, state, report, np.array(self._trail))] \
                 * len(self._pending)
             self._pending = []
         write_png(self.path, render_panels(self.frames, self.view))
@@ -637,6 +638,6 @@ class Video:
             self._append(model, state, report)
 
     def finish(self, model, state, summary) -> None:
-        self._append(model, state, self._report)
+        self._append(model, state, None if self._report is None else self._report.refreshed())
         self._writer.close()
         self.written = f"video ({self._count} frames) -> {self.path}"

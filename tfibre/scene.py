@@ -114,6 +114,7 @@ class Numerics:
     touch_tolerance: float = 1e-11    # sphere-fibre gap counted as touching [L]
     touch_iterations: int = 200       # conservative-advancement iterations per step
     lcp_regularization: float = 1e-10 # contact compliance, relative to the mean Delassus diagonal
+    lcp_warm_start: bool = True       # start the pivoting from the last step's active contacts
     projection_sweeps: int = 8        # drift projection: linearized LCP sweeps per step
     zero_step: float = 1e-13          # a step shorter than this makes no progress [L/U0]
     max_zero_steps: int = 20_000      # consecutive zero steps before a run is declared stalled
@@ -209,7 +210,10 @@ _RULES: dict[tuple[str, str], _Rule] = {
     ("numerics", "contact_turn"): (lambda v: 0 <= v <= 1, "contact turn must be in [0, 1] radian", "[0, 1]"),
     ("numerics", "max_events"): (lambda v: v >= 1, "at least one event is needed", "an integer >= 1"),
     ("numerics", "break_rate"): (lambda v: 0 < v <= 1e-3, "break rate out of range", "> 0 and <= 1e-3"),
-    ("numerics", "parallel_limit"): (lambda v: 0 < v <= 1e-3, "parallel limit out of range", "> 0 and <= 1e-3"),
+    ("numerics", "parallel_limit"): (lambda v: 1e-9 <= v <= 1e-3,
+                                     "parallel limit out of range (below 1e-9 held contacts would reach "
+                                     "the closest-point formulas' own degeneracy threshold, 1e-10)",
+                                     ">= 1e-9 and <= 1e-3"),
     ("numerics", "end_margin"): (lambda v: 0 < v <= 1e-3, "end margin out of range", "> 0 and <= 1e-3"),
     ("numerics", "event_window"): (lambda v: 0 <= v <= 1e-6, "event window out of range", ">= 0 and <= 1e-6"),
     ("numerics", "slide_samples"): (lambda v: 1 <= v <= 4096, "slide samples out of range", "an integer in [1, 4096]"),

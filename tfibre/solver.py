@@ -32,6 +32,7 @@ import scipy.linalg
 import scipy.optimize
 
 from .constraints import assemble, rows_on
+from .scene import Numerics
 from .state import Velocities, pair_keys
 
 
@@ -120,8 +121,8 @@ def solve_lcp(
     matrix: np.ndarray,
     free_rate: np.ndarray,
     *,
-    tolerance: float = 1e-10,
-    regularization: float = 1e-10,
+    tolerance: float = Numerics.lcp_tolerance,
+    regularization: float = Numerics.lcp_regularization,
     initial_active: np.ndarray | None = None,
     max_iterations: int | None = None,
 ) -> LCPResult:
@@ -180,7 +181,7 @@ class ContactSolve:
     cluster: np.ndarray         # the sphere's cluster during the step
     forces: np.ndarray          # (K,) normal forces of the contacts kept
     force_pairs: np.ndarray     # (K, 2) their pairs
-    pivots: int                 # LCP pivots of the last solve
+    pivots: int                 # LCP pivots of the solves (more than one after a parallel drop)
 
     def warm_start(self, fibre_count: int) -> np.ndarray:
         """Pair keys of the contacts that carry force: the next step's starting guess."""
@@ -197,11 +198,15 @@ def solve_contacts(model, state, mobility, numerics, counters, warm_start=None) 
     parallel (|p_a ^ p_b| < numerics.parallel_limit) is dropped, and if it
     carried force the system is solved again without it.
     `warm_start`: pair keys (state.pair_keys) of the contacts that carried force
-    in the previous step; the pivoting starts from them and from every contact
-    closing under the free velocities (q < 0, the cold start). The LCP's
-    solution is unique, so the start changes only the number of pivots.
+    in the previous step; with numerics.lcp_warm_start the pivoting starts from
+    them and from every contact closing under the free velocities (q < 0, the
+    cold start). The regularized LCP has one solution, and the pivoting ends on
+    its complementary set unless a contact has force and rate both within the
+    pivoting threshold of zero (a contact about to break), where a warm and a
+    cold start can end on different sets, equal to that threshold.
     """
     contacts = state.contacts
+    pivots = 0
     while True:
         cluster = contacts.sphere_cluster()
         movers = mobility.movers(state, cluster)
@@ -213,11 +218,12 @@ def solve_contacts(model, state, mobility, numerics, counters, warm_start=None) 
         baumgarte = np.maximum(system.gap - numerics.gap_tolerance, 0.0) / numerics.max_step
         q = system.jacobian @ free + baumgarte
         initial = None
-        if warm_start is not None and len(rows):
+        if numerics.lcp_warm_start and warm_start is not None and len(rows):
             initial = np.isin(pair_keys(contacts.pairs[rows], model.fibre_count), warm_start) | (q < 0)
         result = solve_lcp(system.delassus, q, tolerance=numerics.lcp_tolerance,
                            regularization=numerics.lcp_regularization, initial_active=initial)
         force = result.force
+        pivots += result.iterations
         broken = (force <= 0.0) & (result.rate > numerics.break_rate)
         parallel = system.cross_norm < numerics.parallel_limit
         drop = broken | parallel
@@ -245,4 +251,4 @@ def solve_contacts(model, state, mobility, numerics, counters, warm_start=None) 
         blocks = everyone
     kept = np.isin(movers, movers_after)
     velocities = Velocities(sphere_velocity, movers[kept], blocks[kept, 0], blocks[kept, 1])
-    return ContactSolve(velocities, cluster, force, pairs_active, result.iterations)
+    return ContactSolve(velocities, cluster, force, pairs_active, pivots)

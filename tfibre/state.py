@@ -8,6 +8,7 @@ fibres, later hydrodynamics or a monolayer) lives in the Model.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,12 +30,8 @@ class Model:
     fibre_count: int
     sphere_diameter: float
     aspect_ratio: float
-    pinned: bool
     column_size: np.ndarray          # (3,) width, depth, height
-    translational_mobility: float    # log(2r)/(4 pi), eq. (2.2)
-    rotational_mobility: float       # 3 log(2r)/pi, eq. (2.3)
-    sphere_mobility: float           # 1/(3 pi sigma)
-    sphere_weight: float             # |W| = 3 pi sigma
+    sphere_weight: float             # |W| = 3 pi sigma (mobilities: mobility.py)
 
     @classmethod
     def from_scene(cls, scene: Scene, fibre_count: int) -> "Model":
@@ -43,18 +40,14 @@ class Model:
             fibre_count=fibre_count,
             sphere_diameter=scene.sphere.diameter,
             aspect_ratio=scene.fibres.aspect_ratio,
-            pinned=scene.fibres.pinned,
             column_size=np.array([scene.column.width, scene.column.depth, scene.column.height]),
-            translational_mobility=mobility.fibre_translational_mobility(scene.fibres.aspect_ratio),
-            rotational_mobility=mobility.fibre_rotational_mobility(scene.fibres.aspect_ratio),
-            sphere_mobility=mobility.sphere_mobility(scene.sphere.diameter),
             sphere_weight=mobility.sphere_weight(scene.sphere.diameter),
         )
 
     @property
     def free_fall_velocity(self) -> np.ndarray:
         """W/(3 pi sigma) = (0, 0, -1): the isolated sphere's velocity [U0]."""
-        return np.array([0.0, 0.0, -self.sphere_weight * self.sphere_mobility])
+        return np.array([0.0, 0.0, -self.sphere_weight * mobility.sphere_mobility(self.sphere_diameter)])
 
 
 SPHERE_FIBRE, SIDE_SIDE, END_SIDE = 0, 1, 2   # contact kinds: constraints.TYPES[kind] owns each
@@ -85,7 +78,8 @@ class Contacts:
     kind: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     reference: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
-    version: int = 0     # incremented whenever contacts are added or removed
+    version: int = 0     # incremented whenever contacts are added or removed (in-place changes
+                         # of kind, sign or pair order leave it: the cluster and pair keys ignore them)
 
     def __len__(self) -> int:
         return len(self.sign)
@@ -108,10 +102,6 @@ class Contacts:
     def copy(self) -> "Contacts":
         return Contacts(self.pairs.copy(), self.sign.copy(), self.kind.copy(), self.reference.copy(),
                         self.version)
-
-    @property
-    def sphere_contacts(self) -> np.ndarray:
-        return self.pairs[:, 0] == SPHERE
 
     def touching_sphere(self) -> np.ndarray:
         """Fibres in contact with the sphere (in contact order)."""
@@ -204,10 +194,16 @@ class StepReport:
     sphere_velocity: np.ndarray  # (3,) [U0]
     made_pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))    # made in the step
     broken_pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))  # broken in it
-    transitions: dict = field(default_factory=dict)   # held contacts that changed kind, by event name
+    transitions: dict = field(default_factory=dict)   # held-contact events of the step, by name
+                                                      # (reached_end, crossed, left_side): counts
     _geometry: object = None     # callable(rows) -> (gap, lam, normal, cross_norm) of the end state
     _state: object = None
     _cache: dict = field(default_factory=dict)
+
+    def refreshed(self) -> "StepReport":
+        """The same report with its end-of-step views recomputed from the state as it is now
+        (for an observer's finish after a run that stopped within a step)."""
+        return dataclasses.replace(self, _cache={})
 
     @property
     def contact_changes(self) -> int:

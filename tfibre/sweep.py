@@ -54,7 +54,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .files import write_atomic
+from .files import replace_atomic, write_atomic
 from .scene import SECTIONS, SceneError, _show, builtin_scenes, load_scene, scene_from_dict
 
 try:
@@ -174,11 +174,24 @@ def _integer(table: dict, key: str, default: Any, minimum: int, where: str) -> i
     return value
 
 
+# numerics keys added after sweeps had stored results (the engine redesign): left out of the
+# digest while at their defaults, which reproduce those results bit for bit, so stored
+# realizations stay valid; any other value enters the digest.
+LATER_NUMERICS = ("break_rate", "parallel_limit", "end_margin", "event_window", "slide_samples",
+                  "touch_tolerance", "touch_iterations", "lcp_regularization", "lcp_warm_start",
+                  "projection_sweeps", "zero_step", "max_zero_steps", "moving_fibres")
+
+
 def scene_digest(scene: dict) -> str:
-    """12 hex digits identifying a resolved scene's result: every key except output paths,
-    plus the bytes of a ``fibres.configuration`` file."""
+    """12 hex digits identifying a resolved scene's result: every key except output paths
+    (and LATER_NUMERICS at their defaults), plus the bytes of a ``fibres.configuration`` file."""
+    from .scene import Numerics
+
     data = json.loads(json.dumps(scene))
     data["output"] = {k: v for k, v in data["output"].items() if k not in ("recording", "summary")}
+    defaults = Numerics()
+    data["numerics"] = {k: v for k, v in data.get("numerics", {}).items()
+                        if not (k in LATER_NUMERICS and v == getattr(defaults, k))}
     digest = hashlib.sha256(json.dumps(data, sort_keys=True).encode())
     if scene["fibres"]["configuration"]:
         digest.update(_file_digest(scene["fibres"]["configuration"]))
@@ -334,7 +347,7 @@ def run_realization(payload: dict) -> dict:
             os.remove(temporary)
         raise
     if temporary:
-        os.replace(temporary, payload["recording"])
+        replace_atomic(temporary, payload["recording"])
     return {**job, "recording": payload["recording"] or None, "summary": summary}
 
 

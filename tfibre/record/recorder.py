@@ -16,7 +16,7 @@ HANDOFF_SECONDS = 0.2               # ... at least this often
 
 
 class Recorder:
-    """Observer that writes a tfibre recording (see the module docstring for the layout).
+    """Observer that writes a tfibre recording (see tfibre/record/__init__.py for the layout).
 
     `path`: a `.rrd` file (None or "" for none); `live`: a gRPC URL (see
     `live_url`) to stream to as well. `background` (default True): make the
@@ -90,7 +90,7 @@ class Recorder:
 
     def finish(self, model, state, summary) -> None:
         if self._last_frame is None or state.time > self._last_frame[0]:
-            self._frame(state, self._report)
+            self._frame(state, None if self._report is None else self._report.refreshed())
         self._hand_off()
         self._writer.handle(("finish", summary))
         self.error = self._writer.close()
