@@ -81,7 +81,7 @@ def test_recording_reads_back_the_positions_the_run_had(tmp_path):
         got_centres, got_directions = data.fibres_at(data.times[k])
         np.testing.assert_allclose(got_centres, centres, atol=2e-5)
         np.testing.assert_allclose(got_directions, directions, atol=2e-6)
-    assert np.all(np.diff(data.events) >= 0) and data.events[-1] > 0
+    assert np.all(np.diff(data.contact_changes) >= 0) and data.contact_changes[-1] > 0
     assert np.isfinite(data.metrics["sphere_speed"]).all()
     assert data.metrics["running_cd"][-1] == pytest.approx(summary.drag_coefficient, rel=1e-9)
 
@@ -157,3 +157,24 @@ def test_closed_pipe_ends_quietly_with_status_141(tmp_path):
     error = process.stderr.read().decode()
     process.wait(timeout=120)
     assert error == "" and process.returncode == 141
+
+
+def test_module_examples_hold():
+    import doctest
+
+    import tfibre.api
+    import tfibre.engine
+
+    for module in (tfibre.api, tfibre.engine):
+        result = doctest.testmod(module)
+        assert result.attempted > 0 and result.failed == 0, module.__name__
+
+
+def test_summaries_compare_by_their_json_and_refuse_missing_keys():
+    summary = tfibre.run(tfibre.load_scene(None, {**SHORT, "fibres.concentration": 0.5}))
+    assert summary == tfibre.Summary.from_dict(summary.to_dict())
+    assert isinstance(summary.drag_coefficient, float)
+    incomplete = summary.to_dict()
+    del incomplete["steps"]
+    with pytest.raises(ValueError, match="lacks the keys"):
+        tfibre.Summary.from_dict(incomplete)

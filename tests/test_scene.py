@@ -299,3 +299,35 @@ def test_bad_configuration_file(tmp_path):
     assert "no such file" in error_of(load_configuration, str(tmp_path / "x.toml"), SCENE)
     assert "(valid: .npz, .toml)" in error_of(load_configuration, write(tmp_path, "c.csv", "1"), SCENE)
     assert "cannot read .npz" in error_of(load_configuration, write(tmp_path, "c.npz", "junk"), SCENE)
+
+
+def test_presets_set_the_knobs_a_scene_does_not_set_and_the_resolved_scene_records_both():
+    from tfibre.scene import PRESETS, Numerics
+
+    default = load_scene(None)
+    assert load_scene(None, ["numerics.preset=default"]).numerics == default.numerics
+    accurate = load_scene(None, ["numerics.preset=accurate", "numerics.max_step=0.01"])
+    assert accurate.numerics.preset == "accurate" and accurate.numerics.max_step == 0.01   # explicit wins
+    for key, value in PRESETS["accurate"].items():
+        if key != "max_step":
+            assert getattr(accurate.numerics, key) == value
+    assert accurate.numerics.stall_time == Numerics().stall_time      # not a preset knob
+    again = scene_from_dict(accurate.to_dict())                        # the resolved scene reloads
+    assert again == accurate and again.to_dict()["numerics"]["preset"] == "accurate"
+    fast = load_scene(accurate, ["numerics.preset=fast"])              # switching a resolved scene
+    assert fast.numerics.max_step == 0.01 and fast.numerics.contact_turn == PRESETS["fast"]["contact_turn"]
+    assert fast.numerics.lcp_tolerance == Numerics().lcp_tolerance
+    with pytest.raises(SceneError, match="numerics.preset = 'quick': unknown preset"):
+        load_scene(None, ["numerics.preset=quick"])
+
+
+def test_every_preset_runs_a_short_scene_to_completion():
+    from tfibre.engine import Simulation
+
+    sets = ["column.height=16", "column.width=4", "column.depth=4", "fibres.concentration=2"]
+    steps = {}
+    for preset in ("fast", "default", "accurate"):
+        summary = Simulation(load_scene(None, sets + [f"numerics.preset={preset}"])).run()
+        assert summary["status"] == "completed" and summary["max_sphere_rise"] <= 1e-9
+        steps[preset] = summary["steps"]
+    assert steps["fast"] < steps["default"] < steps["accurate"]

@@ -7,7 +7,8 @@ The Python API (see the README, "Python API"; every name is documented where it 
     simulation(...), finish(sim)     the same in two steps (an engine.Simulation to run)
     Summary                          the summary JSON as a typed object (to_dict())
     read_recording(path)             a .rrd read back as arrays (RecordingData)
-    inspect_recording, render_recording, run_sweep, read_table
+    inspect_recording, render_recording, run_sweep, read_table, scenes, live_url
+    View, Snapshots, Video           the headless renderer's view and observers
     theory                           the paper's asymptotic small-sphere theory (a module)
 
 Importing tfibre is cheap: the names load their modules on first use, and
@@ -18,7 +19,7 @@ __version__ = "0.1.0"
 
 _API = ("Scene", "SceneError", "Summary", "RecordingData", "Callback", "load_scene", "run",
         "simulation", "finish", "read_recording", "inspect_recording", "render_recording",
-        "run_sweep", "read_table")
+        "run_sweep", "read_table", "scenes", "live_url", "View", "Snapshots", "Video")
 
 __all__ = list(_API) + ["theory", "__version__"]
 
@@ -31,3 +32,7 @@ def __getattr__(name):
     if name == "theory":
         return importlib.import_module("tfibre.theory")
     raise AttributeError(f"module 'tfibre' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(list(globals()) + __all__)

@@ -6,10 +6,9 @@ tfibre: lengths in fibre lengths L, times in L/U0 (U0 = 1: the isolated
 sphere's Stokes speed), forces divided by the viscosity.
 
     >>> import tfibre
-    >>> scene = tfibre.load_scene("default", {"column.height": 16})
-    >>> summary = tfibre.run(scene)
-    >>> summary.completed, summary.drag_coefficient > 1.0
-    (True, True)
+    >>> summary = tfibre.run(tfibre.load_scene("default", {"column.height": 20}))
+    >>> summary.completed, round(summary.drag_coefficient, 4)
+    (True, 1.0029)
 """
 
 from __future__ import annotations
@@ -28,15 +27,22 @@ from .scene import Scene, SceneError, load_scene
 _ADDED_LATER = {"lcp_pivots": None}   # summary keys newer than tfibre 0.1.0's first recordings
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Summary:
     """The result of one realization: the summary JSON as a typed object (to_dict() gives the JSON).
 
-    drag_coefficient C_d = 1/U_ave over the depth window [10 L, height - 5 L]
-    (None unless completed); mean_contacting_fibres over the same window;
-    fall_distance [L]; sim_time [L/U0]; events: contact events by kind;
-    path_samples (S, 4) rows [t, x, y, z]; speed_profile: mean downward speed
-    [U0] per depth bin (None where not crossed).
+    status "completed" (else "stalled", "event_limit", "solver_failed", with a
+    message); drag_coefficient C_d = 1/U_ave over the depth window
+    [10 L, height - 5 L] (None unless completed); mean_contacting_fibres over
+    the same window (None unless completed); fall_distance [L]; sim_time
+    [L/U0]; events: counts by kind (contact_made_sphere_fibre,
+    contact_made_fibre_fibre, broken_by_force, broken_by_sliding_off,
+    broken_parallel, side_contact_reached_end, end_contact_became_side);
+    wall_seconds [s] of the event loop; max_drift_correction and
+    max_sphere_rise [L]; path_samples (S, 4) rows [t, x, y, z] every
+    output.sample_interval; speed_profile {"depth_bin": L, "speeds": mean
+    downward speed [U0] per depth bin from the column top, None where not crossed}.
+    Two summaries are equal when their JSON is.
     """
     version: str
     status: str
@@ -66,17 +72,25 @@ class Summary:
     def from_dict(cls, data: Mapping) -> "Summary":
         """From the summary JSON; a key this type does not know is an error (ValueError)."""
         values = {**_ADDED_LATER, **dict(data)}
-        unknown = set(values) - {f.name for f in dataclasses.fields(cls)}
-        if unknown:
-            raise ValueError(f"summary keys {sorted(unknown)} are not fields of tfibre.Summary")
+        names = {f.name for f in dataclasses.fields(cls)}
+        if set(values) - names:
+            raise ValueError(f"summary keys {sorted(set(values) - names)} are not fields of tfibre.Summary")
+        if names - set(values):
+            raise ValueError(f"summary lacks the keys {sorted(names - set(values))}")
         values["path_samples"] = np.asarray(values["path_samples"], np.float64).reshape(-1, 4)
         return cls(**{f.name: values[f.name] for f in dataclasses.fields(cls)})
 
     def to_dict(self) -> dict:
-        """The summary JSON (the same dict, key for key, that `tfibre run` writes)."""
+        """The summary JSON (the same dict, key for key, that `tfibre run` writes; a summary
+        read from an older file gains lcp_pivots = None)."""
         out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         out["path_samples"] = self.path_samples.tolist()
         return out
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Summary) and self.to_dict() == other.to_dict()
+
+    __hash__ = None
 
 
 # ---------------------------------------------------------------- running
@@ -121,9 +135,14 @@ def simulation(scene: Scene | str | Mapping | None = None, *, observers: Iterabl
 
 
 def finish(sim, summary_path: str | None = None) -> Summary:
-    """Run a Simulation to its end; write the summary JSON to `summary_path` (atomically) if given."""
-    from .files import write_json_atomic
+    """Run a Simulation to its end; write the summary JSON atomically to `summary_path`
+    (default: the scene's output.summary; "" or None there: no file). The path's folder is
+    checked before the run (OSError if it cannot hold the file)."""
+    from .files import check_writable, write_json_atomic
 
+    summary_path = summary_path or sim.scene.output.summary
+    if summary_path:
+        check_writable(summary_path)
     summary = sim.run()
     if summary_path:
         write_json_atomic(summary_path, summary)
@@ -142,7 +161,8 @@ def run(scene: Scene | str | Mapping | None = None, *, observers: Iterable = (),
     tfibre.state.StepReport, valid during the call). record: a .rrd path
     (default: the scene's output.recording); live: a Rerun viewer URL
     (tfibre.record.live_url). summary_path: also write the summary JSON there,
-    atomically. progress: a progress bar on stderr for runs over 3 s.
+    atomically (default: the scene's output.summary). progress: a progress bar
+    on stderr for runs over 3 s.
     """
     sim = simulation(scene, observers=observers, callback=callback, record=record, live=live,
                      progress=progress)
@@ -155,14 +175,18 @@ def run(scene: Scene | str | Mapping | None = None, *, observers: Iterable = (),
 class RecordingData:
     """A recording read back as NumPy arrays (float32 precision for positions).
 
-    times (F,): frame times [L/U0]; sphere_path (F, 3) [L]; events (F,): contact
-    changes (made or broken) up to each frame; metrics: {name: (F,) values};
-    scene: the resolved scene TOML; summary: the run's Summary.
+    path: the file; times (F,): frame times [L/U0]; sphere_path (F, 3) [L];
+    contact_changes (F,): contacts made or broken up to each frame (the
+    recording's `event` timeline: it holds counts per frame, not a list of
+    events; the contacts themselves are in each frame, frame_at(t).contacts and
+    .contact_forces); metrics: {name: (F,)} sphere_speed [U0], running_cd,
+    contacting_fibres, events_per_time [1/(L/U0)]; scene: the resolved scene
+    TOML; summary: the run's Summary; fibre_count: N.
     """
     path: str
     times: np.ndarray
     sphere_path: np.ndarray
-    events: np.ndarray
+    contact_changes: np.ndarray
     metrics: dict
     scene: str
     summary: Summary
@@ -190,13 +214,17 @@ def read_recording(path: str) -> RecordingData:
 
 
 def inspect_recording(path: str) -> dict:
-    """Scene, duration, frame count and summary of a recording (what `tfibre inspect` prints)."""
+    """What `tfibre inspect` prints: {"path", "size_bytes", "recording_id", "format",
+    "scene_name", "scene" (TOML), "fibre_count", "duration" [L/U0], "frames",
+    "frame_interval" [L/U0], "footer" (False: the file was cut short), "summary"}."""
     from .record import inspect_recording as inspect
     return inspect(path)
 
 
 def render_recording(path: str, times: Sequence[float], out: str, view=None) -> list:
-    """Draw the recording's state at `times` into one PNG of side-by-side panels; the frames drawn."""
+    """Draw the recording's state at each of `times` [L/U0] (the latest frame at or before
+    it) into one PNG of side-by-side panels at `out`; returns the Frames drawn. view: a
+    tfibre.View (default: the xz plane, the whole column, 480 x 800 pixels per panel)."""
     from .record import read_frames
     from .render import View, render_panels, write_png
 
@@ -209,7 +237,10 @@ def render_recording(path: str, times: Sequence[float], out: str, view=None) -> 
 
 def run_sweep(path: str, *, scheduler: str | None = None, workers: int | None = None,
               progress: bool = False):
-    """Run (or resume) the sweep file at `path`; returns a tfibre.sweep.SweepReport."""
+    """Run (or resume) the sweep file at `path`: local worker processes (`workers`, default
+    the file's sweep.workers, else the CPU count) or a dask.distributed `scheduler` address.
+    Returns a tfibre.sweep.SweepReport: total, skipped, ran, completed, incomplete, missing,
+    failures {job: message}, tables {"results", "points", "profiles": CSV paths}, sweep."""
     from .sweep import load_sweep, run_sweep as run_loaded
 
     return run_loaded(load_sweep(path), scheduler=scheduler, workers=workers, progress=progress)
@@ -229,6 +260,9 @@ def read_table(path: str, *, as_frame: bool | None = None):
     columns = {}
     for index, name in enumerate(header):
         cells = [row[index] if index < len(row) else "" for row in body]
+        if cells and all(c in ("true", "false") for c in cells):
+            columns[name] = np.array([c == "true" for c in cells])
+            continue
         try:
             columns[name] = np.array([float(c) if c != "" else np.nan for c in cells], np.float64)
         except ValueError:
@@ -242,6 +276,29 @@ def read_table(path: str, *, as_frame: bool | None = None):
     return columns
 
 
+def scenes() -> dict:
+    """Built-in scene name -> its one-line description (what `tfibre scenes` lists)."""
+    from .scene import builtin_scenes
+    return builtin_scenes()
+
+
+def live_url(address: str | None = None, check: bool = True) -> str:
+    """The gRPC URL of a Rerun viewer (None: this machine's default port; HOST:PORT; a
+    rerun+http:// URL); with `check`, RecordingError (a ValueError) when none listens."""
+    from .record import check_live, live_url as url_of
+    url = url_of(address or None)
+    if check:
+        check_live(url)
+    return url
+
+
+def __getattr__(name):      # the render observers and view, loaded on first use
+    if name in ("View", "Snapshots", "Video"):
+        from . import render
+        return getattr(render, name)
+    raise AttributeError(f"module 'tfibre.api' has no attribute {name!r}")
+
+
 __all__ = ["Scene", "SceneError", "Summary", "RecordingData", "Callback", "load_scene", "run",
-           "simulation", "finish", "read_recording", "inspect_recording", "render_recording", "run_sweep",
+           "simulation", "finish", "scenes", "live_url", "read_recording", "inspect_recording", "render_recording", "run_sweep",
            "read_table"]

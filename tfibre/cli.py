@@ -23,6 +23,7 @@ import warnings
 EXIT_BAD_INPUT = 2
 EXIT_INCOMPLETE = 3
 EXIT_BROKEN_PIPE = 141    # 128 + SIGPIPE, as a shell reports a command killed by a closed pipe
+EXIT_INTERRUPTED = 130    # 128 + SIGINT
 
 
 class _Parser(argparse.ArgumentParser):
@@ -36,10 +37,17 @@ def _fail(message: str) -> int:
     return EXIT_BAD_INPUT
 
 
-def _command_scenes(args) -> int:
-    from .scene import builtin_scenes
+def _os_error(error: OSError) -> str:
+    """One line for an OSError: the path and what is wrong with it."""
+    reason = {20: "not a folder on the way", 21: "is a folder", 17: "not a folder on the way"}.get(
+        error.errno, error.strerror or str(error))
+    return f"{error.filename or ''}: {reason}".strip(": ")
 
-    scenes = builtin_scenes()
+
+def _command_scenes(args) -> int:
+    from . import api
+
+    scenes = api.scenes()
     width = max(len(name) for name in scenes)
     for name, description in scenes.items():
         print(f"{name:<{width}}  {description}")
@@ -55,20 +63,21 @@ def _view(args):
 
 def _render_observers(args) -> list:
     """Factories scene -> observer for --snapshots and --video, validated before the run."""
-    from . import render
+    from . import api
+    from .render import parse_times, video_unavailable_reason
 
     makers = []
     if args.snapshots is not None or args.video:
         view = _view(args)
     if args.snapshots is not None:
-        times = render.parse_times(args.snapshots, "--snapshots")
-        makers.append(lambda scene: render.Snapshots(
+        times = parse_times(args.snapshots, "--snapshots")
+        makers.append(lambda scene: api.Snapshots(
             times, args.snapshot_out or f"{scene.scene.name}.snapshots.png", view))
     if args.video:
-        reason = render.video_unavailable_reason()
+        reason = video_unavailable_reason()
         if reason:
             raise ValueError(reason)
-        makers.append(lambda scene: render.Video(args.video, scene.output.frame_interval, view))
+        makers.append(lambda scene: api.Video(args.video, scene.output.frame_interval, view))
     return makers
 
 
@@ -76,11 +85,9 @@ def _live_url(address):
     """--live [ADDRESS] -> a gRPC URL with a viewer listening (ValueError if none), or None."""
     if address is None:
         return None
-    from .record import check_live, live_url
+    from . import api
 
-    url = live_url(address or None)
-    check_live(url)          # RecordingError is a ValueError
-    return url
+    return api.live_url(address or None)      # RecordingError is a ValueError
 
 
 def _command_inspect(args) -> int:
@@ -110,14 +117,19 @@ def _command_run(args) -> int:
         scene = api.load_scene(args.scene, args.set or ())
         record_path = args.record or scene.output.recording
         summary_path = args.summary or scene.output.summary or f"{scene.scene.name}.summary.json"
+        from .files import check_writable
+        check_writable(summary_path)
         observers = [make(scene) for make in render_observers]
         simulation = api.simulation(scene, observers=observers, record=record_path, live=live,
                                     progress=not args.quiet)
     except SceneError as error:
         return _fail(str(error))
     except OSError as error:
-        return _fail(f"{error.filename or ''}: {error.strerror or error}".strip(": "))
-    summary = api.finish(simulation, summary_path=summary_path)
+        return _fail(_os_error(error))
+    try:
+        summary = api.finish(simulation, summary_path=summary_path)
+    except OSError as error:       # the summary could not be written after all
+        return _fail(_os_error(error))
     if not args.quiet:
         _print_summary(summary.to_dict(), summary_path, record_path)
         for observer in simulation.observers:
@@ -174,7 +186,7 @@ def _command_render(args) -> int:
     except (RecordingError, ValueError) as error:
         return _fail(f"{args.recording}: {error}")
     except OSError as error:
-        return _fail(f"{out}: {error.strerror or error}")
+        return _fail(f"{out}: {_os_error(error).split(': ', 1)[-1]}")
     print(f"{len(frames)} panel(s) at t = {', '.join(f'{f.time:g}' for f in frames)} -> {out}")
     return 0
 
@@ -220,8 +232,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--verbose", action="store_true",
                         help="let library messages through (the Taichi banner, dependency warnings)")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    common = argparse.ArgumentParser(add_help=False)     # options every command takes too
+    common.add_argument("--verbose", action="store_true", default=argparse.SUPPRESS,
+                        help="let library messages through (the Taichi banner, dependency warnings)")
 
-    run = commands.add_parser("run", help="run one scene (default: the embedded default scene)")
+    run = commands.add_parser("run", parents=[common],
+                              help="run one scene (default: the embedded default scene)")
     run.add_argument("scene", nargs="?", default=None,
                      help="a TOML scene file or a built-in name (see `tfibre scenes`)")
     run.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
@@ -243,7 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_view_options(run)
     run.set_defaults(handler=_command_run)
 
-    render = commands.add_parser("render", help="draw a recording's state at given times into "
+    render = commands.add_parser("render", parents=[common], help="draw a recording's state at given times into "
                                  "a PNG of side-by-side panels, headless")
     render.add_argument("recording", metavar="FILE.rrd", help="a tfibre recording")
     render.add_argument("--time", action="append", required=True, metavar="T",
@@ -252,7 +268,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_view_options(render)
     render.set_defaults(handler=_command_render)
 
-    sweep = commands.add_parser("sweep", help="run many realizations over a grid of scene keys, "
+    sweep = commands.add_parser("sweep", parents=[common], help="run many realizations over a grid of scene keys, "
                                 "locally or on a Dask cluster; resumable")
     sweep.add_argument("sweep_file", metavar="SWEEP.toml", help="a sweep file (see README, Sweeps)")
     sweep.add_argument("--scheduler", metavar="ADDRESS", help="run on the running dask.distributed "
@@ -262,13 +278,13 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--quiet", action="store_true", help="no progress bar and no printed summary")
     sweep.set_defaults(handler=_command_sweep)
 
-    inspect = commands.add_parser("inspect", help="print a recording's scene, duration, "
+    inspect = commands.add_parser("inspect", parents=[common], help="print a recording's scene, duration, "
                                   "frame count and summary")
     inspect.add_argument("recording", metavar="FILE.rrd", help="a tfibre recording")
     inspect.add_argument("--json", action="store_true", help="print everything as JSON")
     inspect.set_defaults(handler=_command_inspect)
 
-    scenes = commands.add_parser("scenes", help="list the built-in scenes")
+    scenes = commands.add_parser("scenes", parents=[common], help="list the built-in scenes")
     scenes.set_defaults(handler=_command_scenes)
     return parser
 
@@ -276,11 +292,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     """Run the command line; returns the exit status (see the module docstring)."""
     args = build_parser().parse_args(argv)
+    verbose_before = os.environ.get("TFIBRE_VERBOSE")
     if args.verbose:
         os.environ["TFIBRE_VERBOSE"] = "1"
     with warnings.catch_warnings():
-        if not args.verbose:      # dependencies' warnings (deprecations and the like) stay quiet
-            warnings.simplefilter("ignore")
+        if not args.verbose and not sys.warnoptions:   # dependencies' warnings stay quiet
+            warnings.simplefilter("ignore")             # (-W or PYTHONWARNINGS still rule)
         try:
             code = args.handler(args)
             sys.stdout.flush()
@@ -288,6 +305,15 @@ def main(argv=None) -> int:
             devnull = os.open(os.devnull, os.O_WRONLY)
             os.dup2(devnull, sys.stdout.fileno())
             return EXIT_BROKEN_PIPE
+        except KeyboardInterrupt:
+            sys.stderr.write("tfibre: interrupted\n")
+            return EXIT_INTERRUPTED
+        finally:
+            if args.verbose:
+                if verbose_before is None:
+                    os.environ.pop("TFIBRE_VERBOSE", None)
+                else:
+                    os.environ["TFIBRE_VERBOSE"] = verbose_before
     return code
 
 

@@ -89,7 +89,10 @@ class Trajectory:
 class Simulation:
     """One realization: the event loop, its counters, trajectory and observers.
 
-    >>> sim = Simulation(load_scene("default")); summary = sim.run()
+    >>> from tfibre.scene import load_scene
+    >>> summary = Simulation(load_scene("default", ["column.height=20"])).run()
+    >>> summary["status"], summary["steps"]
+    ('completed', 853)
     """
 
     def __init__(self, scene: Scene, observers: tuple = (), progress: bool = False):

@@ -7,6 +7,21 @@ import os
 import tempfile
 
 
+def check_writable(path: str) -> None:
+    """OSError now, before a long run, if `path` cannot be written (a folder in the way, a
+    file where a folder should be, no permission)."""
+    target = os.path.abspath(path)
+    if os.path.isdir(target):
+        raise IsADirectoryError(21, "is a folder", path)
+    folder = os.path.dirname(target)
+    while not os.path.exists(folder):
+        folder = os.path.dirname(folder)
+    if not os.path.isdir(folder):
+        raise NotADirectoryError(20, f"{folder} is not a folder", path)
+    if not os.access(folder, os.W_OK):
+        raise PermissionError(13, "permission denied", path)
+
+
 def write_atomic(path: str, text: str) -> None:
     """Write `text` through a temporary file in the same folder, fsync it, then rename."""
     folder = os.path.dirname(os.path.abspath(path))

@@ -37,13 +37,13 @@ def ensure_taichi(arch: str | None = None) -> None:
         verbose = os.environ.get("TFIBRE_VERBOSE", "") not in ("", "0")
         # ti.init prints a banner on stdout: to stderr with TFIBRE_VERBOSE (`tfibre --verbose`),
         # else nowhere, so that results on stdout stay clean and stderr quiet
-        banner = sys.stderr if verbose else open(os.devnull, "w")
-        with contextlib.redirect_stdout(banner), warnings.catch_warnings():
+        with contextlib.ExitStack() as stack:
+            banner = sys.stderr if verbose else stack.enter_context(open(os.devnull, "w"))
+            stack.enter_context(contextlib.redirect_stdout(banner))
+            stack.enter_context(warnings.catch_warnings())
             warnings.simplefilter("ignore", DeprecationWarning)
             ti.init(arch=getattr(ti, name), default_fp=ti.f64, default_ip=ti.i32,
                     offline_cache=True)
-        if banner is not sys.stderr:
-            banner.close()
         _initialized = True
 
 

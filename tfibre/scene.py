@@ -96,8 +96,11 @@ class Numerics:
     ``lcp_tolerance`` (dimensionless), stall detection (the sphere moving less than
     ``stall_distance`` L in ``stall_time`` L/U0), and a cap ``max_events`` on contact events.
     ``contact_turn`` (radians) caps the step while the sphere slides on a fibre: the
-    contact normal may turn by at most this angle per step (0 = no cap)."""
+    contact normal may turn by at most this angle per step (0 = no cap).
+    ``preset`` ("fast", "default", "accurate") sets the accuracy knobs of PRESETS that the
+    scene does not set itself; the resolved scene records the preset and every value."""
 
+    preset: str = "default"
     max_step: float = 0.025
     contact_turn: float = 0.1
     gap_tolerance: float = 1e-9
@@ -175,6 +178,17 @@ class Scene:
         return self.column.height
 
 
+# numerics.preset -> the accuracy knobs it sets (keys the scene names itself win). "default" is
+# the paper's method and the defaults above; "fast" doubles the step and loosens the sliding
+# cap; "accurate" takes a five times smaller step, a three times tighter sliding cap (the
+# step error is first order in both: README, "Method") and tighter tolerances.
+PRESETS: dict[str, dict[str, Any]] = {
+    "fast": {"max_step": 0.05, "contact_turn": 0.2, "slide_samples": 8},
+    "default": {},
+    "accurate": {"max_step": 0.005, "contact_turn": 0.03, "slide_samples": 64, "gap_tolerance": 1e-10,
+                 "lcp_tolerance": 1e-12, "touch_tolerance": 1e-12},
+}
+
 SECTIONS: dict[str, type] = {
     "scene": SceneInfo, "fibres": Fibres, "sphere": Sphere, "column": Column,
     "physics": Physics, "numerics": Numerics, "output": Output,
@@ -202,6 +216,7 @@ _RULES: dict[tuple[str, str], _Rule] = {
         "so a column of 15 L or less has no measurement window", "> 15"),
     ("physics", "hydrodynamics"): (lambda v: v is False, "true is not implemented yet", "false"),
     ("physics", "friction"): (lambda v: v == 0.0, "friction is not implemented yet", "0.0"),
+    ("numerics", "preset"): (lambda v: v in PRESETS, "unknown preset", '"fast", "default" or "accurate"'),
     ("numerics", "max_step"): (lambda v: 0 < v <= 1, "step out of range", "> 0 and <= 1"),
     ("numerics", "gap_tolerance"): (lambda v: 0 < v <= 1e-3, "tolerance out of range", "> 0 and <= 1e-3"),
     ("numerics", "lcp_tolerance"): (lambda v: 0 < v <= 1e-3, "tolerance out of range", "> 0 and <= 1e-3"),
@@ -291,6 +306,9 @@ def scene_from_dict(data: dict, *, source: str = "<dict>") -> Scene:
                 raise SceneError(f"{source}: {section}.{key} = {_show(value)}: unknown key "
                                  f"(valid: {', '.join(known)})")
             values[key] = _check_value(section, key, value, source)
+        if section == "numerics":     # the preset's knobs, where the scene sets none itself
+            for key, value in PRESETS[values.get("preset", "default")].items():
+                values.setdefault(key, value)
         parts[section] = cls(**values)
     scene = Scene(**parts)
     if scene.fibres.configuration == "":
@@ -373,6 +391,19 @@ def _override_items(overrides) -> list:
     return [_parse_override(text) for text in ([overrides] if isinstance(overrides, str) else overrides)]
 
 
+def _switch_resolved_preset(data: dict, preset: str) -> None:
+    """A resolved scene (every numerics key named) changing its preset: its knobs that still have
+    the old preset's values take the new preset's; the ones set otherwise stay."""
+    table = data.get("numerics")
+    if not isinstance(table, dict) or set(table) != set(_fields("numerics")) or preset not in PRESETS:
+        return
+    old = table.get("preset", "default")
+    old_values = {**dataclasses.asdict(Numerics()), **PRESETS.get(old, {})}
+    for key in set(PRESETS.get(old, {})) | set(PRESETS[preset]):
+        if table.get(key) == old_values[key]:
+            del table[key]
+
+
 def load_scene(source: "str | os.PathLike | Mapping | Scene | None" = None,
                overrides: "Sequence[str] | Mapping[str, Any]" = ()) -> Scene:
     """Load a validated Scene.
@@ -382,14 +413,18 @@ def load_scene(source: "str | os.PathLike | Mapping | Scene | None" = None,
     missing keys take their defaults) or a Scene. overrides: "section.key=value"
     strings (the value read as TOML, else a bare string; as `--set`) or a
     mapping {"section.key": value}. A relative ``fibres.configuration`` in a
-    file is resolved against the file's folder. Raises SceneError (a
-    ValueError) naming the key, the value and the valid range.
+    file is resolved against the file's folder. ``numerics.preset`` sets the
+    knobs the scene does not set itself (overriding it on a resolved Scene
+    moves the knobs that still have the old preset's values). Raises
+    SceneError (a ValueError) naming the key, the value and the valid range.
     """
     if isinstance(source, Scene):
         source = source.to_dict()
     if isinstance(source, Mapping):
         data, label = copy.deepcopy(dict(source)), "<dict>"
         for section, key, value in _override_items(overrides):
+            if (section, key) == ("numerics", "preset"):
+                _switch_resolved_preset(data, value)
             table = data.setdefault(section, {})
             if isinstance(table, dict):
                 table[key] = value

@@ -242,7 +242,7 @@ def read_frames(path: str, times) -> list:
 def read_timeline(path: str) -> dict:
     """Every frame's time, sphere centre, contact-change count and metrics, as arrays.
 
-    Returns {"times": (F,) [L/U0], "sphere_path": (F, 3) [L], "events": (F,),
+    Returns {"times": (F,) [L/U0], "sphere_path": (F, 3) [L], "contact_changes": (F,),
     "metrics": {name: (F,)}, "scene": TOML text, "summary": dict, "fibre_count": N}.
     RecordingError for a bad file."""
     recording = _open(path)
@@ -264,7 +264,7 @@ def read_timeline(path: str) -> dict:
                         values[k] = cell[0]
         metrics[name] = values
     return {"times": recording.sphere_times * 1e-9, "sphere_path": recording.sphere_positions.copy(),
-            "events": events, "metrics": metrics, "scene": recording.scene_toml,
+            "contact_changes": events, "metrics": metrics, "scene": recording.scene_toml,
             "summary": recording.summary, "fibre_count": recording.fibre_count}
 
 
