@@ -42,8 +42,12 @@ class InvariantChecker:
         self.previous = state.copy()
 
     def _inside_signs(self, state, a, b):
+        """(lines meet inside both fibres, sign of the triple product) of pairs a, b. Pairs within
+        1e-6 rad of parallel never count as inside: their triple product is round-off and
+        their closest points are not defined (parallel vertical fibres, e.g.)."""
         la, lb = line_parameters(state.centres[a], state.directions[a], state.centres[b], state.directions[b])
-        inside = (np.abs(la) <= 0.5) & (np.abs(lb) <= 0.5)
+        angle = np.linalg.norm(np.cross(state.directions[a], state.directions[b]), axis=1)
+        inside = (np.abs(la) <= 0.5) & (np.abs(lb) <= 0.5) & (angle > 1e-6)
         triple = np.einsum("ij,ij->i", state.centres[a] - state.centres[b],
                            np.cross(state.directions[a], state.directions[b]))
         return inside, np.sign(triple)
@@ -52,7 +56,7 @@ class InvariantChecker:
         self.steps += 1
         gap, _, _ = sphere_fibre_geometry(state.sphere_position, model.sphere_diameter,
                                           state.centres, state.directions)
-        self.min_gap = min(self.min_gap, float(gap.min()))
+        self.min_gap = min(self.min_gap, float(gap.min(initial=math.inf)))
         if len(report.forces):
             assert np.all(report.forces >= 0.0)
             self.forces += int(np.count_nonzero(report.forces > 0))
@@ -268,3 +272,68 @@ def test_contact_turn_caps_the_step_while_the_sphere_slides_round_a_fibre(tmp_pa
     assert capped_angle <= 1.1 * turn           # first order: the frozen step turns a little less
     assert uncapped_angle > 3 * turn            # an uncapped 1/40 step turns the normal far more
     assert capped["steps"] > uncapped["steps"]
+
+
+def _slide_round_a_pinned_fibre(tmp_path, max_step, integrator):
+    """A sphere (sigma = 0.5) dropped onto a pinned horizontal fibre with its centre R sin(30 deg)
+    off the fibre's axis (R = sigma/2); returns (time at which the centre reaches z = 7, exact).
+
+    Frictionless, the sphere slides round at the tangential part of its free-fall velocity:
+    d theta/dt = U0 sin(theta)/R (theta from the top), so tan(theta/2) = tan(theta0/2) e^(U0 t/R)
+    and it leaves at theta = pi/2 after R ln(1/tan(theta0/2)); it would have fallen the
+    R cos(theta0) of the slide in R cos(theta0)/U0. From z = 9 to z = 7 (the fibre at z = 8):
+    t = 2 + R ln(1/tan(theta0/2)) - R cos(theta0)."""
+    from tfibre.observables import crossing_time
+
+    sigma, theta0 = 0.5, math.radians(30.0)
+    radius = sigma / 2
+    config = tmp_path / f"one-{max_step}-{integrator}.toml"
+    config.write_text(f"fibres = [[2.0, 2.0, 8.0, 0.0, 1.0, 0.0]]\n"
+                      f"sphere_position = [{2 + radius * math.sin(theta0)!r}, 2.0, 9.0]\n")
+    scene = load_scene(None, [f'fibres.configuration="{config}"', "fibres.pinned=true",
+                              f"sphere.diameter={sigma}", "column.width=4", "column.depth=4",
+                              "column.height=16", f"numerics.max_step={max_step}",
+                              "numerics.contact_turn=0", f"numerics.integrator={integrator}"])
+    simulation = Simulation(scene)
+    assert simulation.run()["status"] == "completed"
+    times, positions, _ = simulation.trajectory.arrays()
+    exact = 2.0 + radius * math.log(1.0 / math.tan(theta0 / 2)) - radius * math.cos(theta0)
+    return crossing_time(times, 9.0 - positions[:, 2], 2.0), exact
+
+
+def test_sliding_round_a_fibre_converges_at_first_order_with_euler_and_second_with_midpoint(tmp_path):
+    errors = {}
+    for integrator in ("euler", "midpoint"):
+        for max_step in (0.02, 0.01):
+            got, exact = _slide_round_a_pinned_fibre(tmp_path, max_step, integrator)
+            errors[integrator, max_step] = abs(got - exact)
+    euler_ratio = errors["euler", 0.02] / errors["euler", 0.01]
+    midpoint_ratio = errors["midpoint", 0.02] / errors["midpoint", 0.01]
+    assert 1.8 < euler_ratio < 2.3          # first order: the error halves with the step
+    assert midpoint_ratio > 3.2             # second order: it falls fourfold
+    assert errors["midpoint", 0.02] < 0.02 * errors["euler", 0.02]
+
+
+def test_projection_never_pushes_the_sphere_into_a_fibre_it_does_not_hold():
+    """nL^3 = 20, seed 1: at t = 4.11 the step was cut 7.9e-11 L short of fibre 1458 (an approach
+    the conservative advancement had not resolved), then the drift projection moved the sphere
+    by 6e-5 L for its other contacts and into that fibre (gap -3.7e-5 L) before the engine
+    redesign. Now a fibre the projection brings within touch becomes a contact."""
+    scene = _scene("column.width=3", "column.depth=3", "column.height=16.5", "fibres.concentration=20")
+    worst = []
+
+    class Gap:
+        def start(self, model, state):
+            pass
+
+        def step(self, model, state, report):
+            gap, _, _ = sphere_fibre_geometry(state.sphere_position, model.sphere_diameter,
+                                              state.centres, state.directions)
+            worst.append(float(gap.min()))
+
+        def finish(self, model, state, summary):
+            pass
+
+    summary = Simulation(scene, observers=(Gap(),)).run()
+    assert summary["status"] == "completed"
+    assert min(worst) >= 0.0

@@ -306,8 +306,8 @@ def test_presets_set_the_knobs_a_scene_does_not_set_and_the_resolved_scene_recor
 
     default = load_scene(None)
     assert load_scene(None, ["numerics.preset=default"]).numerics == default.numerics
-    accurate = load_scene(None, ["numerics.preset=accurate", "numerics.max_step=0.01"])
-    assert accurate.numerics.preset == "accurate" and accurate.numerics.max_step == 0.01   # explicit wins
+    accurate = load_scene(None, ["numerics.preset=accurate", "numerics.max_step=0.02"])
+    assert accurate.numerics.preset == "accurate" and accurate.numerics.max_step == 0.02   # explicit wins
     for key, value in PRESETS["accurate"].items():
         if key != "max_step":
             assert getattr(accurate.numerics, key) == value
@@ -315,7 +315,7 @@ def test_presets_set_the_knobs_a_scene_does_not_set_and_the_resolved_scene_recor
     again = scene_from_dict(accurate.to_dict())                        # the resolved scene reloads
     assert again == accurate and again.to_dict()["numerics"]["preset"] == "accurate"
     fast = load_scene(accurate, ["numerics.preset=fast"])              # switching a resolved scene
-    assert fast.numerics.max_step == 0.01 and fast.numerics.contact_turn == PRESETS["fast"]["contact_turn"]
+    assert fast.numerics.max_step == 0.02 and fast.numerics.contact_turn == PRESETS["fast"]["contact_turn"]
     assert fast.numerics.lcp_tolerance == Numerics().lcp_tolerance
     with pytest.raises(SceneError, match="numerics.preset = 'quick': unknown preset"):
         load_scene(None, ["numerics.preset=quick"])

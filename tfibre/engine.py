@@ -11,8 +11,9 @@ Each step:
      held contacts) or to the sphere reaching the bottom;
   3. advance with frozen velocities (the confinement), update the contacts
      (events.apply_events), project held contacts back to a gap of
-     numerics.gap_tolerance (the confinement's drift projection), refresh
-     what held contacts carry, rebin the broad phase if needed;
+     numerics.gap_tolerance (the confinement's drift projection; a fibre the
+     projection pushes the sphere onto becomes a contact and is projected
+     too), refresh what held contacts carry, rebin the broad phase if needed;
   4. report the step (state.StepReport) to the observers.
 
 Which fibres move, and how, is the mobility's business (mobility.py: without
@@ -32,7 +33,8 @@ from . import confinement as confinements
 from . import mobility as mobilities
 from .broadphase import BroadPhase
 from .constraints import contact_geometry
-from .events import apply_events, find_events, refresh_held, sliding_step_limit
+from .events import (ContactEvents, apply_events, find_events, refresh_held, sliding_step_limit,
+                     touched_by_projection)
 from .observables import summarize
 from .scene import Scene
 from .solver import LCPError, solve_contacts
@@ -129,16 +131,26 @@ class Simulation:
         horizon = min(numerics.max_step, sliding_step_limit(model, state, velocities, numerics.contact_turn))
         if velocities.sphere[2] < 0.0:
             horizon = min(horizon, state.sphere_position[2] / -velocities.sphere[2])
+        if numerics.integrator == "midpoint" and len(state.contacts):
+            velocities = self._midpoint_velocities(velocities, max(horizon, 0.0))
         dt, events = find_events(model, state, velocities, max(horizon, 0.0), self.broadphase,
                                  self.confinement, numerics)
         z_before = state.sphere_position[2]
         self.confinement.advance(state, velocities, dt)
         apply_events(model, state, events, self.counters)
-        made, broken = (contact_changes(before, state.contacts.pairs, model.fibre_count)
-                        if state.contacts.version != version else (before[:0], before[:0]))
         movers = self.mobility.movers(state, state.contacts.sphere_cluster())
         shift = self.confinement.project(model, state, self.mobility, movers, numerics)
         self.max_projection = max(self.max_projection, shift)
+        for _ in range(numerics.projection_sweeps if shift > 0.0 else 0):
+            touched = touched_by_projection(model, state, self.broadphase, numerics)
+            if not touched:
+                break
+            apply_events(model, state, ContactEvents(touched), self.counters)
+            movers = self.mobility.movers(state, state.contacts.sphere_cluster())
+            shift = self.confinement.project(model, state, self.mobility, movers, numerics)
+            self.max_projection = max(self.max_projection, shift)
+        made, broken = (contact_changes(before, state.contacts.pairs, model.fibre_count)
+                        if state.contacts.version != version else (before[:0], before[:0]))
         refresh_held(state)
         self.broadphase.refresh(state.centres, velocities.moving)
         self.steps += 1
@@ -149,6 +161,26 @@ class Simulation:
                           solve.force_pairs, velocities.sphere, made_pairs=made, broken_pairs=broken,
                           transitions={t.name: len(t.rows) for t in events.transitions},
                           _geometry=self._geometry, _state=state)
+
+    def _midpoint_velocities(self, velocities, horizon: float):
+        """The explicit midpoint rule: the velocities of the configuration half a step on.
+
+        The step the start velocities would take (to the earliest event) is found,
+        a copy of the state is advanced by half of it, and the contact solve there
+        gives the velocities the step then uses from its start; events are found
+        with those velocities, so no contact is missed. While the sphere slides
+        round a fibre the error falls as the square of the step (the frozen start
+        velocities: linearly). A contact the half-step solve would break keeps
+        its place in the contact set until the next step's solve breaks it.
+        """
+        model, state, numerics = self.model, self.state, self.scene.numerics
+        trial_step, _ = find_events(model, state, velocities, horizon, self.broadphase,
+                                    self.confinement, numerics)
+        if trial_step <= 0.0:
+            return velocities
+        trial = state.copy()
+        self.confinement.advance(trial, velocities, 0.5 * trial_step)
+        return solve_contacts(model, trial, self.mobility, numerics, Counters(), self._warm_start).velocities
 
     def _geometry(self, rows):
         return contact_geometry(self.model, self.state, rows)
@@ -186,6 +218,12 @@ class Simulation:
                     self.status = "event_limit"
                     self.message = (f"stopped after numerics.max_events = {numerics.max_events} "
                                     f"events at t = {state.time:.4f}")
+                    break
+                if numerics.max_wall_seconds and wallclock.perf_counter() - start_wall > numerics.max_wall_seconds:
+                    depth = model.column_size[2] - state.sphere_position[2]
+                    self.status = "wall_limit"
+                    self.message = (f"stopped after numerics.max_wall_seconds = {numerics.max_wall_seconds:g} s "
+                                    f"at t = {state.time:.4f}, depth {depth:.4f} L, {self.steps} steps")
                     break
         except LCPError as error:
             depth = model.column_size[2] - state.sphere_position[2]

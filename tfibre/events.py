@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .broadphase import Candidates
-from .constraints import SPHERE_FIBRE_TYPE, TYPES, Transition
+from .constraints import SPHERE_FIBRE_TYPE, TYPES, NewContact, Transition
+from .contacts import sphere_fibre_geometry
 from .state import SPHERE, SPHERE_FIBRE, pair_keys
 
 
@@ -100,6 +101,28 @@ def apply_events(model, state, events: ContactEvents, counters) -> None:
         spheres = sum(1 for c in events.made if c.kind == SPHERE_FIBRE)
         counters.made_sphere_fibre += spheres
         counters.made_fibre_fibre += len(events.made) - spheres
+
+
+def touched_by_projection(model, state, broadphase, numerics) -> list:
+    """Sphere-fibre contacts the drift projection made: fibres it brought within touch of the
+    sphere (gap < numerics.touch_tolerance) that the sphere did not hold.
+
+    The projection moves the sphere by up to its largest shift to close the gaps of held
+    contacts; next to a fibre the step was cut short of (an approach the conservative
+    advancement had not resolved), that can push the sphere into it. Such a fibre
+    touches the sphere: it becomes a contact, and is projected with the others."""
+    if model.fibre_count == 0:
+        return []
+    reach = 0.5 * model.sphere_diameter + 0.5 + 1e-9
+    fibres = broadphase.grid.query(state.sphere_position[None], np.array([reach]), state.centres,
+                                   np.ones(model.fibre_count, np.int32))[:, 1].astype(np.int64)
+    held = state.contacts.touching_sphere()
+    fibres = fibres[~np.isin(fibres, held)]
+    if fibres.size == 0:
+        return []
+    gap, _, _ = sphere_fibre_geometry(state.sphere_position, model.sphere_diameter,
+                                      state.centres[fibres], state.directions[fibres])
+    return [NewContact((SPHERE, int(f)), SPHERE_FIBRE, 1.0) for f in fibres[gap < numerics.touch_tolerance]]
 
 
 def refresh_held(state) -> None:

@@ -101,6 +101,7 @@ class Numerics:
     scene does not set itself; the resolved scene records the preset and every value."""
 
     preset: str = "default"
+    integrator: str = "euler"         # "euler" (frozen velocities, the paper's) or "midpoint"
     max_step: float = 0.025
     contact_turn: float = 0.1
     gap_tolerance: float = 1e-9
@@ -108,6 +109,7 @@ class Numerics:
     stall_time: float = 20.0
     stall_distance: float = 0.01
     max_events: int = 10_000_000
+    max_wall_seconds: float = 0.0     # stop a run after this much wall time [s] (0: no limit)
     # contact events and the constraint solve (README, "Scene reference", for each)
     break_rate: float = 1e-9          # a zero-force contact separating faster than this breaks [U0]
     parallel_limit: float = 1e-8      # |p_a ^ p_b| below which a side contact is dropped as parallel
@@ -179,14 +181,15 @@ class Scene:
 
 
 # numerics.preset -> the accuracy knobs it sets (keys the scene names itself win). "default" is
-# the paper's method and the defaults above; "fast" doubles the step and loosens the sliding
-# cap; "accurate" takes a five times smaller step, a three times tighter sliding cap (the
-# step error is first order in both: README, "Method") and tighter tolerances.
+# the paper's method and the defaults above (frozen velocities: the step error is first order);
+# "fast" doubles the step and loosens the sliding cap; "accurate" uses the midpoint rule (second
+# order while the sphere slides round a fibre), a 2.5 times smaller step, a tighter sliding cap
+# and tighter tolerances.
 PRESETS: dict[str, dict[str, Any]] = {
     "fast": {"max_step": 0.05, "contact_turn": 0.2, "slide_samples": 8},
     "default": {},
-    "accurate": {"max_step": 0.005, "contact_turn": 0.03, "slide_samples": 64, "gap_tolerance": 1e-10,
-                 "lcp_tolerance": 1e-12, "touch_tolerance": 1e-12},
+    "accurate": {"integrator": "midpoint", "max_step": 0.01, "contact_turn": 0.05, "slide_samples": 64,
+                 "gap_tolerance": 1e-10, "lcp_tolerance": 1e-12, "touch_tolerance": 1e-12},
 }
 
 SECTIONS: dict[str, type] = {
@@ -217,6 +220,8 @@ _RULES: dict[tuple[str, str], _Rule] = {
     ("physics", "hydrodynamics"): (lambda v: v is False, "true is not implemented yet", "false"),
     ("physics", "friction"): (lambda v: v == 0.0, "friction is not implemented yet", "0.0"),
     ("numerics", "preset"): (lambda v: v in PRESETS, "unknown preset", '"fast", "default" or "accurate"'),
+    ("numerics", "integrator"): (lambda v: v in ("euler", "midpoint"), "unknown integrator",
+                                 '"euler" or "midpoint"'),
     ("numerics", "max_step"): (lambda v: 0 < v <= 1, "step out of range", "> 0 and <= 1"),
     ("numerics", "gap_tolerance"): (lambda v: 0 < v <= 1e-3, "tolerance out of range", "> 0 and <= 1e-3"),
     ("numerics", "lcp_tolerance"): (lambda v: 0 < v <= 1e-3, "tolerance out of range", "> 0 and <= 1e-3"),
@@ -224,6 +229,8 @@ _RULES: dict[tuple[str, str], _Rule] = {
     ("numerics", "stall_distance"): (lambda v: v > 0, "stall distance must be positive", "> 0"),
     ("numerics", "contact_turn"): (lambda v: 0 <= v <= 1, "contact turn must be in [0, 1] radian", "[0, 1]"),
     ("numerics", "max_events"): (lambda v: v >= 1, "at least one event is needed", "an integer >= 1"),
+    ("numerics", "max_wall_seconds"): (lambda v: v >= 0, "a wall-time budget cannot be negative",
+                                       ">= 0 (0: no limit)"),
     ("numerics", "break_rate"): (lambda v: 0 < v <= 1e-3, "break rate out of range", "> 0 and <= 1e-3"),
     ("numerics", "parallel_limit"): (lambda v: 1e-9 <= v <= 1e-3,
                                      "parallel limit out of range (below 1e-9 held contacts would reach "

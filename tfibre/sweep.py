@@ -177,7 +177,7 @@ def _integer(table: dict, key: str, default: Any, minimum: int, where: str) -> i
 # numerics keys added after sweeps had stored results (the engine redesign): left out of the
 # digest while at their defaults, which reproduce those results bit for bit, so stored
 # realizations stay valid; any other value enters the digest.
-LATER_NUMERICS = ("preset", "break_rate", "parallel_limit", "end_margin", "event_window", "slide_samples",
+LATER_NUMERICS = ("preset", "integrator", "max_wall_seconds", "break_rate", "parallel_limit", "end_margin", "event_window", "slide_samples",
                   "touch_tolerance", "touch_iterations", "lcp_regularization", "lcp_warm_start",
                   "projection_sweeps", "zero_step", "max_zero_steps", "moving_fibres")
 
