@@ -7,7 +7,9 @@
    this tree and by the commit `--against` (checked out in a temporary git
    worktree), interleaved one realization at a time in fresh processes on the
    same machine. The time is the summary's `wall_seconds` (the event loop,
-   without start-up); the C_d of both must be equal (the redesign changed no result).
+   without start-up). The table says on how many seeds C_d and steps are the same:
+   the redesign changed no result but where the drift projection had pushed a body
+   into another (README, "Performance").
 2. The candidate search of one step (broadphase.BroadPhase.candidates) on
    paper-n12 with m movers (1k, 5k, all 24,576) at random speeds, against the
    m^2 all-pairs search the engine made before for the moving-moving pairs.
@@ -53,8 +55,6 @@ def old_against_new(against, seeds):
                     sets = [f"scene.seed={seed}"]
                     old.append(run_in(tree, name, sets))
                     new.append(run_in(ROOT, name, sets))
-                    assert old[-1]["drag_coefficient"] == new[-1]["drag_coefficient"], (name, seed)
-                    assert old[-1]["steps"] == new[-1]["steps"], (name, seed)
                     print(name, seed, old[-1]["wall_seconds"], new[-1]["wall_seconds"], flush=True)
                 rows.append((name, fibres, old, new))
         finally:
@@ -132,18 +132,20 @@ def main():
              f"load average {load:.1f} at the start)", "",
              f"Command: `python benchmarks/engine.py --seeds {args.seeds} --against {args.against}`", "",
              f"Wall time per realization (the event loop), commit {args.against} against this tree, "
-             "interleaved, same seeds; C_d and steps checked equal:", "",
+             "interleaved, same seeds:", "",
              "| scene | fibres | realizations | old s (mean, max) | new s (mean, max) | new / old | "
-             "events / realization | steps / realization |",
-             "|---|---|---|---|---|---|---|---|"]
+             "events / realization | steps / realization | same C_d and steps |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for name, fibres, old, new in old_against_new(args.against, args.seeds):
         t_old = np.array([r["wall_seconds"] for r in old])
         t_new = np.array([r["wall_seconds"] for r in new])
         events = np.mean([sum(r["events"].values()) for r in new])
         steps = np.mean([r["steps"] for r in new])
+        same = sum(o["drag_coefficient"] == n["drag_coefficient"] and o["steps"] == n["steps"]
+                   for o, n in zip(old, new))
         lines.append(f"| {name} | {fibres} | {args.seeds} | {t_old.mean():.2f}, {t_old.max():.2f} | "
                      f"{t_new.mean():.2f}, {t_new.max():.2f} | {t_new.sum() / t_old.sum():.2f} | "
-                     f"{events:.0f} | {steps:.0f} |")
+                     f"{events:.0f} | {steps:.0f} | {same} of {len(old)} |")
     lines += ["", "Candidate search of one step on paper-n12 (24,576 fibres) with m movers at random "
               "speeds in [0, 1] U0, step 0.025 (mean of 20):", "",
               "| movers m | candidate pairs | BroadPhase.candidates ms | per mover us | "

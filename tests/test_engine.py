@@ -44,10 +44,13 @@ class InvariantChecker:
     def _inside_signs(self, state, a, b):
         """(lines meet inside both fibres, sign of the triple product) of pairs a, b. Pairs within
         1e-6 rad of parallel never count as inside: their triple product is round-off and
-        their closest points are not defined (parallel vertical fibres, e.g.)."""
+        their closest points are not defined (parallel vertical fibres, e.g.); nor do lines
+        meeting within 1e-6 L of an end: an end resting on a side (an end-to-side contact)
+        swings past the other line there without passing through the fibre."""
         la, lb = line_parameters(state.centres[a], state.directions[a], state.centres[b], state.directions[b])
         angle = np.linalg.norm(np.cross(state.directions[a], state.directions[b]), axis=1)
-        inside = (np.abs(la) <= 0.5) & (np.abs(lb) <= 0.5) & (angle > 1e-6)
+        reach = 0.5 - 1e-6
+        inside = (np.abs(la) <= reach) & (np.abs(lb) <= reach) & (angle > 1e-6)
         triple = np.einsum("ij,ij->i", state.centres[a] - state.centres[b],
                            np.cross(state.directions[a], state.directions[b]))
         return inside, np.sign(triple)
@@ -337,3 +340,15 @@ def test_projection_never_pushes_the_sphere_into_a_fibre_it_does_not_hold():
     summary = Simulation(scene, observers=(Gap(),)).run()
     assert summary["status"] == "completed"
     assert min(worst) >= 0.0
+
+
+def test_projection_never_pushes_fibres_through_each_other():
+    """nL^3 = 30, seed 1: before the engine redesign the drift projection moved two fibres of
+    the cluster through each other twice (they were a step's last instant short of touching,
+    not in contact) and the sphere 4.4e-6 L into a fibre. Now a pair the projection pushes
+    through each other becomes a contact with the side it had, and is projected back."""
+    scene = _scene("column.width=3", "column.depth=3", "column.height=16", "fibres.concentration=30")
+    checker = InvariantChecker()
+    summary = Simulation(scene, observers=(checker,)).run()
+    assert summary["status"] == "completed"
+    assert checker.crossings == 0 and checker.min_gap >= 0.0

@@ -2,10 +2,12 @@
 
 The values are those of the engine before its redesign (commit 44b5cb9); a change
 to any of them must come with the bug fix that explains it (and a test of that bug).
-paper-n12 takes 2064 steps instead of 2066, with the same C_d, events and path: the
-drift projection pushed the sphere into a fibre it did not hold, and two zero-length
-steps made those contacts afterwards; now the projection makes them
-(tests/test_engine.py::test_projection_never_pushes_the_sphere_into_a_fibre_it_does_not_hold).
+paper-n12 differs: before, the drift projection pushed the sphere into a fibre it did
+not hold (the sphere 4.9e-7 L inside it) and once pushed two fibres through each other
+(a crossing); now such a fibre or pair becomes a contact and is projected back, and the
+run (chaotic at nL^3 = 12) takes another path: C_d 1.3741 before, the value below now
+(tests/test_engine.py::test_projection_never_pushes_the_sphere_into_a_fibre_it_does_not_hold
+and ::test_projection_never_pushes_fibres_through_each_other fail on 44b5cb9).
 scripts/pin_summaries.py checks more cases (theory-check sweeps, recorded scenes).
 """
 
@@ -19,7 +21,7 @@ PINNED = {
     "paper-dilute": (1.0027597371730508, 2626, {"contact_made_sphere_fibre": 15, "contact_made_fibre_fibre": 0, "broken_by_force": 15, "broken_by_sliding_off": 0, "broken_parallel": 0, "side_contact_reached_end": 0, "end_contact_became_side": 0}),
     "paper-n0.5": (1.0143369589826066, 2644, {"contact_made_sphere_fibre": 18, "contact_made_fibre_fibre": 0, "broken_by_force": 18, "broken_by_sliding_off": 0, "broken_parallel": 0, "side_contact_reached_end": 0, "end_contact_became_side": 0}),
     "paper-n1": (1.0108190026481156, 2692, {"contact_made_sphere_fibre": 44, "contact_made_fibre_fibre": 4, "broken_by_force": 47, "broken_by_sliding_off": 0, "broken_parallel": 0, "side_contact_reached_end": 1, "end_contact_became_side": 0}),
-    "paper-n12": (1.374057614616284, 2064, {"contact_made_sphere_fibre": 243, "contact_made_fibre_fibre": 140, "broken_by_force": 339, "broken_by_sliding_off": 0, "broken_parallel": 0, "side_contact_reached_end": 14, "end_contact_became_side": 0}),
+    "paper-n12": (1.4315572501471119, 2041, {"contact_made_sphere_fibre": 246, "contact_made_fibre_fibre": 126, "broken_by_force": 343, "broken_by_sliding_off": 0, "broken_parallel": 0, "side_contact_reached_end": 18, "end_contact_became_side": 1}),
     "paper-n2": (1.0204198944306404, 1419, {"contact_made_sphere_fibre": 43, "contact_made_fibre_fibre": 7, "broken_by_force": 49, "broken_by_sliding_off": 0, "broken_parallel": 0, "side_contact_reached_end": 1, "end_contact_became_side": 0}),
     "pinned-bed": (1.000059542867997, 1017, {"contact_made_sphere_fibre": 2, "contact_made_fibre_fibre": 0, "broken_by_force": 2, "broken_by_sliding_off": 0, "broken_parallel": 0, "side_contact_reached_end": 0, "end_contact_became_side": 0}),
     "vertical": (0.9999999999999665, 1011, {"contact_made_sphere_fibre": 2, "contact_made_fibre_fibre": 0, "broken_by_force": 2, "broken_by_sliding_off": 0, "broken_parallel": 0, "side_contact_reached_end": 0, "end_contact_became_side": 0}),

@@ -33,8 +33,8 @@ from . import confinement as confinements
 from . import mobility as mobilities
 from .broadphase import BroadPhase
 from .constraints import contact_geometry
-from .events import (ContactEvents, apply_events, find_events, refresh_held, sliding_step_limit,
-                     touched_by_projection)
+from .events import (ContactEvents, apply_events, crossed_by_projection, find_events, refresh_held,
+                     sliding_step_limit, touched_by_projection)
 from .observables import summarize
 from .scene import Scene
 from .solver import LCPError, solve_contacts
@@ -139,16 +139,7 @@ class Simulation:
         self.confinement.advance(state, velocities, dt)
         apply_events(model, state, events, self.counters)
         movers = self.mobility.movers(state, state.contacts.sphere_cluster())
-        shift = self.confinement.project(model, state, self.mobility, movers, numerics)
-        self.max_projection = max(self.max_projection, shift)
-        for _ in range(numerics.projection_sweeps if shift > 0.0 else 0):
-            touched = touched_by_projection(model, state, self.broadphase, numerics)
-            if not touched:
-                break
-            apply_events(model, state, ContactEvents(touched), self.counters)
-            movers = self.mobility.movers(state, state.contacts.sphere_cluster())
-            shift = self.confinement.project(model, state, self.mobility, movers, numerics)
-            self.max_projection = max(self.max_projection, shift)
+        self._project(movers)
         made, broken = (contact_changes(before, state.contacts.pairs, model.fibre_count)
                         if state.contacts.version != version else (before[:0], before[:0]))
         refresh_held(state)
@@ -161,6 +152,24 @@ class Simulation:
                           solve.force_pairs, velocities.sphere, made_pairs=made, broken_pairs=broken,
                           transitions={t.name: len(t.rows) for t in events.transitions},
                           _geometry=self._geometry, _state=state)
+
+    def _project(self, movers) -> None:
+        """The confinement's drift projection; a body it pushes onto or through another that it
+        did not hold (the sphere onto a fibre, a fibre through a fibre) makes a contact there,
+        and the projection is repeated with it (up to numerics.projection_sweeps times)."""
+        model, state, numerics = self.model, self.state, self.scene.numerics
+        for _ in range(numerics.projection_sweeps):
+            centres, directions = state.centres[movers], state.directions[movers]
+            shift = self.confinement.project(model, state, self.mobility, movers, numerics)
+            self.max_projection = max(self.max_projection, shift)
+            if shift == 0.0:
+                return
+            made = touched_by_projection(model, state, self.broadphase, numerics)
+            made += crossed_by_projection(model, state, movers, centres, directions, self.broadphase)
+            if not made:
+                return
+            apply_events(model, state, ContactEvents(made), self.counters)
+            movers = self.mobility.movers(state, state.contacts.sphere_cluster())
 
     def _midpoint_velocities(self, velocities, horizon: float):
         """The explicit midpoint rule: the velocities of the configuration half a step on.

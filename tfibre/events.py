@@ -17,8 +17,8 @@ import numpy as np
 
 from .broadphase import Candidates
 from .constraints import SPHERE_FIBRE_TYPE, TYPES, NewContact, Transition
-from .contacts import sphere_fibre_geometry
-from .state import SPHERE, SPHERE_FIBRE, pair_keys
+from .contacts import PARALLEL_LIMIT, line_parameters, sphere_fibre_geometry
+from .state import SIDE_SIDE, SPHERE, SPHERE_FIBRE, pair_keys
 
 
 @dataclass
@@ -123,6 +123,42 @@ def touched_by_projection(model, state, broadphase, numerics) -> list:
     gap, _, _ = sphere_fibre_geometry(state.sphere_position, model.sphere_diameter,
                                       state.centres[fibres], state.directions[fibres])
     return [NewContact((SPHERE, int(f)), SPHERE_FIBRE, 1.0) for f in fibres[gap < numerics.touch_tolerance]]
+
+
+def crossed_by_projection(model, state, fibres, centres_before, directions_before, broadphase) -> list:
+    """Side-side contacts the drift projection made: pairs of a fibre of `fibres` (moved by the
+    projection from centres_before, directions_before) and a neighbour that the projection
+    pushed through each other (the triple product changed sign while the lines meet inside
+    both fibres, at more than numerics' degeneracy angle). Each becomes a contact with the
+    sign it had before, so that the next projection puts the pair back on its own sides."""
+    if len(fibres) == 0:
+        return []
+    found = broadphase.grid.query(state.centres[fibres], np.full(len(fibres), 1.0 + 1e-9), state.centres,
+                                  np.ones(model.fibre_count, np.int32))
+    a, b = fibres[found[:, 0]], found[:, 1].astype(np.int64)
+    keep = a != b
+    a, b = a[keep], b[keep]
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    keys = np.unique(pair_keys(np.column_stack([lo, hi]), model.fibre_count))
+    keys = keys[~np.isin(keys, pair_keys(state.contacts.pairs, model.fibre_count))]
+    if keys.size == 0:
+        return []
+    n = model.fibre_count + 1
+    lo, hi = keys // n - 1, keys % n - 1
+    x_before, p_before = state.centres.copy(), state.directions.copy()
+    x_before[fibres], p_before[fibres] = centres_before, directions_before
+
+    def sign_inside(x, p):
+        cross = np.cross(p[lo], p[hi])
+        la, lb = line_parameters(x[lo], p[lo], x[hi], p[hi])
+        inside = (np.abs(la) <= 0.5) & (np.abs(lb) <= 0.5) & (np.linalg.norm(cross, axis=1) > PARALLEL_LIMIT)
+        return np.sign(np.einsum("ij,ij->i", x[lo] - x[hi], cross)), inside
+
+    sign_before, inside_before = sign_inside(x_before, p_before)
+    sign_after, inside_after = sign_inside(state.centres, state.directions)
+    crossed = inside_after & inside_before & (sign_before != 0) & (sign_after != sign_before)
+    return [NewContact((int(i), int(j)), SIDE_SIDE, float(s))
+            for i, j, s in zip(lo[crossed], hi[crossed], sign_before[crossed])]
 
 
 def refresh_held(state) -> None:
