@@ -289,7 +289,8 @@ def test_projection_pushes_a_penetrating_contact_back_to_the_gap_tolerance():
     state.contacts.add([(SPHERE, 0)], [1.0], SPHERE_FIBRE)
     mobility = IsolatedBodies(20, SIGMA, 1)
     before = state.copy()
-    shift = Free3D().project(model, state, mobility, np.array([0]), scene.numerics)
+    shift, moved = Free3D().project(model, state, mobility, np.array([0]), scene.numerics)
+    assert moved.tolist() == [-1, 0]       # the sphere (SPHERE = -1) and fibre 0
     gap = contact_geometry(model, state, np.array([0]))[0][0]
     assert scene.numerics.gap_tolerance * 0.5 <= gap <= 2 * scene.numerics.gap_tolerance
     # the sphere and the fibre centre move apart along the normal (z) in the ratio of their
@@ -302,7 +303,7 @@ def test_projection_pushes_a_penetrating_contact_back_to_the_gap_tolerance():
         == pytest.approx(1e-4 + scene.numerics.gap_tolerance, rel=1e-3)
     # a contact that is not penetrating is left alone
     again = state.copy()
-    assert Free3D().project(model, again, mobility, np.array([0]), scene.numerics) == 0.0
+    assert Free3D().project(model, again, mobility, np.array([0]), scene.numerics)[0] == 0.0
     np.testing.assert_array_equal(again.sphere_position, state.sphere_position)
 
 

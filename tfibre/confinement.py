@@ -12,7 +12,7 @@ import numpy as np
 
 from .constraints import assemble, contact_geometry, rows_on
 from .solver import solve_lcp
-from .state import SIDE_SIDE, SPHERE_FIBRE
+from .state import SIDE_SIDE, SPHERE, SPHERE_FIBRE
 
 
 class Free3D:
@@ -39,15 +39,17 @@ class Free3D:
                       velocities.spin * dt)
         state.time += dt
 
-    def project(self, model, state, mobility, movers: np.ndarray, numerics) -> float:
+    def project(self, model, state, mobility, movers: np.ndarray, numerics) -> tuple[float, np.ndarray]:
         """Drift correction: push held contacts back to gap >= gap_tolerance.
 
         Solves the position-level LCP  g + A d >= eps, d >= 0, complementary, and
         moves the bodies by M J^T d (linearized, up to numerics.projection_sweeps
-        times, until every gap is at least eps/2). Returns the largest shift [L].
+        times, until every gap is at least eps/2). Returns the largest shift [L] and
+        the bodies it moved: the fibres (sorted), and the sphere as SPHERE (-1) first.
         """
         eps = numerics.gap_tolerance
         largest = 0.0
+        moved = np.zeros(0, np.int64)
         for _ in range(numerics.projection_sweeps):
             rows = rows_on(state, movers)
             if rows.size == 0:
@@ -64,7 +66,10 @@ class Free3D:
             largest = max(largest, float(np.max(np.abs(shift))))
             blocks = shift[3:].reshape(len(bodies), 2, 3)
             self.displace(state, bodies, shift[0:3], blocks[:, 0], blocks[:, 1])
-        return largest
+            moved = np.union1d(moved, bodies[np.any(blocks != 0.0, axis=(1, 2))])
+            if np.any(shift[0:3] != 0.0):
+                moved = np.union1d(moved, [SPHERE])
+        return largest, moved
 
 
 def for_scene(scene) -> Free3D:

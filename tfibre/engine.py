@@ -38,7 +38,7 @@ from .events import (ContactEvents, apply_events, crossed_by_projection, find_ev
 from .observables import summarize
 from .scene import Scene
 from .solver import LCPError, solve_contacts
-from .state import Model, State, StepReport, contact_changes, initial_state
+from .state import SPHERE, Model, State, StepReport, contact_changes, initial_state
 
 class Observer(Protocol):
     def start(self, model: Model, state: State) -> None: ...
@@ -160,12 +160,16 @@ class Simulation:
         model, state, numerics = self.model, self.state, self.scene.numerics
         for _ in range(numerics.projection_sweeps):
             centres, directions = state.centres[movers], state.directions[movers]
-            shift = self.confinement.project(model, state, self.mobility, movers, numerics)
+            shift, moved = self.confinement.project(model, state, self.mobility, movers, numerics)
             self.max_projection = max(self.max_projection, shift)
             if shift == 0.0:
                 return
-            made = touched_by_projection(model, state, self.broadphase, numerics)
-            made += crossed_by_projection(model, state, movers, centres, directions, self.broadphase)
+            made = touched_by_projection(model, state, self.broadphase, numerics)   # the sphere
+            moved = moved[moved != SPHERE]                        # or a fibre may have moved
+            if moved.size:
+                slot = np.searchsorted(movers, moved)
+                made += crossed_by_projection(model, state, moved, centres[slot], directions[slot],
+                                              self.broadphase)
             if not made:
                 return
             apply_events(model, state, ContactEvents(made), self.counters)

@@ -145,17 +145,25 @@ def crossed_by_projection(model, state, fibres, centres_before, directions_befor
         return []
     n = model.fibre_count + 1
     lo, hi = keys // n - 1, keys % n - 1
-    x_before, p_before = state.centres.copy(), state.directions.copy()
-    x_before[fibres], p_before[fibres] = centres_before, directions_before
+    def before(values, rows, moved_values):          # positions before the projection
+        out = values[rows].copy()
+        where = np.searchsorted(fibres, rows)
+        hit = (where < len(fibres)) & (fibres[np.minimum(where, len(fibres) - 1)] == rows)
+        out[hit] = moved_values[where[hit]]
+        return out
 
-    def sign_inside(x, p):
-        cross = np.cross(p[lo], p[hi])
-        la, lb = line_parameters(x[lo], p[lo], x[hi], p[hi])
+    def sign_inside(xa, pa, xb, pb):
+        cross = np.cross(pa, pb)
+        la, lb = line_parameters(xa, pa, xb, pb)
         inside = (np.abs(la) <= 0.5) & (np.abs(lb) <= 0.5) & (np.linalg.norm(cross, axis=1) > PARALLEL_LIMIT)
-        return np.sign(np.einsum("ij,ij->i", x[lo] - x[hi], cross)), inside
+        return np.sign(np.einsum("ij,ij->i", xa - xb, cross)), inside
 
-    sign_before, inside_before = sign_inside(x_before, p_before)
-    sign_after, inside_after = sign_inside(state.centres, state.directions)
+    sign_before, inside_before = sign_inside(before(state.centres, lo, centres_before),
+                                             before(state.directions, lo, directions_before),
+                                             before(state.centres, hi, centres_before),
+                                             before(state.directions, hi, directions_before))
+    sign_after, inside_after = sign_inside(state.centres[lo], state.directions[lo],
+                                           state.centres[hi], state.directions[hi])
     crossed = inside_after & inside_before & (sign_before != 0) & (sign_after != sign_before)
     return [NewContact((int(i), int(j)), SIDE_SIDE, float(s))
             for i, j, s in zip(lo[crossed], hi[crossed], sign_before[crossed])]
