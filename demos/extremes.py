@@ -9,7 +9,7 @@ ratio 10 to 10^4, sigma/L 0.02 to 10, nL^3 0 to 120, vertical fibres, a
 pinned bed, and hand-made configurations (fibres 1e-8 rad from parallel, an
 end pushed onto a side, collinear fibres pushed end to end, a sphere next to
 the column's side wall, a sphere caged by two pinned fibres). An observer
-checks after every step: the sphere-fibre distance is at least sigma/2 (the
+(tfibre.invariants.InvariantChecker) checks after every step: the sphere-fibre distance is at least sigma/2 (the
 smallest gap), no pair of fibres at more than 1e-6 rad passes through the
 other (the triple product keeps its sign while both contact points stay
 more than 1e-6 L inside the fibres), no normal force is negative, the sphere never rises by more than
@@ -22,52 +22,11 @@ import os
 import tempfile
 import time
 
-import numpy as np
-
-from tfibre.contacts import line_parameters, sphere_fibre_geometry
 from tfibre.engine import Simulation
+from tfibre.invariants import InvariantChecker
 from tfibre.scene import SceneError, load_scene
 
 BASE = ["column.width=4", "column.depth=4", "column.height=20", "fibres.concentration=3"]
-
-
-class Invariants:
-    def __init__(self):
-        self.min_gap, self.crossings, self.negative_forces, self.max_rise, self.nan = math.inf, 0, 0, 0.0, False
-
-    def start(self, model, state):
-        self.previous = state.copy()
-
-    @staticmethod
-    def _inside_signs(state, a, b):
-        la, lb = line_parameters(state.centres[a], state.directions[a], state.centres[b], state.directions[b])
-        angle = np.linalg.norm(np.cross(state.directions[a], state.directions[b]), axis=1)
-        triple = np.einsum("ij,ij->i", state.centres[a] - state.centres[b],
-                           np.cross(state.directions[a], state.directions[b]))
-        reach = 0.5 - 1e-6    # an end resting on a side swings past the other line at the end
-        return (np.abs(la) <= reach) & (np.abs(lb) <= reach) & (angle > 1e-6), np.sign(triple)
-
-    def step(self, model, state, report):
-        if len(state.centres):
-            gap, _, _ = sphere_fibre_geometry(state.sphere_position, model.sphere_diameter,
-                                              state.centres, state.directions)
-            self.min_gap = min(self.min_gap, float(gap.min()))
-        self.negative_forces += int(np.count_nonzero(report.forces < 0))
-        self.max_rise = max(self.max_rise, float(state.sphere_position[2] - self.previous.sphere_position[2]))
-        self.nan |= not (np.all(np.isfinite(state.centres)) and np.all(np.isfinite(state.sphere_position)))
-        moved = np.flatnonzero(np.any(state.centres != self.previous.centres, axis=1))
-        if moved.size:
-            near = np.linalg.norm(state.centres[moved][:, None] - state.centres[None], axis=2) < 1.0
-            ia, ib = np.nonzero(near)
-            a, b = moved[ia], ib
-            keep = a != b
-            inside_now, sign_now = self._inside_signs(state, a[keep], b[keep])
-            inside_before, sign_before = self._inside_signs(self.previous, a[keep], b[keep])
-            self.crossings += int(np.count_nonzero(inside_now & inside_before & (sign_now != sign_before)))
-        self.previous = state.copy()
-
-    def finish(self, model, state, summary):
-        pass
 
 
 def configuration(folder, name, fibres, sphere):
@@ -120,7 +79,7 @@ def main():
             sets = sets + [f"numerics.max_wall_seconds={args.budget}"]
             began = time.perf_counter()
             try:
-                checker = Invariants()
+                checker = InvariantChecker()
                 simulation = Simulation(load_scene(None, sets), observers=(checker,))
                 summary = simulation.run()
             except SceneError as error:

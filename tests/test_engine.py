@@ -7,11 +7,11 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from tfibre import mobility
-from tfibre.contacts import line_parameters, sphere_fibre_geometry
+from tfibre.contacts import sphere_fibre_geometry
 from tfibre.constraints import contact_geometry
 from tfibre.engine import Simulation
+from tfibre.invariants import InvariantChecker
 from tfibre.scene import load_scene
-from tfibre.state import SPHERE
 
 
 def _scene(*overrides, base="default"):
@@ -24,63 +24,6 @@ def test_isolated_sphere_falls_at_stokes_speed():
     assert summary["drag_coefficient"] == pytest.approx(1.0, abs=1e-12)
     assert summary["sim_time"] == pytest.approx(summary["fall_distance"], rel=1e-12)
     assert summary["events"]["contact_made_sphere_fibre"] == 0
-
-
-class InvariantChecker:
-    """After every step: no crossings, sphere-fibre distance >= sigma/2, forces >= 0, sphere never rises."""
-
-    def __init__(self):
-        self.steps = 0
-        self.forces = 0
-        self.min_gap = math.inf
-        self.max_rise = 0.0
-        self.max_upward_speed = -math.inf
-        self.crossings = 0
-        self.previous = None
-
-    def start(self, model, state):
-        self.previous = state.copy()
-
-    def _inside_signs(self, state, a, b):
-        """(lines meet inside both fibres, sign of the triple product) of pairs a, b. Pairs within
-        1e-6 rad of parallel never count as inside: their triple product is round-off and
-        their closest points are not defined (parallel vertical fibres, e.g.); nor do lines
-        meeting within 1e-6 L of an end: an end resting on a side (an end-to-side contact)
-        swings past the other line there without passing through the fibre."""
-        la, lb = line_parameters(state.centres[a], state.directions[a], state.centres[b], state.directions[b])
-        angle = np.linalg.norm(np.cross(state.directions[a], state.directions[b]), axis=1)
-        reach = 0.5 - 1e-6
-        inside = (np.abs(la) <= reach) & (np.abs(lb) <= reach) & (angle > 1e-6)
-        triple = np.einsum("ij,ij->i", state.centres[a] - state.centres[b],
-                           np.cross(state.directions[a], state.directions[b]))
-        return inside, np.sign(triple)
-
-    def step(self, model, state, report):
-        self.steps += 1
-        gap, _, _ = sphere_fibre_geometry(state.sphere_position, model.sphere_diameter,
-                                          state.centres, state.directions)
-        self.min_gap = min(self.min_gap, float(gap.min(initial=math.inf)))
-        if len(report.forces):
-            assert np.all(report.forces >= 0.0)
-            self.forces += int(np.count_nonzero(report.forces > 0))
-        self.max_upward_speed = max(self.max_upward_speed, float(report.sphere_velocity[2]))
-        self.max_rise = max(self.max_rise, state.sphere_position[2] - self.previous.sphere_position[2])
-        # crossing oracle: any pair with a moving member whose lines meet inside both fibres
-        # at both ends of the step must keep the sign of its triple product
-        moved = np.flatnonzero(np.any(state.centres != self.previous.centres, axis=1))
-        if moved.size:
-            near = np.linalg.norm(state.centres[moved][:, None] - state.centres[None], axis=2) < 1.0
-            ia, ib = np.nonzero(near)
-            a, b = moved[ia], ib
-            keep = a != b
-            a, b = a[keep], b[keep]
-            inside_now, sign_now = self._inside_signs(state, a, b)
-            inside_before, sign_before = self._inside_signs(self.previous, a, b)
-            self.crossings += int(np.count_nonzero(inside_now & inside_before & (sign_now != sign_before)))
-        self.previous = state.copy()
-
-    def finish(self, model, state, summary):
-        pass
 
 
 @pytest.mark.parametrize("seed", [4, 5])
@@ -96,7 +39,7 @@ def test_random_dense_run_keeps_every_invariant(seed):
     if seed == 5:   # this realization has side contacts reaching an end and turning back
         assert summary["events"]["side_contact_reached_end"] > 0
         assert summary["events"]["end_contact_became_side"] > 0
-    assert checker.crossings == 0
+    assert checker.crossings == 0 and checker.negative_forces == 0 and not checker.nan
     assert checker.min_gap >= 0.0                 # sphere-fibre distance >= sigma/2
     assert checker.max_upward_speed <= 1e-12       # non-negative dissipation W.U >= 0
     assert checker.max_rise <= 1e-6               # drift correction moves the sphere up by < 1e-6 L

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from test_engine import InvariantChecker
 from tfibre.engine import Simulation
+from tfibre.invariants import InvariantChecker
 from tfibre.scene import load_scene
 
 SMALL = ["column.width=3", "column.depth=3", "column.height=16", "numerics.max_wall_seconds=60"]
@@ -24,6 +24,7 @@ def _run(sets, configuration=None):
     path = np.asarray(summary["path_samples"])
     assert np.all(np.isfinite(path))
     assert checker.crossings == 0 and checker.min_gap >= 0.0
+    assert checker.negative_forces == 0 and not checker.nan
     assert checker.max_upward_speed <= 1e-12 and checker.max_rise <= 1e-6
     return summary
 
