@@ -24,6 +24,7 @@ import tempfile
 
 import numpy as np
 
+from tfibre import theory
 from tfibre.engine import Simulation
 from tfibre.observables import confidence_interval
 from tfibre.scene import PRESETS, load_scene
@@ -54,7 +55,7 @@ def slide_error(max_step, integrator, sigma=0.5, theta0=math.radians(30.0)):
         simulation = Simulation(scene)
         simulation.run()
     times, positions, _ = simulation.trajectory.arrays()
-    exact = 2.0 + radius * math.log(1.0 / math.tan(theta0 / 2)) - radius * math.cos(theta0)
+    exact = 2.0 + theory.pinned_fibre_slide_time(sigma, theta0) - radius * math.cos(theta0)
     return abs(crossing_time(times, 9.0 - positions[:, 2], 2.0) - exact), simulation.steps
 
 

@@ -10,6 +10,7 @@ from tfibre import mobility
 from tfibre.contacts import sphere_fibre_geometry
 from tfibre.constraints import contact_geometry
 from tfibre.engine import Simulation
+from tfibre import theory
 from tfibre.invariants import InvariantChecker
 from tfibre.scene import load_scene
 
@@ -224,11 +225,9 @@ def _slide_round_a_pinned_fibre(tmp_path, max_step, integrator):
     """A sphere (sigma = 0.5) dropped onto a pinned horizontal fibre with its centre R sin(30 deg)
     off the fibre's axis (R = sigma/2); returns (time at which the centre reaches z = 7, exact).
 
-    Frictionless, the sphere slides round at the tangential part of its free-fall velocity:
-    d theta/dt = U0 sin(theta)/R (theta from the top), so tan(theta/2) = tan(theta0/2) e^(U0 t/R)
-    and it leaves at theta = pi/2 after R ln(1/tan(theta0/2)); it would have fallen the
-    R cos(theta0) of the slide in R cos(theta0)/U0. From z = 9 to z = 7 (the fibre at z = 8):
-    t = 2 + R ln(1/tan(theta0/2)) - R cos(theta0)."""
+    The slide round the fibre takes theory.pinned_fibre_slide_time; the sphere would have
+    fallen the R cos(theta0) of the slide in R cos(theta0)/U0. From z = 9 to z = 7 (the fibre
+    at z = 8): t = 2 + slide time - R cos(theta0)."""
     from tfibre.observables import crossing_time
 
     sigma, theta0 = 0.5, math.radians(30.0)
@@ -243,7 +242,7 @@ def _slide_round_a_pinned_fibre(tmp_path, max_step, integrator):
     simulation = Simulation(scene)
     assert simulation.run()["status"] == "completed"
     times, positions, _ = simulation.trajectory.arrays()
-    exact = 2.0 + radius * math.log(1.0 / math.tan(theta0 / 2)) - radius * math.cos(theta0)
+    exact = 2.0 + theory.pinned_fibre_slide_time(sigma, theta0) - radius * math.cos(theta0)
     return crossing_time(times, 9.0 - positions[:, 2], 2.0), exact
 
 

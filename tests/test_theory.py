@@ -380,3 +380,18 @@ def test_monolayer_regime_requires_small_sphere_and_dilute_monolayer():
 def test_invalid_inputs_raise_value_error_naming_the_parameter(call, name):
     with pytest.raises(ValueError, match=rf"^{name} must be"):
         call()
+
+
+def test_pinned_fibre_slide_time_matches_integrating_the_sliding_motion():
+    """d theta/dt = U0 sin(theta)/R from theta0 until the normal force vanishes at pi/2."""
+    from scipy.integrate import solve_ivp
+
+    for sigma, theta0 in ((0.5, math.radians(30.0)), (0.1, 0.05), (2.0, 1.2)):
+        radius = sigma / 2
+        reach = lambda t, y: y[0] - math.pi / 2
+        reach.terminal = True
+        solution = solve_ivp(lambda t, y: [math.sin(y[0]) / radius], (0, 100), [theta0], events=reach,
+                             rtol=1e-12, atol=1e-14)
+        assert theory.pinned_fibre_slide_time(sigma, theta0) == pytest.approx(solution.t_events[0][0], rel=1e-9)
+    with pytest.raises(ValueError, match="angle"):
+        theory.pinned_fibre_slide_time(0.5, 2.0)

@@ -269,3 +269,20 @@ def monolayer_regime(concentration, sphere_diameter, aspect_ratio, margin=3.0):
     ok = ((margin / aspect_ratio <= sphere_diameter) & (sphere_diameter <= 1.0 / margin)
           & (concentration <= 1.0 / margin))
     return bool(ok) if np.ndim(ok) == 0 else ok
+
+
+def pinned_fibre_slide_time(sphere_diameter, angle):
+    """Time [L/U0] a sphere takes to slide round a pinned, infinitely thin horizontal fibre.
+
+    Frictionless and without hydrodynamics the sphere moves at the part of its
+    free-fall velocity U0 tangential to the contact: with theta the angle of
+    the contact normal from the vertical and R = sigma/2, d theta/dt = U0
+    sin(theta) / R, so tan(theta/2) = tan(theta0/2) e^(U0 t/R). The normal force
+    vanishes at theta = pi/2, where the sphere leaves: after
+    R ln(1/tan(theta0/2)), from a first touch at theta0 = `angle` (the sphere
+    dropped R sin(theta0) off the fibre's axis). Derived here; the paper is
+    silent on it. tests/test_theory.py checks it against solve_ivp.
+    """
+    radius = 0.5 * _positive("sphere_diameter", sphere_diameter)
+    angle = _finite("angle", angle, lambda a: (a > 0) & (a < 0.5 * np.pi), "in (0, pi/2) rad")
+    return _out(radius * np.log(1.0 / np.tan(0.5 * angle)))
