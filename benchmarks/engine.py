@@ -1,22 +1,28 @@
 """Benchmark: wall time per realization, old commit against this tree; candidate search against movers.
 
     python benchmarks/engine.py [--seeds 3] [--against 44b5cb9] [--out benchmarks/results.md]
+        [--scenes paper-n1,paper-n12] [--sections realizations,candidates,all-movers,broad-phase]
+        [--old-budget 0]
 
-1. Realizations of paper-n1 (nL^3 = 1, 8 x 8 x 64, 4,096 fibres) and
-   paper-n12 (nL^3 = 12, 8 x 8 x 32, 24,576 fibres), no hydrodynamics, run by
-   this tree and by the commit `--against` (checked out in a temporary git
+1. Realizations of the `--scenes` (default paper-n1: nL^3 = 1, 8 x 8 x 64, 4,096
+   fibres, and paper-n12: nL^3 = 12, 8 x 8 x 32, 24,576 fibres; also the large-sphere
+   points of Figs. 9-11, named sigmaS-nC, e.g. sigma10-n0.6, sigma5-n0.6, sigma2-n11.4:
+   the scene of demos/sweeps/figures/drag-nC-sS.toml with r = 20), no hydrodynamics,
+   run by this tree and by the commit `--against` (checked out in a temporary git
    worktree), interleaved one realization at a time in fresh processes on the
    same machine. The time is the summary's `wall_seconds` (the event loop,
-   without start-up). The table says on how many seeds C_d and steps are the same:
-   the redesign changed no result but where the drift projection had pushed a body
-   into another (README, "Performance").
+   without start-up). The table says on how many seeds C_d and steps are the same
+   (README, "Performance"). `--old-budget S` stops the old commit's realizations
+   after S seconds (numerics.max_wall_seconds; 0: none) and the table then also
+   compares the fall per wall second, for realizations the old code takes too long for.
 2. The candidate search of one step (broadphase.BroadPhase.candidates) on
    paper-n12 with m movers (1k, 5k, all 24,576) at random speeds, against the
    m^2 all-pairs search the engine made before for the moving-moving pairs.
 3. A realization of paper-n1 with every fibre declared movable
    (numerics.moving_fibres = "all"): the whole loop with 4,096 movers.
 4. The broad-phase query, Taichi grid against NumPy brute force, side by side.
-Targets on the 2-core machine: < 15 s per realization at nL^3 = 1, < 90 s at 12.
+Targets on the 2-core machine: < 15 s per realization at nL^3 = 1, < 90 s at 12;
+< 5 min for sigma10-n0.6 and sigma2-n11.4 (issue 13).
 """
 
 import argparse
@@ -33,7 +39,30 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RUN = ("import json, sys; from tfibre.engine import Simulation; from tfibre.scene import load_scene; "
        "s = Simulation(load_scene(sys.argv[1], sys.argv[2:])).run(); "
-       "print(json.dumps({k: s[k] for k in ('wall_seconds', 'drag_coefficient', 'steps', 'events')}))")
+       "print(json.dumps({k: s[k] for k in ('wall_seconds', 'drag_coefficient', 'steps', 'events', "
+       "'status', 'fall_distance', 'fibre_count')}))")
+FIGURE_SCENES = os.path.join(ROOT, "demos", "sweeps", "figures")
+
+
+def _toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return json.dumps(value) if isinstance(value, str) else repr(value)
+
+
+def scene_of(name: str) -> tuple[str, list]:
+    """(base scene, overrides) of a benchmark scene: a built-in name, or sigmaS-nC, the
+    Figs. 9-11 point of demos/sweeps/figures/drag-nC-sS.toml (its keys, r = 20)."""
+    if not name.startswith("sigma"):
+        return name, []
+    sigma, concentration = name[len("sigma"):].split("-n")
+    import tomllib
+    with open(os.path.join(FIGURE_SCENES, f"drag-n{concentration}-s{sigma}.toml"), "rb") as handle:
+        table = tomllib.load(handle)
+    keys = dict(table["sweep"]["set"])
+    keys.setdefault("fibres.aspect_ratio", 20.0)
+    keys["scene.name"] = name
+    return table["sweep"]["base"], [f"{k}={_toml_value(v)}" for k, v in keys.items()]
 
 
 def run_in(tree, name, sets):
@@ -43,20 +72,23 @@ def run_in(tree, name, sets):
     return json.loads(out.strip().splitlines()[-1])
 
 
-def old_against_new(against, seeds):
+def old_against_new(against, seeds, scenes=("paper-n1", "paper-n12"), old_budget=0.0):
     rows = []
     with tempfile.TemporaryDirectory() as folder:
         tree = os.path.join(folder, "old")
         subprocess.run(["git", "-C", ROOT, "worktree", "add", "--detach", "-q", tree, against], check=True)
         try:
-            for name, fibres in (("paper-n1", 4096), ("paper-n12", 24576)):
+            for name in scenes:
+                base, keys = scene_of(name)
                 old, new = [], []
                 for seed in range(1, seeds + 1):
-                    sets = [f"scene.seed={seed}"]
-                    old.append(run_in(tree, name, sets))
-                    new.append(run_in(ROOT, name, sets))
-                    print(name, seed, old[-1]["wall_seconds"], new[-1]["wall_seconds"], flush=True)
-                rows.append((name, fibres, old, new))
+                    sets = keys + [f"scene.seed={seed}"]
+                    budget = [f"numerics.max_wall_seconds={old_budget:g}"] if old_budget else []
+                    old.append(run_in(tree, base, sets + budget))
+                    new.append(run_in(ROOT, base, sets))
+                    print(name, seed, old[-1]["wall_seconds"], old[-1]["status"], new[-1]["wall_seconds"],
+                          new[-1]["status"], flush=True)
+                rows.append((name, new[0]["fibre_count"], old, new))
         finally:
             subprocess.run(["git", "-C", ROOT, "worktree", "remove", "--force", tree], check=True)
     return rows
@@ -117,8 +149,12 @@ def broad_phase(name, queries, repeats):
     for _ in range(max(1, repeats // 10)):
         slow = brute_force_neighbours(points, radii, state.centres, include)
     brute_time = (time.perf_counter() - start) / max(1, repeats // 10)
-    assert np.array_equal(fast, slow)
-    return grid_time, brute_time
+    start = time.perf_counter()
+    for _ in range(repeats):
+        cells = grid.query(points, radii, state.centres, include, method="cells")
+    cells_time = (time.perf_counter() - start) / repeats
+    assert np.array_equal(fast, slow) and np.array_equal(cells, slow)
+    return grid_time, brute_time, cells_time
 
 
 def main():
@@ -126,26 +162,46 @@ def main():
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--against", default="44b5cb9", help="the commit to compare with")
     parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results.md"))
+    parser.add_argument("--scenes", default="paper-n1,paper-n12",
+                        help="comma-separated: built-in scenes and sigmaS-nC figure points (sigma10-n0.6)")
+    parser.add_argument("--sections", default="realizations,candidates,all-movers,broad-phase",
+                        help="which parts to run (comma-separated)")
+    parser.add_argument("--old-budget", type=float, default=0.0,
+                        help="stop the old commit's realizations after this many seconds (0: none)")
     args = parser.parse_args()
+    sections = set(args.sections.split(","))
     load = os.getloadavg()[0]
+    command = " ".join(["python benchmarks/engine.py"] + sys.argv[1:])
     lines = [f"# Engine benchmark ({platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-             f"load average {load:.1f} at the start)", "",
-             f"Command: `python benchmarks/engine.py --seeds {args.seeds} --against {args.against}`", "",
-             f"Wall time per realization (the event loop), commit {args.against} against this tree, "
-             "interleaved, same seeds:", "",
-             "| scene | fibres | realizations | old s (mean, max) | new s (mean, max) | new / old | "
-             "events / realization | steps / realization | same C_d and steps |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for name, fibres, old, new in old_against_new(args.against, args.seeds):
-        t_old = np.array([r["wall_seconds"] for r in old])
-        t_new = np.array([r["wall_seconds"] for r in new])
-        events = np.mean([sum(r["events"].values()) for r in new])
-        steps = np.mean([r["steps"] for r in new])
-        same = sum(o["drag_coefficient"] == n["drag_coefficient"] and o["steps"] == n["steps"]
-                   for o, n in zip(old, new))
-        lines.append(f"| {name} | {fibres} | {args.seeds} | {t_old.mean():.2f}, {t_old.max():.2f} | "
-                     f"{t_new.mean():.2f}, {t_new.max():.2f} | {t_new.sum() / t_old.sum():.2f} | "
-                     f"{events:.0f} | {steps:.0f} | {same} of {len(old)} |")
+             f"load average {load:.1f} at the start)", "", f"Command: `{command}`"]
+    if "realizations" in sections:
+        lines += ["", f"Wall time per realization (the event loop), commit {args.against} against this tree, "
+                  "interleaved, same seeds"
+                  + (f"; the old commit's runs stopped after {args.old_budget:g} s, so the fall per wall "
+                     "second (L/s) compares them" if args.old_budget else "") + ":", "",
+                  "| scene | fibres | realizations | old s (mean, max) | new s (mean, max) | new / old | "
+                  "old, new L fallen per wall s | new status | events / realization | steps / realization | "
+                  "same C_d and steps |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+        scenes = [name for name in args.scenes.split(",") if name]
+        for name, fibres, old, new in old_against_new(args.against, args.seeds, scenes, args.old_budget):
+            t_old = np.array([r["wall_seconds"] for r in old])
+            t_new = np.array([r["wall_seconds"] for r in new])
+            rate_old = sum(r["fall_distance"] for r in old) / t_old.sum()
+            rate_new = sum(r["fall_distance"] for r in new) / t_new.sum()
+            events = np.mean([sum(r["events"].values()) for r in new])
+            steps = np.mean([r["steps"] for r in new])
+            status = ", ".join(sorted({r["status"] for r in new}))
+            stopped = sum(r["status"] == "wall_limit" for r in old)
+            same = sum(o["drag_coefficient"] == n["drag_coefficient"] and o["steps"] == n["steps"]
+                       for o, n in zip(old, new))
+            same_text = f"{same} of {len(old)}" + (f" (old stopped by the budget: {stopped})" if stopped else "")
+            ratio = f"{t_new.sum() / t_old.sum():.2f}" if not stopped else f"{rate_old / rate_new:.2f} (by L/s)"
+            lines.append(f"| {name} | {fibres} | {args.seeds} | {t_old.mean():.2f}, {t_old.max():.2f} | "
+                         f"{t_new.mean():.2f}, {t_new.max():.2f} | {ratio} | {rate_old:.3f}, {rate_new:.3f} | "
+                         f"{status} | {events:.0f} | {steps:.0f} | {same_text} |")
+    if "candidates" not in sections:
+        return finish(args, lines, sections)
     lines += ["", "Candidate search of one step on paper-n12 (24,576 fibres) with m movers at random "
               "speeds in [0, 1] U0, step 0.025 (mean of 20):", "",
               "| movers m | candidate pairs | BroadPhase.candidates ms | per mover us | "
@@ -154,23 +210,40 @@ def main():
         before = f"{old_time * 1e3:.1f}" if old_time is not None else f"not run ({all_pairs:.1e} pairs)"
         lines.append(f"| {m} | {pairs} | {grid_time * 1e3:.1f} | {grid_time / m * 1e6:.2f} | {before} | "
                      f"{all_pairs:.2e} |")
+    return finish(args, lines, sections)
+
+
+def finish(args, lines, sections):
+    """The remaining sections (all-movers, broad-phase), then write the table."""
+    if "all-movers" in sections:
+        all_movers(lines)
+    if "broad-phase" in sections:
+        broad_phase_table(lines)
+    with open(args.out, "w") as stream:
+        stream.write("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+def all_movers(lines):
     everyone = run_in(ROOT, "paper-n1", ['numerics.moving_fibres="all"'])
     cluster = run_in(ROOT, "paper-n1", [])
     lines += ["", f"paper-n1 (seed 1) with every fibre movable (numerics.moving_fibres = \"all\", 4,096 movers): "
               f"{everyone['wall_seconds']:.1f} s, {everyone['steps']} steps, C_d {everyone['drag_coefficient']:.10f}; "
               f"cluster rule: {cluster['wall_seconds']:.1f} s, {cluster['steps']} steps, "
               f"C_d {cluster['drag_coefficient']:.10f}."]
+
+
+def broad_phase_table(lines):
     lines += ["", "Broad phase, one query batch (radius 1.05 L) against all fibres, same results checked equal "
-              "(the engine uses the brute force where queries x fibres <= 8192):", "",
-              "| scene | queries | Taichi grid ms | NumPy brute force ms | ratio |", "|---|---|---|---|---|"]
+              "(the engine uses the brute force where queries x fibres <= 8192, else the NumPy search of "
+              "the grid cells where they hold at most 4,096 fibres, else the Taichi kernel):", "",
+              "| scene | queries | Taichi grid ms | NumPy brute force ms | NumPy grid cells ms | "
+              "brute / Taichi |", "|---|---|---|---|---|---|"]
     for name in ("paper-n1", "paper-n12"):
         for queries in (1, 30):
-            grid_time, brute_time = broad_phase(name, queries, 200)
+            grid_time, brute_time, cells_time = broad_phase(name, queries, 200)
             lines.append(f"| {name} | {queries} | {grid_time * 1e3:.3f} | {brute_time * 1e3:.3f} | "
-                         f"{brute_time / grid_time:.1f} |")
-    with open(args.out, "w") as stream:
-        stream.write("\n".join(lines) + "\n")
-    print("\n".join(lines))
+                         f"{cells_time * 1e3:.3f} | {brute_time / grid_time:.1f} |")
 
 
 if __name__ == "__main__":

@@ -35,9 +35,11 @@ def move_within(rng, centres, fraction, distance):
 def assert_same_pairs(grid, points, radii, centres, include):
     found = grid.query(points, radii, centres, include, method="grid")
     expected = brute_force_neighbours(points, radii, centres, include)
-    assert found.dtype == expected.dtype == np.int32
+    cells = grid.query(points, radii, centres, include, method="cells")     # the NumPy search of the cells
+    assert found.dtype == expected.dtype == cells.dtype == np.int32
     assert found.shape == expected.shape
     np.testing.assert_array_equal(found, expected)
+    np.testing.assert_array_equal(cells, expected)
     return found
 
 
@@ -260,3 +262,26 @@ def test_auto_query_uses_the_brute_force_only_where_it_is_cheaper_and_agrees():
         assert (count * 3000 <= BRUTE_FORCE_PAIRS) == (count <= 2)
         np.testing.assert_array_equal(grid.query(points, radii, centres, include),
                                       grid.query(points, radii, centres, include, method="grid"))
+
+
+def test_auto_query_searches_the_cells_in_numpy_where_they_hold_few_fibres():
+    """A big sphere's query (radius 5.5 L) among 20,000 fibres: the cells hold few enough for
+    NumPy, and the pairs are the Taichi kernel's and the brute force's; radii at the exact
+    distance of a fibre, plus or minus a few ulps, decide alike."""
+    from tfibre.broadphase import NUMPY_GRID_FIBRES
+
+    rng = np.random.default_rng(6)
+    centres = rng.uniform(0.0, 30.0, (20000, 3))
+    grid = Grid.build(centres, np.full(3, -1.0), np.full(3, 31.0))
+    include = (rng.random(20000) < 0.9).astype(np.int32)
+    point = np.array([[15.0, 15.0, 15.0]])
+    _, slots = grid._cell_slots(point, np.array([5.5]), NUMPY_GRID_FIBRES)
+    assert 0 < len(slots) <= NUMPY_GRID_FIBRES
+    for radius in (5.5, 1.0, 0.0):
+        np.testing.assert_array_equal(grid.query(point, np.array([radius]), centres, include),
+                                      grid.query(point, np.array([radius]), centres, include, method="grid"))
+    points = centres[rng.integers(0, 20000, 40)] + rng.normal(0.0, 0.01, (40, 3))
+    offset = centres[rng.integers(0, 20000, 40)] - points
+    radii = np.minimum(np.sqrt(offset[:, 0] ** 2 + offset[:, 1] ** 2 + offset[:, 2] ** 2), 2.0)
+    radii *= 1 + rng.integers(-3, 4, 40) * 2.2e-16
+    assert_same_pairs(grid, points, radii, centres, include)

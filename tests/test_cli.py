@@ -1,9 +1,11 @@
 """The command line: outputs of `tfibre run`, and one clear line with exit 2 for every bad input."""
 
 import json
+import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -106,8 +108,61 @@ def test_caged_run_exits_3_and_reports_no_drag(tmp_path):
              directions=np.array([[1.0, 0, 0], [1.0, 0, 0]]), sphere_position=np.array([3.0, 3.0, 10.5]))
     summary = tmp_path / "s.json"
     result = _run("run", "--set", f"fibres.configuration={config}", "--set", "fibres.pinned=true",
-                  "--set", "numerics.stall_time=1", "--summary", str(summary), "--quiet")
+                  "--set", "numerics.stall_time=1", "--set", "column.height=16", "--summary", str(summary), "--quiet")
     assert result.returncode == 3
     assert "no progress" in result.stderr
     data = json.loads(summary.read_text())
     assert data["status"] == "stalled" and data["drag_coefficient"] is None
+
+
+# ---------------------------------------------------------------- failing early and cleanly
+
+LONG = ["--set", "column.height=2000", "--quiet"]    # minutes of simulation: a check after the run times out
+
+
+def _unwritable_paths(tmp_path):
+    """(label, path) of outputs that cannot be written: a folder, under a file, in a read-only folder."""
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "file").write_text("")
+    cases = [("a folder", tmp_path / "folder"), ("under a file", tmp_path / "file" / "out")]
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    if not os.access(locked, os.W_OK):    # root writes anywhere: then this case does not exist
+        cases.append(("a read-only folder", locked / "out"))
+    return cases
+
+
+@pytest.mark.parametrize("flag", ["--summary", "--snapshot-out", "--record"])
+def test_unwritable_output_paths_are_refused_before_the_run(flag, tmp_path):
+    """--summary, --snapshot-out and --record that cannot be written: one line naming the path,
+    exit 2, no traceback, and no run (a 2000 L column would take minutes)."""
+    for label, path in _unwritable_paths(tmp_path):
+        extra = ["--snapshots", "1"] if flag == "--snapshot-out" else []
+        summary = [] if flag == "--summary" else ["--summary", str(tmp_path / "s.json")]
+        started = time.monotonic()
+        result = _run("run", *LONG, *extra, *summary, flag, str(path))
+        assert result.returncode == 2, (label, result.stderr)
+        lines = result.stderr.strip().splitlines()
+        assert len(lines) == 1 and "Traceback" not in result.stderr, (label, result.stderr)
+        assert str(path.parent if label == "under a file" else path) in lines[0] or str(path) in lines[0]
+        assert time.monotonic() - started < 60, label
+        assert not (tmp_path / "s.json").exists()
+
+
+def test_tiny_sample_interval_is_refused_naming_the_key(tmp_path):
+    result = _run("run", "--set", "output.sample_interval=1e-9", "--summary", str(tmp_path / "s.json"))
+    assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
+    assert "output.sample_interval" in result.stderr and "GiB" in result.stderr
+    assert not (tmp_path / "s.json").exists()
+
+
+def test_inspect_into_a_closed_pipe_exits_141_quietly():
+    """`tfibre inspect FILE | head`: the reader left before tfibre wrote; nothing on stderr."""
+    recording = Path(__file__).resolve().parent.parent / "recordings" / "default.rrd"
+    process = subprocess.Popen([sys.executable, "-m", "tfibre", "inspect", str(recording)],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    process.stdout.close()
+    error = process.stderr.read().decode()
+    process.wait(timeout=120)
+    assert error == "" and process.returncode == 141

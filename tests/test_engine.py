@@ -140,7 +140,8 @@ def test_caged_sphere_is_reported_as_no_progress(tmp_path):
     path = tmp_path / "cage.npz"
     np.savez(path, centres=np.array([[3.0, 2.85, 10.0], [3.0, 3.15, 10.0]]),
              directions=np.array([[1.0, 0, 0], [1.0, 0, 0]]), sphere_position=np.array([3.0, 3.0, 10.5]))
-    scene = _scene(f"fibres.configuration={path}", "fibres.pinned=true", "numerics.stall_time=2")
+    scene = _scene(f"fibres.configuration={path}", "fibres.pinned=true", "numerics.stall_time=2",
+                   "column.height=16")     # the sphere at z = 10.5 starts above the C_d window
     summary = Simulation(scene).run()
     assert summary["status"] == "stalled"
     assert summary["drag_coefficient"] is None

@@ -89,3 +89,45 @@ def test_which_fibres_move_is_the_mobility_s_choice():
     everyone = mobility.IsolatedBodies(20, 0.5, 6, rule="all")
     assert everyone.movers(None, cluster).tolist() == list(range(6))
     assert everyone.coupled(np.arange(6), np.array([3, 2, 3])).tolist() == [2, 3]
+
+
+def _dense_apply(operator, state, bodies, forces):
+    """IsolatedBodies.apply before it skipped the all-zero blocks: every block by one formula."""
+    rows = forces.T
+    count = rows.shape[0]
+    out = np.empty(forces.shape)
+    out[0:3] = operator.sphere * rows[:, 0:3].T
+    if len(bodies):
+        p = state.directions[bodies]
+        blocks = rows[:, 3:].reshape(count, len(bodies), 2, 3)
+        jx, jp = blocks[:, :, 0, :], blocks[:, :, 1, :]
+        vx = operator.translational * (jx + np.einsum("kmi,mi->km", jx, p)[..., None] * p)
+        vp = operator.rotational * (jp - np.einsum("kmi,mi->km", jp, p)[..., None] * p)
+        out[3:] = np.stack([vx, vp], axis=2).reshape(count, -1).T
+    return out
+
+
+@pytest.mark.parametrize("contacts, fibres", [(1, 1), (4, 3), (40, 30), (250, 220)])
+def test_operator_on_sparse_jacobians_is_the_dense_formula_bit_for_bit(contacts, fibres):
+    """M J^T computed block by block where J^T has a bit set equals the dense formula, zeros
+    (and a block of -0 entries) included; also on a dense random F."""
+    from tfibre.constraints import jacobian
+    from tfibre.state import SPHERE
+
+    rng = np.random.default_rng(contacts)
+    operator = mobility.IsolatedBodies(20.0, 2.0, fibres + 5)
+    directions = rng.standard_normal((fibres + 5, 3))
+    state = type("S", (), {"directions": directions / np.linalg.norm(directions, axis=1, keepdims=True)})()
+    bodies = np.sort(rng.choice(fibres + 5, fibres, replace=False))
+    a = rng.choice(np.concatenate([[SPHERE], bodies]), contacts)
+    b = rng.choice(bodies, contacts)
+    pairs = np.column_stack([a, b])
+    normal = rng.standard_normal((contacts, 3))
+    normal[0, 1] = 0.0                                    # -0 entries where side * 0
+    J = jacobian(pairs, rng.uniform(-0.5, 0.5, (contacts, 2)), normal, bodies, fibres + 5)
+    J[0, 3:9] = -0.0                                      # a block of negative zeros only
+    dense = rng.standard_normal(J.shape)
+    for forces in (J.T, dense.T, np.ascontiguousarray(dense.T)):        # the last: the dense path
+        fast, slow = operator.apply(state, bodies, forces), _dense_apply(operator, state, bodies, forces)
+        assert fast.flags.c_contiguous and slow.flags.c_contiguous
+        assert np.array_equal(fast.view(np.int64), slow.view(np.int64))      # signs of zeros too

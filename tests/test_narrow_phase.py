@@ -499,3 +499,63 @@ def test_first_of_several_exits_is_reported():
 def test_slide_off_times_of_nothing_is_empty():
     empty = np.zeros((0, 3))
     assert slide_off_times(*(empty,) * 8, 0.05).shape == (0,)
+
+
+# ------------------------------------------------------------------ exact fast paths
+
+def _approaches(rng, count, sigma):
+    """Fibres near a sphere of diameter sigma at the origin: gaps from 1e-12 to 1 L, some grazing,
+    some static, some moving and spinning; the sphere falls at a random speed."""
+    direction = unit(rng.standard_normal((count, 3)))
+    normal = unit(np.cross(direction, rng.standard_normal((count, 3))))
+    gap = 10.0 ** rng.uniform(-12, 0, count)
+    centres = normal * (0.5 * sigma + gap)[:, None] + direction * rng.uniform(-0.7, 0.7, (count, 1))
+    moving = rng.random(count) < 0.5
+    velocities = np.where(moving[:, None], rng.normal(0.0, 0.3, (count, 3)), 0.0)
+    spins = np.where(moving[:, None], np.cross(rng.normal(0.0, 0.5, (count, 3)), direction), 0.0)
+    sphere_velocity = np.array([0.0, 0.0, -1.0]) * rng.uniform(0.1, 1.0) + rng.normal(0.0, 0.05, 3)
+    return np.zeros(3), sphere_velocity, centres, velocities, direction, spins
+
+
+@pytest.mark.parametrize("sigma", [0.1, 2.0, 10.0])
+def test_sphere_touch_times_scalar_tail_is_the_vector_loop_bit_for_bit(sigma, monkeypatch):
+    """The last few approaches advance in Python floats (contacts._advance_one): the same
+    times and touches, bit for bit, as the NumPy loop run to the end (SCALAR_APPROACHES = 0)."""
+    import tfibre.contacts as contacts
+    rng = np.random.default_rng(11)
+    for trial in range(60):
+        count = int(rng.integers(1, 12))
+        sphere, velocity, centres, v, p, w = _approaches(rng, count, sigma)
+        horizon = float(rng.choice([0.025, 0.0025, 0.1]))
+        iterations = int(rng.choice([3, 50, 200]))
+        args = (sphere, velocity, sigma, centres, v, p, w, horizon)
+        fast = contacts.sphere_touch_times(*args, touch_tolerance=1e-11, max_iterations=iterations)
+        monkeypatch.setattr(contacts, "SCALAR_APPROACHES", 0)
+        slow = contacts.sphere_touch_times(*args, touch_tolerance=1e-11, max_iterations=iterations)
+        monkeypatch.undo()
+        assert np.array_equal(fast[0], slow[0]) and np.array_equal(fast[1], slow[1]), trial
+
+
+def test_crossing_bisection_in_python_floats_is_the_vector_bisection_bit_for_bit(monkeypatch):
+    """A few crossing brackets are bisected in Python floats (contacts._bisect_cubic): the
+    same crossing times and signs, bit for bit, as the NumPy bisection (SCALAR_BISECTIONS = 0)."""
+    import tfibre.contacts as contacts
+    rng = np.random.default_rng(12)
+    for trial in range(200):
+        count = int(rng.integers(1, 12))
+        xa = rng.uniform(-0.3, 0.3, (count, 3))
+        xb = rng.uniform(-0.3, 0.3, (count, 3))
+        pa, pb = unit(rng.standard_normal((count, 3))), unit(rng.standard_normal((count, 3)))
+        va, vb = rng.normal(0, 1, (count, 3)), np.where(rng.random((count, 1)) < 0.5, 0.0, rng.normal(0, 1, (count, 3)))
+        wa, wb = np.cross(rng.normal(0, 2, (count, 3)), pa), np.cross(rng.normal(0, 2, (count, 3)), pb)
+        args = (xa, va, pa, wa, xb, vb, pb, wb, float(rng.choice([0.025, 0.1, 0.5])))
+        fast = contacts.fibre_crossing_times(*args)
+        monkeypatch.setattr(contacts, "SCALAR_BISECTIONS", 0)
+        slow = contacts.fibre_crossing_times(*args)
+        monkeypatch.undo()
+        assert np.array_equal(fast[0], slow[0]) and np.array_equal(fast[1], slow[1]), trial
+    low, high = np.array([0.0, 0.0, 0.1]), np.array([1.0, 0.5, 0.3])
+    coeff = np.array([[-1.0, 2.0, 0.0, 0.0], [0.3, -1.0, 0.0, 1e-3], [np.nan, 1.0, 0.0, 0.0]])
+    expected = contacts._bisect(lambda t: ((coeff[:, 3] * t + coeff[:, 2]) * t + coeff[:, 1]) * t + coeff[:, 0],
+                                low, high)[0]
+    assert np.array_equal(contacts._bisect_cubic(coeff, low, high), expected, equal_nan=True)

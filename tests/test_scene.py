@@ -77,7 +77,7 @@ def test_builtin_list():
     # no subnormals: once Taichi is initialized in the process, the CPU flushes them to zero
     ratio=st.floats(1.0, 1e6, exclude_min=True, allow_subnormal=False),
     concentration=st.floats(0.0, 2.0, allow_subnormal=False),
-    step=st.floats(1e-12, 1.0, allow_subnormal=False),
+    step=st.floats(1e-5, 1.0, allow_subnormal=False),   # smaller steps do not fit in memory (refused)
     events=st.integers(1, 10**12),
 )
 def test_round_trip_random(tmp_path_factory, name, seed, ratio, concentration, step, events):
@@ -331,3 +331,149 @@ def test_every_preset_runs_a_short_scene_to_completion():
         assert summary["status"] == "completed" and summary["max_sphere_rise"] <= 1e-9
         steps[preset] = summary["steps"]
     assert steps["fast"] < steps["default"] < steps["accurate"]
+
+
+# -- failing early: memory, the sphere's start, configurations ----------------------------
+
+@pytest.mark.parametrize("override, key", [
+    ("output.sample_interval=1e-9", "output.sample_interval"),
+    ("output.depth_bin=1e-9", "output.depth_bin"),
+    ("numerics.max_step=1e-8", "numerics.max_step"),
+])
+def test_scenes_that_cannot_fit_in_memory_are_refused_naming_the_key(override, key, monkeypatch):
+    monkeypatch.delenv("TFIBRE_MEMORY_GIB", raising=False)
+    message = error_of(load_scene, None, [override])
+    assert message.count(key) == 1 and "GiB" in message and "8 GiB limit" in message
+    bound = float(re.search(r"valid: at least ([0-9.e+-]+) here", message).group(1))
+    section, name = key.split(".")
+    assert getattr(getattr(load_scene(None, [f"{key}={bound * 1.01}"]), section), name) > bound
+
+
+def test_very_wide_empty_column_is_refused_by_its_grid(monkeypatch):
+    monkeypatch.delenv("TFIBRE_MEMORY_GIB", raising=False)
+    sets = ["fibres.concentration=0", "column.width=100000", "column.depth=100000"]
+    assert "broad-phase grid" in error_of(load_scene, None, sets)
+    assert "column.width" in error_of(load_scene, None, sets)
+    load_scene(None, ["fibres.concentration=0", "column.width=2000", "column.depth=2000"])
+
+
+def test_memory_limit_is_set_by_the_environment(monkeypatch):
+    from tfibre.scene import MEMORY_LIMIT_GIB, estimate_memory, memory_limit_bytes
+
+    monkeypatch.delenv("TFIBRE_MEMORY_GIB", raising=False)
+    assert memory_limit_bytes() == MEMORY_LIMIT_GIB * 2**30 == 8 * 2**30
+    sets = ["output.sample_interval=1e-6"]     # a 25 L fall: 2.5e7 samples, about 19 GiB
+    error_of(load_scene, None, sets)
+    monkeypatch.setenv("TFIBRE_MEMORY_GIB", "64")
+    scene = load_scene(None, sets)
+    assert scene.output.sample_interval == 1e-6
+    assert 16 * 2**30 < estimate_memory(scene)["output.sample_interval"] < 64 * 2**30
+
+
+def test_default_start_height_is_auto_and_fits_any_sphere(tmp_path):
+    """"auto" keeps 1 L wherever the sphere there touches no fibre (so every scene valid before
+    keeps its start, bit for bit), and otherwise starts it clear of every fibre."""
+    from tfibre.scene import auto_start_height
+    from tfibre.state import initial_state
+
+    assert Scene().sphere.start_height == "auto"
+    for sigma in (0.02, 0.5, 0.99):
+        _, state = initial_state(load_scene(None, [f"sphere.diameter={sigma}"]))
+        assert state.sphere_position[2] == 24.0 + 1.0
+    for sigma in (3.0, 10.0):
+        scene = load_scene(None, [f"sphere.diameter={sigma}", "column.width=12", "column.depth=12"])
+        _, state = initial_state(scene)
+        assert state.sphere_position[2] == 24.0 + auto_start_height(sigma)
+        assert auto_start_height(sigma) == pytest.approx(0.5 + 0.5 * sigma + 0.01)
+    _, state = initial_state(load_scene(None, ["sphere.diameter=1.5", "fibres.concentration=0"]))
+    assert state.sphere_position[2] == 25.0                 # nothing in the way: 1 L as before
+    message = error_of(lambda: initial_state(load_scene(None, ["sphere.diameter=3", "sphere.start_height=1"])))
+    assert "sphere.start_height = 1.0" in message           # a height set by hand is kept
+    assert load_scene(None, ["sphere.start_height=auto"]) == load_scene(None, ['sphere.start_height="auto"'])
+    assert "sphere.start_height" in error_of(load_scene, None, ["sphere.start_height=high"])
+    assert load_scene(write(tmp_path, "s.toml", Scene().to_toml())) == Scene()
+
+
+def _configuration(tmp_path, fibres, sphere=None):
+    text = f"fibres = {fibres}\n" + (f"sphere_position = {sphere}\n" if sphere is not None else "")
+    return write(tmp_path, "config.toml", text)
+
+
+@pytest.mark.parametrize("sphere, part", [
+    ([-0.5, 2, 21], "outside the column's cross-section"),
+    ([2, 4.5, 21], "outside the column's cross-section"),
+    ([2, 2, 9.5], "inside the C_d window"),
+])
+def test_configuration_sphere_outside_the_section_or_inside_the_window_names_the_file(tmp_path, sphere, part):
+    path = _configuration(tmp_path, [[1, 1, 5, 1, 0, 0]], sphere)
+    message = error_of(load_configuration, path, SCENE)
+    assert message.startswith(path) and part in message and "sphere_position" in message
+    assert "start_height" not in message
+
+
+def test_configuration_sphere_on_a_fibre_names_the_file_not_the_start_height(tmp_path):
+    from tfibre.state import initial_state
+
+    path = _configuration(tmp_path, [[2, 2, 15, 1, 0, 0]], [2.1, 2, 15.1])
+    scene = load_scene(None, [f"fibres.configuration={path}", "column.width=4", "column.depth=4",
+                              "column.height=20"])
+    message = error_of(lambda: initial_state(scene))
+    assert message.startswith(path) and "sphere_position" in message and "fibre 0" in message
+    assert "start_height" not in message
+
+
+@pytest.mark.parametrize("fibres, pair", [
+    ([[1, 1, 5, 1, 0, 0], [3, 3, 8, 0, 0, 1], [1.2, 1, 5, 0, 1, 0]], "fibres 0 and 2"),       # crossing
+    ([[3, 3, 8, 0, 0, 1], [1, 1, 5, 1, 0, 0], [1.3, 1, 5, 1, 0, 0]], "fibres 1 and 2"),      # collinear overlap
+    ([[1, 1, 5, 0, 0, 1], [1, 1, 5.5, 1, 0, 0]], "fibres 0 and 1"),                          # end on side
+])
+def test_configuration_fibres_that_intersect_are_refused_naming_both(tmp_path, fibres, pair):
+    message = error_of(load_configuration, _configuration(tmp_path, fibres), SCENE)
+    assert pair in message and "touch or cross" in message
+
+
+def test_configuration_fibres_in_resting_contact_are_accepted(tmp_path):
+    """Fibres are infinitely thin lines: a saved state, with contacts 1e-9 L apart, loads again."""
+    gap = 1e-9
+    fibres = [[1, 1, 5, 1, 0, 0], [1, 1 + gap, 5, 1, 0, 0], [1.2, 1, 5 + gap, 0, 1, 0]]
+    centres, _, _ = load_configuration(_configuration(tmp_path, fibres), SCENE)
+    assert len(centres) == 3
+
+
+def test_segment_distances_match_a_bounded_minimization():
+    from scipy.optimize import minimize
+
+    from tfibre.scene import _segment_distances
+
+    rng = np.random.default_rng(3)
+    xa, xb = rng.uniform(0, 1.2, (200, 3)), rng.uniform(0, 1.2, (200, 3))
+    pa, pb = rng.standard_normal((200, 3)), rng.standard_normal((200, 3))
+    pa /= np.linalg.norm(pa, axis=1, keepdims=True)
+    pb /= np.linalg.norm(pb, axis=1, keepdims=True)
+    pb[:20] = pa[:20]                                     # parallel pairs
+    got = _segment_distances(xa, pa, xb, pb, 0.5)
+    for i in range(200):
+        def squared(st):
+            return float(np.sum((xa[i] + st[0] * pa[i] - xb[i] - st[1] * pb[i]) ** 2))
+        best = min(minimize(squared, start, bounds=[(-0.5, 0.5)] * 2, method="L-BFGS-B").fun
+                   for start in ([0, 0], [0.4, -0.4], [-0.4, 0.4]))
+        assert got[i] == pytest.approx(np.sqrt(best), abs=1e-6)
+
+
+def test_drag_coefficient_only_for_a_sphere_that_crossed_the_whole_window():
+    """A sphere that starts inside the C_d window gets no C_d (which would be below 1 without a
+    contact), and the summary says why."""
+    from tfibre.engine import Simulation
+    from tfibre.observables import drag_coefficient
+
+    times = np.linspace(0.0, 20.0, 41)
+    assert drag_coefficient(times, times - 1.0, 20.0) == pytest.approx(1.0)       # from depth -1
+    assert drag_coefficient(times, times + 10.0, 20.0) == pytest.approx(1.0)      # at its top
+    assert np.isnan(drag_coefficient(times, times + 10.5, 20.0))                   # inside: [10, 15]
+    assert np.isnan(drag_coefficient(times, times + 12.0, 20.0))
+    simulation = Simulation(load_scene(None, ["fibres.concentration=0", "column.height=20"]))
+    simulation.state.sphere_position[2] = 8.0          # put inside the window after validation
+    summary = simulation.run()
+    assert summary["status"] == "completed" and summary["drag_coefficient"] is None
+    assert summary["mean_contacting_fibres"] is None
+    assert "C_d not measured" in summary["message"] and "inside the C_d window" in summary["message"]

@@ -286,3 +286,156 @@ def test_numerics_keys_added_later_keep_stored_digests_at_their_defaults():
 
     assert scene_digest(load_scene("default").to_dict()) == "152370effbef"   # as stored before
     assert scene_digest(load_scene("default", ["numerics.break_rate=1e-8"]).to_dict()) != "152370effbef"
+
+
+def test_default_auto_start_height_keeps_the_digest_of_a_start_height_of_1():
+    from tfibre.scene import load_scene
+    from tfibre.sweep import scene_digest
+
+    assert load_scene("default").sphere.start_height == "auto"
+    assert scene_digest(load_scene("default", ["sphere.start_height=1.0"]).to_dict()) == "152370effbef"
+    assert scene_digest(load_scene("default", ["sphere.start_height=1.5"]).to_dict()) != "152370effbef"
+
+
+def test_speed_profile_crossings_are_those_of_crossing_time_bit_for_bit():
+    """The speed profile's crossing times, vectorized so that a fine depth_bin costs no more
+    than the path, are crossing_time's, for levels before, on and after the path's points."""
+    from tfibre.observables import crossing_time, crossing_times, speed_profile
+
+    rng = np.random.default_rng(5)
+    times = np.cumsum(rng.uniform(0.0, 0.05, 3000))
+    depths = np.cumsum(rng.uniform(-0.01, 0.03, 3000)) - 1.0     # rises now and then, as drift may
+    levels = np.concatenate([np.linspace(-2.0, depths.max() + 1.0, 5000), depths[::7]])
+    expected = np.array([crossing_time(times, depths, level) for level in levels])
+    np.testing.assert_array_equal(crossing_times(times, depths, levels), expected)
+    started = time.monotonic()
+    assert len(speed_profile(times, depths, 1e-5, 30.0)) == 3_000_000
+    assert time.monotonic() - started < 10
+
+
+# ---------------------------------------------------------------- failing early and cleanly
+
+@pytest.mark.parametrize("blocker, named", [
+    ("o", "o"),                                       # the output folder is a file
+    ("o/results.csv/", "results.csv"),                # a table is a folder
+    ("o/realizations", "realizations"),               # realizations/ is a file
+])
+def test_sweep_outputs_that_cannot_be_written_are_refused_before_anything_runs(blocker, named, tmp_path, capsys):
+    path = tmp_path / "s.toml"
+    path.write_text(GOOD)
+    target = tmp_path / blocker.rstrip("/")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    target.mkdir() if blocker.endswith("/") else target.write_text("")
+    assert main(["sweep", str(path), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err and named in err and "sweep.output" in err
+    assert not list(tmp_path.rglob("*.json"))
+
+
+def _children(pid: int) -> set:
+    """Process ids whose parent is `pid` (from /proc: Linux, as the worker clean-up is)."""
+    found = set()
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                found.add(int(entry.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("number", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
+def _worker_processes(pid: int) -> set:
+    """The multiprocessing worker processes among the children of `pid`."""
+    workers = set()
+    for child in _children(pid):
+        try:
+            command = Path(f"/proc/{child}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if b"spawn_main" in command:
+            workers.add(child)
+    return workers
+
+
+@pytest.mark.parametrize("number", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
+def test_signalled_sweep_leaves_no_worker_and_sigterm_writes_the_tables(number, tmp_path):
+    """SIGTERM to the sweep process (not its group) while two workers run long realizations: the
+    tables are written, exit 143, and the workers are stopped; SIGKILL: the workers die with it
+    (PR_SET_PDEATHSIG). Unstopped, each worker would go on for many seconds."""
+    text = SWEEP.replace('"column.height" = 16', '"column.height" = 400')
+    path = _sweep_file(tmp_path, "signalled", text)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(Path(tfibre.__file__).parent.parent), os.environ.get("PYTHONPATH", "")])}
+    process = subprocess.Popen([sys.executable, "-m", "tfibre", "sweep", str(path), "--workers", "2", "--quiet"],
+                               env=env, start_new_session=True, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while len(_worker_processes(process.pid)) < 2 and process.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        workers = _worker_processes(process.pid)
+        assert process.poll() is None and len(workers) == 2
+        time.sleep(3.0)                                  # into their realizations
+        os.kill(process.pid, number)
+        code = process.wait(timeout=60)
+        deadline = time.monotonic() + 10
+        while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not [pid for pid in workers if _alive(pid)]
+    finally:
+        try:
+            os.killpg(process.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        process.wait()
+    tables = tmp_path / "signalled" / "points.csv"
+    if number == signal.SIGTERM:
+        assert code == 143 and "interrupted" in process.stderr.read().decode()
+        assert sum(int(point["missing"]) for point in _rows(tables)) == 4
+    else:
+        assert code == -signal.SIGKILL and not tables.exists()
+
+
+def test_a_half_done_realization_continues_from_its_checkpoint_to_the_uninterrupted_result(reference, tmp_path):
+    import json as json_module
+
+    from tfibre import api, checkpoint
+    from tfibre.scene import scene_from_dict
+
+    folder, _, _ = reference
+    text = SWEEP.replace('"column.height" = 16', '"column.height" = 16\n"output.checkpoint_interval" = 1.0')
+    text = text.replace("workers = 2", "workers = 1\nrecord = true")
+    sweep = load_sweep(_sweep_file(tmp_path, "halfdone", text))
+    job = sweep.jobs[3]
+    payload = _payload(sweep, job)
+    os.makedirs(os.path.dirname(payload["checkpoint"]))
+    os.makedirs(os.path.dirname(payload["recording"]))
+    partial = os.path.join(os.path.dirname(payload["recording"]),
+                           ".partial-" + os.path.basename(payload["recording"]))
+    checkpoint.source_digest.cache_clear()     # as the sweep's fresh worker process sees the code
+    sim = api.simulation(scene_from_dict(job.scene), record=partial, checkpoint=payload["checkpoint"])
+
+    def stop(report, state):          # as a SIGTERM to the worker would, half way down
+        if state.sphere_position[2] < 8.0 and sim.stop_request is None:
+            sim.stop_request = signal.SIGTERM
+
+    sim.observers.append(api.Callback(stop))
+    assert api.finish(sim).status == "interrupted"
+    report = run_sweep(sweep, progress=False)
+    assert (report.ran, report.failures) == (4, {})
+    record = json_module.loads(open(sweep.result_path(job)).read())
+    assert record["continued_from"] > 0
+    assert not os.listdir(os.path.dirname(payload["checkpoint"])) and not os.path.exists(partial)
+    assert api.read_recording(payload["recording"]).summary.completed
+    same = ("wall_seconds", "recording")            # this sweep records; the reference does not
+    assert _rows(tmp_path / "halfdone" / "results.csv", same) == _rows(folder / "full" / "results.csv", same)

@@ -5,6 +5,7 @@ The Python API (see the README, "Python API"; every name is documented where it 
     load_scene(source, overrides)    a validated Scene from a built-in name, a TOML file or a dict
     run(scene, observers=..., callback=..., record=...)    one realization -> Summary
     simulation(...), finish(sim)     the same in two steps (an engine.Simulation to run)
+    resume(checkpoint)               continue a run saved with run(..., checkpoint=PATH)
     Summary                          the summary JSON as a typed object (to_dict())
     read_recording(path)             a .rrd read back as arrays (RecordingData)
     inspect_recording, render_recording, run_sweep, read_table, scenes, live_url
@@ -18,7 +19,7 @@ Taichi initializes only when a kernel first runs.
 __version__ = "0.1.0"
 
 _API = ("Scene", "SceneError", "Summary", "RecordingData", "Callback", "load_scene", "run",
-        "simulation", "finish", "read_recording", "inspect_recording", "render_recording",
+        "simulation", "finish", "resume", "resumed_simulation", "read_recording", "inspect_recording", "render_recording",
         "run_sweep", "read_table", "scenes", "live_url", "View", "Snapshots", "Video")
 
 __all__ = list(_API) + ["theory", "__version__"]

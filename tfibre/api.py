@@ -13,6 +13,7 @@ sphere's Stokes speed), forces divided by the viscosity.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from dataclasses import dataclass
 from typing import Callable, Iterable, Mapping, Sequence
@@ -31,8 +32,8 @@ _ADDED_LATER = {"lcp_pivots": None}   # summary keys newer than tfibre 0.1.0's f
 class Summary:
     """The result of one realization: the summary JSON as a typed object (to_dict() gives the JSON).
 
-    status "completed" (else "stalled", "event_limit", "solver_failed", with a
-    message); drag_coefficient C_d = 1/U_ave over the depth window
+    status "completed" (else "stalled", "event_limit", "solver_failed", "wall_limit",
+    "interrupted", with a message); drag_coefficient C_d = 1/U_ave over the depth window
     [10 L, height - 5 L] (None unless completed); mean_contacting_fibres over
     the same window (None unless completed); fall_distance [L]; sim_time
     [L/U0]; events: counts by kind (contact_made_sphere_fibre,
@@ -113,16 +114,23 @@ class Callback:
 
 def simulation(scene: Scene | str | Mapping | None = None, *, observers: Iterable = (),
                callback: Callable | None = None, record: str | None = None, live: str | None = None,
-               progress: bool = False):
+               progress: bool = False, checkpoint: str | None = None):
     """A ready-to-run engine.Simulation of `scene` with its observers (see `run`).
 
     The Simulation is built (and the scene's initial configuration checked)
-    before the recording file is created. Raises SceneError for a bad scene
-    and OSError for a recording that cannot be created."""
+    before the recording file is created. Raises SceneError for a bad scene,
+    OSError for a recording or checkpoint that cannot be created, and
+    CheckpointError (a ValueError) where `checkpoint` names an existing file:
+    a checkpoint of this scene is continued with `resume`, never overwritten."""
     from .engine import Simulation
+    from .files import check_writable
 
     if not isinstance(scene, Scene):
         scene = load_scene(scene)
+    checkpoint = checkpoint if checkpoint is not None else scene.output.checkpoint
+    if checkpoint:
+        _refuse_existing_checkpoint(checkpoint, scene)
+        check_writable(checkpoint)
     observers = list(observers)
     if callback is not None:
         observers.append(Callback(callback))
@@ -131,19 +139,89 @@ def simulation(scene: Scene | str | Mapping | None = None, *, observers: Iterabl
     if record or live:
         from .record import Recorder
         sim.observers.insert(0, Recorder(record or None, scene.output.frame_interval, live=live))
+    if checkpoint:
+        from .checkpoint import Checkpointer
+        sim.checkpoint = Checkpointer(checkpoint, scene.output.checkpoint_interval)
     return sim
+
+
+def _refuse_existing_checkpoint(path: str, scene: Scene) -> None:
+    import os
+
+    from .checkpoint import CheckpointError, check_scene, read_header
+
+    if not os.path.lexists(path):
+        return
+    header = read_header(path)                  # CheckpointError: not one, or not ours to continue
+    check_scene(path, header, scene)           # CheckpointError: another scene's
+    raise CheckpointError(f"{path}: a checkpoint of this scene at t = {header['time']:.4f} exists: "
+                          f"continue it with `tfibre resume {path}`, or remove it")
+
+
+def resumed_simulation(checkpoint: str, *, observers: Iterable = (), callback: Callable | None = None,
+                       progress: bool = False):
+    """(Simulation, header) continued from the checkpoint file `checkpoint`, which it goes on
+    writing; its Recorder (if it had one) continues the same recording file. `observers`
+    and `callback` start at the checkpoint's state. CheckpointError (a ValueError, one
+    line) for a file that cannot be continued; OSError for a missing recording."""
+    from .checkpoint import Checkpointer, load
+
+    header, sim = load(checkpoint)
+    sim.observers += list(observers) + ([Callback(callback)] if callback is not None else [])
+    sim.progress = progress
+    sim.checkpoint = Checkpointer(checkpoint, sim.scene.output.checkpoint_interval)
+    return sim, header
+
+
+def resume(checkpoint: str, *, observers: Iterable = (), callback: Callable | None = None,
+           summary_path: str | None = None, progress: bool = False) -> Summary:
+    """Continue the run saved in the checkpoint file `checkpoint` to its end (see `run`) and
+    return its Summary: the same, bit for bit (wall_seconds aside: it adds up), as the run
+    that was never stopped. The summary goes to `summary_path` (default: where the original
+    run wrote it)."""
+    sim, header = resumed_simulation(checkpoint, observers=observers, callback=callback, progress=progress)
+    return finish(sim, summary_path or header["summary_path"] or None)
+
+
+@contextlib.contextmanager
+def _stop_on_signals(sim):
+    """While the run lasts, SIGINT and SIGTERM ask it to stop cleanly after the current step
+    (status "interrupted": a last checkpoint, the summary, a readable recording); a second
+    one stops it at once (KeyboardInterrupt). Only in the main thread, where Python allows it."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def request_stop(number, frame):
+        if sim.stop_request is not None:
+            raise KeyboardInterrupt
+        sim.stop_request = number
+
+    previous = {number: signal.signal(number, request_stop) for number in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
 
 
 def finish(sim, summary_path: str | None = None) -> Summary:
     """Run a Simulation to its end; write the summary JSON atomically to `summary_path`
     (default: the scene's output.summary; "" or None there: no file). The path's folder is
-    checked before the run (OSError if it cannot hold the file)."""
+    checked before the run (OSError if it cannot hold the file). SIGINT or SIGTERM during the
+    run stops it cleanly (status "interrupted"; sim.stop_request is the signal's number)."""
     from .files import check_writable, write_json_atomic
 
     summary_path = summary_path or sim.scene.output.summary
     if summary_path:
         check_writable(summary_path)
-    summary = sim.run()
+    if sim.checkpoint is not None:
+        sim.checkpoint.summary_path = summary_path or ""
+    with _stop_on_signals(sim):
+        summary = sim.run()
     if summary_path:
         write_json_atomic(summary_path, summary)
     return Summary.from_dict(summary)
@@ -151,7 +229,7 @@ def finish(sim, summary_path: str | None = None) -> Summary:
 
 def run(scene: Scene | str | Mapping | None = None, *, observers: Iterable = (),
         callback: Callable | None = None, record: str | None = None, live: str | None = None,
-        summary_path: str | None = None, progress: bool = False) -> Summary:
+        summary_path: str | None = None, progress: bool = False, checkpoint: str | None = None) -> Summary:
     """Run one realization to its end and return its Summary.
 
     scene: a Scene, or anything load_scene takes. observers: objects with
@@ -162,10 +240,12 @@ def run(scene: Scene | str | Mapping | None = None, *, observers: Iterable = (),
     (default: the scene's output.recording); live: a Rerun viewer URL
     (tfibre.record.live_url). summary_path: also write the summary JSON there,
     atomically (default: the scene's output.summary). progress: a progress bar
-    on stderr for runs over 3 s.
+    on stderr for runs over 3 s. checkpoint: a file to save the run in every
+    output.checkpoint_interval of sim time and when it is interrupted (default: the
+    scene's output.checkpoint; see tfibre.checkpoint and `resume`).
     """
     sim = simulation(scene, observers=observers, callback=callback, record=record, live=live,
-                     progress=progress)
+                     progress=progress, checkpoint=checkpoint)
     return finish(sim, summary_path)
 
 
@@ -300,5 +380,5 @@ def __getattr__(name):      # the render observers and view, loaded on first use
 
 
 __all__ = ["Scene", "SceneError", "Summary", "RecordingData", "Callback", "load_scene", "run",
-           "simulation", "finish", "scenes", "live_url", "read_recording", "inspect_recording", "render_recording", "run_sweep",
+           "simulation", "finish", "resume", "resumed_simulation", "scenes", "live_url", "read_recording", "inspect_recording", "render_recording", "run_sweep",
            "read_table"]

@@ -29,6 +29,7 @@ CELL_SIZE = 1.0   # [L]
 SKIN = 0.5        # [L]
 QUERY_SLACK = 1e-9         # relative widening of the moving-moving query radius before the exact test
 BRUTE_FORCE_PAIRS = 8192   # grid queries of at most this many (query, fibre) pairs use the brute force
+NUMPY_GRID_FIBRES = 4096   # other "auto" queries whose cells hold at most this many fibres: NumPy, not Taichi
 
 
 @dataclass
@@ -74,11 +75,22 @@ class Grid:
               include: np.ndarray, method: str = "auto") -> np.ndarray:
         """(query, fibre) pairs with |centre - point| <= radius and include[fibre], sorted.
 
-        method "grid": the Taichi kernel; "brute": brute_force_neighbours; "auto": the
-        brute force where queries x fibres <= BRUTE_FORCE_PAIRS (a kernel launch costs
-        more than the brute force there), else the grid. All give the same pairs."""
+        method "grid": the Taichi kernel; "cells": the same cells searched in NumPy
+        (`cell_neighbours`); "brute": brute_force_neighbours; "auto": the brute force where
+        queries x fibres <= BRUTE_FORCE_PAIRS, else NumPy where the cells hold at most
+        NUMPY_GRID_FIBRES fibres (a kernel launch costs more than either there: one query
+        about a sigma = 5 L sphere, 14k fibres: 0.3 ms Taichi, 0.05 ms NumPy), else the
+        Taichi kernel. All give the same pairs (the same test, |c - x|^2 <= r^2 summed
+        x, y, z, on every fibre a search reaches)."""
         if method == "brute" or (method == "auto" and len(points) * len(centres) <= BRUTE_FORCE_PAIRS):
             return brute_force_neighbours(points, radii, centres, include)
+        if method in ("auto", "cells"):
+            points = np.asarray(points, np.float64).reshape(-1, 3)
+            radii = np.asarray(radii, np.float64)
+            found = self._cell_slots(points, radii, None if method == "cells" else NUMPY_GRID_FIBRES)
+            if found is not None:
+                query, slots = found
+                return cell_neighbours(points, radii, centres, include, query, self.cell_fibres[slots])
         from . import kernels   # imported lazily: importing tfibre never loads Taichi
         kernels.ensure_taichi()
         points = np.ascontiguousarray(points, np.float64).reshape(-1, 3)
@@ -99,6 +111,47 @@ class Grid:
         pairs = pairs[:found]
         order = np.lexsort((pairs[:, 1], pairs[:, 0]))
         return pairs[order]
+
+
+    def _cell_slots(self, points: np.ndarray, radii: np.ndarray, limit: int | None = None):
+        """(query (F,), slot (F,)): every binned fibre (its slot in cell_fibres) in the cells
+        that kernels.grid_neighbours searches for each query: those within radius + skin [L].
+        None where they are more than `limit` (found early where the cells' mean occupancy
+        says they will be more than twice that)."""
+        reach = (radii + self.skin)[:, None]
+        top = self.shape - 1
+        low = np.clip(np.floor((points - reach - self.origin) / self.cell_size).astype(np.int64), 0, top)
+        high = np.clip(np.floor((points + reach - self.origin) / self.cell_size).astype(np.int64), 0, top)
+        extent = high - low + 1                                        # (Q, 3) cells per axis
+        cells = np.prod(extent, axis=1)
+        if limit is not None and cells.sum() * len(self.cell_fibres) > 2 * limit * (len(self.cell_start) - 1):
+            return None
+        query = np.repeat(np.arange(len(points)), cells)
+        local = np.arange(int(cells.sum())) - np.repeat(np.cumsum(cells) - cells, cells)
+        extent, low = extent[query], low[query]
+        k = low[:, 2] + local % extent[:, 2]
+        j = low[:, 1] + (local // extent[:, 2]) % extent[:, 1]
+        i = low[:, 0] + local // (extent[:, 2] * extent[:, 1])
+        cell = (i * self.shape[1] + j) * self.shape[2] + k
+        start = self.cell_start[cell].astype(np.int64)
+        count = self.cell_start[cell + 1] - start
+        if limit is not None and count.sum() > limit:
+            return None
+        first = np.repeat(np.cumsum(count) - count, count)
+        slots = np.arange(int(count.sum())) - first + np.repeat(start, count)
+        return np.repeat(query, count), slots
+
+
+def cell_neighbours(points, radii, centres, include, query, fibres):
+    """Grid.query from a superset of candidates: the (query, fibre) pairs of `query`, `fibres`
+    (F,) with |centre - point|^2 <= radius^2 and include[fibre], sorted; the test is
+    brute_force_neighbours' (and the kernel's), so any superset gives the same pairs."""
+    offset = np.asarray(centres, np.float64)[fibres] - points[query]
+    squared = offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1] + offset[:, 2] * offset[:, 2]
+    radius = radii[query]
+    near = (squared <= radius * radius) & (np.asarray(include)[fibres] != 0)
+    pairs = np.column_stack([query[near], fibres[near]]).astype(np.int32)
+    return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
 
 
 def brute_force_neighbours(points, radii, centres, include):

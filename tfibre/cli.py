@@ -2,8 +2,10 @@
 
 Exit status: 0 the run completed; 2 bad input (one line on stderr naming the
 problem); 3 the run stopped before the sphere reached the column bottom
-(no progress, or the event limit): the summary is written with its status,
-and no drag coefficient is reported. `tfibre sweep`: 0 every realization has a
+(no progress, the event limit, the wall-time budget): the summary is written
+with its status, and no drag coefficient is reported; 130 (SIGINT) or 143
+(SIGTERM): the run was stopped cleanly, status "interrupted", its summary and
+recording written and, with --checkpoint, a checkpoint to `tfibre resume`. `tfibre sweep`: 0 every realization has a
 result (whatever its status), 2 a bad sweep file, 3 some realizations failed
 and are missing (a rerun retries them), 130 interrupted. `tfibre inspect` and
 `tfibre render`: 2 for a recording that is missing, not a tfibre recording, or
@@ -113,6 +115,11 @@ def _command_run(args) -> int:
         live = _live_url(args.live)
     except ValueError as error:
         return _fail(str(error))
+    from .checkpoint import CheckpointError
+
+    if args.checkpoint and render_observers:
+        return _fail("--checkpoint: snapshots and videos are not continued by `tfibre resume`; "
+                     "render them from the recording afterwards (tfibre render)")
     try:
         scene = api.load_scene(args.scene, args.set or ())
         record_path = args.record or scene.output.recording
@@ -121,11 +128,18 @@ def _command_run(args) -> int:
         check_writable(summary_path)
         observers = [make(scene) for make in render_observers]
         simulation = api.simulation(scene, observers=observers, record=record_path, live=live,
-                                    progress=not args.quiet)
-    except SceneError as error:
+                                    progress=not args.quiet, checkpoint=args.checkpoint)
+    except (SceneError, CheckpointError) as error:
         return _fail(str(error))
     except OSError as error:
         return _fail(_os_error(error))
+    return _finish_run(args, simulation, summary_path, record_path)
+
+
+def _finish_run(args, simulation, summary_path: str, record_path: str) -> int:
+    """Run a built (or continued) Simulation, print its summary; the exit status."""
+    from . import api
+
     try:
         summary = api.finish(simulation, summary_path=summary_path)
     except OSError as error:       # the summary could not be written after all
@@ -135,10 +149,41 @@ def _command_run(args) -> int:
         for observer in simulation.observers:
             if getattr(observer, "written", None):
                 print(f"  {observer.written}")
+    if summary.status == "interrupted":
+        where = simulation.checkpoint.path if simulation.checkpoint is not None else None
+        sys.stderr.write(f"tfibre: run interrupted: {summary.message}; "
+                         + (f"continue it with `tfibre resume {where}`\n" if where else
+                            "no checkpoint was asked for (--checkpoint FILE), so it cannot be continued\n"))
+        return 128 + int(simulation.stop_request)
     if not summary.completed:
-        sys.stderr.write(f"tfibre: run incomplete ({summary.status}): {summary.message}\n")
+        sys.stderr.write(f"tfibre: run incomplete ({summary.status}): {summary.message}"
+                         + (f"; continue it with `tfibre resume {simulation.checkpoint.path}`"
+                            if summary.status == "wall_limit" and simulation.checkpoint is not None else "")
+                         + "\n")
         return EXIT_INCOMPLETE
     return 0
+
+
+def _command_resume(args) -> int:
+    from . import api
+    from .checkpoint import CheckpointError
+
+    try:
+        simulation, header = api.resumed_simulation(args.checkpoint, progress=not args.quiet)
+        summary_path = (args.summary or header["summary_path"]
+                        or f"{simulation.scene.scene.name}.summary.json")
+        from .files import check_writable
+        check_writable(summary_path)
+    except CheckpointError as error:
+        return _fail(str(error))
+    except OSError as error:
+        return _fail(f"{args.checkpoint}: {_os_error(error)}")
+    except RuntimeError as error:     # the recording lacks frames the checkpoint has seen
+        return _fail(f"{args.checkpoint}: cannot continue its recording: {error}")
+    if not args.quiet:
+        print(f"continuing {simulation.scene.scene.name!r} from t = {header['time']:.4f} "
+              f"({header['steps']} steps done)")
+    return _finish_run(args, simulation, summary_path, header["recording"])
 
 
 def _print_summary(summary: dict, summary_path: str, record_path: str) -> None:
@@ -216,7 +261,7 @@ def _command_sweep(args) -> int:
         sys.stderr.write(f"tfibre: realization {name} failed: {message}\n")
     if report.interrupted:
         sys.stderr.write("tfibre: sweep interrupted; run it again to continue\n")
-        return 130
+        return 128 + (report.stop_signal or 2)       # 130 SIGINT, 143 SIGTERM
     if report.missing:
         sys.stderr.write(f"tfibre: sweep unfinished: {report.missing} realization(s) missing "
                          f"({len(report.failures)} failed); run it again to retry them\n")
@@ -256,8 +301,18 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the snapshots PNG (default NAME.snapshots.png)")
     run.add_argument("--video", metavar="FILE.mp4", help="an MP4 with a frame every "
                      "output.frame_interval (needs imageio's ffmpeg plugin)")
+    run.add_argument("--checkpoint", metavar="FILE", help="save the run in FILE every "
+                     "output.checkpoint_interval of sim time and when SIGINT or SIGTERM stops it "
+                     "(continue it with `tfibre resume FILE`; removed when the run completes)")
     _add_view_options(run)
     run.set_defaults(handler=_command_run)
+
+    resume = commands.add_parser("resume", parents=[common], help="continue a run from its checkpoint "
+                                 "(same summary and recording as a run never stopped)")
+    resume.add_argument("checkpoint", metavar="FILE", help="a checkpoint written by `tfibre run --checkpoint`")
+    resume.add_argument("--summary", metavar="PATH", help="summary JSON path (default: the original run's)")
+    resume.add_argument("--quiet", action="store_true", help="no progress bar and no printed summary")
+    resume.set_defaults(handler=_command_resume)
 
     render = commands.add_parser("render", parents=[common], help="draw a recording's state at given times into "
                                  "a PNG of side-by-side panels, headless")

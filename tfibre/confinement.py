@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from .constraints import assemble, contact_geometry, rows_on
-from .solver import solve_lcp
+from .solver import single_threaded_blas, solve_lcp
 from .state import SIDE_SIDE, SPHERE, SPHERE_FIBRE
 
 
@@ -47,29 +47,30 @@ class Free3D:
         times, until every gap is at least eps/2). Returns the largest shift [L] and
         the bodies it moved: the fibres (sorted), and the sphere as SPHERE (-1) first.
         """
-        eps = numerics.gap_tolerance
-        largest = 0.0
-        moved = np.zeros(0, np.int64)
-        for _ in range(numerics.projection_sweeps):
-            rows = rows_on(state, movers)
-            if rows.size == 0:
-                break
-            gap, _, _, _ = contact_geometry(model, state, rows)
-            if np.min(gap) >= 0.5 * eps:
-                break
-            touched = state.contacts.pairs[rows].ravel()
-            bodies = mobility.coupled(movers, touched[touched >= 0])
-            system = assemble(model, state, rows, bodies, mobility)
-            result = solve_lcp(system.delassus, system.gap - eps, tolerance=numerics.lcp_tolerance,
-                               regularization=numerics.lcp_regularization)
-            shift = system.mobility_jt @ result.force
-            largest = max(largest, float(np.max(np.abs(shift))))
-            blocks = shift[3:].reshape(len(bodies), 2, 3)
-            self.displace(state, bodies, shift[0:3], blocks[:, 0], blocks[:, 1])
-            moved = np.union1d(moved, bodies[np.any(blocks != 0.0, axis=(1, 2))])
-            if np.any(shift[0:3] != 0.0):
-                moved = np.union1d(moved, [SPHERE])
-        return largest, moved
+        with single_threaded_blas(len(state.contacts)):
+            eps = numerics.gap_tolerance
+            largest = 0.0
+            moved = np.zeros(0, np.int64)
+            for _ in range(numerics.projection_sweeps):
+                rows = rows_on(state, movers)
+                if rows.size == 0:
+                    break
+                gap, _, _, _ = contact_geometry(model, state, rows)
+                if np.min(gap) >= 0.5 * eps:
+                    break
+                touched = state.contacts.pairs[rows].ravel()
+                bodies = mobility.coupled(movers, touched[touched >= 0])
+                system = assemble(model, state, rows, bodies, mobility)
+                result = solve_lcp(system.delassus, system.gap - eps, tolerance=numerics.lcp_tolerance,
+                                   regularization=numerics.lcp_regularization)
+                shift = system.mobility_jt @ result.force
+                largest = max(largest, float(np.max(np.abs(shift))))
+                blocks = shift[3:].reshape(len(bodies), 2, 3)
+                self.displace(state, bodies, shift[0:3], blocks[:, 0], blocks[:, 1])
+                moved = np.union1d(moved, bodies[np.any(blocks != 0.0, axis=(1, 2))])
+                if np.any(shift[0:3] != 0.0):
+                    moved = np.union1d(moved, [SPHERE])
+            return largest, moved
 
 
 def for_scene(scene) -> Free3D:

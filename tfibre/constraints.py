@@ -351,5 +351,14 @@ def rows_on(state, movers: np.ndarray) -> np.ndarray:
     pairs = state.contacts.pairs
     if len(pairs) == 0:
         return np.zeros(0, np.int64)
-    on = (pairs[:, 0] == SPHERE) | np.isin(pairs[:, 0], movers) | np.isin(pairs[:, 1], movers)
-    return np.flatnonzero(on)
+    on = body_mask(len(state.centres), movers)
+    on[0] = True                                          # the sphere
+    return np.flatnonzero(on[pairs[:, 0] + 1] | on[pairs[:, 1] + 1])
+
+
+def body_mask(fibre_count: int, fibres: np.ndarray) -> np.ndarray:
+    """(fibre_count + 1,) bool, True at f + 1 for each f of `fibres` (index 0: the sphere, -1):
+    membership of contact bodies by lookup (np.isin sorts on every call)."""
+    mask = np.zeros(fibre_count + 1, bool)
+    mask[np.asarray(fibres, np.int64) + 1] = True
+    return mask

@@ -23,6 +23,8 @@ The broad phase (which pairs to test) is in broadphase.py.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .scene import Numerics
@@ -125,6 +127,37 @@ def _bisect(function, low, high, iterations=BISECTIONS):
     return low, high
 
 
+SCALAR_BISECTIONS = 8    # _bisect_cubic: this many brackets or fewer are bisected in Python floats
+
+
+def _sign(x: float) -> float:
+    """np.sign of a Python float: 1, -1, 0 (signed as x) or nan."""
+    return 1.0 if x > 0.0 else -1.0 if x < 0.0 else x * 0.0
+
+
+def _bisect_cubic(coeff: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """The low ends after BISECTIONS halvings of brackets [low, high] (r,) [L/U0] of sign
+    changes of the cubics ((c3 t + c2) t + c1) t + c0, coeff (r, 4) = (c0, c1, c2, c3).
+
+    _bisect's result, bit for bit: a few brackets (at most SCALAR_BISECTIONS, the usual
+    case) are bisected in Python floats with the same operations, without NumPy's per-call
+    cost over 64 halvings; more go through _bisect."""
+    if len(low) > SCALAR_BISECTIONS:
+        return _bisect(lambda t: ((coeff[:, 3] * t + coeff[:, 2]) * t + coeff[:, 1]) * t + coeff[:, 0],
+                       low, high)[0]
+    out = np.empty(len(low))
+    for row, ((c0, c1, c2, c3), lo, hi) in enumerate(zip(coeff.tolist(), low.tolist(), high.tolist())):
+        sign_low = _sign(((c3 * lo + c2) * lo + c1) * lo + c0)
+        for _ in range(BISECTIONS):
+            middle = 0.5 * (lo + hi)
+            if _sign(((c3 * middle + c2) * middle + c1) * middle + c0) == sign_low:
+                lo = middle
+            else:
+                hi = middle
+        out[row] = lo
+    return out
+
+
 def fibre_crossing_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, end_margin=0.0):
     """Earliest time in (0, horizon] at which fibres a and b pass through each other.
 
@@ -182,7 +215,7 @@ def fibre_crossing_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, end_margin=0.0
         if rows.size == 0:
             continue
         # the last instant still on the original side: the step ends there
-        t_root, _ = _bisect(lambda t: triple(t, rows), lo[change], hi[change])
+        t_root = _bisect_cubic(coeff[rows], lo[change], hi[change])
         # contact points at the root, with the normalized directions of that instant
         pa_t = _normalize(pa[rows] + wa[rows] * t_root[:, None])
         pb_t = _normalize(pb[rows] + wb[rows] * t_root[:, None])
@@ -215,9 +248,11 @@ def sphere_touch_times(sphere_position, sphere_velocity, sphere_diameter,
              + HALF_LENGTH * np.linalg.norm(spins, axis=1) + 1e-300)
     active = np.arange(count)
     touched = np.zeros(count, bool)
-    for _ in range(max_iterations):
-        if active.size == 0:
-            break
+    iteration = 0
+    # the last few approaches (often one grazing or just-separated fibre for most of the
+    # iterations) go on one by one in Python floats: the same roundings, without NumPy's per-call cost
+    while iteration < max_iterations and active.size > SCALAR_APPROACHES:
+        iteration += 1
         t = time[active][:, None]
         gap, _, _ = sphere_fibre_geometry(
             sphere_position + sphere_velocity * t, sphere_diameter,
@@ -231,7 +266,53 @@ def sphere_touch_times(sphere_position, sphere_velocity, sphere_diameter,
         keep = ~done & ~beyond
         time[active[keep]] = advance[keep]
         active = active[keep]
+    if active.size and iteration < max_iterations:
+        sphere = (np.asarray(sphere_position, np.float64).tolist(),
+                  np.asarray(sphere_velocity, np.float64).tolist(), 0.5 * sphere_diameter)
+        for i in active.tolist():
+            time[i], touched[i] = _advance_one(
+                sphere, centres[i].tolist(), velocities[i].tolist(), directions[i].tolist(), spins[i].tolist(),
+                float(time[i]), float(bound[i]), horizon, touch_tolerance, max_iterations - iteration)
     return time, touched
+
+
+SCALAR_APPROACHES = 4   # sphere_touch_times: this many approaches or fewer go on in _advance_one
+
+
+def _advance_one(sphere, centre, velocity, direction, spin, start, bound, horizon, touch_tolerance,
+                 iterations):
+    """(time, touched): the conservative advancement of one sphere-fibre approach in Python floats.
+
+    sphere: (position (3,) [L], velocity (3,) [U0], radius sigma/2 [L]); the fibre's centre
+    [L], velocity [U0], unit direction and spin dp/dt [1/(L/U0)] as 3-lists; start time and
+    the gap-rate bound V = |U - v| + |w|/2 [U0]; at most `iterations` advancements.
+    The same operations in the same order as one row of sphere_touch_times' vector loop
+    (NumPy's norm sums (x^2 + y^2) + z^2 and its einsum dot product (x + z) + y), so the
+    result is the same bit for bit (tests/test_narrow_phase.py checks it).
+    """
+    (sx, sy, sz), (ux, uy, uz), radius = sphere
+    cx, cy, cz = centre
+    vx, vy, vz = velocity
+    dx, dy, dz = direction
+    wx, wy, wz = spin
+    t = start
+    for _ in range(iterations):
+        px, py, pz = dx + wx * t, dy + wy * t, dz + wz * t
+        norm = math.sqrt((px * px + py * py) + pz * pz)
+        px, py, pz = px / norm, py / norm, pz / norm
+        ox = (sx + ux * t) - (cx + vx * t)
+        oy = (sy + uy * t) - (cy + vy * t)
+        oz = (sz + uz * t) - (cz + vz * t)
+        lam = min(max((ox * px + oz * pz) + oy * py, -HALF_LENGTH), HALF_LENGTH)
+        ex, ey, ez = ox - lam * px, oy - lam * py, oz - lam * pz
+        gap = math.sqrt((ex * ex + ey * ey) + ez * ez) - radius
+        if gap <= touch_tolerance:
+            return t, True
+        advance = t + max(gap, 0.0) / bound
+        if advance > horizon:
+            return math.inf, False
+        t = advance
+    return t, False
 
 
 def _first_exit_times(overshoot, count, horizon, samples):

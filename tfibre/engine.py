@@ -23,6 +23,9 @@ constraint types (constraints.py). The Simulation runs the loop and nothing else
 
 from __future__ import annotations
 
+import dataclasses
+import math
+import os
 import time as wallclock
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -38,7 +41,7 @@ from .events import (ContactEvents, apply_events, crossed_by_projection, find_ev
 from .observables import summarize
 from .scene import Scene
 from .solver import LCPError, solve_contacts
-from .state import SPHERE, Model, State, StepReport, contact_changes, initial_state
+from .state import SPHERE, Model, State, StepReport, contact_changes, initial_state, pair_keys
 
 class Observer(Protocol):
     def start(self, model: Model, state: State) -> None: ...
@@ -88,6 +91,18 @@ class Trajectory:
                 np.asarray(self.cluster_sizes))
 
 
+def _remakes_broken(events, before: np.ndarray, after_solve: np.ndarray, fibre_count: int) -> bool:
+    """True if a contact the step makes is one the step's solve broke (in `before`, not in
+    `after_solve`: contact pairs at the step's start and after its solve)."""
+    if not events.made:
+        return False
+    broken = np.setdiff1d(pair_keys(before, fibre_count), pair_keys(after_solve, fibre_count))
+    if broken.size == 0:
+        return False
+    made = pair_keys(np.array([contact.pair for contact in events.made]), fibre_count)
+    return bool(np.isin(made, broken).any())
+
+
 class Simulation:
     """One realization: the event loop, its counters, trajectory and observers.
 
@@ -114,6 +129,12 @@ class Simulation:
         self.max_sphere_rise = 0.0          # largest upward sphere displacement in one step [L]
         self.pivots = 0                     # LCP pivots of the velocity solves
         self._warm_start = None
+        # the run loop's own bookkeeping (state of the Simulation, so that a checkpoint holds it)
+        self.wall_seconds_before = 0.0      # wall time of the runs this one continues [s]
+        self._progress = (0.0, 0.0)         # (time, height) of the last stall_distance of fall
+        self._zero_steps = 0                # consecutive steps shorter than numerics.zero_step
+        self.checkpoint = None              # a checkpoint.Checkpointer, or None
+        self.stop_request = None            # a signal number: stop cleanly after this step
 
     @property
     def rebins(self) -> int:
@@ -135,6 +156,13 @@ class Simulation:
             velocities = self._midpoint_velocities(velocities, max(horizon, 0.0))
         dt, events = find_events(model, state, velocities, max(horizon, 0.0), self.broadphase,
                                  self.confinement, numerics)
+        if velocities is not solve.velocities and _remakes_broken(events, before, state.contacts.pairs,
+                                                                  model.fibre_count):
+            # the half-step velocities close a contact the start solve broke (zero force,
+            # separating): this step keeps the start velocities, which separate it
+            velocities = solve.velocities
+            dt, events = find_events(model, state, velocities, max(horizon, 0.0), self.broadphase,
+                                     self.confinement, numerics)
         z_before = state.sphere_position[2]
         self.confinement.advance(state, velocities, dt)
         apply_events(model, state, events, self.counters)
@@ -183,8 +211,12 @@ class Simulation:
         gives the velocities the step then uses from its start; events are found
         with those velocities, so no contact is missed. While the sphere slides
         round a fibre the error falls as the square of the step (the frozen start
-        velocities: linearly). A contact the half-step solve would break keeps
-        its place in the contact set until the next step's solve breaks it.
+        velocities: linearly). The half-step solve keeps the start's contact set:
+        it breaks nothing, so the movers are the start's. A step whose half-step
+        velocities would close again a contact that the start solve has just
+        broken keeps the start velocities (step() falls back to euler there):
+        else a contact at zero force can break and re-form every step at an
+        instant, the start solve separating it and the half-step one closing it.
         """
         model, state, numerics = self.model, self.state, self.scene.numerics
         trial_step, _ = find_events(model, state, velocities, horizon, self.broadphase,
@@ -193,22 +225,35 @@ class Simulation:
             return velocities
         trial = state.copy()
         self.confinement.advance(trial, velocities, 0.5 * trial_step)
-        return solve_contacts(model, trial, self.mobility, numerics, Counters(), self._warm_start).velocities
+        # the contact set is the start's: a contact whose force vanishes at the half step is
+        # not broken there (the next step's solve decides that, from its start, as euler does),
+        # so the bodies that move and the contacts that hold are those of the start solve
+        holding = dataclasses.replace(numerics, break_rate=math.inf)
+        return solve_contacts(model, trial, self.mobility, holding, Counters(), self._warm_start).velocities
 
     def _geometry(self, rows):
         return contact_geometry(self.model, self.state, rows)
 
     def run(self) -> dict:
-        """Run until the sphere reaches the column bottom or the run stalls; return the summary."""
+        """Run until the sphere reaches the column bottom, the run stalls, a limit is reached
+        or a stop is requested (stop_request, set by a signal handler); return the summary.
+
+        A Simulation loaded from a checkpoint continues where it was saved; its
+        observers are resumed (observer.resume, where they have it) or started."""
         model, state, numerics = self.model, self.state, self.scene.numerics
         start_wall = wallclock.perf_counter()
-        for observer in self.observers:
-            observer.start(model, state)
-        self.trajectory.append(state.time, state.sphere_position, 0)
+        if self.status == "not started":
+            for observer in self.observers:
+                observer.start(model, state)
+            self.trajectory.append(state.time, state.sphere_position, 0)
+            self._progress = (state.time, state.sphere_position[2])
+        else:                      # continued from a checkpoint
+            for observer in self.observers:
+                getattr(observer, "resume", observer.start)(model, state)
+        self.status, self.message = "running", ""
+        if self.checkpoint is not None:
+            self.checkpoint.schedule(state.time)
         bar = self._progress_bar()
-        progress_time, progress_z = state.time, state.sphere_position[2]
-        zero_steps = 0
-        self.status = "running"
         try:
             while True:
                 z_before = state.sphere_position[2]
@@ -217,27 +262,10 @@ class Simulation:
                     observer.step(model, state, report)
                 if bar is not None:
                     bar.update(max(0.0, z_before - state.sphere_position[2]))
-                # termination and progress checks
-                if state.sphere_position[2] <= 1e-12:
-                    self.status = "completed"
+                if self._finished(report, start_wall):
                     break
-                zero_steps = zero_steps + 1 if report.dt < numerics.zero_step else 0
-                if state.sphere_position[2] < progress_z - numerics.stall_distance:
-                    progress_time, progress_z = state.time, state.sphere_position[2]
-                if zero_steps > numerics.max_zero_steps or state.time - progress_time > numerics.stall_time:
-                    self._stall(report, zero_steps > numerics.max_zero_steps, progress_time)
-                    break
-                if self.counters.total >= numerics.max_events:
-                    self.status = "event_limit"
-                    self.message = (f"stopped after numerics.max_events = {numerics.max_events} "
-                                    f"events at t = {state.time:.4f}")
-                    break
-                if numerics.max_wall_seconds and wallclock.perf_counter() - start_wall > numerics.max_wall_seconds:
-                    depth = model.column_size[2] - state.sphere_position[2]
-                    self.status = "wall_limit"
-                    self.message = (f"stopped after numerics.max_wall_seconds = {numerics.max_wall_seconds:g} s "
-                                    f"at t = {state.time:.4f}, depth {depth:.4f} L, {self.steps} steps")
-                    break
+                if self.checkpoint is not None and self.checkpoint.due(state.time):
+                    self.checkpoint.write(self)
         except LCPError as error:
             depth = model.column_size[2] - state.sphere_position[2]
             self.status = "solver_failed"
@@ -245,11 +273,47 @@ class Simulation:
         finally:
             if bar is not None:
                 bar.close()
-        wall = wallclock.perf_counter() - start_wall
+        wall = self.wall_seconds_before + wallclock.perf_counter() - start_wall
+        if self.checkpoint is not None and self.status in ("interrupted", "wall_limit"):
+            self.wall_seconds_before = wall
+            self.checkpoint.write(self)          # the state to continue from
+        elif self.checkpoint is not None and self.status == "completed" and os.path.exists(self.checkpoint.path):
+            os.remove(self.checkpoint.path)     # nothing left to continue
         summary = summarize(self, wall)
         for observer in self.observers:
             observer.finish(model, state, summary)
         return summary
+
+    def _finished(self, report: StepReport, start_wall: float) -> bool:
+        """Termination and progress checks after a step: True (with status and message) to stop."""
+        model, state, numerics = self.model, self.state, self.scene.numerics
+        depth = model.column_size[2] - state.sphere_position[2]
+        if state.sphere_position[2] <= 1e-12:
+            self.status = "completed"
+            return True
+        self._zero_steps = self._zero_steps + 1 if report.dt < numerics.zero_step else 0
+        if state.sphere_position[2] < self._progress[1] - numerics.stall_distance:
+            self._progress = (state.time, state.sphere_position[2])
+        if self._zero_steps > numerics.max_zero_steps or state.time - self._progress[0] > numerics.stall_time:
+            self._stall(report, self._zero_steps > numerics.max_zero_steps, self._progress[0])
+            return True
+        if self.counters.total >= numerics.max_events:
+            self.status = "event_limit"
+            self.message = (f"stopped after numerics.max_events = {numerics.max_events} "
+                            f"events at t = {state.time:.4f}")
+            return True
+        if numerics.max_wall_seconds and wallclock.perf_counter() - start_wall > numerics.max_wall_seconds:
+            self.status = "wall_limit"
+            self.message = (f"stopped after numerics.max_wall_seconds = {numerics.max_wall_seconds:g} s "
+                            f"at t = {state.time:.4f}, depth {depth:.4f} L, {self.steps} steps")
+            return True
+        if self.stop_request is not None:
+            import signal
+            name = signal.Signals(self.stop_request).name
+            self.status = "interrupted"
+            self.message = f"stopped by {name} at t = {state.time:.4f}, depth {depth:.4f} L, {self.steps} steps"
+            return True
+        return False
 
     def _stall(self, report: StepReport, piled_up: bool, since: float) -> None:
         state = self.state

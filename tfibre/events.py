@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .broadphase import Candidates
-from .constraints import SPHERE_FIBRE_TYPE, TYPES, NewContact, Transition
+from .constraints import SPHERE_FIBRE_TYPE, TYPES, NewContact, Transition, body_mask
 from .contacts import PARALLEL_LIMIT, line_parameters, sphere_fibre_geometry
 from .state import SIDE_SIDE, SPHERE, SPHERE_FIBRE, pair_keys
 
@@ -62,7 +62,8 @@ def find_events(model, state, velocities, horizon: float, broadphase, confinemen
     contacts = state.contacts
     if len(contacts) and len(moving):
         pairs = contacts.pairs
-        on = (pairs[:, 0] != SPHERE) & (np.isin(pairs[:, 0], moving) | np.isin(pairs[:, 1], moving))
+        mask = body_mask(model.fibre_count, moving)
+        on = (pairs[:, 0] != SPHERE) & (mask[pairs[:, 0] + 1] | mask[pairs[:, 1] + 1])
         for constraint in TYPES:
             rows = np.flatnonzero(on & (contacts.kind == constraint.kind))
             if rows.size == 0:

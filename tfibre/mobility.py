@@ -116,19 +116,42 @@ class IsolatedBodies:
         return velocity
 
     def apply(self, state, bodies: np.ndarray, forces: np.ndarray) -> np.ndarray:
-        """M F for generalized forces F (3 + 6 m, k): sphere F/(3 pi sigma); fibres (2.2), (2.3)."""
+        """M F for generalized forces F (3 + 6 m, k): sphere F/(3 pi sigma); fibres (2.2), (2.3).
+
+        For F = J^T (its transpose C-ordered, as the contact solves pass it) only the
+        (column, fibre) blocks that hold a bit other than +0 are computed (a contact's
+        column touches at most two fibres: with 220 fibres in the cluster, 1/100 of the
+        blocks); the others give +0 exactly, as the formula does, and the rest bit for
+        bit the same as the dense evaluation (_dense_fibre_blocks), which other F take."""
         rows = forces.T                                       # (k, 3 + 6 m)
         count = rows.shape[0]
-        out = np.empty(forces.shape)
+        out = np.zeros(forces.shape)
         out[0:3] = self.sphere * rows[:, 0:3].T
-        if len(bodies):
-            p = state.directions[bodies]                      # (m, 3)
-            blocks = rows[:, 3:].reshape(count, len(bodies), 2, 3)
-            jx, jp = blocks[:, :, 0, :], blocks[:, :, 1, :]
-            vx = self.translational * (jx + np.einsum("kmi,mi->km", jx, p)[..., None] * p)
-            vp = self.rotational * (jp - np.einsum("kmi,mi->km", jp, p)[..., None] * p)
-            out[3:] = np.stack([vx, vp], axis=2).reshape(count, -1).T
+        if len(bodies) and not rows.flags.c_contiguous:       # NumPy's einsum sums another way here
+            out[3:] = self._dense_fibre_blocks(state, bodies, rows)
+        elif len(bodies):
+            fibre_part = rows[:, 3:]
+            present = np.any(fibre_part.view(np.int64).reshape(count, len(bodies), 6) != 0, axis=2)
+            column, slot = np.nonzero(present)                # (P,): force column k, fibre slot s
+            blocks = fibre_part.reshape(count, len(bodies), 2, 3)[column, slot]   # (P, 2, 3)
+            p = state.directions[bodies[slot]]                # (P, 3)
+            jx, jp = blocks[:, 0], blocks[:, 1]
+            vx = self.translational * (jx + np.einsum("ij,ij->i", jx, p)[:, None] * p)
+            vp = self.rotational * (jp - np.einsum("ij,ij->i", jp, p)[:, None] * p)
+            first = 3 + 6 * slot[:, None] + np.arange(3)      # (P, 3) rows of dx/dt; dp/dt 3 below
+            out[first, column[:, None]] = vx
+            out[first + 3, column[:, None]] = vp
         return out
+
+    def _dense_fibre_blocks(self, state, bodies: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """The fibre rows (6 m, k) of M F from rows = F^T (k, 3 + 6 m), every block alike."""
+        count = rows.shape[0]
+        p = state.directions[bodies]                          # (m, 3)
+        blocks = rows[:, 3:].reshape(count, len(bodies), 2, 3)
+        jx, jp = blocks[:, :, 0, :], blocks[:, :, 1, :]
+        vx = self.translational * (jx + np.einsum("kmi,mi->km", jx, p)[..., None] * p)
+        vp = self.rotational * (jp - np.einsum("kmi,mi->km", jp, p)[..., None] * p)
+        return np.stack([vx, vp], axis=2).reshape(count, -1).T
 
 
 def for_scene(scene, fibre_count: int) -> IsolatedBodies:

@@ -35,11 +35,28 @@ def crossing_time(times: np.ndarray, depths: np.ndarray, depth: float) -> float:
     return float(times[i - 1] + fraction * (times[i] - times[i - 1]))
 
 
+def window_unmeasured(depths, column_height) -> str:
+    """Why the sphere's path (depths [L] from the column top, in time order) gives no C_d over
+    the window: "" when it crossed the whole window, from its top (started at or above it) to
+    its bottom; else the reason, one line."""
+    top, bottom = measurement_window(column_height)
+    if len(depths) == 0:
+        return "no path"
+    if depths[0] > top:
+        return (f"the sphere started {depths[0]:.4g} L below the column top, inside the C_d window "
+                f"[{top:g}, {bottom:g}] L")
+    if not np.any(np.asarray(depths) >= bottom):
+        return f"the sphere did not reach the bottom of the C_d window, {bottom:g} L below the top"
+    return ""
+
+
 def drag_coefficient(times, depths, column_height) -> float:
-    """C_d = |W| / (3 pi sigma U_ave) = 1 / U_ave over the measurement window (U0 = 1)."""
+    """C_d = |W| / (3 pi sigma U_ave) = 1 / U_ave over the measurement window (U0 = 1); nan
+    unless the sphere crossed the whole window (window_unmeasured)."""
     top, bottom = measurement_window(column_height)
     t_top, t_bottom = crossing_time(times, depths, top), crossing_time(times, depths, bottom)
-    if not (math.isfinite(t_top) and math.isfinite(t_bottom)) or t_bottom <= t_top:
+    if (not (math.isfinite(t_top) and math.isfinite(t_bottom)) or t_bottom <= t_top
+            or window_unmeasured(depths, column_height)):
         return math.nan
     return (t_bottom - t_top) / (bottom - top)
 
@@ -47,11 +64,13 @@ def drag_coefficient(times, depths, column_height) -> float:
 def mean_contacting_fibres(times, depths, cluster_sizes, column_height) -> float:
     """Time average over the window of the fibres touching the sphere, directly or in its cluster (Fig. 7).
 
-    cluster_sizes[i] is the cluster size during the step (times[i-1], times[i]].
+    cluster_sizes[i] is the cluster size during the step (times[i-1], times[i]]; nan unless
+    the sphere crossed the whole window.
     """
     top, bottom = measurement_window(column_height)
     t_top, t_bottom = crossing_time(times, depths, top), crossing_time(times, depths, bottom)
-    if not (math.isfinite(t_top) and math.isfinite(t_bottom)) or t_bottom <= t_top:
+    if (not (math.isfinite(t_top) and math.isfinite(t_bottom)) or t_bottom <= t_top
+            or window_unmeasured(depths, column_height)):
         return math.nan
     start = np.clip(times[:-1], t_top, t_bottom)
     end = np.clip(times[1:], t_top, t_bottom)
@@ -111,9 +130,33 @@ def speed_profile(times, depths, bin_width, column_height) -> np.ndarray:
     sphere did not cross it). Depth 0 is the column top.
     """
     edges = np.arange(0.0, column_height + 1e-12, bin_width)
-    crossings = np.array([crossing_time(times, depths, depth) for depth in edges])
+    crossings = crossing_times(times, depths, edges)
     with np.errstate(invalid="ignore", divide="ignore"):
         return bin_width / np.diff(crossings)
+
+
+def crossing_times(times, depths, levels) -> np.ndarray:
+    """crossing_time of each of `levels` [L] (nan where never reached), bit for bit, in
+    O((levels + steps) log steps): the first index at which the running maximum of the depths
+    reaches a level is the first at which the depths do."""
+    times, depths = np.asarray(times, np.float64), np.asarray(depths, np.float64)
+    levels = np.asarray(levels, np.float64)
+    out = np.full(levels.shape, math.nan)
+    if depths.size == 0:
+        return out
+    deepest = np.maximum.accumulate(depths)
+    first = np.searchsorted(deepest, levels, side="left")
+    reached = first < depths.size
+    i = first[reached]
+    at_start = i == 0
+    previous = np.maximum(i - 1, 0)
+    d0, d1 = depths[previous], depths[i]
+    level = levels[reached]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        fraction = np.where(d1 > d0, (level - d0) / np.where(d1 > d0, d1 - d0, 1.0), 1.0)
+    value = times[previous] + fraction * (times[i] - times[previous])
+    out[reached] = np.where(at_start, times[0], value)
+    return out
 
 
 def summarize(simulation, wall_seconds: float) -> dict:
@@ -122,6 +165,7 @@ def summarize(simulation, wall_seconds: float) -> dict:
     times, positions, clusters = simulation.trajectory.arrays()
     depths = model.column_size[2] - positions[:, 2]
     complete = simulation.status == "completed"
+    unmeasured = window_unmeasured(depths, model.column_size[2]) if complete else ""
     cd = drag_coefficient(times, depths, model.column_size[2]) if complete else math.nan
     contacting = (mean_contacting_fibres(times, depths, clusters, model.column_size[2])
                   if complete else math.nan)
@@ -129,7 +173,7 @@ def summarize(simulation, wall_seconds: float) -> dict:
     return {
         "version": __version__,
         "status": simulation.status,
-        "message": simulation.message,
+        "message": simulation.message or (f"C_d not measured: {unmeasured}" if unmeasured else ""),
         "scene": scene.to_dict(),
         "seed": scene.scene.seed,
         "fibre_count": model.fibre_count,

@@ -424,17 +424,7 @@ def render_panels(frames: list[Frame], view: View | None = None,
     return np.concatenate(panels, axis=1)
 
 
-def check_writable(path: str) -> None:
-    """Raise OSError now if `path` could not be written later (its folder may not exist yet)."""
-    folder = os.path.dirname(os.path.abspath(path))
-    while not os.path.isdir(folder):
-        if os.path.exists(folder):
-            raise NotADirectoryError(20, "not a folder", folder)
-        folder = os.path.dirname(folder)
-    if os.path.isdir(path):
-        raise IsADirectoryError(21, "is a folder", path)
-    if not os.access(folder, os.W_OK):
-        raise PermissionError(13, "folder not writable", folder)
+from .files import check_writable  # noqa: E402  (OSError now if a PNG or MP4 path cannot be written)
 
 
 def write_png(path: str, image: np.ndarray) -> None:

@@ -28,10 +28,100 @@ __all__ = [
     "SceneError", "SceneInfo", "Fibres", "Sphere", "Column", "Physics",
     "Numerics", "Output", "Scene", "SECTIONS", "MAX_FIBRES",
     "builtin_scenes", "scene_from_dict", "load_scene", "load_configuration",
+    "MEMORY_LIMIT_GIB", "memory_limit_bytes", "estimate_memory", "check_memory",
+    "START_HEIGHT_DEFAULT", "auto_start_height",
 ]
 
 MAX_FIBRES = 2_000_000
 """Largest fibre count accepted (too large for this machine beyond it)."""
+
+MEMORY_LIMIT_GIB = 8.0
+"""Largest memory [GiB] a scene may need (estimate_memory); the environment variable
+TFIBRE_MEMORY_GIB sets another limit."""
+# Peak bytes per item, measured with /usr/bin/time on tfibre run (README, "Memory"): rounded up.
+BYTES_BASE = 100e6            # the process: Python, NumPy, Taichi
+BYTES_PER_FIBRE = 200         # positions, directions, broad-phase arrays, generation
+BYTES_PER_GRID_CELL = 12      # broad-phase grid of 1 L cells over the column and 1 L around it
+BYTES_PER_STEP = 250          # the sphere's trajectory, one row per step
+BYTES_PER_PATH_SAMPLE = 800   # a path_samples row, as arrays, lists and JSON text
+BYTES_PER_DEPTH_BIN = 200     # a speed_profile bin, likewise
+MAX_GRID_CELLS = 2**31 - 1    # the grid kernel indexes cells with 32-bit integers
+
+
+def memory_limit_bytes() -> float:
+    """The memory limit [bytes]: TFIBRE_MEMORY_GIB (a positive number of GiB) or MEMORY_LIMIT_GIB."""
+    text = os.environ.get("TFIBRE_MEMORY_GIB", "")
+    try:
+        gib = float(text) if text else MEMORY_LIMIT_GIB
+    except ValueError:
+        gib = MEMORY_LIMIT_GIB
+    return (gib if math.isfinite(gib) and gib > 0 else MEMORY_LIMIT_GIB) * 2**30
+
+
+def estimate_memory(scene: "Scene", fibre_count: int | None = None,
+                    fall: float | None = None) -> dict[str, float]:
+    """Lower bounds of the peak memory [bytes] of one run, by the key that drives each part.
+
+    fibres.concentration: fibre_count (default scene.fibre_count; 0 with a configuration file
+    unless given) x BYTES_PER_FIBRE; column: (width + 2)(depth + 2)(height + 2) grid cells x
+    BYTES_PER_GRID_CELL; numerics.max_step: fall / max_step steps (the sphere never outruns
+    U0, so a fall of `fall` L (default height + start height) takes at least fall / U0 and
+    that many steps) x BYTES_PER_STEP; output.sample_interval: fall / interval samples;
+    output.depth_bin: height / depth_bin bins."""
+    c, sphere = scene.column, scene.sphere
+    if fibre_count is None:
+        fibre_count = 0 if scene.fibres.configuration else scene.fibre_count
+    if fall is None:
+        start = (max(START_HEIGHT_DEFAULT, auto_start_height(sphere.diameter))
+                 if sphere.start_height == "auto" else sphere.start_height)
+        fall = c.height + start
+    cells = math.ceil(c.width + 2) * math.ceil(c.depth + 2) * math.ceil(c.height + 2)
+    return {"fibres.concentration": fibre_count * BYTES_PER_FIBRE,
+            "column": cells * BYTES_PER_GRID_CELL,
+            "numerics.max_step": (fall / scene.numerics.max_step + 1) * BYTES_PER_STEP,
+            "output.sample_interval": (fall / scene.output.sample_interval + 1) * BYTES_PER_PATH_SAMPLE,
+            "output.depth_bin": (c.height / scene.output.depth_bin + 1) * BYTES_PER_DEPTH_BIN}
+
+
+def check_memory(scene: "Scene", source: str, fibre_count: int | None = None,
+                 fall: float | None = None) -> None:
+    """SceneError naming the key that needs the most memory when estimate_memory exceeds the
+    limit (memory_limit_bytes), or when the grid has more cells than its kernel can index."""
+    c = scene.column
+    parts = estimate_memory(scene, fibre_count, fall)
+    limit = memory_limit_bytes()
+    largest = max(parts, key=parts.get)
+    total = BYTES_BASE + sum(parts.values())
+    cells = parts["column"] / BYTES_PER_GRID_CELL
+    if total <= limit and cells <= MAX_GRID_CELLS:
+        return
+    room = limit - BYTES_BASE - (total - BYTES_BASE - parts[largest])   # for the largest part
+    need = f"needs about {total / 2**30:.3g} GiB, more than the {limit / 2**30:.3g} GiB limit"
+    if cells > MAX_GRID_CELLS or largest == "column":
+        key = max(("width", "depth", "height"), key=lambda k: getattr(c, k))
+        most = min(MAX_GRID_CELLS, max(room, 0.0) / BYTES_PER_GRID_CELL)
+        raise SceneError(
+            f"{source}: column.{key} = {_show(getattr(c, key))}: a {c.width:g} x {c.depth:g} x "
+            f"{c.height:g} column has a broad-phase grid of {cells:.4g} cells of 1 L^3, which "
+            + (f"is more than its kernel can index" if cells > MAX_GRID_CELLS else need)
+            + f" (valid: (width + 2)(depth + 2)(height + 2) at most {most:.4g} cells)")
+    value = {"fibres.concentration": scene.fibres.concentration, "numerics.max_step": scene.numerics.max_step,
+             "output.sample_interval": scene.output.sample_interval,
+             "output.depth_bin": scene.output.depth_bin}[largest]
+    if largest == "fibres.concentration":
+        bound = f"at most {max(room, 0.0) / BYTES_PER_FIBRE / (c.width * c.depth * c.height):.4g} here"
+        what = f"{parts[largest] / BYTES_PER_FIBRE:.4g} fibres"
+    else:
+        per = {"numerics.max_step": BYTES_PER_STEP, "output.sample_interval": BYTES_PER_PATH_SAMPLE,
+               "output.depth_bin": BYTES_PER_DEPTH_BIN}[largest]
+        count = parts[largest] / per
+        what = {"numerics.max_step": f"at least {count:.4g} steps",
+                "output.sample_interval": f"at least {count:.4g} path samples",
+                "output.depth_bin": f"{count:.4g} depth bins"}[largest]
+        bound = (f"at least {value * count * per / room:.4g} here" if room > 0
+                 else "none here: shrink the column")
+    raise SceneError(f"{source}: {largest} = {_show(value)}: {what}; the run {need} "
+                     f"(valid: {bound}; TFIBRE_MEMORY_GIB sets the limit)")
 
 
 class SceneError(ValueError):
@@ -65,11 +155,27 @@ class Fibres:
 
 @dataclass(frozen=True)
 class Sphere:
-    """The settling sphere: ``diameter`` in L and ``start_height`` in L
-    (the engine places the sphere from it, relative to the column top)."""
+    """The settling sphere: ``diameter`` in L and ``start_height`` in L: the gap from the
+    column top to the sphere centre at the start, or "auto" (see START_HEIGHT_AUTO)."""
 
     diameter: float = 0.5
-    start_height: float = 1.0
+    start_height: float | str = "auto"
+
+
+START_HEIGHT_DEFAULT = 1.0
+"""``sphere.start_height = "auto"``: the centre starts this far [L] above the column top where the
+sphere there touches no fibre (every sphere up to sigma = 1 L; the value every scene had before
+"auto"), else just above the highest point a fibre can reach (see auto_start_height)."""
+START_CLEARANCE = 0.01
+"""Gap [L] left between an auto-placed sphere and the highest point a fibre can reach."""
+
+
+def auto_start_height(diameter: float) -> float:
+    """The start height [L] that clears every fibre of any scene: fibre centres lie in the column,
+    so no fibre reaches above top + L/2, and the sphere's lowest point must be above that:
+    L/2 + sigma/2 + START_CLEARANCE (``sphere.start_height = "auto"`` takes it when a sphere
+    START_HEIGHT_DEFAULT above the top would touch a fibre)."""
+    return 0.5 + 0.5 * diameter + START_CLEARANCE
 
 
 @dataclass(frozen=True)
@@ -109,7 +215,7 @@ class Numerics:
     stall_time: float = 20.0
     stall_distance: float = 0.01
     max_events: int = 10_000_000
-    max_wall_seconds: float = 0.0     # stop a run after this much wall time [s] (0: no limit)
+    max_wall_seconds: float = 0.0     # stop a run after this much wall time [s] in one process (0: no limit)
     # contact events and the constraint solve (README, "Scene reference", for each)
     break_rate: float = 1e-9          # a zero-force contact separating faster than this breaks [U0]
     parallel_limit: float = 1e-8      # |p_a ^ p_b| below which a side contact is dropped as parallel
@@ -140,6 +246,8 @@ class Output:
     summary: str = ""
     sample_interval: float = 0.25
     depth_bin: float = 0.5
+    checkpoint: str = ""                # checkpoint file (tfibre.checkpoint; "" = none)
+    checkpoint_interval: float = 10.0   # sim time between checkpoints [L/U0]
 
 
 @dataclass(frozen=True)
@@ -189,8 +297,8 @@ class Scene:
 PRESETS: dict[str, dict[str, Any]] = {
     "fast": {"max_step": 0.05, "contact_turn": 0.2, "slide_samples": 8},
     "default": {},
-    "accurate": {"max_step": 0.005, "contact_turn": 0.03, "slide_samples": 64, "gap_tolerance": 1e-10,
-                 "lcp_tolerance": 1e-12, "touch_tolerance": 1e-12},
+    "accurate": {"integrator": "midpoint", "max_step": 0.005, "contact_turn": 0.03, "slide_samples": 64,
+                 "gap_tolerance": 1e-10, "lcp_tolerance": 1e-12, "touch_tolerance": 1e-12},
 }
 
 SECTIONS: dict[str, type] = {
@@ -211,7 +319,8 @@ _RULES: dict[tuple[str, str], _Rule] = {
     ("fibres", "orientation"): (
         lambda v: v in ("isotropic", "vertical"), "unknown orientation", '"isotropic" or "vertical"'),
     ("sphere", "diameter"): (lambda v: v > 0, "diameter must be positive", "> 0"),
-    ("sphere", "start_height"): (lambda v: v >= 0, "start height must be non-negative", ">= 0"),
+    ("sphere", "start_height"): (lambda v: v == "auto" or v >= 0, "start height must be non-negative",
+                                 '>= 0, or "auto"'),
     ("column", "width"): (lambda v: v >= 1, "a column narrower than a fibre length is rejected", ">= 1"),
     ("column", "depth"): (lambda v: v >= 1, "a column narrower than a fibre length is rejected", ">= 1"),
     ("column", "height"): (
@@ -252,10 +361,13 @@ _RULES: dict[tuple[str, str], _Rule] = {
                                     '"cluster" or "all"'),
     ("output", "frame_interval"): (lambda v: v > 0, "frame interval must be positive", "> 0"),
     ("output", "sample_interval"): (lambda v: v > 0, "sample interval must be positive", "> 0"),
+    ("output", "checkpoint_interval"): (lambda v: 0 < v < math.inf, "checkpoint interval must be a positive time",
+                                        "> 0, finite"),
     ("output", "depth_bin"): (lambda v: 0 < v <= 16, "depth bin must be positive and at most 16 L", "(0, 16]"),
 }
 
 _TYPE_NAMES = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}
+_AUTO_KEYS = {("sphere", "start_height")}    # float keys that also take the string "auto"
 
 
 def _show(value: Any) -> str:
@@ -271,6 +383,10 @@ def _fields(section: str) -> dict[str, dataclasses.Field]:
 def _check_value(section: str, key: str, value: Any, source: str) -> Any:
     """Type-check, convert (int -> float) and range-check one known key."""
     kind = _fields(section)[key].type
+    if (section, key) in _AUTO_KEYS:       # a number, or the string "auto"
+        if value == "auto":
+            return value
+        kind = float
     accepts, problem, valid = _RULES.get((section, key), (lambda v: True, "", _TYPE_NAMES[kind]))
     where = f"{source}: {section}.{key} = {_show(value)}"
     if kind is float:
@@ -327,6 +443,7 @@ def scene_from_dict(data: dict, *, source: str = "<dict>") -> Scene:
                 f"{source}: fibres.concentration = {_show(scene.fibres.concentration)}: "
                 f"a {c.width:g} x {c.depth:g} x {c.height:g} column gives {n:.4g} fibres, "
                 f"too large for this machine (valid: at most {MAX_FIBRES:,} fibres)")
+    check_memory(scene, source)
     return scene
 
 
@@ -550,7 +667,74 @@ def load_configuration(path: str, scene: Scene) -> tuple[np.ndarray, np.ndarray,
             raise SceneError(f"{path}: sphere_position has shape {sphere.shape} (valid: (3,))")
         if not np.isfinite(sphere).all():
             raise SceneError(f"{path}: sphere_position {sphere.tolist()} is not finite (valid: finite numbers)")
-    return (np.ascontiguousarray(centres), np.ascontiguousarray(directions / norms[:, None]), sphere)
+        from .observables import WINDOW_TOP
+
+        window_top = c.height - WINDOW_TOP
+        if not (0 <= sphere[0] <= c.width and 0 <= sphere[1] <= c.depth):
+            raise SceneError(f"{path}: sphere_position {sphere.tolist()} is outside the column's cross-section "
+                             f"(valid: x in [0, {c.width:g}], y in [0, {c.depth:g}])")
+        if sphere[2] < window_top:
+            raise SceneError(f"{path}: sphere_position {sphere.tolist()} starts inside the C_d window, "
+                             f"which begins {WINDOW_TOP:g} L below the column top (valid: z >= {window_top:g})")
+    check_memory(scene, path, fibre_count=len(centres),
+                 fall=None if sphere is None else max(float(sphere[2]), 0.0))
+    directions = directions / norms[:, None]
+    _check_fibres_apart(centres, directions, INTERSECTION_DISTANCE, path)
+    return (np.ascontiguousarray(centres), np.ascontiguousarray(directions), sphere)
+
+
+
+INTERSECTION_DISTANCE = 1e-12   # fibres are infinitely thin lines (section 2.2): axes closer than
+                                # this [L] touch or cross (a resting contact is 1e-9 L apart)
+
+
+def _check_fibres_apart(centres: np.ndarray, directions: np.ndarray, diameter: float, path: str) -> None:
+    """SceneError naming the first two fibres (by index) whose axes come closer than `diameter`
+    [L] (INTERSECTION_DISTANCE: the lines touch or cross): unit-length segments with centres
+    (N, 3) and unit directions (N, 3). Candidate pairs from a k-d tree of centres within L + diameter."""
+    if len(centres) < 2:
+        return
+    from scipy.spatial import cKDTree
+
+    from .contacts import HALF_LENGTH
+
+    pairs = cKDTree(centres).query_pairs(2 * HALF_LENGTH + diameter, output_type="ndarray")
+    pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))] if len(pairs) else pairs
+    for start in range(0, len(pairs), 1_000_000):      # bounded memory for dense files
+        a, b = pairs[start:start + 1_000_000, 0], pairs[start:start + 1_000_000, 1]
+        distance = _segment_distances(centres[a], directions[a], centres[b], directions[b], HALF_LENGTH)
+        close = np.flatnonzero(distance < diameter)
+        if close.size:
+            i, j = int(a[close[0]]), int(b[close[0]])
+            raise SceneError(f"{path}: fibres {i} and {j} intersect (their axes are "
+                             f"{distance[close[0]]:.3g} L apart: the fibres are infinitely thin lines, "
+                             f"which must not touch or cross) (valid: axes more than {diameter:g} L apart)")
+
+
+def _segment_distances(xa, pa, xb, pb, half: float) -> np.ndarray:
+    """Distances (M,) [L] between segments x_a + s p_a and x_b + t p_b, s, t in [-half, half]
+    (unit directions): the exact minimum of a convex function over the square: the lines'
+    closest points where they lie in it, else the minimum along one of its four edges."""
+    w = xa - xb
+    c = np.einsum("ij,ij->i", pa, pb)
+    d, e = np.einsum("ij,ij->i", pa, w), np.einsum("ij,ij->i", pb, w)
+
+    def distance(s, t, rows=slice(None)):
+        return np.linalg.norm(w[rows] + s[:, None] * pa[rows] - t[:, None] * pb[rows], axis=1)
+
+    best = np.full(len(w), np.inf)
+    for s_edge in (-half, half):          # s fixed on an edge: t minimizes |w + s pa - t pb|
+        s = np.full(len(w), s_edge)
+        best = np.minimum(best, distance(s, np.clip(e + s * c, -half, half)))
+    for t_edge in (-half, half):          # t fixed: s = clip(-(d - t c))
+        t = np.full(len(w), t_edge)
+        best = np.minimum(best, distance(np.clip(t * c - d, -half, half), t))
+    from .contacts import line_parameters
+
+    s, t = line_parameters(xa, pa, xb, pb)      # the lines' closest points (a point of the
+    ok = (np.abs(s) <= half) & (np.abs(t) <= half)   # square either way, so never too small)
+    best[ok] = np.minimum(best[ok], distance(s[ok], t[ok], ok))
+    return best
 
 
 def _toml_value(value: Any) -> str:

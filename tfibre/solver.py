@@ -25,6 +25,7 @@ returned `residual` is max_k |min(N_k, w_k)| / scale, and `solve_lcp` raises
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +39,31 @@ from .state import Velocities, pair_keys
 
 class LCPError(RuntimeError):
     """The complementarity solve did not converge."""
+
+
+_blas_controller = None
+BLAS_THREADS_FROM = 32      # contacts from which the solves pin BLAS to one thread (fewer: BLAS does anyway)
+
+
+def single_threaded_blas(contacts: int):
+    """Context: BLAS and LAPACK on one thread (threadpoolctl) for a system of `contacts` rows.
+
+    The contact matrices are at most a few hundred rows: on a machine whose cores
+    are shared (parallel sweep workers, other processes), BLAS threads that wait
+    for a core cost far more than they save (sigma = 10 L, 220 fibres in the
+    cluster: a 250 x 1300 by 1300 x 250 product 35 ms on two threads against
+    2.8 ms on one; a 250 x 250 Cholesky 3.3 against 0.37 ms). One thread also
+    makes the rounding of such products independent of the machine's core count
+    (OpenBLAS splits them differently with more threads). Below BLAS_THREADS_FROM
+    contacts BLAS uses one thread by itself, and the switch (13 us) is skipped.
+    """
+    global _blas_controller
+    if contacts < BLAS_THREADS_FROM:
+        return contextlib.nullcontext()
+    if _blas_controller is None:
+        from threadpoolctl import ThreadpoolController   # finds the loaded BLAS libraries once
+        _blas_controller = ThreadpoolController()
+    return _blas_controller.limit(limits=1, user_api="blas")
 
 
 @dataclass(frozen=True)
@@ -205,50 +231,51 @@ def solve_contacts(model, state, mobility, numerics, counters, warm_start=None) 
     pivoting threshold of zero (a contact about to break), where a warm and a
     cold start can end on different sets, equal to that threshold.
     """
-    contacts = state.contacts
-    pivots = 0
-    while True:
-        cluster = contacts.sphere_cluster()
-        movers = mobility.movers(state, cluster)
-        rows = rows_on(state, movers)
-        touched = contacts.pairs[rows].ravel()
-        bodies = mobility.coupled(movers, touched[touched >= 0])
-        system = assemble(model, state, rows, bodies, mobility)
-        free = mobility.free_velocity(state, bodies)
-        baumgarte = np.maximum(system.gap - numerics.gap_tolerance, 0.0) / numerics.max_step
-        q = system.jacobian @ free + baumgarte
-        initial = None
-        if numerics.lcp_warm_start and warm_start is not None and len(rows):
-            initial = np.isin(pair_keys(contacts.pairs[rows], model.fibre_count), warm_start) | (q < 0)
-        result = solve_lcp(system.delassus, q, tolerance=numerics.lcp_tolerance,
-                           regularization=numerics.lcp_regularization, initial_active=initial)
-        force = result.force
-        pivots += result.iterations
-        broken = (force <= 0.0) & (result.rate > numerics.break_rate)
-        parallel = system.cross_norm < numerics.parallel_limit
-        drop = broken | parallel
-        if not np.any(drop):
-            pairs_active, movers_after = contacts.pairs[rows], movers
+    with single_threaded_blas(len(state.contacts)):
+        contacts = state.contacts
+        pivots = 0
+        while True:
+            cluster = contacts.sphere_cluster()
+            movers = mobility.movers(state, cluster)
+            rows = rows_on(state, movers)
+            touched = contacts.pairs[rows].ravel()
+            bodies = mobility.coupled(movers, touched[touched >= 0])
+            system = assemble(model, state, rows, bodies, mobility)
+            free = mobility.free_velocity(state, bodies)
+            baumgarte = np.maximum(system.gap - numerics.gap_tolerance, 0.0) / numerics.max_step
+            q = system.jacobian @ free + baumgarte
+            initial = None
+            if numerics.lcp_warm_start and warm_start is not None and len(rows):
+                initial = np.isin(pair_keys(contacts.pairs[rows], model.fibre_count), warm_start) | (q < 0)
+            result = solve_lcp(system.delassus, q, tolerance=numerics.lcp_tolerance,
+                               regularization=numerics.lcp_regularization, initial_active=initial)
+            force = result.force
+            pivots += result.iterations
+            broken = (force <= 0.0) & (result.rate > numerics.break_rate)
+            parallel = system.cross_norm < numerics.parallel_limit
+            drop = broken | parallel
+            if not np.any(drop):
+                pairs_active, movers_after = contacts.pairs[rows], movers
+                break
+            counters.broken_by_force += int(np.count_nonzero(broken))
+            counters.broken_parallel += int(np.count_nonzero(parallel & ~broken))
+            keep = np.ones(len(contacts), bool)
+            keep[rows[drop]] = False
+            contacts.keep(keep)
+            if np.any(parallel & ~broken):    # a parallel contact carried force: solve again without it
+                continue
+            force = force[~drop]
+            pairs_active = contacts.pairs[np.searchsorted(np.flatnonzero(keep), rows[~drop])]
+            cluster = contacts.sphere_cluster()
+            movers_after = mobility.movers(state, cluster)
             break
-        counters.broken_by_force += int(np.count_nonzero(broken))
-        counters.broken_parallel += int(np.count_nonzero(parallel & ~broken))
-        keep = np.ones(len(contacts), bool)
-        keep[rows[drop]] = False
-        contacts.keep(keep)
-        if np.any(parallel & ~broken):    # a parallel contact carried force: solve again without it
-            continue
-        force = force[~drop]
-        pairs_active = contacts.pairs[np.searchsorted(np.flatnonzero(keep), rows[~drop])]
-        cluster = contacts.sphere_cluster()
-        movers_after = mobility.movers(state, cluster)
-        break
-    generalized = free + system.mobility_jt @ result.force
-    sphere_velocity = generalized[0:3].copy()
-    blocks = generalized[3:].reshape(len(bodies), 2, 3)
-    if len(bodies) != len(movers):        # movers the contacts do not push keep their free velocity
-        everyone = mobility.free_velocity(state, movers)[3:].reshape(len(movers), 2, 3).copy()
-        everyone[np.searchsorted(movers, bodies)] = blocks
-        blocks = everyone
-    kept = np.isin(movers, movers_after)
-    velocities = Velocities(sphere_velocity, movers[kept], blocks[kept, 0], blocks[kept, 1])
-    return ContactSolve(velocities, cluster, force, pairs_active, pivots)
+        generalized = free + system.mobility_jt @ result.force
+        sphere_velocity = generalized[0:3].copy()
+        blocks = generalized[3:].reshape(len(bodies), 2, 3)
+        if len(bodies) != len(movers):        # movers the contacts do not push keep their free velocity
+            everyone = mobility.free_velocity(state, movers)[3:].reshape(len(movers), 2, 3).copy()
+            everyone[np.searchsorted(movers, bodies)] = blocks
+            blocks = everyone
+        kept = np.isin(movers, movers_after)
+        velocities = Velocities(sphere_velocity, movers[kept], blocks[kept, 0], blocks[kept, 1])
+        return ContactSolve(velocities, cluster, force, pairs_active, pivots)

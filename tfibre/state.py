@@ -18,7 +18,7 @@ from scipy.sparse.csgraph import connected_components
 
 from . import mobility
 from .contacts import sphere_fibre_geometry
-from .scene import Scene, SceneError, load_configuration
+from .scene import START_HEIGHT_DEFAULT, Scene, SceneError, auto_start_height, load_configuration
 
 SPHERE = -1  # body index of the sphere in contact pairs
 
@@ -273,16 +273,23 @@ def initial_state(scene: Scene) -> tuple[Model, State]:
 
     Random placement: fibre centres uniform in the column, count
     round(nL^3 * volume); orientation isotropic or vertical. The sphere starts
-    at the centre of the cross-section, start_height above the column top,
-    unless the configuration file gives its position.
-    Raises SceneError if the sphere's start intersects a fibre.
+    at the centre of the cross-section, start_height [L] above the column top
+    ("auto": START_HEIGHT_DEFAULT where the sphere there touches no fibre, else
+    auto_start_height(sigma), clear of every fibre), unless the configuration
+    file gives its position.
+    Raises SceneError if the sphere's start intersects a fibre (naming the
+    configuration file when the position is the file's).
     """
     size = np.array([scene.column.width, scene.column.depth, scene.column.height])
-    sphere_position = np.array([0.5 * size[0], 0.5 * size[1], size[2] + scene.sphere.start_height])
+    auto = scene.sphere.start_height == "auto"
+    start_height = START_HEIGHT_DEFAULT if auto else scene.sphere.start_height
+    sphere_position = np.array([0.5 * size[0], 0.5 * size[1], size[2] + start_height])
+    from_file = False
     if scene.fibres.configuration:
         centres, directions, sphere_start = load_configuration(scene.fibres.configuration, scene)
         if sphere_start is not None:
             sphere_position = np.asarray(sphere_start, np.float64)
+            from_file = True
     else:
         rng = np.random.default_rng(scene.scene.seed)
         count = scene.fibre_count
@@ -291,13 +298,21 @@ def initial_state(scene: Scene) -> tuple[Model, State]:
     model = Model.from_scene(scene, len(centres))
     if len(centres):
         gap, _, _ = sphere_fibre_geometry(sphere_position, model.sphere_diameter, centres, directions)
+        if auto and not from_file and gap.min() <= 0.0:    # "auto": clear of every fibre instead
+            sphere_position[2] = size[2] + auto_start_height(model.sphere_diameter)
+            gap, _, _ = sphere_fibre_geometry(sphere_position, model.sphere_diameter, centres, directions)
         worst = int(np.argmin(gap))
         if gap[worst] <= 0.0:
+            overlap = (f"intersects fibre {worst} (distance {gap[worst] + 0.5 * model.sphere_diameter:.4g} "
+                       f"< sigma/2 = {0.5 * model.sphere_diameter:.4g})")
+            if from_file:
+                raise SceneError(
+                    f"{scene.fibres.configuration}: sphere_position {np.round(sphere_position, 4).tolist()} "
+                    f"{overlap} (valid: a position at least sigma/2 from every fibre)")
             raise SceneError(
                 f"sphere.start_height = {scene.sphere.start_height!r}: the sphere's start at "
-                f"{np.round(sphere_position, 4).tolist()} intersects fibre {worst} "
-                f"(distance {gap[worst] + 0.5 * model.sphere_diameter:.4g} < sigma/2 = "
-                f"{0.5 * model.sphere_diameter:.4g}); raise sphere.start_height or move the fibre"
+                f"{np.round(sphere_position, 4).tolist()} {overlap}; raise sphere.start_height "
+                f"(or leave it \"auto\") or move the fibre"
             )
     state = State(0.0, sphere_position, np.ascontiguousarray(centres, np.float64),
                   np.ascontiguousarray(directions, np.float64), Contacts())

@@ -135,6 +135,10 @@ class Sweep:
     def recording_path(self, job: Job) -> str:
         return os.path.join(self.output, "recordings", f"p{job.point:04d}-r{job.realization:04d}.rrd")
 
+    def checkpoint_path(self, job: Job) -> str:
+        """Where a realization in progress saves itself (removed when it has a result)."""
+        return os.path.join(self.output, "checkpoints", job.name + ".ckpt")
+
 
 # ---------------------------------------------------------------- parsing
 
@@ -183,15 +187,20 @@ LATER_NUMERICS = ("preset", "integrator", "max_wall_seconds", "break_rate", "par
 
 
 def scene_digest(scene: dict) -> str:
-    """12 hex digits identifying a resolved scene's result: every key except output paths
-    (and LATER_NUMERICS at their defaults), plus the bytes of a ``fibres.configuration`` file."""
-    from .scene import Numerics
+    """12 hex digits identifying a resolved scene's result: every key except output paths and
+    the checkpoint interval (and LATER_NUMERICS at their defaults), plus the bytes of a ``fibres.configuration`` file."""
+    from .scene import START_HEIGHT_DEFAULT, Numerics
 
     data = json.loads(json.dumps(scene))
-    data["output"] = {k: v for k, v in data["output"].items() if k not in ("recording", "summary")}
+    data["output"] = {k: v for k, v in data["output"].items()
+                      if k not in ("recording", "summary", "checkpoint", "checkpoint_interval")}
     defaults = Numerics()
     data["numerics"] = {k: v for k, v in data.get("numerics", {}).items()
                         if not (k in LATER_NUMERICS and v == getattr(defaults, k))}
+    if data.get("sphere", {}).get("start_height") == "auto":
+        # the default since "auto" arrived: every sphere stored before it started (and "auto"
+        # still starts it) START_HEIGHT_DEFAULT above the top, so it keeps that digest
+        data["sphere"]["start_height"] = START_HEIGHT_DEFAULT
     digest = hashlib.sha256(json.dumps(data, sort_keys=True).encode())
     if scene["fibres"]["configuration"]:
         digest.update(_file_digest(scene["fibres"]["configuration"]))
@@ -328,34 +337,71 @@ def load_sweep(path: str) -> Sweep:
 
 # ---------------------------------------------------------------- one job
 
+class RealizationInterrupted(RuntimeError):
+    """A realization stopped by SIGINT or SIGTERM: its checkpoint is kept for the next run."""
+
+
 def run_realization(payload: dict) -> dict:
-    """Run one realization in a worker: ``payload`` has ``job`` (identifiers), ``scene`` (resolved)
-    and ``recording`` (a .rrd path or ""). Returns the record written as the realization's JSON."""
+    """Run one realization in a worker: ``payload`` has ``job`` (identifiers), ``scene`` (resolved),
+    ``recording`` (a .rrd path or "") and ``checkpoint`` (a path or ""). Returns the record
+    written as the realization's JSON.
+
+    The run saves itself to ``checkpoint`` every output.checkpoint_interval of sim time
+    (recording into a hidden partial file beside the final one); a realization whose
+    checkpoint exists (this scene's, this tfibre's) continues from it, with the same
+    result as a run never stopped. A checkpoint that cannot be continued is discarded and
+    the realization starts again. Stopped by a signal: RealizationInterrupted."""
     from . import api
+    from .checkpoint import CheckpointError, check_scene, read_header
 
     job = payload["job"]
     scene = scene_from_dict(payload["scene"], source=f"point {job['point']} realization {job['realization']}")
-    temporary = ""
+    saved = payload.get("checkpoint", "")
+    partial = ""
     if payload["recording"]:
-        folder = os.path.dirname(payload["recording"])
+        folder, name = os.path.split(payload["recording"])
         os.makedirs(folder, exist_ok=True)
-        temporary = os.path.join(folder, f".tmp-{uuid.uuid4().hex}.rrd")
+        partial = os.path.join(folder, f".partial-{name}" if saved else f".tmp-{uuid.uuid4().hex}.rrd")
+    sim, continued_from = None, None
+    if saved and os.path.exists(saved):
+        try:
+            check_scene(saved, read_header(saved), scene)
+            sim, header = api.resumed_simulation(saved)
+            continued_from = header["time"]
+        except (CheckpointError, OSError, RuntimeError):      # stale: start again
+            _remove(saved, partial, partial + ".prefix")
+    if sim is None:
+        if saved:
+            os.makedirs(os.path.dirname(saved), exist_ok=True)
+            _remove(saved, partial, partial + ".prefix")
+        sim = api.simulation(scene, record=partial, checkpoint=saved or "")
     try:
-        summary = api.run(scene, record=temporary).to_dict()
+        summary = api.finish(sim).to_dict()
     except BaseException:
-        if temporary and os.path.exists(temporary):
-            os.remove(temporary)
+        if partial and not saved:
+            _remove(partial)
         raise
-    if temporary:
-        replace_atomic(temporary, payload["recording"])
-    return {**job, "recording": payload["recording"] or None, "summary": summary}
+    if summary["status"] == "interrupted":
+        raise RealizationInterrupted(f"{summary['message']} (continued from its checkpoint next time)")
+    if partial:
+        replace_atomic(partial, payload["recording"])
+    _remove(saved)
+    return {**job, "recording": payload["recording"] or None, "continued_from": continued_from,
+            "summary": summary}
+
+
+def _remove(*paths: str) -> None:
+    for path in paths:
+        if path and os.path.exists(path):
+            os.remove(path)
 
 
 def _payload(sweep: Sweep, job: Job) -> dict:
     identifiers = {"point": job.point, "realization": job.realization, "seed": job.seed,
                    "digest": job.digest, "grid": dict(zip(sweep.grid_keys, job.values))}
     return {"job": identifiers, "scene": job.scene,
-            "recording": sweep.recording_path(job) if sweep.record else ""}
+            "recording": sweep.recording_path(job) if sweep.record else "",
+            "checkpoint": sweep.checkpoint_path(job)}
 
 
 # ---------------------------------------------------------------- files
@@ -501,6 +547,7 @@ class SweepReport:
     missing: int = 0
     tables: dict = field(default_factory=dict)
     interrupted: bool = False
+    stop_signal: int = 0      # the signal that interrupted it (2 SIGINT, 15 SIGTERM), else 0
     sweep: Any = None         # the Sweep that ran
 
 
@@ -525,6 +572,7 @@ def run_sweep(sweep: Sweep, *, scheduler: str | None = None, workers: int | None
         todo = [job for job in todo if select(job)]
     if max_jobs is not None:
         todo = todo[:max_jobs]
+    check_outputs(sweep)
     client = _connect(scheduler) if todo and scheduler else None
     os.makedirs(os.path.join(sweep.output, "realizations"), exist_ok=True)
     from tqdm import tqdm
@@ -540,6 +588,7 @@ def run_sweep(sweep: Sweep, *, scheduler: str | None = None, workers: int | None
             report.ran += 1
         bar.update(1)
 
+    restore_sigterm = _sigterm_interrupts(report)
     try:
         if client is not None:
             _run_dask(sweep, todo, client, finished)
@@ -547,6 +596,7 @@ def run_sweep(sweep: Sweep, *, scheduler: str | None = None, workers: int | None
             _run_local(sweep, todo, workers or sweep.workers, finished)
     except KeyboardInterrupt:
         report.interrupted = True
+        report.stop_signal = report.stop_signal or 2     # SIGINT, unless SIGTERM said otherwise
     finally:
         bar.close()
         if client is not None:
@@ -555,7 +605,48 @@ def run_sweep(sweep: Sweep, *, scheduler: str | None = None, workers: int | None
         report.tables = counts.pop("tables")
         for name, value in counts.items():
             setattr(report, name, value)
+        restore_sigterm()
     return report
+
+
+def _sigterm_interrupts(report: "SweepReport") -> Callable[[], None]:
+    """Make SIGTERM stop the sweep as SIGINT does (KeyboardInterrupt: the tables are written),
+    once; a second SIGTERM while they are written is ignored. Returns the function restoring the
+    previous handler. Only the main thread can set handlers: elsewhere nothing changes."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def stop(number, frame):
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        report.stop_signal = number
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    return lambda: signal.signal(signal.SIGTERM, previous)
+
+
+def check_outputs(sweep: Sweep) -> None:
+    """SweepError (one line: the sweep file, the path and what is wrong) unless every output of
+    the sweep can be written: the output folder, realizations/, recordings/ (with record) and
+    the three tables. Checked before anything runs."""
+    from .files import check_writable
+
+    folders = [sweep.output, os.path.join(sweep.output, "realizations")]
+    if sweep.record:
+        folders.append(os.path.join(sweep.output, "recordings"))
+    paths = [os.path.join(folder, "probe") for folder in folders]
+    paths += [os.path.join(sweep.output, f"{name}.csv") for name in ("results", "points", "profiles")]
+    for path in paths:
+        try:
+            check_writable(path)
+        except OSError as error:
+            reason = {21: "is a folder", 13: "permission denied"}.get(error.errno, error.strerror or str(error))
+            where = os.path.dirname(path) if path.endswith("probe") else path
+            raise SweepError(f"{sweep.path}: sweep.output = {_show(sweep.output)}: cannot write "
+                             f"{where}: {reason} (valid: a folder this process can create and write)") from None
 
 
 def _run_local(sweep: Sweep, todo: list, workers: int, finished) -> None:
@@ -564,7 +655,8 @@ def _run_local(sweep: Sweep, todo: list, workers: int, finished) -> None:
     from concurrent.futures.process import BrokenProcessPool
 
     context = multiprocessing.get_context("spawn")   # no fork of a process holding threads
-    pool = ProcessPoolExecutor(max_workers=max(1, min(workers, len(todo))), mp_context=context)
+    pool = ProcessPoolExecutor(max_workers=max(1, min(workers, len(todo))), mp_context=context,
+                               initializer=_die_with_parent, initargs=(os.getpid(),))
     try:
         futures = {pool.submit(run_realization, _payload(sweep, job)): job for job in todo}
         for future in as_completed(futures):
@@ -579,9 +671,45 @@ def _run_local(sweep: Sweep, todo: list, workers: int, finished) -> None:
                 continue
             finished(job, record, None)
     except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
+        _stop_workers(pool)
         raise
     pool.shutdown(wait=True)
+
+
+WORKER_GRACE = 5.0   # seconds a worker has to stop after SIGTERM before it is killed
+
+
+def _die_with_parent(parent: int) -> None:
+    """Worker initializer: on Linux the kernel SIGKILLs this worker when the sweep process dies,
+    even by SIGKILL (prctl PR_SET_PDEATHSIG), so no worker outlives it; elsewhere a no-op."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))   # 1: PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            return
+        if os.getppid() != parent:        # the sweep died before the request took effect
+            os._exit(1)
+
+
+def _stop_workers(pool) -> None:
+    """An interrupted sweep: cancel the queued jobs, SIGTERM the running workers, SIGKILL any
+    still alive after WORKER_GRACE seconds, and reap them all (no orphans, no zombies)."""
+    import time
+
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    deadline = time.monotonic() + WORKER_GRACE
+    for process in processes:
+        process.join(max(0.0, deadline - time.monotonic()))
+        if process.is_alive():
+            process.kill()
+            process.join(1.0)
 
 
 def _connect(address: str):

@@ -13,6 +13,7 @@ from .writer import _ChildWriter, _InProcessWriter
 
 HANDOFF_FRAMES = 64                 # the Recorder hands frames to the writer in batches ...
 HANDOFF_SECONDS = 0.2               # ... at least this often
+FINAL_FRAME_GAP = 2e-9              # the final state gets its own frame this long after the last [L/U0]
 
 
 class Recorder:
@@ -41,14 +42,17 @@ class Recorder:
                 raise OSError(2, "no such folder for the recording", self.path)
             with open(self.path, "wb"):      # OSError now rather than in the writer
                 pass
-        writer = _InProcessWriter
-        if background:
-            writer = _ChildWriter
-        try:
-            self._writer = writer(self.path, live)
-        except OSError:     # no child process here (e.g. no interpreter to start): in-process
-            self._writer = _InProcessWriter(self.path, live)
+        self.background = background
+        self._writer = self._new_writer()
         self.written = f"streamed live to {live}" if live else None   # printed by `tfibre run`
+
+    def _new_writer(self):
+        if self.background:
+            try:
+                return _ChildWriter(self.path, self.live)
+            except OSError:     # no child process here (e.g. no interpreter to start): in-process
+                pass
+        return _InProcessWriter(self.path, self.live)
 
     # -- observer protocol
     def start(self, model, state) -> None:
@@ -58,12 +62,14 @@ class Recorder:
         self.fibre_count = n
         self._fibre_radius = float(0.5 / model.aspect_ratio)
         self.force_scale = 1.0 / float(model.sphere_weight)
-        self._writer.handle(("start", {
+        self._info = {
             "fibre_count": n, "fibre_radius": self._fibre_radius,
             "sphere_radius": float(0.5 * model.sphere_diameter),
             "column": [float(v) for v in model.column_size], "force_scale": self.force_scale,
             "frame_interval": self.frame_interval, "scene": model.scene.to_toml(),
-            "sphere_start": [float(v) for v in state.sphere_position], "play": self.play}))
+            "sphere_start": [float(v) for v in state.sphere_position], "play": self.play}
+        self._writer.handle(("start", self._info))
+        self._extremes = {}                       # metric name -> (min, max) so far
         self._active = np.zeros(n, bool)         # in /fibres/moving at the last frame
         self._moved = np.ones(n, bool)           # moved since the last frame (all: first frame)
         self._events = 0                          # contact changes (made or broken) so far
@@ -89,14 +95,46 @@ class Recorder:
             self._frame(state, report)
 
     def finish(self, model, state, summary) -> None:
-        if self._last_frame is None or state.time > self._last_frame[0]:
+        # the final state, unless the last frame shows it (to the nanosecond of the sim_time
+        # timeline: a continued recording is cut at its checkpoint's last frame by that time)
+        if self._last_frame is None or state.time > self._last_frame[0] + FINAL_FRAME_GAP:
             self._frame(state, None if self._report is None else self._report.refreshed())
         self._hand_off()
-        self._writer.handle(("finish", summary))
+        self._writer.handle(("finish", summary, self._extremes))
         self.error = self._writer.close()
         if self.error:
             import sys
             sys.stderr.write(f"tfibre: warning: the recording failed: {self.error}\n")
+
+    # -- checkpoints (tfibre.checkpoint)
+    def sync(self) -> None:
+        """Hand every frame so far to the writer and wait until it has written them."""
+        self._hand_off()
+        self._writer.sync()
+
+    def __getstate__(self) -> dict:
+        """What a checkpoint keeps: everything but the writer (synced first: no frames in hand)."""
+        if self._batch:
+            raise RuntimeError("Recorder.sync() before pickling: frames are still in hand")
+        return {key: value for key, value in self.__dict__.items()
+                if key not in ("_writer", "_batch", "_last_handoff")}
+
+    def resume(self, model, state) -> None:
+        """Continue the recording at `path` from a checkpoint: its frames up to the checkpoint
+        are kept (moved aside to PATH.prefix while they are copied into the new file), those
+        after it dropped. OSError if the recording is missing; RuntimeError if it lacks frames
+        the checkpoint has seen."""
+        self.live, self.written, self.error = None, None, None     # a live viewer is not reconnected
+        prefix = self.path + ".prefix"
+        if not os.path.exists(prefix):        # (it exists when an earlier continuation was cut short)
+            if not os.path.isfile(self.path):
+                raise OSError(2, "the recording this checkpoint continues is missing", self.path)
+            os.replace(self.path, prefix)
+        self._writer = self._new_writer()
+        self._batch, self._last_handoff = [], wallclock.perf_counter()
+        self._writer.handle(("resume", self._info, prefix, self._last_frame[0], self.frames))
+        self._writer.sync()
+        os.remove(prefix)
 
     # -- helpers
     def _frame(self, state, report) -> None:
@@ -163,6 +201,8 @@ class Recorder:
         for name, value in metrics.items():
             if math.isfinite(value):
                 rows.append((f"/metrics/{name}", 1, {"scalars": np.array([value])}))
+                low, high = self._extremes.get(name, (math.inf, -math.inf))
+                self._extremes[name] = (min(low, value), max(high, value))
         self._batch.append((time, event, rows))
         if (len(self._batch) >= HANDOFF_FRAMES
                 or wallclock.perf_counter() - self._last_handoff > HANDOFF_SECONDS):

@@ -109,16 +109,50 @@ class _Writer:
             + [[[x, y, 0.0], [x, y, height]] for x, y in corners[:4]],
             radii=0.01, colors=COLUMN_COLOUR), static=True)
         self._info = info
-        self._extremes = {name: (math.inf, -math.inf) for name in METRICS}
         if self._live:       # a live viewer needs the layout now; a file gets it at the end
             self._send_blueprint()
 
-    def _send_blueprint(self) -> None:
+    def _send_blueprint(self, extremes: dict | None = None) -> None:
         info = self._info
         self.stream.send_blueprint(
             default_blueprint(info["column"], info["sphere_start"],
-                              ranges=metric_ranges(self._extremes), play=info.get("play", "playing")),
+                              ranges=metric_ranges(extremes or {}), play=info.get("play", "playing")),
             make_active=False, make_default=True)   # as save(path, default_blueprint=...)
+
+    def resume(self, info: dict, prefix: str, until: float, frames: int) -> None:
+        """Continue a recording: the static data again, then every temporal row of the
+        recording `prefix` up to sim time `until` [L/U0] (the frames a checkpoint has seen:
+        `frames` of them, checked)."""
+        import pyarrow.compute as pc
+        import rerun.chunk as rc
+
+        self.start(info)
+        reader = rc.RrdReader(prefix)
+        entry = next(e for e in reader.recordings() if e.application_id == APPLICATION_ID)
+        limit = _duration_ns(until)
+        kept_frames = 0
+        for chunk in reader.stream(store=entry).to_chunks():
+            if chunk.is_static:
+                continue           # sent again by start; a summary of an interrupted run is dropped
+            batch = chunk.to_record_batch()
+            times = batch.column(batch.schema.get_field_index("sim_time")).cast("int64")
+            mask = pc.less_equal(times, limit)
+            count = pc.sum(mask).as_py() or 0
+            if count == 0:
+                continue
+            if count < batch.num_rows:
+                batch = batch.filter(mask)
+            if chunk.entity_path == "/sphere":
+                kept_frames += count
+            self.stream.send_chunks(rc.Chunk.from_record_batch(batch))
+        if kept_frames != frames:
+            raise RuntimeError(f"{prefix} holds {kept_frames} of the {frames} frames up to "
+                               f"t = {until:.6g} that the checkpoint needs")
+
+    def sync(self) -> None:
+        """Everything handed over so far on disk (or sent to the viewer)."""
+        self.flush()
+        self.stream.flush(timeout_sec=LIVE_FLUSH_TIMEOUT if self._live else 1e38)
 
     def frames(self, batch: list) -> None:
         for time, event, rows in batch:
@@ -128,11 +162,6 @@ class _Writer:
         """rows: (entity, length, {field: array}) logged at (time, event)."""
         for entity, length, values in rows:
             self._buffers.setdefault(entity, _Columns()).add(time, event, length, values)
-            name = entity[len("/metrics/"):]
-            if name in self._extremes:
-                low, high = self._extremes[name]
-                value = float(values["scalars"][0])
-                self._extremes[name] = (min(low, value), max(high, value))
         self._frames += 1
         if (self._frames % FLUSH_FRAMES == 0
                 or wallclock.perf_counter() - self._last_flush > self._flush_seconds):
@@ -158,10 +187,12 @@ class _Writer:
         self._buffers = {}
         self._last_flush = wallclock.perf_counter()
 
-    def finish(self, summary: dict | None) -> None:
+    def finish(self, summary: dict | None, extremes: dict | None = None) -> None:
+        """The rest of the frames, the blueprint (metric axes from each metric's (min, max)
+        in `extremes`), the summary (None: none), and the file's footer."""
         self.flush()
         if not self._live and self._info is not None:
-            self._send_blueprint()
+            self._send_blueprint(extremes)
         if summary is not None:
             self.stream.log("/summary", self._rr.TextDocument(json.dumps(summary, indent=2),
                                                               media_type="text/plain"), static=True)
@@ -173,6 +204,11 @@ class _Writer:
         self.stream.disconnect()
         if problem:
             raise RuntimeError(f"live stream: {problem}")
+
+
+def _duration_ns(seconds: float) -> int:
+    """A sim time as the integer nanoseconds of a `sim_time` row (as rr.TimeColumn stores it)."""
+    return int((np.asarray([seconds], np.float64) * 1e9).astype("timedelta64[ns]").astype(np.int64)[0])
 
 
 class _NoPandas:
@@ -196,6 +232,9 @@ def _writer_main() -> int:
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C stops the run; keep what arrived
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # so does SIGTERM (to a process group)
+    acknowledgements = os.dup(1)                   # one byte per "sync" done; anything a library
+    os.dup2(2, 1)                                  # prints goes to stderr
     source = sys.stdin.buffer
     path, live = pickle.load(source)
     try:
@@ -211,6 +250,8 @@ def _writer_main() -> int:
             except EOFError:
                 break
             writer.handle(message)
+            if message[0] == "sync":
+                os.write(acknowledgements, b"1")
             finished = message[0] == "finish"
         if not finished:      # the simulation's process went away: keep what arrived (no summary)
             writer.finish(None)
@@ -241,7 +282,7 @@ class _ChildWriter:
         self.process = subprocess.Popen(
             [sys.executable, "-c", "import os, sys, tfibre.record.writer as w; code = w._writer_main(); "
              "sys.stderr.flush(); os._exit(code)"],
-            stdin=subprocess.PIPE, stderr=self._errors, env=env)
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._errors, env=env)
         self._queue: queue.Queue = queue.Queue()
         self._dead = False
         self._thread = threading.Thread(target=self._send, daemon=True)
@@ -259,6 +300,8 @@ class _ChildWriter:
                 break
             try:
                 pipe.write(data)
+                if self._queue.empty():      # nothing more to batch: let the child have it now
+                    pipe.flush()
             except (BrokenPipeError, OSError):      # the writer died: drop what comes
                 self._dead = True
                 break
@@ -270,6 +313,20 @@ class _ChildWriter:
     def handle(self, message: tuple) -> None:
         if not self._dead:
             self._put(message)
+
+    def sync(self) -> None:
+        """Return once the child has written everything handed over so far (RuntimeError if
+        it has died)."""
+        self.handle(("sync",))
+        if self._dead or self.process.stdout.read(1) != b"1":
+            self._dead = True
+            raise RuntimeError(f"the recording writer died ({self._stderr_tail()})")
+
+    def _stderr_tail(self) -> str:
+        self._errors.seek(0)
+        lines = self._errors.read().decode(errors="replace").strip().splitlines()
+        self._errors.seek(0, 2)
+        return lines[-1] if lines else "no message"
 
     def close(self, timeout: float = 600.0) -> str | None:
         """Wait for the child to finish; an error message, or None."""
@@ -302,6 +359,12 @@ class _InProcessWriter:
                 self._writer.handle(message)
             except Exception as error:  # noqa: BLE001 - a failed recording must not stop the run
                 self._error = f"{type(error).__name__}: {error}"
+
+    def sync(self) -> None:
+        """Everything handed over so far written (RuntimeError if the recording has failed)."""
+        self.handle(("sync",))
+        if self._error is not None:
+            raise RuntimeError(self._error)
 
     def close(self, timeout: float = 0.0) -> str | None:
         return self._error
