@@ -1,19 +1,24 @@
-"""Benchmark: what each numerics preset costs and what it changes in C_d, on the same seeds.
+"""Benchmark: what each numerics preset and each accuracy knob costs and changes in C_d, same seeds.
 
-    python benchmarks/accuracy.py [--seeds 4] [--out benchmarks/accuracy.md]
+    python benchmarks/accuracy.py [--seeds 4] [--workers 2] [--out benchmarks/accuracy.md]
 
 For paper-n1 (nL^3 = 1, free fibres), paper-n12 (nL^3 = 12) and a pinned
 small-sphere bed (sigma = 0.1 L, r = 100, n L sigma^2 = 1/16 in a 4 x 4 x 64
 column, the theory-check geometry), each realization (seed 1..S) runs under
-the presets "fast", "default" and "accurate". The table gives the wall time per
-realization, the mean C_d - 1 with its 90 % interval, and the paired
-difference from "accurate" (the same seeds, so the realization-to-realization
-scatter cancels) with its 90 % interval. Then the order of accuracy on a case
-with an exact answer: a sphere (sigma = 0.5 L) dropped onto a pinned
-horizontal fibre 30 degrees off its axis slides round it and falls on; the
-time its centre takes from z = 9 to z = 7 (the fibre at z = 8) is
-2 + R ln(1/tan 15 deg) - R cos 30 deg with R = sigma/2 (tests/test_engine.py
-derives it); the error against max_step, no sliding cap, for both integrators.
+the presets "fast", "default" and "accurate", under one-knob variations of
+"default" (each changes one key), and under a converged reference (the
+accurate preset with half its step and sliding cap). The table gives the wall
+time per realization (one process per core: --workers), the mean C_d - 1 with
+its 90 % interval, and the paired difference from the reference (the same
+seeds, so the realization-to-realization scatter cancels; in the chaotic
+dense paper-n12 the paths part, and the paired difference is scatter too)
+with its 90 % interval; the plot (accuracy.png) draws that difference against
+the wall time. Then the order of accuracy on a case with an exact answer: a
+sphere (sigma = 0.5 L) dropped onto a pinned horizontal fibre 30 degrees off
+its axis slides round it and falls on; the time its centre takes from z = 9
+to z = 7 (the fibre at z = 8) is 2 + R ln(1/tan 15 deg) - R cos 30 deg with
+R = sigma/2 (tfibre.theory.pinned_fibre_slide_time); the error against
+max_step, no sliding cap, for both integrators.
 """
 
 import argparse
@@ -59,36 +64,95 @@ def slide_error(max_step, integrator, sigma=0.5, theta0=math.radians(30.0)):
     return abs(crossing_time(times, 9.0 - positions[:, 2], 2.0) - exact), simulation.steps
 
 
+# (label, overrides): the presets, one-knob variations of "default", and the converged reference
+SETTINGS = [
+    ("fast", ["numerics.preset=fast"]),
+    ("default", []),
+    ("accurate", ["numerics.preset=accurate"]),
+    ("max_step 0.05", ["numerics.max_step=0.05"]),
+    ("max_step 0.0125", ["numerics.max_step=0.0125"]),
+    ("contact_turn 0.2", ["numerics.contact_turn=0.2"]),
+    ("contact_turn 0.05", ["numerics.contact_turn=0.05"]),
+    ("integrator midpoint", ["numerics.integrator=midpoint"]),
+    ("gap_tolerance 1e-8", ["numerics.gap_tolerance=1e-8"]),
+    ("gap_tolerance 1e-11", ["numerics.gap_tolerance=1e-11"]),
+    ("slide_samples 4", ["numerics.slide_samples=4"]),
+    ("lcp_tolerance 1e-8", ["numerics.lcp_tolerance=1e-8"]),
+    ("reference", ["numerics.preset=accurate", "numerics.max_step=0.0025", "numerics.contact_turn=0.015"]),
+]
+
+
+def run_one(job):
+    """(label, setting, seed, wall s, steps, C_d) of one realization (in a worker process)."""
+    label, setting, sets, seed = job
+    base, scene_sets = SCENES[label]
+    summary = Simulation(load_scene(base, scene_sets + sets + [f"scene.seed={seed}"])).run()
+    if summary["status"] != "completed":
+        raise RuntimeError(f"{label} {setting} seed {seed}: {summary['status']}: {summary['message']}")
+    return label, setting, seed, summary["wall_seconds"], summary["steps"], summary["drag_coefficient"]
+
+
+def plot(table, path):
+    """Wall time against |C_d - C_d(reference)| per scene, one point per setting."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, len(SCENES), figsize=(5.2 * len(SCENES), 4.6), constrained_layout=True)
+    for axis, label in zip(axes, SCENES):
+        for setting, (wall, diff, half) in table[label].items():
+            if setting == "reference":
+                continue
+            preset = setting in ("fast", "default", "accurate")
+            axis.errorbar(wall, abs(diff) if diff else 1e-7, yerr=None if math.isnan(half) else half,
+                          fmt="s" if preset else "o", color="C3" if preset else "C0", capsize=3)
+            axis.annotate(setting, (wall, abs(diff) if diff else 1e-7), fontsize=7,
+                          xytext=(4, 3), textcoords="offset points")
+        axis.set_xscale("log")
+        axis.set_yscale("symlog", linthresh=1e-4)
+        axis.set_xlabel("wall time per realization [s]")
+        axis.set_ylabel("|C_d - C_d(reference)|, paired, 90 % interval")
+        axis.set_title(label)
+    figure.savefig(path, dpi=110)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=4)
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "accuracy.md"))
     args = parser.parse_args()
-    presets = ("fast", "default", "accurate")
-    lines = [f"# Presets: cost and effect on C_d ({platform.machine()}, {os.cpu_count()} cores)", "",
-             f"Command: `python benchmarks/accuracy.py --seeds {args.seeds}`; seeds 1..{args.seeds}; "
-             "intervals are 90 % Student-t.", "",
-             "Presets: " + "; ".join(f"`{name}` {values or '(the defaults)'}" for name, values in PRESETS.items()), "",
-             "| scene | preset | wall s / realization | steps / realization | C_d - 1 | C_d - C_d(accurate), paired |",
-             "|---|---|---|---|---|---|"]
-    for label, (base, sets) in SCENES.items():
-        results = {}
-        for preset in presets:
-            rows = []
-            for seed in range(1, args.seeds + 1):
-                summary = Simulation(load_scene(base, sets + [f"scene.seed={seed}",
-                                                              f"numerics.preset={preset}"])).run()
-                assert summary["status"] == "completed", summary["message"]
-                rows.append((summary["wall_seconds"], summary["steps"], summary["drag_coefficient"]))
-                print(label, preset, seed, rows[-1], flush=True)
-            results[preset] = np.array(rows)
-        reference = results["accurate"][:, 2]
-        for preset in presets:
-            wall, steps, drag = results[preset].T
+    from concurrent.futures import ProcessPoolExecutor
+
+    jobs = [(label, setting, sets, seed) for label in SCENES for setting, sets in SETTINGS
+            for seed in range(1, args.seeds + 1)]
+    jobs.sort(key=lambda job: job[1] != "reference")         # the longest first
+    results = {}
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        for label, setting, seed, wall, steps, drag in pool.map(run_one, jobs):
+            results[label, setting, seed] = (wall, steps, drag)
+            print(label, setting, seed, wall, steps, drag, flush=True)
+    lines = [f"# Accuracy knobs and presets: cost and effect on C_d ({platform.machine()}, "
+             f"{os.cpu_count()} cores, {args.workers} realizations at a time)", "",
+             f"Command: `python benchmarks/accuracy.py --seeds {args.seeds} --workers {args.workers}`; "
+             f"seeds 1..{args.seeds}; intervals are 90 % Student-t; the plot is accuracy.png.", "",
+             "Presets: " + "; ".join(f"`{name}` {values or '(the defaults)'}" for name, values in PRESETS.items()),
+             "", "Reference: " + ", ".join(dict(SETTINGS)["reference"]) + ".", "",
+             "| scene | setting | wall s / realization | steps / realization | C_d - 1 | "
+             "C_d - C_d(reference), paired |", "|---|---|---|---|---|---|"]
+    table = {}
+    for label in SCENES:
+        table[label] = {}
+        reference = np.array([results[label, "reference", seed][2] for seed in range(1, args.seeds + 1)])
+        for setting, _ in SETTINGS:
+            wall, steps, drag = np.array([results[label, setting, seed]
+                                          for seed in range(1, args.seeds + 1)]).T
             mean, half = confidence_interval(drag - 1.0)
             diff_mean, diff_half = confidence_interval(drag - reference)
-            lines.append(f"| {label} | {preset} | {wall.mean():.2f} | {steps.mean():.0f} | "
-                         f"{mean:.4f} +/- {half:.4f} | {diff_mean:+.4f} +/- {diff_half:.4f} |")
+            table[label][setting] = (wall.mean(), diff_mean, diff_half)
+            lines.append(f"| {label} | {setting} | {wall.mean():.2f} | {steps.mean():.0f} | "
+                         f"{mean:.4f} +/- {half:.4f} | {diff_mean:+.5f} +/- {diff_half:.5f} |")
+    plot(table, os.path.join(os.path.dirname(args.out), "accuracy.png"))
     lines += ["", "Order of accuracy: a sphere sliding round a pinned fibre (exact answer; "
               "numerics.contact_turn = 0):", "",
               "| max_step | euler: steps | euler: time error | ratio | midpoint: steps | midpoint: time error | ratio |",

@@ -260,6 +260,30 @@ def test_sliding_round_a_fibre_converges_at_first_order_with_euler_and_second_wi
     assert errors["midpoint", 0.02] < 0.02 * errors["euler", 0.02]
 
 
+def test_midpoint_does_not_break_and_remake_a_zero_force_contact_at_every_step():
+    """paper-n12, seed 1: near t = 19.19 a zero-force fibre-fibre contact separated under the
+    start velocities (the solve broke it) and closed under the half-step ones (an event made it
+    again 4e-7 L/U0 later), 5,600 times by t = 20; euler makes 57 fibre-fibre contacts by then."""
+    import signal
+
+    simulation = Simulation(load_scene("paper-n12", ["numerics.integrator=midpoint"]))
+
+    class StopAt20:
+        start = finish = lambda self, *args: None
+
+        def step(self, model, state, report):
+            if state.time > 20.0:
+                simulation.stop_request = signal.SIGTERM
+
+    checker = InvariantChecker()
+    simulation.observers += [StopAt20(), checker]
+    summary = simulation.run()
+    assert summary["status"] == "interrupted"
+    assert summary["events"]["contact_made_fibre_fibre"] < 150
+    assert summary["steps"] < 2000
+    assert checker.crossings == 0 and checker.negative_forces == 0
+
+
 def test_projection_never_pushes_the_sphere_into_a_fibre_it_does_not_hold():
     """nL^3 = 20, seed 1: at t = 4.11 the step was cut 7.9e-11 L short of fibre 1458 (an approach
     the conservative advancement had not resolved), then the drift projection moved the sphere

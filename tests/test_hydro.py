@@ -1,0 +1,451 @@
+"""Hydrodynamic integrals (sections 2.3-2.4, tfibre.hydro) against brute-force quadrature.
+
+Every closed form is checked against scipy.integrate on its defining integral:
+the moments to 1e-10 relative error, the tensors and pair blocks to 1e-8
+(relative to the largest entry of each block, since single entries of a
+tensor can vanish). The references below are written so that the quadrature
+itself is accurate: substitutions u = q^1/2 sinh(w) near the line, u = e^w
+beyond an end, and odd integrands folded onto [0, h] without cancellation.
+"""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import quad, quad_vec
+
+from tfibre import hydro
+
+H = 0.5                     # fibre half-length, L = 1
+TOL = dict(epsabs=0.0, epsrel=1e-13, limit=1000)
+
+
+def _unit(v):
+    v = np.asarray(v, dtype=np.float64)
+    return v / np.linalg.norm(v)
+
+
+def _rotated(p, angle, axis):
+    """p turned by angle about the unit axis (Rodrigues)."""
+    p, k = np.asarray(p, float), _unit(axis)
+    return p * math.cos(angle) + np.cross(k, p) * math.sin(angle) + k * (k @ p) * (1 - math.cos(angle))
+
+
+# ---------------------------------------------------------------- references
+
+def _u_moment_reference(a, b, q, m, j):
+    """int_a^b u^j (u^2 + q)^(-m/2) du for a < 0 < b; odd j reduced to the unpaired part."""
+    if j % 2:
+        lo, hi = sorted((abs(a), abs(b)))
+        sign = 1.0 if b > -a else -1.0
+        return sign * quad(lambda u: u**j * (u * u + q) ** (-m / 2), lo, hi, **TOL)[0]
+    rq = math.sqrt(q)
+    f = lambda w: (rq * math.sinh(w)) ** j * q ** ((1 - m) / 2) * math.cosh(w) ** (1 - m)
+    return quad(f, math.asinh(a / rq), math.asinh(b / rq), points=[0.0], **TOL)[0]
+
+
+def _moment_reference(y, p, m, k, h=H):
+    """int_{-h}^{h} s^k |y - s p|^-m ds by adaptive quadrature, well conditioned."""
+    y, p = np.asarray(y, float), np.asarray(p, float)
+    t = float(y @ p)
+    c = np.cross(y, p)
+    q = float(c @ c)
+    distance = math.sqrt(q + max(abs(t) - h, 0.0) ** 2)
+    if distance > 0.05 * h / H:
+        # fold s -> -s: s^k (f(s) + (-1)^k f(-s)); for odd k the difference
+        # A^-m - B^-m = (B^2 - A^2)/(A + B) sum_i A^i B^(m-1-i) / (A B)^m, B^2 - A^2 = 4 s t
+        if k % 2 == 0:
+            f = lambda s: s**k * (((s - t) ** 2 + q) ** (-m / 2) + ((s + t) ** 2 + q) ** (-m / 2))
+        else:
+            def f(s):
+                a_, b_ = math.sqrt((s - t) ** 2 + q), math.sqrt((s + t) ** 2 + q)
+                return s**k * 4 * s * t / (a_ + b_) * sum(a_**i * b_ ** (m - 1 - i) for i in range(m)) / (a_ * b_) ** m
+        return quad(f, 0.0, h, points=[abs(t)] if abs(t) < h else None, **TOL)[0]
+    if abs(t) <= h:
+        if k % 2 == 0 or abs(t) > h / 2:
+            rq = math.sqrt(q)
+            f = lambda w: (t + rq * math.sinh(w)) ** k * q ** ((1 - m) / 2) * math.cosh(w) ** (1 - m)
+            return quad(f, math.asinh((-h - t) / rq), math.asinh((h - t) / rq), points=[0.0], **TOL)[0]
+        # small odd moments near the centre: binomial in t of u-moments, each without cancellation
+        return sum(math.comb(k, j) * t ** (k - j) * _u_moment_reference(-h - t, h - t, q, m, j) for j in range(k + 1))
+    sign, tau = math.copysign(1.0, t), abs(t)
+    f = lambda w: (sign * (tau - math.exp(w))) ** k * (math.exp(2 * w) + q) ** (-m / 2) * math.exp(w)
+    return quad(f, math.log(tau - h), math.log(tau + h), **TOL)[0]
+
+
+def _tensor_reference(point_tensor, y, p, k, h=H):
+    """int s^k T(y - s p) ds for a pointwise (M,3)->(M,3,3) tensor, adaptive, split at the foot."""
+    foot = min(max(float(y @ p), -h), h)
+    points = [foot] if -h < foot < h else None
+    return quad_vec(lambda s: s**k * point_tensor((y - s * p)[None])[0], -h, h, epsabs=0.0, epsrel=1e-12,
+                    points=points, limit=2000)[0]
+
+
+def _cross_matrix(p):
+    return np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+
+
+def _line_force_basis(s, p):
+    """f(s) of (2.8) as a 3x7 matrix acting on (F, T, S): F + 12 s (T ^ p + S p), L = 1."""
+    return np.hstack([np.eye(3), -12 * s * _cross_matrix(p), 12 * s * p[:, None]])
+
+
+def _rate_basis(s, p):
+    """7x3 weights turning u(x + s p) into (velocity, omega = p ^ W, stretching = p.W) rates, L = 1."""
+    return np.vstack([np.eye(3), 12 * s * _cross_matrix(p), 12 * s * p[None, :]])
+
+
+def _inner_reference(x, xb, pb):
+    """int J(x - x_b - s p_b) B(s) ds (3x7) by adaptive quadrature."""
+    y = x - xb
+    foot = min(max(float(y @ pb), -H), H)
+    points = [foot] if -H < foot < H else None
+    return quad_vec(lambda s: hydro.oseen((y - s * pb)[None])[0] @ _line_force_basis(s, pb), -H, H,
+                    epsabs=0.0, epsrel=1e-12, points=points, limit=2000)[0]
+
+
+def _mobility_simpson_reference(xa, pa, xb, pb, intervals):
+    """Same outer Simpson rule as tfibre.hydro, inner integral by quadrature: pins the closed form."""
+    nodes, weights = hydro.simpson_rule(intervals, H)
+    return sum(w * _rate_basis(s, pa) @ _inner_reference(xa + s * pa, xb, pb) for s, w in zip(nodes, weights))
+
+
+def _mobility_double_quadrature(xa, pa, xb, pb):
+    """Brute-force 7x7 pair mobility: nested adaptive quadrature over both fibres."""
+    return quad_vec(lambda s: _rate_basis(s, pa) @ _inner_reference(xa + s * pa, xb, pb), -H, H,
+                    epsabs=0.0, epsrel=1e-11, limit=200)[0]
+
+
+def _block_error(m, ref):
+    """Largest error of each (rate, force) block of a 7x7 mobility relative to that block's size.
+
+    A block that vanishes by symmetry is measured against 1e-3 of the largest entry instead.
+    """
+    cuts = [(0, 3), (3, 6), (6, 7)]
+    floor = 1e-3 * np.abs(ref).max()
+    return max(np.abs(m[..., r0:r1, c0:c1] - ref[..., r0:r1, c0:c1]).max()
+               / max(np.abs(ref[..., r0:r1, c0:c1]).max(), floor)
+               for r0, r1 in cuts for c0, c1 in cuts)
+
+
+def _relative(value, ref):
+    return np.abs(value - ref).max() / np.abs(ref).max()
+
+
+# ------------------------------------------------------------- line moments
+
+Z = np.array([0.0, 0.0, 1.0])
+
+
+def _moment_cases():
+    rng = np.random.default_rng(11)
+    cases = {}
+    random_points = []
+    for radius in np.logspace(-4, 3, 15):
+        d = _unit(rng.standard_normal(3))
+        random_points.append((radius * d, _unit(rng.standard_normal(3))))
+    cases["random_|y|_1e-4_to_1e3"] = random_points
+    cases["far_|y|_100"] = [(100 * _unit(rng.standard_normal(3)), _unit(rng.standard_normal(3))) for _ in range(4)]
+    cases["beside_segment_1e-6"] = [(np.array([1e-6, 0, t]), Z) for t in (0.0, 0.2, -0.4999, 0.5 - 1e-7)]
+    cases["beyond_end_1e-6"] = [(np.array([x, 0, 0.5 + 1e-6]), Z) for x in (0.0, 1e-6, 1e-3)] + \
+                               [(np.array([1e-6, 0, -0.5 - 1e-6]), Z)]
+    cases["line_extension_q_0"] = [(np.array([0, 0, t]), Z) for t in (0.5 + 1e-3, 0.7, -1.3, 1.99, 2.01, 20.0)]
+    cases["line_extension_q_1e-30"] = [(np.array([1e-15, 0, t]), Z) for t in (0.5 + 1e-9, 0.7, -3.0, 100.0)]
+    cases["nearly_parallel_1e-6_rad"] = [(t * _rotated(Z, 1e-6, [1, 1, 0]), Z) for t in (0.3, 0.6, -1.5, 3.0, 30.0)]
+    cases["large_|y.p|_small_q"] = [(np.array([1e-4, 0, 50.0]), Z), (np.array([0, 1e-8, -1.9]), Z),
+                                    (np.array([1e-3, 1e-3, 1e3]), Z)]
+    cases["segment_end_plane"] = [(np.array([1e-3, 0, 0.5]), Z), (np.array([2.0, 0, -0.5]), Z)]
+    return cases
+
+
+MOMENT_CASES = _moment_cases()
+
+
+@pytest.mark.parametrize("case", sorted(MOMENT_CASES))
+def test_line_moments_match_quadrature_to_1e_10(case):
+    points = MOMENT_CASES[case]
+    y = np.array([pt[0] for pt in points])
+    p = np.array([pt[1] for pt in points])
+    moments = hydro.line_moments(y, p, H)
+    assert moments.shape == (3, 4, len(points))
+    worst = 0.0
+    for i in range(len(points)):
+        for im, m in enumerate(hydro.M_ORDERS):
+            for k in range(4):
+                ref = _moment_reference(y[i], p[i], m, k)
+                if ref == 0.0:                      # odd k at y.p = 0: zero by symmetry
+                    assert abs(moments[im, k, i]) <= 1e-15 * abs(moments[im, k - 1, i])
+                    continue
+                worst = max(worst, abs(moments[im, k, i] - ref) / abs(ref))
+    assert worst <= 1e-10, f"{case}: worst relative error {worst:.2e}"
+
+
+def test_line_moments_far_series_and_closed_form_agree_at_the_switch():
+    # the two branches meet at |y| = FAR_RATIO h: evaluate both on the same points
+    rng = np.random.default_rng(4)
+    radius = hydro.FAR_RATIO * H
+    d = np.array([_unit(v) for v in rng.standard_normal((50, 3))])
+    d[:5] = [Z, -Z, _unit([1, 0, 1e-9]), _unit([1, 0, 1]), _unit([1e-6, 0, 1])]
+    t = d @ Z * radius
+    series = hydro._far_moments(t / radius, np.full(len(t), radius), H)
+    closed = hydro._near_mixed_moments(t, (radius**2 - t**2).clip(0.0), H)[:, :, 0]
+    scale = hydro._far_moments(np.zeros(1), np.full(1, radius), H)[:, :, :1]    # |I| at x = 0 (even k)
+    scale[:, 1::2] = scale[:, ::2][:, :2] * H                                    # odd k: at most h I[m][k-1]
+    assert np.abs(series - closed).max(axis=2).max() / scale.min() < 1e-11
+
+
+def test_line_moments_scale_with_segment_length():
+    # I[m][k](lambda y, lambda h) = lambda^(1+k-m) I[m][k](y, h): no hidden length scale
+    rng = np.random.default_rng(5)
+    y = rng.standard_normal((20, 3)) * np.logspace(-3, 2, 20)[:, None]
+    p = np.array([_unit(v) for v in rng.standard_normal((20, 3))])
+    base = hydro.line_moments(y, p, H)
+    for lam in (1e-3, 7.0, 1e3):
+        scaled = hydro.line_moments(lam * y, p, lam * H)
+        for im, m in enumerate(hydro.M_ORDERS):
+            for k in range(4):
+                np.testing.assert_allclose(scaled[im, k], lam ** (1 + k - m) * base[im, k], rtol=1e-13)
+
+
+def test_line_moments_odd_in_direction_and_zero_at_symmetric_points():
+    rng = np.random.default_rng(6)
+    y = rng.standard_normal((10, 3))
+    p = np.array([_unit(v) for v in rng.standard_normal((10, 3))])
+    plus, minus = hydro.line_moments(y, p, H), hydro.line_moments(y, -p, H)
+    for k in range(4):
+        np.testing.assert_allclose(minus[:, k], (-1) ** k * plus[:, k], rtol=1e-14, atol=0)
+    # y perpendicular to p: odd moments vanish exactly (s -> -s)
+    y_perp = np.cross(p, rng.standard_normal((10, 3)))
+    odd = hydro.line_moments(y_perp, p, H)[:, 1::2]
+    assert np.all(np.abs(odd) <= 1e-15 * np.abs(hydro.line_moments(y_perp, p, H)[:, ::2]))
+
+
+def test_line_moments_raise_on_the_segment_and_return_inf_when_asked():
+    on_segment = np.array([[0, 0, 0.2], [0, 0, 0.5], [0, 0, -0.5]])
+    for y in on_segment:
+        with pytest.raises(ValueError, match="on the segment"):
+            hydro.line_moments(y, Z, H)
+    moments = hydro.line_moments(np.vstack([on_segment, [[0, 0, 0.5 + 1e-12]]]), Z, H, singular="inf")
+    assert np.all(np.isinf(moments[:, :, :3]))
+    assert np.all(np.isfinite(moments[:, :, 3]))
+    with pytest.raises(ValueError):
+        hydro.line_moments(on_segment, Z, H, singular="ignore")
+
+
+# -------------------------------------------------------- Oseen line tensors
+
+def _tensor_cases():
+    rng = np.random.default_rng(12)
+    cases = [(r * _unit(rng.standard_normal(3)), _unit(rng.standard_normal(3))) for r in np.logspace(-4, 3, 8)]
+    cases += [(np.array([1e-4, 0, 0.1]), Z), (np.array([1e-6, 0, 0.3]), Z), (np.array([0, 1e-4, 0.5 + 1e-4]), Z),
+              (np.array([0, 0, -0.7]), Z), (1.5 * _rotated(Z, 1e-6, [1, 0, 0]), Z)]
+    cases += [(np.array([1 / r, 0, 0.37]), Z) for r in (10, 100, 1000)]       # fibre-diameter gaps, r = L/d
+    return cases
+
+
+TENSOR_CASES = _tensor_cases()
+
+
+@pytest.mark.parametrize("index", range(len(TENSOR_CASES)))
+def test_oseen_line_and_its_laplacian_match_quadrature(index):
+    y, p = TENSOR_CASES[index]
+    a0, a1 = hydro.oseen_line(y, p, H)
+    b0, b1 = hydro.oseen_line_laplacian(y, p, H)
+    assert a0.shape == (1, 3, 3)
+    for k, value in ((0, a0), (1, a1)):
+        assert _relative(value[0], _tensor_reference(hydro.oseen, y, p, k)) < 1e-8
+        np.testing.assert_allclose(value[0], value[0].T, rtol=0, atol=1e-15 * np.abs(value).max())
+    for k, value in ((0, b0), (1, b1)):
+        assert _relative(value[0], _tensor_reference(hydro.oseen_laplacian, y, p, k)) < 1e-8
+
+
+def _laplacian_fd(function, y, step):
+    """Fourth-order central-difference Laplacian of a tensor field at points y."""
+    total = 0.0
+    for axis in range(3):
+        e = np.zeros(3)
+        e[axis] = step
+        f = [function(y + c * e) for c in (-2, -1, 0, 1, 2)]
+        total = total + (-f[0] + 16 * f[1] - 30 * f[2] + 16 * f[3] - f[4]) / (12 * step**2)
+    return total
+
+
+def test_laplacian_of_the_oseen_tensor_is_2I_over_r3_minus_6yy_over_r5():
+    rng = np.random.default_rng(7)
+    y = rng.standard_normal((6, 3)) * np.array([0.5, 1, 2, 3, 5, 8])[:, None]
+    fd = _laplacian_fd(hydro.oseen, y, 1e-2 * np.linalg.norm(y, axis=1).min())
+    assert _relative(fd, hydro.oseen_laplacian(y)) < 1e-6
+    # and integrated along a segment: nabla^2_y of int (1, s) J(y - s p) ds
+    p = _unit([0.3, -0.2, 1.0])
+    pts = np.array([[0.4, 0.1, 0.2], [0.0, 0.3, 0.9], [1.5, -1.0, 0.5], [0.1, 0.2, -0.6]])
+    for k in (0, 1):
+        fd = _laplacian_fd(lambda v: hydro.oseen_line(v, p, H)[k], pts, 2e-3)
+        assert _relative(fd, hydro.oseen_line_laplacian(pts, p, H)[k]) < 1e-6
+
+
+# ---------------------------------------------------------------- the sphere
+
+def test_printed_sphere_disturbance_is_one_plus_a2_over_6_laplacian_of_J():
+    rng = np.random.default_rng(8)
+    for a in (0.01, 0.25, 1.0):
+        x = rng.standard_normal((20, 3)) * a * np.linspace(1.0, 30, 20)[:, None]
+        x[0] = [a * (1 + 1e-9), 0, 0]
+        expected = hydro.oseen(x) + a**2 / 6 * hydro.oseen_laplacian(x)
+        np.testing.assert_allclose(hydro.sphere_disturbance(x, a), expected, rtol=1e-13,
+                                   atol=1e-15 * np.abs(expected).max())
+        # on the surface H = I/(6 pi a): the sphere's own velocity per unit force (no slip)
+        surface = a * np.array([_unit(v) for v in rng.standard_normal((5, 3))])
+        np.testing.assert_allclose(hydro.sphere_disturbance(surface, a), np.broadcast_to(np.eye(3) / (6 * math.pi * a),
+                                   (5, 3, 3)), atol=1e-14 / a)
+
+
+@pytest.mark.parametrize("sigma, gap", [(0.5, 1e-6), (0.5, 1e-3), (0.5, 2.0), (0.02, 1e-6), (2.0, 1e-4), (0.5, 50.0)])
+def test_K_and_L_of_2_13_match_quadrature_of_printed_H(sigma, gap):
+    a = sigma / 2
+    rng = np.random.default_rng(int(1e3 * sigma + gap))
+    x_sph = np.array([0.1, -0.2, 0.3])
+    p = _unit(rng.standard_normal(3))
+    lam = rng.uniform(-0.45, 0.45)
+    normal = _unit(np.cross(p, rng.standard_normal(3)))
+    x_fibre = x_sph + (a + gap * a) * normal - lam * p          # closest fibre point a(1 + gap) from the centre
+    k_tensor, l_tensor = hydro.sphere_fibre_tensors(x_fibre[None], p[None], x_sph, sigma)
+
+    def h_on_fibre(s):
+        return hydro.sphere_disturbance((x_fibre + s * p - x_sph)[None], a)[0]
+
+    points = [lam] if -H < lam < H else None
+    k_ref = quad_vec(h_on_fibre, -H, H, epsabs=0, epsrel=1e-12, points=points)[0]
+    l_ref = 12 * (np.eye(3) - np.outer(p, p)) @ quad_vec(lambda s: s * h_on_fibre(s), -H, H, epsabs=0, epsrel=1e-12,
+                                                          points=points)[0]
+    assert _relative(k_tensor[0], k_ref) < 1e-8
+    assert _relative(l_tensor[0], l_ref) < 1e-8
+    # the Faxen integrals (2.16), (2.18): (1 + sigma^2/24 nabla^2) J on the same fibre is the same tensor
+    f0, f1 = hydro.faxen_line(x_sph - x_fibre, p, H, sigma)
+    assert _relative(f0[0], _tensor_reference(lambda v: hydro.oseen(v) + sigma**2 / 24 * hydro.oseen_laplacian(v),
+                                              x_sph - x_fibre, p, 0)) < 1e-8
+    np.testing.assert_allclose(f0[0], k_tensor[0], rtol=1e-13, atol=1e-16)
+
+
+# ---------------------------------------------------- fibre-fibre pair blocks
+
+def _pair_cases():
+    ex, ey, ez = np.eye(3)
+    return {
+        "generic_near": (np.zeros(3), _unit([1, 0.2, 0.1]), np.array([0.1, 0.3, 0.5]), _unit([0.3, 1, 0.2])),
+        "generic_far": (np.zeros(3), _unit([1, 0.2, 0.1]), np.array([0.9, 1.0, 0.6]), _unit([0.3, 1, 0.2])),
+        "crossing_centres_gap_1e-4": (np.zeros(3), ex, 1e-4 * ez, ey),
+        "crossing_skew_gap_1e-3": (np.zeros(3), ex, np.array([0.23, 0.1, 1e-3]), _unit([1, 1, 0])),
+        "end_near_side_1e-4": (np.zeros(3), ex, np.array([0.5 + 1e-4, 0.2, 0.0]), ey),
+        "side_by_side_parallel_1e-6_rad": (np.zeros(3), ex, np.array([0.1, 0.2, 0.0]), _rotated(ex, 1e-6, ez)),
+        "end_to_end_parallel_1e-6_rad": (np.zeros(3), ex, np.array([1.2, 1e-7, 0.0]), _rotated(ex, 1e-6, ey)),
+        "crossing_gap_diameter_r10": (np.zeros(3), ex, np.array([0.1, -0.2, 0.1]), ey),
+        "crossing_gap_diameter_r1000": (np.zeros(3), ex, np.array([0.1, -0.2, 1e-3]), _unit([1, 2, 0])),
+        "distant_5L": (np.zeros(3), ex, np.array([3.0, 4.0, 0.0]), _unit([0, 1, 1])),
+    }
+
+
+PAIR_CASES = _pair_cases()
+
+
+@pytest.mark.parametrize("case", sorted(PAIR_CASES))
+def test_pair_mobility_closed_form_inner_integral_matches_quadrature(case):
+    xa, pa, xb, pb = PAIR_CASES[case]
+    for intervals in (6, 10):
+        mob = hydro.pair_mobility(xa, pa, xb, pb, intervals=intervals)[0]
+        ref = _mobility_simpson_reference(xa, pa, xb, pb, intervals)
+        assert _block_error(mob, ref) < 1e-8, case
+
+
+def test_pair_velocity_is_the_pair_mobility_applied_to_the_generalized_force():
+    rng = np.random.default_rng(9)
+    n = 40
+    xa, xb = rng.uniform(-1, 1, (n, 3)), rng.uniform(-1, 1, (n, 3))
+    pa = np.array([_unit(v) for v in rng.standard_normal((n, 3))])
+    pb = np.array([_unit(v) for v in rng.standard_normal((n, 3))])
+    force, torque, stresslet = rng.standard_normal((n, 3)), rng.standard_normal((n, 3)), rng.standard_normal(n)
+    velocity, rotation, stretching = hydro.pair_velocity(xa, pa, xb, pb, force, torque, stresslet)
+    rates = np.einsum("mij,mj->mi", hydro.pair_mobility(xa, pa, xb, pb),
+                      np.hstack([force, torque, stresslet[:, None]]))
+    np.testing.assert_allclose(velocity, rates[:, :3], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(rotation, np.cross(rates[:, 3:6], pa), rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(stretching, rates[:, 6], rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(np.einsum("ma,ma->m", rotation, pa), 0, atol=1e-14)
+    # the paper's rule: 10 intervals for centres at most L apart, 6 beyond
+    distance = np.linalg.norm(xa - xb, axis=1)
+    for count, rows in ((10, distance <= 1.0), (6, distance > 1.0)):
+        fixed = hydro.pair_velocity(xa[rows], pa[rows], xb[rows], pb[rows], force[rows], torque[rows], stresslet[rows],
+                                    intervals=count)
+        np.testing.assert_array_equal(fixed[0], velocity[rows])
+    with pytest.raises(ValueError):
+        hydro.pair_velocity(xa, pa, xb, pb, force, torque, stresslet, intervals=7)
+
+
+SIMPSON_PAIRS = {
+    "near (centres 0.59 L apart)": PAIR_CASES["generic_near"],
+    "far (centres 1.47 L apart)": PAIR_CASES["generic_far"],
+}
+
+
+@pytest.mark.parametrize("name", sorted(SIMPSON_PAIRS))
+def test_simpson_rule_error_against_double_quadrature_falls_at_fourth_order(name):
+    # measured (largest error of a block relative to that block): near 1.3e-3 at
+    # 6 intervals, 2.7e-4 at 10; far 2.3e-3 at 6, 2.9e-4 at 10; both fall 16-fold
+    # per halving from 10 to 40 (6 -> 10 is 5x near, 7.8x far; (10/6)^4 = 7.7)
+    xa, pa, xb, pb = SIMPSON_PAIRS[name]
+    ref = _mobility_double_quadrature(xa, pa, xb, pb)
+    errors = {n: _block_error(hydro.pair_mobility(xa, pa, xb, pb, intervals=n)[0], ref) for n in (6, 10, 20, 40)}
+    assert errors[6] < 3e-3 and errors[10] < 4e-4
+    for n in (10, 20):
+        assert 12 < errors[n] / errors[2 * n] < 20, errors
+
+
+@pytest.mark.parametrize("name", sorted(SIMPSON_PAIRS))
+def test_pair_mobility_is_reciprocal_to_the_simpson_error(name):
+    # the exact mobility from beta to alpha is the transpose of alpha to beta;
+    # Simpson on the outer integral breaks it only at its fourth-order error
+    # (measured, largest block error: near 1.1e-2 at 6 intervals, 9.4e-4 at 10,
+    # 2.1e-7 at 80; far 3.8e-3, 5.0e-4, 1.2e-7; the exact double integrals are
+    # reciprocal to 2e-15)
+    xa, pa, xb, pb = SIMPSON_PAIRS[name]
+    asymmetry = {}
+    for n in (6, 10, 20, 40, 80):
+        forward = hydro.pair_mobility(xa, pa, xb, pb, intervals=n)[0]
+        backward = hydro.pair_mobility(xb, pb, xa, pa, intervals=n)[0]
+        asymmetry[n] = _block_error(forward, backward.T)
+    assert asymmetry[10] < 2e-3
+    assert asymmetry[80] < 5e-7
+    for n in (10, 20, 40):
+        assert 12 < asymmetry[n] / asymmetry[2 * n] < 20, asymmetry
+
+
+def _oseen_gradient(r):
+    """d J_ij / d r_k at r (3,): (-delta_ij r_k + delta_ik r_j + delta_jk r_i)/|r|^3 - 3 r_i r_j r_k/|r|^5, / 8 pi."""
+    d = np.linalg.norm(r)
+    eye = np.eye(3)
+    g = (-np.einsum("ij,k->ijk", eye, r) + np.einsum("ik,j->ijk", eye, r) + np.einsum("jk,i->ijk", eye, r)) / d**3
+    return (g - 3 * np.einsum("i,j,k->ijk", r, r, r) / d**5) / (8 * math.pi)
+
+
+def test_distant_fibres_interact_as_point_forces_and_point_stresslets():
+    rng = np.random.default_rng(10)
+    pa, pb = _unit([1, 0.3, -0.2]), _unit([0.2, -0.5, 1])
+    direction = _unit([0.3, 0.8, 0.5])
+    force = rng.standard_normal(3)
+    errors = {}
+    for distance in (50.0, 100.0):
+        r = distance * direction                                    # x_alpha - x_beta
+        u_f, rot_f, _ = hydro.pair_velocity(r, pa, np.zeros(3), pb, force, np.zeros(3), 0.0)
+        u_s, _, _ = hydro.pair_velocity(r, pa, np.zeros(3), pb, np.zeros(3), np.zeros(3), 1.0)
+        point_force = hydro.oseen(r)[0] @ force
+        # alpha turns with the velocity gradient: dp/dt = (I - pp).(p.grad) u
+        grad_u = np.einsum("ijk,j->ik", _oseen_gradient(r), force)       # d u_i / d x_k
+        point_rotation = (np.eye(3) - np.outer(pa, pa)) @ grad_u @ pa
+        # point stresslet S p p: u = -S p_j p_k dJ_ij/dx_k = S R (3 (p.R)^2/R^2 - 1) / (8 pi R^3)
+        cos_b = direction @ pb
+        point_stresslet = direction * (3 * cos_b**2 - 1) / (8 * math.pi * distance**2)
+        errors[distance] = (_relative(u_f[0], point_force), _relative(rot_f[0], point_rotation),
+                            _relative(u_s[0], point_stresslet))
+        for e in errors[distance]:
+            assert e < (1.0 / distance) ** 2
+    for near, far in zip(errors[50.0], errors[100.0]):
+        assert 3.5 < near / far < 4.5                                # the error is O((L/R)^2)

@@ -1,0 +1,558 @@
+"""Long-range hydrodynamic integrals (paper sections 2.3-2.4): NumPy reference.
+
+Units: lengths in fibre lengths (L = 1 unless ``length`` is given), forces
+divided by the viscosity, so a velocity per unit force has units 1/L.
+
+Building blocks, all vectorized over M field points or fibre pairs, float64:
+
+* ``line_moments``: I[m][k] = int_{-h}^{h} s^k |y - s p|^-m ds, m = 1, 3, 5,
+  k = 0..3, in closed form near the segment and by a Gegenbauer series far
+  from it (both stable, relative error ~1e-13, see the function).
+* ``oseen_line``: int (1, s) J(y - s p) ds, the inner integrals of (2.15) and
+  (2.17); ``oseen_line_laplacian``: int (1, s) nabla^2 J(y - s p) ds.
+* ``sphere_disturbance`` (2.5), ``sphere_line`` and ``sphere_fibre_tensors``
+  (K and L of 2.13); ``faxen_line`` for (2.16), (2.18). H = (1 + a^2/6 nabla^2) J
+  exactly, so the Faxen operator of (2.1) applied to J is H with a = sigma/2,
+  and sphere-fibre reciprocity holds by construction.
+* ``pair_velocity`` / ``pair_mobility``: fibre-fibre blocks of (2.15), (2.17),
+  inner integral in closed form, outer by Simpson's rule.
+
+The Oseen tensor and its Laplacian (nabla acting on the field point y):
+
+    J(y)         = (I/r + y y/r^3) / (8 pi),                 r = |y|
+    nabla^2 J(y) = (2 I/r^3 - 6 y y/r^5) / (8 pi)           (r != 0)
+
+since nabla^2(1/r) = 0, nabla^2(y_i y_j) = 2 delta_ij, grad(y_i y_j) = e_i y_j
++ e_j y_i, grad r^-3 = -3 y r^-5 and nabla^2 r^-3 = 6 r^-5:
+nabla^2(y_i y_j r^-3) = 2 delta_ij r^-3 - 12 y_i y_j r^-5 + 6 y_i y_j r^-5.
+(Tested by finite differences in tests/test_hydro.py.)
+
+Line integrals. For a segment through the origin with unit direction p and
+field point y, write t = y.p, n = y - t p (|n|^2 = q = |y ^ p|^2) and
+u = s - t, so that y - s p = n - u p and |y - s p|^2 = u^2 + q. Then
+
+    int s^k (y - s p)(y - s p) / r^m ds
+        = n n X[m][k][0] - (n p + p n) X[m][k][1] + p p X[m][k][2],
+    X[m][k][j] = int s^k u^j r^-m ds   ("mixed moments"),
+
+which keeps every term of the order of the result also when the field point
+is 1e-6 from the segment (the expansion in y y, y p, p p instead loses up to
+|y.p|^2/q digits there).
+
+The printed equations, derived again (L the fibre length):
+* (2.7) should read x'_a + s p'_a - u = log(2r)/(4 pi) (I + p p).f (s times
+  the rotation rate p', not s p).
+* (2.11) lacks the weight s: dotting (2.7) with s p and integrating (the
+  x' and p' terms vanish since int s ds = 0 and p.p' = 0) gives
+  S = -(2 pi / log 2r) int s p.u ds.
+* (2.10) with (2.8): the contact force N at lambda_a on fibre a gives
+  T_a ^ p_a = lambda_a (I - p_a p_a).N, so f_a(s) = (1 + 12 s lambda_a/L^2) N/L
+  for a normal force (N perpendicular to p_a), the factor in (2.15)-(2.16);
+  a frictional force keeps the projector.
+* (2.15) (2.15b is garbled, 2.15a lost its second term): with N on a and -N
+  on b,
+    M_alpha = 1/L^2 int ds_alpha [ int ds_a (1 + 12 s_a lambda_a/L^2) J(x_alpha + s_alpha p_alpha - x_a - s_a p_a)
+                                 - int ds_b (1 + 12 s_b lambda_b/L^2) J(x_alpha + s_alpha p_alpha - x_b - s_b p_b) ]
+    Q_alpha = 12/L^4 (I - p_alpha p_alpha) . int ds_alpha s_alpha [ the same bracket ],
+  i.e. pair_velocity(alpha <- a; F = N, T = p_a ^ lambda_a N) minus the same
+  for b with lambda_b. (2.14): the second Q is Q_b; M_a = log(2r)/(4 pi L) I
+  equals (2.2)'s (I + p p) only on normal forces.
+* (2.17) p_beta . J is J . p_beta (J symmetric); (2.5), (2.13), (2.16),
+  (2.18) check out, and (2.5) is exactly (1 + a^2/6 nabla^2) J.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+__all__ = [
+    "M_ORDERS",
+    "line_moments",
+    "oseen",
+    "oseen_laplacian",
+    "oseen_line",
+    "oseen_line_laplacian",
+    "sphere_disturbance",
+    "sphere_line",
+    "faxen_line",
+    "sphere_fibre_tensors",
+    "simpson_rule",
+    "pair_velocity",
+    "pair_mobility",
+]
+
+M_ORDERS = (1, 3, 5)
+"""Powers m of 1/r for which ``line_moments`` returns I[m][k] (index 0, 1, 2)."""
+
+FAR_RATIO = 4.0
+"""A field point with |y| >= FAR_RATIO * half uses the series (ratio h/|y| <= 1/4);
+nearer ones the closed form, whose binomial sums then lose at most ~4^3 in
+relative accuracy (measured worst 6e-13 at |y| = 2)."""
+
+SERIES_TERMS = 40
+"""Gegenbauer terms n = 0..SERIES_TERMS; at h/|y| = 1/4 the first neglected is
+below C(45, 4) 4^-41 ~ 3e-20 of the leading one."""
+
+PAPER_INTERVALS = (10, 6)
+"""Simpson intervals (near, far) of section 2.4: 10 when fibre centres are at
+most one fibre length apart, 6 when further."""
+
+_BINOMIAL = np.array([[math.comb(k, i) for i in range(4)] for k in range(4)], dtype=np.float64)
+
+
+def _as_points(y: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    y = np.asarray(y, dtype=np.float64)
+    p = np.asarray(p, dtype=np.float64)
+    y, p = np.broadcast_arrays(np.atleast_2d(y), np.atleast_2d(p))
+    return y.reshape(-1, 3), p.reshape(-1, 3)
+
+
+def _near_u_moments(a: np.ndarray, b: np.ndarray, q: np.ndarray, straddle: np.ndarray) -> np.ndarray:
+    """G[m][j] = int_a^b u^j (u^2 + q)^(-m/2) du, m = 1, 3, 5, j = 0..3 [L^(1+j-m)].
+
+    Either a < 0 <= b ("straddle": the foot of the perpendicular is on the
+    segment) or 0 <= a < b (the field point is beyond an end, folded so that
+    u >= 0). Antiderivatives, with r = (u^2 + q)^(1/2), c = u/r (u = q^(1/2)
+    tan(phi), c = sin(phi), u^j r^-m du = q^((j+1-m)/2) sin^j cos^(m-2-j) dphi):
+
+        m=1: asinh(u/q^1/2), r, (u r - q asinh)/2, r^3/3 - q r
+        m=3: c/q, -1/r, asinh - c, r + q/r
+        m=5: (3c - c^3)/(3 q^2), -1/(3 r^3), c^3/(3q), -1/r + q/(3 r^3)
+
+    Every difference is rewritten without cancellation, using d = b - a,
+    sigma = a + b exact from the inputs:
+        rb - ra = d sigma / (ra + rb)
+        ra rb - q = (a^2 b^2 + q (a^2 + b^2)) / (ra rb + q)
+        cb - ca = q P,  P = d sigma / (ra rb (b ra + a rb))      (same sign)
+        1 - c = q Q,    Q = 1 / (r (r + u))                        (u >= 0)
+    so that the 1/q and 1/q^2 of the m = 3, 5 antiderivatives cancel
+    analytically when the point is beyond an end (finite as q -> 0). In the
+    straddle case the two ends contribute with the same sign (c is odd), and
+    the 1/q, 1/q^2 are the genuine near-segment singularity.
+    """
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        ra = np.sqrt(a * a + q)
+        rb = np.sqrt(b * b + q)
+        d = b - a
+        sigma = a + b
+        dr = d * sigma / (ra + rb)                               # rb - ra
+        rr = (a * a * b * b + q * (a * a + b * b)) / (ra * rb + q)   # ra rb - q
+        root_q = np.sqrt(q)
+        ca = a / ra
+        cb = b / rb
+
+        # m = 1, j = 0: asinh(b/q^1/2) - asinh(a/q^1/2)
+        g10_straddle = np.arcsinh(b / root_q) + np.arcsinh(-a / root_q)
+        g10_same = np.log1p(d * (1.0 + sigma / (ra + rb)) / (a + ra))
+        g10 = np.where(straddle, g10_straddle, g10_same)
+
+        # P = (cb - ca) / q
+        p_straddle = (cb - ca) / q
+        p_same = d * sigma / (ra * rb * (b * ra + a * rb))
+        big_p = np.where(straddle, p_straddle, p_same)
+
+        # m = 5, j = 0: (g(cb) - g(ca)) / (3 q^2), g(c) = c (3 - c^2)
+        g50_straddle = (cb * (3.0 - cb * cb) - ca * (3.0 - ca * ca)) / (3.0 * q * q)
+        qa = 1.0 / (ra * (ra + a))
+        qb = 1.0 / (rb * (rb + b))
+        # with e = 1 - c = q Q: g(cb) - g(ca) = (cb - ca)(3 (ea + eb) - (ea^2 + ea eb + eb^2))
+        g50_same = big_p * (3.0 * (qa + qb) - q * (qa * qa + qa * qb + qb * qb)) / 3.0
+        g50 = np.where(straddle, g50_straddle, g50_same)
+
+        ra3rb3 = (ra * rb) ** 3
+        g = np.empty((3, 4) + a.shape)
+        g[0, 0] = g10
+        g[0, 1] = dr
+        g[0, 2] = 0.5 * (b * rb - a * ra) - 0.5 * q * g10
+        g[0, 3] = dr * (a * a + b * b + rr) / 3.0
+        g[1, 0] = big_p
+        g[1, 1] = dr / (ra * rb)
+        g[1, 2] = g10 - q * big_p
+        g[1, 3] = dr * rr / (ra * rb)
+        g[2, 0] = g50
+        g[2, 1] = dr * (ra * ra + ra * rb + rb * rb) / (3.0 * ra3rb3)
+        g[2, 2] = big_p * (ca * ca + ca * cb + cb * cb) / 3.0
+        g[2, 3] = dr * (a * a * b * b + (2.0 / 3.0) * q * (a * a + b * b) - q * rr / 3.0) / ra3rb3
+    return g
+
+
+def _near_mixed_moments(t: np.ndarray, q: np.ndarray, half: float) -> np.ndarray:
+    """X[m][k][j] = int_{-h}^{h} s^k (s - t)^j r^-m ds for k + j <= 3, closed form.
+
+    Folding: with sign = sign(t) and s -> sign s, X(t) = sign^(k+j) X(|t|).
+    For tau = |t| <= h the u = s - tau interval [-h - tau, h - tau] straddles
+    0; for tau > h, v = tau - s in [tau - h, tau + h] > 0 (eps = -1). With
+    s = tau + eps w and u = eps w: X = sum_i C(k,i) tau^(k-i) eps^(i+j) G[i+j].
+    The binomial sum loses at most ~ (tau/h)^3 <= 4^3 in relative accuracy
+    for the near points that use it (|y| < FAR_RATIO h = 4 h).
+    """
+    sign = np.where(t < 0.0, -1.0, 1.0)
+    tau = np.abs(t)
+    straddle = tau <= half
+    eps = np.where(straddle, 1.0, -1.0)
+    a = np.where(straddle, -half - tau, tau - half)
+    b = np.where(straddle, half - tau, tau + half)
+    g = _near_u_moments(a, b, q, straddle)
+    x = np.full((3, 4, 4) + t.shape, np.nan)
+    tau_pow = [np.ones_like(tau), tau, tau * tau, tau * tau * tau]
+    eps_pow = [np.ones_like(eps), eps, np.ones_like(eps), eps]
+    sign_pow = [np.ones_like(sign), sign, np.ones_like(sign), sign]
+    with np.errstate(invalid="ignore", over="ignore"):
+        for k in range(4):
+            for j in range(4 - k):
+                acc = np.zeros((3,) + t.shape)
+                for i in range(k + 1):
+                    acc = acc + _BINOMIAL[k, i] * tau_pow[k - i] * eps_pow[(i + j) % 4] * g[:, i + j]
+                x[:, k, j] = sign_pow[(k + j) % 4] * acc
+    return x
+
+
+def _far_moments(x_cos: np.ndarray, radius: np.ndarray, half: float) -> np.ndarray:
+    """I[m][k] by the Gegenbauer expansion, for |y| >= FAR_RATIO h.
+
+    |y - s p|^-m = R^-m (1 - 2 x z + z^2)^(-m/2) = R^-m sum_n C_n^(m/2)(x) z^n
+    with R = |y|, x = y.p/R, z = s/R. Term by term, with int s^j ds = 2 h^(j+1)/(j+1)
+    for even j and 0 for odd j:
+
+        I[m][k] = 2 h^(k+1) R^-m sum_{n: k+n even} C_n^(m/2)(x) (h/R)^n / (k+n+1).
+
+    C_0 = 1, C_1 = 2 lambda x, n C_n = 2 x (n + lambda - 1) C_(n-1) - (n + 2 lambda - 2) C_(n-2).
+    |C_n^lambda(x)| <= C(n + 2 lambda - 1, n), so at h/R <= 1/4 the terms fall
+    by ~4 per order; no cancellation between the terms, unlike the closed form
+    whose binomial sums lose (R/h)^k digits far away.
+    """
+    z = half / radius
+    out = np.zeros((3, 4) + x_cos.shape)
+    lam = np.array([0.5, 1.5, 2.5])[:, None]
+    c_prev = np.zeros((3,) + x_cos.shape)
+    c_curr = np.ones((3,) + x_cos.shape)
+    z_pow = np.ones_like(x_cos)
+    for n in range(SERIES_TERMS + 1):
+        if n == 1:
+            c_prev, c_curr = c_curr, 2.0 * lam * x_cos
+        elif n > 1:
+            c_next = (2.0 * x_cos * (n + lam - 1.0) * c_curr - (n + 2.0 * lam - 2.0) * c_prev) / n
+            c_prev, c_curr = c_curr, c_next
+        for k in range(n % 2, 4, 2):
+            out[:, k] += c_curr * z_pow / (k + n + 1)
+        z_pow = z_pow * z
+    m = np.array(M_ORDERS, dtype=np.float64)[:, None]
+    for k in range(4):
+        out[:, k] *= 2.0 * half ** (k + 1) * radius ** (-m)
+    return out
+
+
+def _mixed_moments(y: np.ndarray, p: np.ndarray, half: float, singular: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(X, t, n): X[m][k][j] = int s^k (s - t)^j |y - s p|^-m ds (k + j <= 3), t = y.p, n = y - t p."""
+    if singular not in ("raise", "inf"):
+        raise ValueError(f"singular must be 'raise' or 'inf', not {singular!r}")
+    t = np.einsum("ij,ij->i", y, p)
+    n = y - t[:, None] * p
+    q = np.einsum("ij,ij->i", *(np.cross(y, p),) * 2)      # |y ^ p|^2, accurate when nearly parallel
+    radius = np.sqrt(np.einsum("ij,ij->i", y, y))
+    x = np.full((3, 4, 4, len(t)), np.nan)
+    far = radius >= FAR_RATIO * half
+    if np.any(far):
+        moments = _far_moments(t[far] / radius[far], radius[far], half)
+        tf = t[far]
+        for k in range(4):
+            for j in range(4 - k):
+                # int s^k (s - t)^j r^-m = sum_i C(j,i) (-t)^(j-i) I[m][k+i]; at |y| >= 4 h
+                # each term is of the order of the tensors built from them (see module doc)
+                acc = np.zeros_like(moments[:, 0])
+                for i in range(j + 1):
+                    acc = acc + _BINOMIAL[j, i] * (-tf) ** (j - i) * moments[:, k + i]
+                x[:, k, j][:, far] = acc
+    near = ~far
+    if np.any(near):
+        x[:, :, :, near] = _near_mixed_moments(t[near], q[near], half)
+        on_segment = near & (q == 0.0) & (np.abs(t) <= half)
+        if np.any(on_segment):
+            if singular == "raise":
+                raise ValueError(
+                    f"{int(on_segment.sum())} field point(s) lie on the segment itself "
+                    "(|y ^ p| = 0 and |y.p| <= half): the line integrals diverge")
+            x[:, :, :, on_segment] = np.inf
+    return x, t, n
+
+
+def line_moments(y: np.ndarray, p: np.ndarray, half: float, singular: str = "raise") -> np.ndarray:
+    """Line moments I[m][k] = int_{-half}^{half} s^k |y - s p|^-m ds [L^(1+k-m)].
+
+    y: (M, 3) field points relative to the segment centre [L]; p: (M, 3) or
+    (3,) unit directions; half: half-length h of the segment [L].
+    Returns an array of shape (3, 4, M): index [i, k] is m = M_ORDERS[i] = 1,
+    3, 5 and k = 0..3, so ``I1, I3, I5 = line_moments(y, p, h)``.
+
+    Method. With t = y.p, q = |y|^2 - t^2 = |y ^ p|^2 (the squared distance
+    from the line, computed from the cross product so that nearly parallel y
+    and p keep their relative accuracy) and u = s - t, |y - s p|^2 = u^2 + q:
+    * |y| < 4 h (FAR_RATIO): closed form of the u-moments int u^j (u^2 + q)^(-m/2) du
+      (see ``_near_u_moments``: asinh / log1p forms, every difference of end
+      values rewritten without cancellation, q-regular forms beyond the ends
+      so that q = 0 on the extension of the line is exact), then s = u + t by
+      the binomial theorem (|t| < 4 h, so at most ~2 digits lost for k = 3);
+    * |y| >= 4 h: the Gegenbauer series of |y - s p|^-m in s/|y| (see
+      ``_far_moments``), which has no cancellation.
+    Measured (tests/test_hydro.py): relative error < 1e-12 against adaptive
+    quadrature far away (|y| = 100), 1e-6 beside the segment, 1e-6 beyond an
+    end, on the extension of the line (q = 0 or 1e-30), nearly parallel and
+    at large |y.p| with small q.
+
+    Singularity: the integrals diverge when the field point lies on the closed
+    segment (q = 0 and |t| <= half; like log for m = 1 and like q^((1-m)/2)
+    as the point approaches it). With singular="raise" (default) such points
+    raise ValueError; with singular="inf" their moments are returned as +inf.
+    Points merely near the segment are finite (I5 ~ 4/(3 q^2) overflows only
+    for q < ~1e-154).
+    """
+    y, p = _as_points(y, p)
+    x, _, _ = _mixed_moments(y, p, float(half), singular)
+    return np.ascontiguousarray(x[:, :, 0])
+
+
+def oseen(y: np.ndarray) -> np.ndarray:
+    """Oseen tensor J(y) = (I/r + y y/r^3) / (8 pi), (M, 3) -> (M, 3, 3) [1/L]."""
+    y = np.atleast_2d(np.asarray(y, dtype=np.float64))
+    r = np.linalg.norm(y, axis=-1)[:, None, None]
+    return (np.eye(3) / r + y[:, :, None] * y[:, None, :] / r**3) / (8.0 * math.pi)
+
+
+def oseen_laplacian(y: np.ndarray) -> np.ndarray:
+    """nabla^2 J(y) = (2 I/r^3 - 6 y y/r^5) / (8 pi), (M, 3) -> (M, 3, 3) [1/L^3]."""
+    y = np.atleast_2d(np.asarray(y, dtype=np.float64))
+    r = np.linalg.norm(y, axis=-1)[:, None, None]
+    return (2.0 * np.eye(3) / r**3 - 6.0 * y[:, :, None] * y[:, None, :] / r**5) / (8.0 * math.pi)
+
+
+def _dyads(n: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    nn = n[:, :, None] * n[:, None, :]
+    np_pn = n[:, :, None] * p[:, None, :] + p[:, :, None] * n[:, None, :]
+    pp = p[:, :, None] * p[:, None, :]
+    return nn, np_pn, pp
+
+
+def _oseen_line_from(x: np.ndarray, n: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(A0, A1, B0, B1) from the mixed moments; B are the Laplacian integrals."""
+    nn, np_pn, pp = _dyads(n, p)
+    eye = np.eye(3)
+    out = []
+    for k in (0, 1):
+        # int s^k (y-sp)(y-sp)/r^3 ds = nn X3[k][0] - (np+pn) X3[k][1] + pp X3[k][2]
+        dyad3 = nn * x[1, k, 0][:, None, None] - np_pn * x[1, k, 1][:, None, None] + pp * x[1, k, 2][:, None, None]
+        out.append((eye * x[0, k, 0][:, None, None] + dyad3) / (8.0 * math.pi))
+    for k in (0, 1):
+        dyad5 = nn * x[2, k, 0][:, None, None] - np_pn * x[2, k, 1][:, None, None] + pp * x[2, k, 2][:, None, None]
+        out.append((2.0 * eye * x[1, k, 0][:, None, None] - 6.0 * dyad5) / (8.0 * math.pi))
+    return out[0], out[1], out[2], out[3]
+
+
+def oseen_line(y: np.ndarray, p: np.ndarray, half: float, singular: str = "raise") -> tuple[np.ndarray, np.ndarray]:
+    """Oseen tensor integrated along a segment with weights 1 and s.
+
+    A0 = int_{-h}^{h} J(y - s p) ds [1],  A1 = int_{-h}^{h} s J(y - s p) ds [L]:
+    the velocity at y of a line-force density f(s) = f0 + s f1 on the segment
+    is A0.f0 + A1.f1; these are the inner integrals of (2.15) and (2.17).
+    Closed form: 8 pi A_k = I I1[k] + n n X3[k][0] - (n p + p n) X3[k][1] + p p X3[k][2]
+    (module doc). y: (M, 3); p: (M, 3) or (3,) unit; returns two (M, 3, 3)
+    symmetric tensors. ``singular`` as in ``line_moments``.
+    """
+    y, p = _as_points(y, p)
+    x, _, n = _mixed_moments(y, p, float(half), singular)
+    a0, a1, _, _ = _oseen_line_from(x, n, p)
+    return a0, a1
+
+
+def oseen_line_laplacian(y: np.ndarray, p: np.ndarray, half: float, singular: str = "raise") -> tuple[np.ndarray, np.ndarray]:
+    """B0 = int nabla^2 J(y - s p) ds [1/L^2],  B1 = int s nabla^2 J(y - s p) ds [1/L].
+
+    nabla^2 acts on the field point y (the sphere centre in 2.16, 2.18).
+    Closed form: 8 pi B_k = 2 I I3[k] - 6 (n n X5[k][0] - (n p + p n) X5[k][1] + p p X5[k][2]).
+    """
+    y, p = _as_points(y, p)
+    x, _, n = _mixed_moments(y, p, float(half), singular)
+    _, _, b0, b1 = _oseen_line_from(x, n, p)
+    return b0, b1
+
+
+def sphere_disturbance(x: np.ndarray, radius: float) -> np.ndarray:
+    """H(x) of (2.5), the flow at x per unit force on a sphere of radius a at 0 [1/L].
+
+    H = I/(24 pi a) (3 a/r + a^3/r^3) + x x/(8 pi a r^2) (a/r - a^3/r^3)
+      = J(x) + (a^2/6) nabla^2 J(x)
+    (expand: I/(8 pi r) + a^2 I/(24 pi r^3) + x x/(8 pi r^3) - a^2 x x/(8 pi r^5),
+    and (a^2/6)(2 I/r^3 - 6 x x/r^5)/(8 pi) = a^2 (I/r^3 - 3 x x/r^5)/(24 pi)).
+    Evaluated as printed. x: (M, 3) [L]; returns (M, 3, 3).
+    """
+    x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+    a = float(radius)
+    r = np.linalg.norm(x, axis=-1)[:, None, None]
+    ar = a / r
+    iso = (3.0 * ar + ar**3) / (24.0 * math.pi * a)
+    dyad = (ar - ar**3) / (8.0 * math.pi * a * r**2)
+    return np.eye(3) * iso + x[:, :, None] * x[:, None, :] * dyad
+
+
+def sphere_line(y: np.ndarray, p: np.ndarray, half: float, radius: float, singular: str = "raise") -> tuple[np.ndarray, np.ndarray]:
+    """int (1, s) H(y - s p) ds for a sphere of radius a: (A0 + a^2/6 B0, A1 + a^2/6 B1).
+
+    H is even, so with y = x_sph - x_fibre this is int (1, s) H(x_fibre + s p - x_sph) ds
+    of (2.13). Needs the moments m = 1, 3, 5. Returns two (M, 3, 3) [1, L].
+    """
+    y, p = _as_points(y, p)
+    x, _, n = _mixed_moments(y, p, float(half), singular)
+    a0, a1, b0, b1 = _oseen_line_from(x, n, p)
+    c = float(radius) ** 2 / 6.0
+    return a0 + c * b0, a1 + c * b1
+
+
+def faxen_line(y: np.ndarray, p: np.ndarray, half: float, sphere_diameter: float, singular: str = "raise") -> tuple[np.ndarray, np.ndarray]:
+    """int (1, s) (1 + sigma^2/24 nabla^2) J(y - s p) ds, the Faxen integrals of (2.16), (2.18).
+
+    y = x_sph - x_fibre. Because (1 + sigma^2/24 nabla^2) J = H with a = sigma/2,
+    this equals ``sphere_line(y, p, half, sigma/2)``: the sphere velocity a
+    fibre's force induces is the transpose of the fibre velocity the sphere's
+    force induces (K, L of 2.13), as reciprocity requires.
+    """
+    return sphere_line(y, p, half, 0.5 * float(sphere_diameter), singular)
+
+
+def sphere_fibre_tensors(x_fibre: np.ndarray, p_fibre: np.ndarray, x_sphere: np.ndarray, sphere_diameter: float,
+                         length: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """K and L of (2.13): fibre velocity and rotation rate per unit force on the sphere.
+
+    K = (1/L) int H(x + s p - x_sph) ds [1/L],
+    L = (12/L^3) (I - p p) . int s H(x + s p - x_sph) ds [1/L^2],
+    with a = sigma/2 in H. x_fibre, p_fibre: (M, 3); x_sphere: (3,) or (M, 3).
+    The fibre's line never passes through the sphere centre in a valid
+    configuration (distance >= sigma/2), so these are always finite.
+    """
+    xf, pf = _as_points(x_fibre, p_fibre)
+    y = np.broadcast_to(np.asarray(x_sphere, dtype=np.float64), xf.shape) - xf
+    h0, h1 = sphere_line(y, pf, 0.5 * length, 0.5 * float(sphere_diameter))
+    proj = np.eye(3) - pf[:, :, None] * pf[:, None, :]
+    return h0 / length, 12.0 / length**3 * proj @ h1
+
+
+def simpson_rule(intervals: int, half: float) -> tuple[np.ndarray, np.ndarray]:
+    """Composite Simpson nodes and weights on [-half, half] (intervals even >= 2)."""
+    n = int(intervals)
+    if n < 2 or n % 2:
+        raise ValueError(f"Simpson's rule needs an even number of intervals >= 2, not {intervals}")
+    nodes = np.linspace(-half, half, n + 1)
+    weights = np.full(n + 1, 2.0)
+    weights[1::2] = 4.0
+    weights[0] = weights[-1] = 1.0
+    return nodes, weights * (2.0 * half / n) / 3.0
+
+
+def _interval_counts(x_alpha: np.ndarray, x_beta: np.ndarray, intervals: int | Sequence[int], near_distance: float) -> np.ndarray:
+    if np.ndim(intervals) == 0:
+        return np.full(len(x_alpha), int(intervals))
+    near, far = (int(v) for v in intervals)
+    distance = np.linalg.norm(x_alpha - x_beta, axis=-1)
+    return np.where(distance > near_distance, far, near)
+
+
+def _outer_sums(x_alpha, p_alpha, x_beta, p_beta, intervals, near_distance, length):
+    """Simpson sums over fibre alpha of the closed-form inner integrals over beta.
+
+    Returns (U0, U1, W0, W1), each (M, 3, 3):  U_k = sum_j w_j A_k(y_j),
+    W_k = sum_j w_j s_j A_k(y_j), with y_j = x_alpha + s_j p_alpha - x_beta.
+    """
+    xa, pa = _as_points(x_alpha, p_alpha)
+    xb, pb = _as_points(x_beta, p_beta)
+    xa, pa, xb, pb = np.broadcast_arrays(xa, pa, xb, pb)
+    half = 0.5 * length
+    counts = _interval_counts(xa, xb, intervals, near_distance * length)
+    sums = np.zeros((4, len(xa), 3, 3))
+    for count in np.unique(counts):
+        rows = np.flatnonzero(counts == count)
+        nodes, weights = simpson_rule(int(count), half)
+        y = xa[rows, None, :] + nodes[None, :, None] * pa[rows, None, :] - xb[rows, None, :]
+        pr = np.repeat(pb[rows], len(nodes), axis=0)
+        a0, a1 = oseen_line(y.reshape(-1, 3), pr, half)
+        a0 = a0.reshape(len(rows), len(nodes), 3, 3)
+        a1 = a1.reshape(len(rows), len(nodes), 3, 3)
+        sums[0, rows] = np.einsum("j,mjab->mab", weights, a0)
+        sums[1, rows] = np.einsum("j,mjab->mab", weights, a1)
+        sums[2, rows] = np.einsum("j,mjab->mab", weights * nodes, a0)
+        sums[3, rows] = np.einsum("j,mjab->mab", weights * nodes, a1)
+    return sums, pa, pb
+
+
+def pair_velocity(x_alpha, p_alpha, x_beta, p_beta, force, torque, stresslet,
+                  intervals: int | Sequence[int] = PAPER_INTERVALS, near_distance: float = 1.0,
+                  length: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Motion of fibre alpha in the flow of fibre beta's generalized force, (2.6)-(2.8), (2.15), (2.17).
+
+    Fibre beta carries the line-force density (2.8)
+        f(s) = F/L + 12 s (T ^ p_beta + S p_beta)/L^3
+    (force F [F], torque T about its centre [F L], stresslet S [F L]); its flow
+    u(x) = int J(x - x_beta - s p_beta) f(s) ds = A0 F/L + A1 12 (T ^ p + S p)/L^3
+    with A0, A1 from ``oseen_line``. Fibre alpha, as in (2.2), (2.3), (2.11), sees
+        velocity     = (1/L) int u(x_alpha + s p_alpha) ds                       [F/L]
+        W            = (12/L^3) int s u(x_alpha + s p_alpha) ds                   [F/L^2]
+        rotation     = dp_alpha/dt = (I - p_alpha p_alpha) . W
+        stretching   = p_alpha . W  (the rate conjugate to S; (2.11) reads
+                       S_alpha = -(2 pi/log 2r) (L^3/12) stretching)
+    The outer integral over alpha is Simpson's rule: ``intervals`` is an even
+    count for all pairs, or a (near, far) pair chosen per pair by whether the
+    centres are more than near_distance * L apart (paper: 10 and 6).
+    Accuracy of the outer rule (largest block error against nested adaptive
+    quadrature, tests/test_hydro.py): centres 0.59 L apart 1.3e-3 at 6
+    intervals, 2.7e-4 at 10; 1.47 L apart 2.3e-3 and 2.9e-4; fourth order
+    beyond. Where the fibres nearly touch the inner integral has a log-type
+    peak (~ log 1/gap) that Simpson's rule does not resolve: crossing with a
+    1e-3 L gap 0.47 at 6 intervals and 0.27 at 10; an end 1e-4 L from a
+    side 1.3 and 0.7. A Simpson node exactly on fibre beta raises ValueError
+    (``line_moments``). All arrays (M, 3), stresslet (M,); returns
+    (velocity (M, 3), rotation (M, 3), stretching (M,)).
+    """
+    sums, pa, pb = _outer_sums(x_alpha, p_alpha, x_beta, p_beta, intervals, near_distance, length)
+    f = np.broadcast_to(np.asarray(force, dtype=np.float64), pa.shape)
+    t = np.broadcast_to(np.asarray(torque, dtype=np.float64), pa.shape)
+    s = np.broadcast_to(np.asarray(stresslet, dtype=np.float64), pa.shape[:1])
+    g = 12.0 / length**3
+    f0 = f / length                                         # uniform part of (2.8)
+    f1 = g * (np.cross(t, pb) + s[:, None] * pb)            # linear part: f = f0 + s f1
+    velocity = (np.einsum("mab,mb->ma", sums[0], f0) + np.einsum("mab,mb->ma", sums[1], f1)) / length
+    w = g * (np.einsum("mab,mb->ma", sums[2], f0) + np.einsum("mab,mb->ma", sums[3], f1))
+    stretching = np.einsum("ma,ma->m", pa, w)
+    rotation = w - stretching[:, None] * pa
+    return velocity, rotation, stretching
+
+
+def _cross_matrix(p: np.ndarray) -> np.ndarray:
+    """[p]_x with [p]_x v = p ^ v, (M, 3) -> (M, 3, 3)."""
+    z = np.zeros(len(p))
+    return np.stack([np.stack([z, -p[:, 2], p[:, 1]], -1),
+                     np.stack([p[:, 2], z, -p[:, 0]], -1),
+                     np.stack([-p[:, 1], p[:, 0], z], -1)], axis=1)
+
+
+def pair_mobility(x_alpha, p_alpha, x_beta, p_beta, intervals: int | Sequence[int] = PAPER_INTERVALS,
+                  near_distance: float = 1.0, length: float = 1.0) -> np.ndarray:
+    """The (M, 7, 7) pair mobility from (F, T, S) on beta to (velocity, omega, stretching) of alpha.
+
+    omega = p_alpha ^ W is the angular velocity (rotation = omega ^ p_alpha);
+    these are the rates conjugate to (F, T, S): the power of f on u is
+    F.velocity + T.omega + S stretching, since (T ^ p).W = T.(p ^ W). With the
+    exact outer integral the matrix from alpha to beta is the transpose of the
+    one from beta to alpha (J symmetric and even); with Simpson's rule only to
+    its error. Same conventions as ``pair_velocity``.
+    """
+    sums, pa, pb = _outer_sums(x_alpha, p_alpha, x_beta, p_beta, intervals, near_distance, length)
+    g = 12.0 / length**3
+    cross_b = _cross_matrix(pb)
+    # columns: f0 = F/L, f1 = g (T ^ p_b + S p_b) = g (-[p_b]x T + S p_b)
+    def columns(s0, s1):
+        return np.concatenate([s0 / length, -g * s1 @ cross_b, g * (s1 @ pb[:, :, None])], axis=2)
+    u_rows = columns(sums[0], sums[1]) / length            # (M, 3, 7)
+    w_rows = g * columns(sums[2], sums[3])
+    omega_rows = _cross_matrix(pa) @ w_rows
+    stretch_rows = np.einsum("ma,mab->mb", pa, w_rows)[:, None, :]
+    return np.concatenate([u_rows, omega_rows, stretch_rows], axis=1)
