@@ -22,6 +22,7 @@ max_step, no sliding cap, for both integrators.
 """
 
 import argparse
+import json
 import math
 import os
 import platform
@@ -75,7 +76,7 @@ SETTINGS = [
     ("contact_turn 0.05", ["numerics.contact_turn=0.05"]),
     ("integrator midpoint", ["numerics.integrator=midpoint"]),
     ("gap_tolerance 1e-8", ["numerics.gap_tolerance=1e-8"]),
-    ("gap_tolerance 1e-11", ["numerics.gap_tolerance=1e-11"]),
+    ("gap_tolerance 1e-10", ["numerics.gap_tolerance=1e-10"]),
     ("slide_samples 4", ["numerics.slide_samples=4"]),
     ("lcp_tolerance 1e-8", ["numerics.lcp_tolerance=1e-8"]),
     ("reference", ["numerics.preset=accurate", "numerics.max_step=0.0025", "numerics.contact_turn=0.015"]),
@@ -83,13 +84,18 @@ SETTINGS = [
 
 
 def run_one(job):
-    """(label, setting, seed, wall s, steps, C_d) of one realization (in a worker process)."""
+    """{label, setting, seed, wall, steps, drag (None unless completed), status, message} of one
+    realization (in a worker process)."""
     label, setting, sets, seed = job
     base, scene_sets = SCENES[label]
     summary = Simulation(load_scene(base, scene_sets + sets + [f"scene.seed={seed}"])).run()
-    if summary["status"] != "completed":
-        raise RuntimeError(f"{label} {setting} seed {seed}: {summary['status']}: {summary['message']}")
-    return label, setting, seed, summary["wall_seconds"], summary["steps"], summary["drag_coefficient"]
+    return {"label": label, "setting": setting, "seed": seed, "wall": summary["wall_seconds"],
+            "steps": summary["steps"], "drag": summary["drag_coefficient"], "status": summary["status"],
+            "message": summary["message"]}
+
+
+def _drag(row) -> float:
+    return math.nan if row["drag"] is None else row["drag"]
 
 
 def plot(table, path):
@@ -124,14 +130,23 @@ def main():
     args = parser.parse_args()
     from concurrent.futures import ProcessPoolExecutor
 
-    jobs = [(label, setting, sets, seed) for label in SCENES for setting, sets in SETTINGS
-            for seed in range(1, args.seeds + 1)]
-    jobs.sort(key=lambda job: job[1] != "reference")         # the longest first
+    # every realization's result is kept in OUT.jsonl as it arrives; a rerun reuses them
+    store = os.path.splitext(args.out)[0] + ".jsonl"
     results = {}
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        for label, setting, seed, wall, steps, drag in pool.map(run_one, jobs):
-            results[label, setting, seed] = (wall, steps, drag)
-            print(label, setting, seed, wall, steps, drag, flush=True)
+    if os.path.exists(store):
+        with open(store) as stream:
+            for line in stream:
+                row = json.loads(line)
+                results[row["label"], row["setting"], row["seed"]] = row
+    jobs = [(label, setting, sets, seed) for label in SCENES for setting, sets in SETTINGS
+            for seed in range(1, args.seeds + 1) if (label, setting, seed) not in results]
+    jobs.sort(key=lambda job: job[1] != "reference")         # the longest first
+    with ProcessPoolExecutor(max_workers=args.workers) as pool, open(store, "a") as stream:
+        for row in pool.map(run_one, jobs):
+            results[row["label"], row["setting"], row["seed"]] = row
+            stream.write(json.dumps(row) + "\n")
+            stream.flush()
+            print(row, flush=True)
     lines = [f"# Accuracy knobs and presets: cost and effect on C_d ({platform.machine()}, "
              f"{os.cpu_count()} cores, {args.workers} realizations at a time)", "",
              f"Command: `python benchmarks/accuracy.py --seeds {args.seeds} --workers {args.workers}`; "
@@ -140,18 +155,28 @@ def main():
              "", "Reference: " + ", ".join(dict(SETTINGS)["reference"]) + ".", "",
              "| scene | setting | wall s / realization | steps / realization | C_d - 1 | "
              "C_d - C_d(reference), paired |", "|---|---|---|---|---|---|"]
-    table = {}
+    table, failed = {}, []
+    seeds = range(1, args.seeds + 1)
     for label in SCENES:
         table[label] = {}
-        reference = np.array([results[label, "reference", seed][2] for seed in range(1, args.seeds + 1)])
+        reference = np.array([_drag(results[label, "reference", seed]) for seed in seeds])
         for setting, _ in SETTINGS:
-            wall, steps, drag = np.array([results[label, setting, seed]
-                                          for seed in range(1, args.seeds + 1)]).T
+            rows = [results[label, setting, seed] for seed in seeds]
+            failed += [f"{label}, {setting}, seed {row['seed']}: {row['status']} ({row['message']})"
+                       for row in rows if row["status"] != "completed"]
+            wall = np.mean([row["wall"] for row in rows])
+            steps = np.mean([row["steps"] for row in rows])
+            drag = np.array([_drag(row) for row in rows])
             mean, half = confidence_interval(drag - 1.0)
             diff_mean, diff_half = confidence_interval(drag - reference)
-            table[label][setting] = (wall.mean(), diff_mean, diff_half)
-            lines.append(f"| {label} | {setting} | {wall.mean():.2f} | {steps.mean():.0f} | "
-                         f"{mean:.4f} +/- {half:.4f} | {diff_mean:+.5f} +/- {diff_half:.5f} |")
+            table[label][setting] = (wall, diff_mean, diff_half)
+            done = int(np.isfinite(drag - reference).sum())
+            lines.append(f"| {label} | {setting} | {wall:.2f} | {steps:.0f} | "
+                         f"{mean:.4f} +/- {half:.4f} | {diff_mean:+.5f} +/- {diff_half:.5f}"
+                         + (f" ({done} of {args.seeds} seeds)" if done < args.seeds else "") + " |")
+    if failed:
+        lines += ["", "Realizations that did not complete (left out of the means):", ""]
+        lines += [f"* {line}" for line in failed]
     plot(table, os.path.join(os.path.dirname(args.out), "accuracy.png"))
     lines += ["", "Order of accuracy: a sphere sliding round a pinned fibre (exact answer; "
               "numerics.contact_turn = 0):", "",

@@ -477,3 +477,17 @@ def test_drag_coefficient_only_for_a_sphere_that_crossed_the_whole_window():
     assert summary["status"] == "completed" and summary["drag_coefficient"] is None
     assert summary["mean_contacting_fibres"] is None
     assert "C_d not measured" in summary["message"] and "inside the C_d window" in summary["message"]
+
+
+def test_touch_tolerance_at_or_above_the_gap_tolerance_is_refused_naming_both():
+    """paper-n12 seed 1 with both at 1e-11 made and broke one sphere-fibre contact at one
+    instant until max_zero_steps stopped it: a projected gap must not count as touching."""
+    from tfibre.scene import PRESETS
+
+    message = error_of(load_scene, None, ["numerics.gap_tolerance=1e-11"])
+    assert "numerics.touch_tolerance" in message and "numerics.gap_tolerance" in message
+    scene = load_scene(None, ["numerics.gap_tolerance=1e-11", "numerics.touch_tolerance=1e-13"])
+    assert scene.numerics.touch_tolerance < scene.numerics.gap_tolerance
+    for preset in PRESETS:
+        numerics = load_scene(None, [f"numerics.preset={preset}"]).numerics
+        assert numerics.touch_tolerance < numerics.gap_tolerance

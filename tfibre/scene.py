@@ -435,6 +435,14 @@ def scene_from_dict(data: dict, *, source: str = "<dict>") -> Scene:
                 values.setdefault(key, value)
         parts[section] = cls(**values)
     scene = Scene(**parts)
+    numerics = scene.numerics
+    if numerics.touch_tolerance >= numerics.gap_tolerance:
+        # the drift projection leaves held contacts at gap_tolerance; a pair that separates
+        # from there must not count as touching again, or it is made and broken at one instant
+        # until numerics.max_zero_steps stops the run (paper-n12 seed 1 with both at 1e-11)
+        raise SceneError(f"{source}: numerics.touch_tolerance = {_show(numerics.touch_tolerance)}: not below "
+                         f"numerics.gap_tolerance = {_show(numerics.gap_tolerance)}, the gap held contacts are "
+                         f"projected to (valid: touch_tolerance < gap_tolerance)")
     if scene.fibres.configuration == "":
         c = scene.column
         n = scene.fibres.concentration * c.width * c.depth * c.height
