@@ -99,26 +99,29 @@ def _drag(row) -> float:
 
 
 def plot(table, path):
-    """Wall time against |C_d - C_d(reference)| per scene, one point per setting."""
+    """Wall time against C_d - C_d(reference) per scene (paired, 90 % interval), one point per
+    setting; settings with the default's C_d (to 1e-7) are drawn but not labelled."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    figure, axes = plt.subplots(1, len(SCENES), figsize=(5.2 * len(SCENES), 4.6), constrained_layout=True)
+    figure, axes = plt.subplots(1, len(SCENES), figsize=(5.6 * len(SCENES), 4.8), constrained_layout=True)
     for axis, label in zip(axes, SCENES):
+        default = table[label]["default"][1:]
         for setting, (wall, diff, half) in table[label].items():
             if setting == "reference":
                 continue
             preset = setting in ("fast", "default", "accurate")
-            axis.errorbar(wall, abs(diff) if diff else 1e-7, yerr=None if math.isnan(half) else half,
+            axis.errorbar(wall, diff, yerr=None if math.isnan(half) else half,
                           fmt="s" if preset else "o", color="C3" if preset else "C0", capsize=3)
-            axis.annotate(setting, (wall, abs(diff) if diff else 1e-7), fontsize=7,
-                          xytext=(4, 3), textcoords="offset points")
+            if preset or not np.allclose((diff, half), default, rtol=0.0, atol=1e-7, equal_nan=True):
+                axis.annotate(setting, (wall, diff), fontsize=7, xytext=(4, 3), textcoords="offset points")
+        axis.axhline(0.0, color="0.6", lw=0.8)
         axis.set_xscale("log")
         axis.set_yscale("symlog", linthresh=1e-4)
         axis.set_xlabel("wall time per realization [s]")
-        axis.set_ylabel("|C_d - C_d(reference)|, paired, 90 % interval")
-        axis.set_title(label)
+        axis.set_ylabel("C_d - C_d(reference), paired, 90 % interval")
+        axis.set_title(f"{label} (unlabelled: C_d as default's to 1e-7)", fontsize=10)
     figure.savefig(path, dpi=110)
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.integrate import dblquad, quad, solve_ivp, tplquad
+from scipy.optimize import brentq
 
 from tfibre import theory
 
@@ -395,3 +396,249 @@ def test_pinned_fibre_slide_time_matches_integrating_the_sliding_motion():
         assert theory.pinned_fibre_slide_time(sigma, theta0) == pytest.approx(solution.t_events[0][0], rel=1e-9)
     with pytest.raises(ValueError, match="angle"):
         theory.pinned_fibre_slide_time(0.5, 2.0)
+
+
+# --- Coulomb friction at a pinned fibre (section 6, (6.1)-(6.4)) ---------------------------------
+# An independent model: the full 3-D force and torque balance of a torque-free sphere touching a
+# pinned line, the contact's state chosen by cases at every instant (stick if the sticking force
+# lies in the cone (6.3), else slide with the friction along the resulting slip (6.4), else leave),
+# integrated in space with solve_ivp. Nothing below uses the planar reduction of tfibre.theory.
+
+def _tangent_basis(n):
+    helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    t1 = np.cross(n, helper)
+    t1 /= np.linalg.norm(t1)
+    return t1, np.cross(n, t1)
+
+
+def _pinned_line_contact(centre, origin, axis, sigma, chi):
+    """(regime, F, U, omega, slip, n) of a sphere [centre] touching the pinned line origin + s axis."""
+    a = sigma / 2
+    offset = centre - origin
+    n = offset - offset.dot(axis) * axis
+    n /= np.linalg.norm(n)
+    weight = np.array([0.0, 0.0, -3 * math.pi * sigma])
+    arm = -a * n                                           # contact point from the centre
+
+    def motion(force):
+        u = (weight + force) / (3 * math.pi * sigma)
+        w = np.cross(arm, force) / (math.pi * sigma**3)    # torque-free in the fluid
+        return u, w, u + np.cross(w, arm)                  # slip against the pinned fibre
+
+    free_slip = motion(np.zeros(3))[2]
+    slip_matrix = np.column_stack([motion(e)[2] - free_slip for e in np.eye(3)])
+    force = np.linalg.solve(slip_matrix, -free_slip)        # sticking (6.2): no relative motion
+    normal = force.dot(n)
+    if normal >= 0 and np.linalg.norm(force - normal * n) <= chi * normal * (1 + 1e-12):   # (6.3)
+        return ("sticking", force, *motion(force), n)
+    t1, t2 = _tangent_basis(n)
+
+    def sliding(psi):                                       # (6.4): F = N (n - chi u)
+        direction = math.cos(psi) * t1 + math.sin(psi) * t2
+        per_normal = slip_matrix @ (n - chi * direction)
+        size = -free_slip.dot(n) / per_normal.dot(n)         # the contact stays closed
+        return size, direction, free_slip + size * per_normal
+
+    def across(psi):
+        _, direction, slip = sliding(psi)
+        return slip.dot(np.cross(n, direction))
+
+    grid = np.linspace(0.0, 2 * math.pi, 25)
+    values = [across(p) for p in grid]
+    for lo, hi, f_lo, f_hi in zip(grid[:-1], grid[1:], values[:-1], values[1:]):
+        if f_lo * f_hi > 0:
+            continue
+        psi = brentq(across, lo, hi, xtol=1e-15, rtol=1e-15) if f_lo * f_hi < 0 else (lo if f_lo == 0 else hi)
+        size, direction, slip = sliding(psi)
+        if slip.dot(direction) > 0 and size >= 0:            # friction opposes the slip
+            force = size * (n - chi * direction)
+            return ("sliding", force, *motion(force), n)
+    return ("free", np.zeros(3), *motion(np.zeros(3)), n)
+
+
+def _inclined_fibre(beta, azimuth=0.7):
+    downhill = np.array([math.cos(beta) * math.cos(azimuth), math.cos(beta) * math.sin(azimuth), -math.sin(beta)])
+    up = np.array([0.0, 0.0, 1.0]) - (-math.sin(beta)) * downhill
+    return downhill, up / np.linalg.norm(up)
+
+
+def _check_balance(sigma, state):
+    """W.U = 3 pi sigma |U|^2 + pi sigma^3 |omega|^2 - F.slip; returns the frictional part -F.slip."""
+    _, force, u, w, slip, _ = state
+    weight = np.array([0.0, 0.0, -3 * math.pi * sigma])
+    friction_power = -force.dot(slip)
+    assert weight.dot(u) == pytest.approx(3 * math.pi * sigma * u.dot(u) + math.pi * sigma**3 * w.dot(w)
+                                          + friction_power, rel=1e-11, abs=1e-13)
+    assert friction_power >= -1e-12
+    return friction_power
+
+
+@pytest.mark.parametrize("sigma, beta, chi", [
+    (0.5, 0.3, 0.0), (0.5, 0.3, 0.1), (0.5, 0.3, 0.4), (0.1, 1.2, 0.5), (2.0, 1.2, 3.0),
+    (0.05, 0.9, 0.2), (1.0, 1e-3, 0.0), (1.0, 0.0, 0.3),
+])
+def test_inclined_fibre_motion_matches_the_3d_force_and_torque_balance(sigma, beta, chi):
+    downhill, up = _inclined_fibre(beta)
+    origin = np.array([0.3, -1.1, 2.0])
+    state = _pinned_line_contact(origin + sigma / 2 * up, origin, downhill, sigma, chi)
+    regime, force, u, w, slip, n = state
+    axis = np.cross(n, downhill)
+    got = theory.inclined_fibre_motion(sigma, beta, chi)
+    assert got.regime == ("sticking" if beta == 0 else regime)     # at rest both are the same state
+    assert np.allclose(u, got.speed * downhill, rtol=0, atol=1e-12)
+    assert np.allclose(w, got.angular_velocity * axis, rtol=0, atol=1e-12 / sigma)
+    assert got.normal_force == pytest.approx(force.dot(n), rel=1e-11)
+    assert got.tangential_force == pytest.approx(force.dot(downhill), rel=1e-10, abs=1e-12)
+    assert abs(force.dot(axis)) < 1e-12
+    assert got.slip_speed == pytest.approx(slip.dot(downhill), rel=1e-10, abs=1e-12)
+    assert abs(got.tangential_force) <= chi * got.normal_force * (1 + 1e-12) or got.regime == "sliding"
+    friction_power = _check_balance(sigma, state)
+    assert theory.friction_dissipation_rate(sigma, beta, chi) == pytest.approx(friction_power, rel=1e-10, abs=1e-12)
+    weight_power, translation, rotation, friction = theory.pinned_contact_power(sigma, beta, chi)
+    assert weight_power == pytest.approx(translation + rotation + friction, rel=1e-13, abs=1e-15)
+    assert friction == pytest.approx(friction_power, rel=1e-10, abs=1e-12)
+
+
+def test_inclined_fibre_steady_motion_integrated_in_space_rolls_or_slides_at_the_predicted_speed():
+    """Integrate the centre and a body-fixed marker (first at the contact point) for a while."""
+    for sigma, beta, chi in ((0.5, 0.4, 0.4), (0.5, 0.4, 0.1), (0.2, 1.0, 0.9)):
+        downhill, up = _inclined_fibre(beta, azimuth=-2.0)
+        origin = np.zeros(3)
+        start = sigma / 2 * up
+
+        def rhs(t, y):
+            _, _, u, w, _, _ = _pinned_line_contact(y[:3], origin, downhill, sigma, chi)
+            return np.concatenate([u, np.cross(w, y[3:])])
+
+        duration = 2.0
+        solution = solve_ivp(rhs, (0, duration), np.concatenate([start, -start]), method="DOP853",
+                             rtol=1e-12, atol=1e-13)
+        got = theory.inclined_fibre_motion(sigma, beta, chi)
+        end = solution.y[:3, -1]
+        assert np.allclose(end, start + got.speed * duration * downhill, rtol=0, atol=1e-10)
+        marker = solution.y[3:, -1]
+        turned = math.atan2(np.cross(-start, marker).dot(np.cross(up, downhill)), (-start).dot(marker))
+        expected = got.angular_velocity * duration
+        assert turned == pytest.approx(math.remainder(expected, 2 * math.pi), rel=1e-9, abs=1e-10)
+        if got.regime == "sticking":                     # rolling without slip: V = omega a
+            assert got.speed == pytest.approx(got.angular_velocity * sigma / 2, rel=1e-14)
+
+
+def test_inclined_fibre_regime_boundary_and_frictionless_limit():
+    for beta in (0.05, 0.4, 1.0, 1.5):
+        critical = theory.sticking_friction_threshold(beta)
+        assert critical == pytest.approx(4 / 7 * math.tan(beta), rel=1e-15)
+        assert theory.sticking_angle_limit(critical) == pytest.approx(beta, rel=1e-14)
+        downhill, up = _inclined_fibre(beta)
+        for factor, regime in ((1 - 1e-6, "sliding"), (1 + 1e-6, "sticking")):
+            chi = critical * factor
+            got = theory.inclined_fibre_motion(0.5, beta, chi)
+            assert got.regime == regime
+            assert _pinned_line_contact(0.25 * up, np.zeros(3), downhill, 0.5, chi)[0] == regime
+            # V is continuous across the boundary: (3/7) sin(beta) either side
+            assert got.speed == pytest.approx(3 / 7 * math.sin(beta), rel=2e-6)
+        exact = theory.inclined_fibre_motion(0.5, beta, critical)
+        assert exact.slip_speed == pytest.approx(0.0, abs=1e-14)
+        assert abs(exact.tangential_force) == pytest.approx(critical * exact.normal_force, rel=1e-13)
+        frictionless = theory.inclined_fibre_motion(0.5, beta, 0.0)
+        assert frictionless.regime == "sliding" and frictionless.speed == math.sin(beta)
+        assert frictionless.angular_velocity == 0.0 and frictionless.tangential_force == 0.0
+        assert theory.inclined_fibre_motion(0.5, beta, 1e-9).speed == pytest.approx(math.sin(beta), abs=2e-9)
+    # the rolling speed (3/7) sin(beta) is independent of the sphere's size
+    speeds = theory.inclined_fibre_motion(np.array([0.01, 0.5, 30.0]), 0.5, 10.0).speed
+    assert np.allclose(speeds, 3 / 7 * math.sin(0.5), rtol=1e-15, atol=0)
+
+
+def test_sticking_states_stay_inside_the_friction_cone_and_speed_is_the_larger_branch():
+    beta, chi = np.meshgrid(np.linspace(0, 1.55, 60), np.linspace(0, 3, 61))
+    got = theory.inclined_fibre_motion(0.3, beta, chi)
+    sticking = got.regime == "sticking"
+    assert sticking.any() and (~sticking).any()
+    assert np.all(np.abs(got.tangential_force[sticking]) <= chi[sticking] * got.normal_force[sticking]
+                  * (1 + 1e-13))
+    assert np.all(got.slip_speed[sticking] == 0) and np.all(got.slip_speed[~sticking] > 0)
+    assert np.all(np.abs(got.tangential_force[~sticking]) == pytest.approx(
+        chi[~sticking] * got.normal_force[~sticking], rel=1e-14))
+    assert np.allclose(got.speed, np.maximum(3 / 7 * np.sin(beta), np.sin(beta) - chi * np.cos(beta)),
+                       rtol=1e-15, atol=1e-16)
+    weight_power, translation, rotation, friction = theory.pinned_contact_power(0.3, beta, chi)
+    assert np.all(friction >= 0) and np.all(friction[sticking] == 0)
+    assert np.allclose(weight_power, translation + rotation + friction, rtol=1e-13, atol=1e-15)
+
+
+def _round_fibre_by_integration(sigma, theta0, chi, azimuth=0.4):
+    """Drop a sphere theta0 off the top of a pinned horizontal line and integrate until it leaves."""
+    axis = np.array([math.cos(azimuth), math.sin(azimuth), 0.0])
+    side = np.cross([0.0, 0.0, 1.0], axis)
+    origin = np.array([0.2, 0.1, -0.3])
+    start = origin + sigma / 2 * (math.cos(theta0) * np.array([0.0, 0.0, 1.0]) + math.sin(theta0) * side)
+    regimes = []
+
+    def rhs(t, y):
+        state = _pinned_line_contact(y[:3], origin, axis, sigma, chi)
+        regimes.append((math.atan2((y[:3] - origin).dot(side), y[2] - origin[2]), state[0]))
+        return np.concatenate([state[2], np.cross(state[3], y[3:])])
+
+    level = lambda t, y: y[2] - origin[2]
+    level.terminal = True
+    solution = solve_ivp(rhs, (0, 100 * sigma), np.concatenate([start, origin - start]), method="DOP853",
+                         events=level, rtol=1e-12, atol=1e-14, dense_output=True)
+    return solution, origin, side, regimes
+
+
+@pytest.mark.parametrize("sigma, theta0, chi", [
+    (0.5, math.radians(30.0), 0.0), (0.5, math.radians(30.0), 0.1), (0.5, math.radians(30.0), 0.4),
+    (0.1, 0.05, 0.3), (2.0, 1.2, 0.4), (0.5, 0.2, 5.0),
+])
+def test_pinned_fibre_time_with_friction_matches_the_3d_integration(sigma, theta0, chi):
+    solution, origin, side, regimes = _round_fibre_by_integration(sigma, theta0, chi)
+    leave = solution.t_events[0][0]
+    assert theory.pinned_fibre_slide_time_with_friction(sigma, theta0, chi) == pytest.approx(leave, rel=1e-8)
+    onset = theory.sticking_angle_limit(chi)
+    for theta, regime in regimes:                         # sticking exactly below atan(7 chi / 4)
+        if abs(theta - onset) > 1e-9 and 0 < theta < math.pi / 2 - 1e-9:
+            assert regime == ("sticking" if theta < onset else "sliding")
+    times = np.linspace(0, leave, 9)
+    centre = solution.sol(times)[:3].T - origin
+    theta = np.arctan2(centre @ side, centre[:, 2])
+    assert np.allclose(theory.pinned_fibre_angle_with_friction(sigma, theta0, chi, times), theta,
+                       rtol=0, atol=1e-8)
+    for t in times[:-1]:                                   # energy balance along the way
+        y = solution.sol(t)
+        state = _pinned_line_contact(y[:3], origin, np.cross(side, [0.0, 0.0, 1.0]), sigma, chi)
+        angle = math.atan2((y[:3] - origin).dot(side), y[2] - origin[2])
+        assert theory.friction_dissipation_rate(sigma, angle, chi) == pytest.approx(
+            _check_balance(sigma, state), rel=1e-7, abs=1e-10)
+        if state[0] == "sticking":                         # it pivots: the contact marker stays put
+            assert np.linalg.norm(y[:3] + y[3:] - origin) < 1e-9
+
+
+def test_pinned_fibre_time_with_friction_limits_and_no_sticking_for_ever():
+    for sigma, theta0 in ((0.5, math.radians(30.0)), (0.1, 0.05), (2.0, 1.2), (0.5, 1e-6)):
+        frictionless = theory.pinned_fibre_slide_time(sigma, theta0)
+        assert theory.pinned_fibre_slide_time_with_friction(sigma, theta0, 0.0) == frictionless
+        # dT/dchi = a (1/sin(theta0) - 1) at chi = 0: continuous, steep only for a sphere nearly on top
+        assert theory.pinned_fibre_slide_time_with_friction(sigma, theta0, 1e-10) == pytest.approx(
+            frictionless + 1e-10 * sigma / 2 * (1 / math.sin(theta0) - 1), rel=1e-9)
+        times = theory.pinned_fibre_slide_time_with_friction(sigma, theta0, np.array([0, 0.1, 0.4, 1, 10, 1e4]))
+        assert np.all(np.diff(times) > 0) and np.all(np.isfinite(times))
+        # rolling all the way round: 7/3 of the frictionless time, never infinite
+        assert times[-1] < 7 / 3 * frictionless
+        assert times[-1] == pytest.approx(7 / 3 * frictionless, rel=1e-3)
+    # regime boundary: started just below atan(7 chi/4) it sticks first, just above it only slides
+    chi = 0.4
+    onset = theory.sticking_angle_limit(chi)
+    below, above = (theory.pinned_fibre_slide_time_with_friction(0.5, onset * f, chi) for f in (1 - 1e-7, 1 + 1e-7))
+    slope = 0.25 / (math.sin(onset) - chi * math.cos(onset))    # -dT/dtheta0 = a / V(theta_c)
+    assert (below - above) / (2e-7 * onset) == pytest.approx(slope, rel=1e-5)
+    assert theory.pinned_fibre_angle_with_friction(0.5, 0.3, chi, [0.0, 1e3]).tolist() == [0.3, math.pi / 2]
+    # only theta0 -> 0 (resting on top) takes for ever: like (7 a/3) ln(1/theta0)
+    small = theory.pinned_fibre_slide_time_with_friction(0.5, np.array([1e-4, 1e-8]), chi)
+    assert small[1] - small[0] == pytest.approx(7 / 12 * math.log(1e4), rel=1e-6)
+    for call, name in ((lambda: theory.inclined_fibre_motion(0.5, math.pi / 2, 0.1), "angle"),
+                       (lambda: theory.inclined_fibre_motion(0.5, 0.3, -0.1), "friction"),
+                       (lambda: theory.pinned_fibre_slide_time_with_friction(0.5, 0.0, 0.1), "angle"),
+                       (lambda: theory.pinned_fibre_angle_with_friction(0.5, 0.3, 0.1, -1.0), "time"),
+                       (lambda: theory.friction_dissipation_rate(0.0, 0.3, 0.1), "sphere_diameter")):
+        with pytest.raises(ValueError, match=rf"^{name} must be"):
+            call()

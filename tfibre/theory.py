@@ -38,6 +38,7 @@ Errata (derived here; the paper's quoted numbers 0.03475 and 0.1103 are right):
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -286,3 +287,188 @@ def pinned_fibre_slide_time(sphere_diameter, angle):
     radius = 0.5 * _positive("sphere_diameter", sphere_diameter)
     angle = _finite("angle", angle, lambda a: (a > 0) & (a < 0.5 * np.pi), "in (0, pi/2) rad")
     return _out(radius * np.log(1.0 / np.tan(0.5 * angle)))
+
+
+# Coulomb friction at a pinned fibre (section 6; issue 10, item 2). Derived here: the paper
+# gives the friction law (6.1)-(6.4) but no single-contact solution, and is silent on the
+# sphere's rotation. Model: no hydrodynamic interaction; the sphere (radius a = sigma/2) has
+# translational mobility 1/(3 pi sigma) and rotational mobility 1/(pi sigma^3), weight
+# W = 3 pi sigma (so U0 = 1), and is torque-free in the fluid, so the contact force F, applied
+# at the sphere's material point -a n from its centre, turns it:
+#     U = (W + F)/(3 pi sigma),  omega = (-a n) ^ F / (pi sigma^3).
+# The fibre is an infinitely thin, pinned straight line; the contact is at the point of its
+# axis nearest the centre, n points from there to the centre, and the sphere's contact point
+# slips at v_slip = U + omega ^ (-a n) (the pinned fibre's material does not move).
+# Sustained contact: n.U = 0 (the Stokes motion is first order, so only the velocity is
+# constrained). Then n.v_slip = 0 and, for any tangential F_t,
+#     v_slip = W_t/(3 pi sigma) + F_t (1/(3 pi sigma) + a^2/(pi sigma^3))
+#            = W_t/(3 pi sigma) + 7 F_t/(12 pi sigma):
+# the single contact's tangential mobility is isotropic, so the slip and the friction lie
+# along the tangential part of gravity, |W_t| = 3 pi sigma sin(angle), with `angle` the tilt
+# of the contact normal from the vertical, and N = -W.n = 3 pi sigma cos(angle).
+#   sticking (6.1), (6.2) with chi_s = chi_d = chi: v_slip = 0 needs F_t = -(4/7) W_t, allowed
+#     (6.3) while |F_t| <= chi N, i.e. tan(angle) <= 7 chi / 4; the sphere then rolls without
+#     slip at V = (3/7) sin(angle) U0 (it is not held still: torque-free, it turns as fast as
+#     the friction's torque drives it, omega = V/a), whatever sigma;
+#   sliding (6.1), (6.4): F_t = -chi N along the slip, V = (sin - chi cos)(angle) U0,
+#     omega = 3 chi cos(angle) U0/(2 sigma), slip speed (sin - 7 chi cos / 4)(angle) U0 > 0
+#     exactly when tan(angle) > 7 chi / 4: the two regimes partition the angles and the state
+#     is unique, V = max((3/7) sin, sin - chi cos)(angle) U0.
+# Power (with mu = 1): W.U = 3 pi sigma |U|^2 + pi sigma^3 |omega|^2 + chi N |v_slip|, since
+# the contact force's power on the rigid sphere, F.U + T.omega, equals F.v_slip = -chi N |v_slip|.
+
+class PinnedContactMotion(NamedTuple):
+    """Steady state of a sphere on one pinned fibre (see `inclined_fibre_motion`)."""
+
+    regime: object           # "sticking" (rolls without slip) or "sliding"; str, or an array of them
+    speed: object            # V = U.e, along the downhill tangent e [U0]
+    angular_velocity: object  # omega.(n ^ e) [U0/L]; the other components vanish
+    normal_force: object     # N = F.n >= 0 [viscosity L U0; the weight is 3 pi sigma]
+    tangential_force: object  # F_t = F.e, <= 0 (friction points uphill) [viscosity L U0]
+    slip_speed: object       # v_slip.e >= 0, zero when sticking [U0]
+
+
+def _pinned_contact(sphere_diameter, angle, friction):
+    sphere_diameter = _positive("sphere_diameter", sphere_diameter)
+    angle = _finite("angle", angle, lambda v: (v >= 0) & (v < 0.5 * math.pi), "in [0, pi/2) rad")
+    friction = _nonnegative("friction", friction)
+    sin, cos = np.sin(angle), np.cos(angle)
+    weight = 3 * math.pi * sphere_diameter
+    sticking = 4 * sin <= 7 * friction * cos           # tan(angle) <= 7 chi/4, (6.3)
+    normal = weight * cos
+    tangential = np.where(sticking, -4 / 7 * weight * sin, -friction * normal)   # (6.2) / (6.4)
+    speed = np.where(sticking, 3 / 7 * sin, sin - friction * cos)
+    spin = -0.5 * sphere_diameter * tangential / (math.pi * sphere_diameter**3)
+    slip = np.where(sticking, 0.0, sin - 1.75 * friction * cos)
+    return sphere_diameter, angle, friction, sticking, speed, spin, normal, tangential, slip
+
+
+def inclined_fibre_motion(sphere_diameter, angle, friction):
+    """Motion of a sphere resting on a pinned fibre inclined at `angle` to the horizontal.
+
+    sphere_diameter: sigma [L]; angle: beta in [0, pi/2) [rad]; friction: chi = chi_s = chi_d
+    >= 0 (6.1). The sphere's centre is a = sigma/2 directly above the axis, in the fibre's
+    vertical plane (an invariant plane by symmetry, but unstable to a sideways offset: that is
+    `pinned_fibre_slide_time_with_friction` at theta -> 0). Contact-only model of the
+    comment above: U = (W + F)/(3 pi sigma), omega = T/(pi sigma^3), torque-free sphere.
+    With e the downhill fibre direction, n the upward normal in the vertical plane:
+
+        N = 3 pi sigma cos(beta)
+        sticking, tan(beta) <= 7 chi/4:  F_t = -(12/7) pi sigma sin(beta),
+            V = (3/7) sin(beta), omega = 6 sin(beta)/(7 sigma) = V/a (rolls, no slip) (6.2), (6.3)
+        sliding,  tan(beta) >  7 chi/4:  F_t = -chi N (6.4),
+            V = sin(beta) - chi cos(beta), omega = 3 chi cos(beta)/(2 sigma),
+            v_slip = sin(beta) - (7/4) chi cos(beta)
+
+    Speeds in U0, omega in U0/L (about n ^ e, so the sphere rolls downhill), forces in
+    viscosity L U0. Critical friction chi_c = (4/7) tan(beta) (`sticking_friction_threshold`),
+    critical angle beta_c = atan(7 chi/4) (`sticking_angle_limit`); V is continuous there,
+    (3/7) sin(beta_c). chi = 0 gives V = sin(beta), the part of U0 along the fibre. The rolling
+    speed does not depend on sigma: rolling, the sphere's drag along e is
+    3 pi sigma + pi sigma^3/a^2 = 7 pi sigma against the weight's 3 pi sigma sin(beta).
+    Returns a PinnedContactMotion (regime, speed, angular_velocity, normal_force,
+    tangential_force, slip_speed); broadcasts over arrays.
+    """
+    _, _, _, sticking, speed, spin, normal, tangential, slip = _pinned_contact(
+        sphere_diameter, angle, friction)
+    regime = np.where(sticking, "sticking", "sliding")
+    return PinnedContactMotion(regime.item() if regime.ndim == 0 else regime, _out(speed), _out(spin),
+                               _out(normal), _out(tangential), _out(slip))
+
+
+def sticking_friction_threshold(angle):
+    """chi_c = (4/7) tan(angle): a sphere on a pinned fibre whose contact normal is tilted
+    `angle` [rad, in [0, pi/2)] from the vertical rolls without slip for chi >= chi_c, slides
+    for chi < chi_c (`inclined_fibre_motion`); dimensionless."""
+    angle = _finite("angle", angle, lambda v: (v >= 0) & (v < 0.5 * math.pi), "in [0, pi/2) rad")
+    return _out(4 / 7 * np.tan(angle))
+
+
+def sticking_angle_limit(friction):
+    """beta_c = atan(7 chi/4) [rad]: the largest contact tilt at which friction chi >= 0 holds a
+    sphere on a pinned fibre to rolling without slip (inverse of sticking_friction_threshold)."""
+    friction = _nonnegative("friction", friction)
+    return _out(np.arctan(1.75 * friction))
+
+
+def friction_dissipation_rate(sphere_diameter, angle, friction):
+    """Frictional dissipation chi N |v_slip| [viscosity L U0^2] of a sphere on a pinned fibre.
+
+    = 3 pi sigma chi cos(angle) (sin(angle) - (7/4) chi cos(angle)) while sliding, 0 while
+    sticking (tan(angle) <= 7 chi/4); >= 0. angle: tilt of the contact normal from the vertical
+    (the fibre's inclination beta, or theta round a horizontal fibre). It closes the balance
+    W.U = 3 pi sigma V^2 + pi sigma^3 omega^2 + chi N |v_slip| (`pinned_contact_power`).
+    """
+    _, _, friction, _, _, _, normal, _, slip = _pinned_contact(sphere_diameter, angle, friction)
+    return _out(friction * normal * slip)
+
+
+def pinned_contact_power(sphere_diameter, angle, friction):
+    """(weight power W.U, translational 3 pi sigma |U|^2, rotational pi sigma^3 |omega|^2,
+    frictional chi N |v_slip|) of a sphere on a pinned fibre [viscosity L U0^2].
+
+    The first equals the sum of the other three (all >= 0): the contact force's power on the
+    rigid sphere, F.U + ((-a n) ^ F).omega = F.v_slip, is minus the frictional dissipation.
+    W.U = 3 pi sigma V sin(angle): 3 pi sigma (3/7) sin^2 sticking, 3 pi sigma sin (sin - chi cos)
+    sliding. Arguments as in inclined_fibre_motion.
+    """
+    sphere_diameter, angle, friction, _, speed, spin, normal, _, slip = _pinned_contact(
+        sphere_diameter, angle, friction)
+    drag = 3 * math.pi * sphere_diameter
+    return (_out(drag * speed * np.sin(angle)), _out(drag * speed**2),
+            _out(math.pi * sphere_diameter**3 * spin**2), _out(friction * normal * slip))
+
+
+def _round_fibre(sphere_diameter, angle, friction):
+    radius = 0.5 * _positive("sphere_diameter", sphere_diameter)
+    angle = _finite("angle", angle, lambda a: (a > 0) & (a < 0.5 * np.pi), "in (0, pi/2) rad")
+    friction = _nonnegative("friction", friction)
+    root = np.sqrt(1.0 + friction * friction)
+    lag = np.arctan(friction)                 # sin - chi cos = root sin(theta - lag)
+    start = np.maximum(angle, np.arctan(1.75 * friction))   # where sliding starts
+    stick_time = 7 / 3 * radius * np.log(np.tan(0.5 * start) / np.tan(0.5 * angle))
+    return radius, angle, friction, root, lag, start, stick_time
+
+
+def pinned_fibre_slide_time_with_friction(sphere_diameter, angle, friction):
+    """Time [L/U0] to get round a pinned horizontal fibre from theta0 = `angle` to pi/2, friction chi.
+
+    The frictional `pinned_fibre_slide_time`: theta is the contact normal's angle from the
+    vertical, in the plane normal to the fibre (sigma [L], angle in (0, pi/2) [rad], chi >= 0).
+    Instant by instant this is `inclined_fibre_motion` with beta = theta (the same force and
+    torque balance, the tangent now round the fibre), so a d theta/dt = V(theta) with
+    V = max((3/7) sin, sin - chi cos)(theta) and a = sigma/2:
+      sticking, theta < theta_c = atan(7 chi/4): the sphere pivots about the fibre (its
+        material contact point stays on it), tan(theta/2) = tan(theta0/2) e^(3 t/(7 a));
+      sliding, theta >= theta_c, with phi = atan(chi), k = (1 + chi^2)^(1/2):
+        tan((theta - phi)/2) = tan((theta_s - phi)/2) e^(k t/a), friction opposing the slip
+        (6.4), reaching pi/2, where N = 3 pi sigma cos(theta) vanishes and it leaves.
+    Total, with theta_s = max(theta0, theta_c):
+        T = (7 a/3) ln(tan(theta_s/2)/tan(theta0/2)) + (a/k) ln((k - chi)/tan((theta_s - phi)/2)),
+    since tan((pi/2 - phi)/2) = k - chi = 1/(k + chi). chi = 0 gives pinned_fibre_slide_time
+    bit for bit; T grows with chi towards (7/3) pinned_fibre_slide_time (rolling all the way).
+    The sphere never sticks for ever: a torque-free sphere that sticks still rolls, at
+    (3/7) sin(theta) U0, so T is finite for every theta0 > 0 and chi; it diverges only as
+    theta0 -> 0 (like (7 a/3) ln(1/theta0) once theta0 < theta_c), the unstable rest above the axis.
+    """
+    radius, angle, friction, root, lag, start, stick_time = _round_fibre(sphere_diameter, angle, friction)
+    slide_time = radius / root * np.log(1.0 / ((root + friction) * np.tan(0.5 * (start - lag))))
+    return _out(stick_time + slide_time)
+
+
+def pinned_fibre_angle_with_friction(sphere_diameter, angle, friction, time):
+    """theta(t) [rad] of a sphere going round a pinned horizontal fibre with friction chi.
+
+    The trajectory behind pinned_fibre_slide_time_with_friction (same arguments; time >= 0
+    [L/U0] since first contact at theta0 = `angle`): pivoting (sticking) while theta <
+    atan(7 chi/4), then sliding. Once the sphere has left (time >= the slide time) this
+    returns pi/2, the angle at which it left.
+    """
+    radius, angle, friction, root, lag, start, stick_time = _round_fibre(sphere_diameter, angle, friction)
+    time = _nonnegative("time", time)
+    sticking = 2 * np.arctan(np.tan(0.5 * angle) * np.exp(3 * np.minimum(time, stick_time) / (7 * radius)))
+    with np.errstate(over="ignore"):
+        sliding = lag + 2 * np.arctan(np.tan(0.5 * (start - lag))
+                                      * np.exp(root * np.maximum(time - stick_time, 0.0) / radius))
+    theta = np.where(time <= stick_time, sticking, np.minimum(sliding, 0.5 * math.pi))
+    return _out(theta)
