@@ -2,7 +2,7 @@
 
     python benchmarks/engine.py [--seeds 3] [--against 44b5cb9] [--out benchmarks/results.md]
         [--scenes paper-n1,paper-n12] [--sections realizations,candidates,all-movers,broad-phase]
-        [--old-budget 0]
+        [--old-budget 0] [--new-budget 0]
 
 1. Realizations of the `--scenes` (default paper-n1: nL^3 = 1, 8 x 8 x 64, 4,096
    fibres, and paper-n12: nL^3 = 12, 8 x 8 x 32, 24,576 fibres; also the large-sphere
@@ -13,8 +13,10 @@
    same machine. The time is the summary's `wall_seconds` (the event loop,
    without start-up). The table says on how many seeds C_d and steps are the same
    (README, "Performance"). `--old-budget S` stops the old commit's realizations
-   after S seconds (numerics.max_wall_seconds; 0: none) and the table then also
-   compares the fall per wall second, for realizations the old code takes too long for.
+   after S seconds (numerics.max_wall_seconds; 0: none), `--new-budget S` this tree's;
+   the table then compares the fall per wall second (L/s) instead, for realizations too
+   long to run whole (a run stopped early has not yet met the slower deep column, so its
+   L/s flatters it).
 2. The candidate search of one step (broadphase.BroadPhase.candidates) on
    paper-n12 with m movers (1k, 5k, all 24,576) at random speeds, against the
    m^2 all-pairs search the engine made before for the moving-moving pairs.
@@ -72,7 +74,7 @@ def run_in(tree, name, sets):
     return json.loads(out.strip().splitlines()[-1])
 
 
-def old_against_new(against, seeds, scenes=("paper-n1", "paper-n12"), old_budget=0.0):
+def old_against_new(against, seeds, scenes=("paper-n1", "paper-n12"), old_budget=0.0, new_budget=0.0):
     rows = []
     with tempfile.TemporaryDirectory() as folder:
         tree = os.path.join(folder, "old")
@@ -85,7 +87,8 @@ def old_against_new(against, seeds, scenes=("paper-n1", "paper-n12"), old_budget
                     sets = keys + [f"scene.seed={seed}"]
                     budget = [f"numerics.max_wall_seconds={old_budget:g}"] if old_budget else []
                     old.append(run_in(tree, base, sets + budget))
-                    new.append(run_in(ROOT, base, sets))
+                    budget = [f"numerics.max_wall_seconds={new_budget:g}"] if new_budget else []
+                    new.append(run_in(ROOT, base, sets + budget))
                     print(name, seed, old[-1]["wall_seconds"], old[-1]["status"], new[-1]["wall_seconds"],
                           new[-1]["status"], flush=True)
                 rows.append((name, new[0]["fibre_count"], old, new))
@@ -168,6 +171,8 @@ def main():
                         help="which parts to run (comma-separated)")
     parser.add_argument("--old-budget", type=float, default=0.0,
                         help="stop the old commit's realizations after this many seconds (0: none)")
+    parser.add_argument("--new-budget", type=float, default=0.0,
+                        help="stop this tree's realizations after this many seconds (0: none)")
     args = parser.parse_args()
     sections = set(args.sections.split(","))
     load = os.getloadavg()[0]
@@ -184,7 +189,8 @@ def main():
                   "same C_d and steps |",
                   "|---|---|---|---|---|---|---|---|---|---|---|"]
         scenes = [name for name in args.scenes.split(",") if name]
-        for name, fibres, old, new in old_against_new(args.against, args.seeds, scenes, args.old_budget):
+        for name, fibres, old, new in old_against_new(args.against, args.seeds, scenes, args.old_budget,
+                                                      args.new_budget):
             t_old = np.array([r["wall_seconds"] for r in old])
             t_new = np.array([r["wall_seconds"] for r in new])
             rate_old = sum(r["fall_distance"] for r in old) / t_old.sum()
@@ -192,10 +198,10 @@ def main():
             events = np.mean([sum(r["events"].values()) for r in new])
             steps = np.mean([r["steps"] for r in new])
             status = ", ".join(sorted({r["status"] for r in new}))
-            stopped = sum(r["status"] == "wall_limit" for r in old)
+            stopped = sum(r["status"] == "wall_limit" for r in old + new)
             same = sum(o["drag_coefficient"] == n["drag_coefficient"] and o["steps"] == n["steps"]
                        for o, n in zip(old, new))
-            same_text = f"{same} of {len(old)}" + (f" (old stopped by the budget: {stopped})" if stopped else "")
+            same_text = f"{same} of {len(old)}" + (f" (runs stopped by a budget: {stopped})" if stopped else "")
             ratio = f"{t_new.sum() / t_old.sum():.2f}" if not stopped else f"{rate_old / rate_new:.2f} (by L/s)"
             lines.append(f"| {name} | {fibres} | {args.seeds} | {t_old.mean():.2f}, {t_old.max():.2f} | "
                          f"{t_new.mean():.2f}, {t_new.max():.2f} | {ratio} | {rate_old:.3f}, {rate_new:.3f} | "

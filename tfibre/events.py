@@ -146,23 +146,32 @@ def crossed_by_projection(model, state, fibres, centres_before, directions_befor
         return []
     n = model.fibre_count + 1
     lo, hi = keys // n - 1, keys % n - 1
-    def before(values, rows, moved_values):          # positions before the projection
-        out = values[rows].copy()
-        where = np.searchsorted(fibres, rows)
-        hit = (where < len(fibres)) & (fibres[np.minimum(where, len(fibres) - 1)] == rows)
-        out[hit] = moved_values[where[hit]]
-        return out
+    def before(rows):                                 # positions and directions before the projection
+        x, p = state.centres[rows], state.directions[rows]
+        where = np.minimum(np.searchsorted(fibres, rows), len(fibres) - 1)
+        hit = fibres[where] == rows
+        x[hit], p[hit] = centres_before[where[hit]], directions_before[where[hit]]
+        return x, p
 
-    def sign_inside(xa, pa, xb, pb):
-        cross = np.cross(pa, pb)
+    def sign_inside(xa, pa, xb, pb, cross=None):
+        cross = np.cross(pa, pb) if cross is None else cross
         la, lb = line_parameters(xa, pa, xb, pb)
         inside = (np.abs(la) <= 0.5) & (np.abs(lb) <= 0.5) & (np.linalg.norm(cross, axis=1) > PARALLEL_LIMIT)
         return np.sign(np.einsum("ij,ij->i", xa - xb, cross)), inside
 
-    sign_before, inside_before = sign_inside(before(state.centres, lo, centres_before),
-                                             before(state.directions, lo, directions_before),
-                                             before(state.centres, hi, centres_before),
-                                             before(state.directions, hi, directions_before))
+    (xa, pa), (xb, pb) = before(lo), before(hi)
+    cross = np.cross(pa, pb)
+    triple = np.einsum("ij,ij->i", xa - xb, cross)
+    # Only a pair whose triple product the projection's moves can bring to zero is tested
+    # further: with d = x_a - x_b and c = p_a ^ p_b, |c| <= 1, the change of d.c is at most
+    # |dd| + |d'| (|dp_a| + |dp_b|) (doubled, plus 1e-12, for rounding). Each row is
+    # computed on its own, so the pairs kept are tested as they were among all.
+    dx = np.linalg.norm(state.centres[lo] - xa, axis=1) + np.linalg.norm(state.centres[hi] - xb, axis=1)
+    dp = np.linalg.norm(state.directions[lo] - pa, axis=1) + np.linalg.norm(state.directions[hi] - pb, axis=1)
+    reach = 2.0 * (dx + (np.linalg.norm(xa - xb, axis=1) + dx) * dp) + 1e-12
+    maybe = (triple != 0.0) & (np.abs(triple) <= reach)
+    lo, hi = lo[maybe], hi[maybe]
+    sign_before, inside_before = sign_inside(xa[maybe], pa[maybe], xb[maybe], pb[maybe], cross[maybe])
     sign_after, inside_after = sign_inside(state.centres[lo], state.directions[lo],
                                            state.centres[hi], state.directions[hi])
     crossed = inside_after & inside_before & (sign_before != 0) & (sign_after != sign_before)
