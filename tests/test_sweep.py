@@ -439,3 +439,23 @@ def test_a_half_done_realization_continues_from_its_checkpoint_to_the_uninterrup
     assert api.read_recording(payload["recording"]).summary.completed
     same = ("wall_seconds", "recording")            # this sweep records; the reference does not
     assert _rows(tmp_path / "halfdone" / "results.csv", same) == _rows(folder / "full" / "results.csv", same)
+
+
+def test_realizations_out_of_wall_time_continue_on_the_next_run_to_the_uninterrupted_result(reference, tmp_path):
+    folder, _, _ = reference
+    text = SWEEP.replace('"column.height" = 16', '"column.height" = 16\n"numerics.max_wall_seconds" = 0.4\n'
+                         '"output.checkpoint_interval" = 0.5')
+    sweep = load_sweep(_sweep_file(tmp_path, "budget", text))
+    runs = 0
+    while True:
+        report = run_sweep(sweep, progress=False)
+        runs += 1
+        if report.missing == 0 or runs == 12:
+            break
+        assert all("max_wall_seconds" in message for message in report.failures.values())
+    assert report.missing == 0 and runs > 1                 # some realization needed a second budget
+    keep = ("point", "realization", "seed", "status", "drag_coefficient", "steps", "sim_time",
+            "mean_contacting_fibres")
+    ours = [{k: r[k] for k in keep} for r in _rows(tmp_path / "budget" / "results.csv")]
+    theirs = [{k: r[k] for k in keep} for r in _rows(folder / "full" / "results.csv")]
+    assert ours == theirs

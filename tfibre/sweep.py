@@ -338,7 +338,9 @@ def load_sweep(path: str) -> Sweep:
 # ---------------------------------------------------------------- one job
 
 class RealizationInterrupted(RuntimeError):
-    """A realization stopped by SIGINT or SIGTERM: its checkpoint is kept for the next run."""
+    """A realization stopped by SIGINT, SIGTERM or its wall-time budget
+    (numerics.max_wall_seconds): its checkpoint is kept, and the next run of the sweep
+    continues it."""
 
 
 def run_realization(payload: dict) -> dict:
@@ -350,7 +352,8 @@ def run_realization(payload: dict) -> dict:
     (recording into a hidden partial file beside the final one); a realization whose
     checkpoint exists (this scene's, this tfibre's) continues from it, with the same
     result as a run never stopped. A checkpoint that cannot be continued is discarded and
-    the realization starts again. Stopped by a signal: RealizationInterrupted."""
+    the realization starts again. Stopped by a signal or by its wall-time budget:
+    RealizationInterrupted (no result: the next run continues it)."""
     from . import api
     from .checkpoint import CheckpointError, check_scene, read_header
 
@@ -381,7 +384,7 @@ def run_realization(payload: dict) -> dict:
         if partial and not saved:
             _remove(partial)
         raise
-    if summary["status"] == "interrupted":
+    if summary["status"] == "interrupted" or (summary["status"] == "wall_limit" and saved):
         raise RealizationInterrupted(f"{summary['message']} (continued from its checkpoint next time)")
     if partial:
         replace_atomic(partial, payload["recording"])
