@@ -123,15 +123,20 @@ def test_sweep_on_a_dask_localcluster_gives_the_same_rows(reference, tmp_path):
     assert _rows(tmp_path / "dask" / "points.csv") == _rows(folder / "full" / "points.csv")
 
 
+def _start_sweep(path, workers: int, stderr):
+    """`tfibre sweep PATH` in a new session (its own process group), this checkout's tfibre."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(Path(tfibre.__file__).parent.parent), os.environ.get("PYTHONPATH", "")])}
+    return subprocess.Popen([sys.executable, "-m", "tfibre", "sweep", str(path), "--workers", str(workers),
+                             "--quiet"], env=env, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=stderr)
+
+
 def test_killed_sweep_resumes_without_redoing_finished_realizations(reference, tmp_path):
     folder, _, _ = reference
     path = _sweep_file(tmp_path, "killed")
     done = tmp_path / "killed" / "realizations"
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
-        [str(Path(tfibre.__file__).parent.parent), os.environ.get("PYTHONPATH", "")])}
-    process = subprocess.Popen([sys.executable, "-m", "tfibre", "sweep", str(path), "--workers", "1", "--quiet"],
-                               env=env, start_new_session=True, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL)
+    process = _start_sweep(path, 1, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 120
         while not list(done.glob("*.json")) and process.poll() is None and time.monotonic() < deadline:
@@ -374,11 +379,7 @@ def test_signalled_sweep_leaves_no_worker_and_sigterm_writes_the_tables(number, 
     (PR_SET_PDEATHSIG). Unstopped, each worker would go on for many seconds."""
     text = SWEEP.replace('"column.height" = 16', '"column.height" = 400')
     path = _sweep_file(tmp_path, "signalled", text)
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
-        [str(Path(tfibre.__file__).parent.parent), os.environ.get("PYTHONPATH", "")])}
-    process = subprocess.Popen([sys.executable, "-m", "tfibre", "sweep", str(path), "--workers", "2", "--quiet"],
-                               env=env, start_new_session=True, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.PIPE)
+    process = _start_sweep(path, 2, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 120
         while len(_worker_processes(process.pid)) < 2 and process.poll() is None and time.monotonic() < deadline:
