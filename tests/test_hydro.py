@@ -449,3 +449,186 @@ def test_distant_fibres_interact_as_point_forces_and_point_stresslets():
             assert e < (1.0 / distance) ** 2
     for near, far in zip(errors[50.0], errors[100.0]):
         assert 3.5 < near / far < 4.5                                # the error is O((L/R)^2)
+
+
+# ------------------------------------------- graded outer rule for near pairs
+
+EX, EY, EZ = np.eye(3)
+
+
+def _near_pair_cases(gap):
+    """Pairs whose segments are `gap` apart (by construction), alpha = x axis, L = 1."""
+    th = 1e-6
+    skew = _unit([1, 3, 0])
+    return {
+        "crossing_centres": (np.zeros(3), EX, gap * EZ, EY),
+        "crossing_skew": (np.zeros(3), EX, np.array([0.23, 0.1, gap]), _unit([1, 1, 0])),
+        "crossing_near_beta_end": (np.zeros(3), EX, np.array([0.1, 0, gap]) - 0.45 * skew, skew),
+        "crossing_near_alpha_end": (np.zeros(3), EX, np.array([0.45, 0, gap]), skew),
+        "alpha_end_near_beta_side": (np.zeros(3), EX, np.array([0.5 + gap, 0.2, 0.0]), EY),
+        "beta_end_near_alpha_side": (np.zeros(3), EX, np.array([0.1, 0.5 + gap, 0.0]), EY),
+        "side_by_side_parallel": (np.zeros(3), EX, np.array([0.3, 0.0, gap]), EX),
+        "side_by_side_diverging_1e-6_rad": (np.zeros(3), EX, np.array([0.3, gap + 0.5 * th, 0]), _rotated(EX, th, EZ)),
+        "shallow_crossing_1e-6_rad": (np.zeros(3), EX, np.array([0.3, 0.0, gap]), _rotated(EX, th, EZ)),
+        "end_to_end_collinear": (np.zeros(3), EX, np.array([1 + gap, 0.0, 0.0]), EX),
+        "end_to_end_1e-6_rad": (np.zeros(3), EX, np.array([1 + gap, 0.5 * th, 0.0]), _rotated(EX, th, EZ)),
+    }
+
+
+def _inner_closed_form(x, xb, pb):
+    """int J(x - x_b - s p_b) B(s) ds (3x7) from the closed-form A0, A1 (tested above against quadrature)."""
+    a0, a1 = (a[0] for a in hydro.oseen_line((x - xb)[None], pb[None], H))
+    return np.hstack([a0, -12 * a1 @ _cross_matrix(pb), 12 * (a1 @ pb)[:, None]])
+
+
+def _singular_points(xa, pa, xb, pb):
+    """Points of alpha [s] near which the outer integrand varies on the scale of the gap, with that scale.
+
+    The closest point of the two segments (brute force: alpha's parameter minimizing the
+    distance to segment beta, by bounded minimization on a fine grid's best cell) and the
+    feet of beta's ends on alpha, clamped, each with its distance from fibre beta's end or side.
+    """
+    from scipy.optimize import minimize_scalar
+
+    def distance(s):
+        y = xa + s * pa - xb
+        t = min(max(float(y @ pb), -H), H)
+        return float(np.linalg.norm(y - t * pb))
+    grid = np.linspace(-H, H, 2001)
+    best = grid[np.argmin([distance(s) for s in grid])]
+    res = minimize_scalar(distance, bounds=(max(best - 1e-3, -H), min(best + 1e-3, H)), method="bounded",
+                          options=dict(xatol=1e-14))
+    points = [min([(res.x, distance(res.x)), (-H, distance(-H)), (H, distance(H))], key=lambda c: c[1])]
+    for end in (xb - H * pb, xb + H * pb):
+        s = min(max(float((end - xa) @ pa), -H), H)
+        points.append((s, float(np.linalg.norm(xa + s * pa - end))))
+    return points
+
+
+def _mobility_outer_adaptive(xa, pa, xb, pb, inner=_inner_closed_form, epsrel=1e-12):
+    """7x7 pair mobility, outer integral by adaptive quadrature split at the singular points.
+
+    Between breakpoints (the ends of alpha and ``_singular_points``) each side of each piece is
+    integrated in w with s = s_0 +- d sinh(w) (d the distance at s_0, floor 1e-13), which turns the
+    log(1/d)-peak into a smooth bump, by quad_vec to epsrel: an independent rule (adaptive
+    Gauss-Kronrod, substitution) from the graded Gauss-Legendre panels of tfibre.hydro.
+    """
+    features = [(s, max(d, 1e-13)) for s, d in _singular_points(xa, pa, xb, pb)]
+    points = []
+    for s in sorted({-H, H, *(s for s, _ in features)}):
+        if not points or s - points[-1] > 1e-12:             # no slivers between coincident features
+            points.append(s)
+    points[-1] = H
+    scale = [min(math.hypot(p - s, d) for s, d in features) for p in points]
+    total = np.zeros((7, 7))
+    for a, b, da, db in zip(points[:-1], points[1:], scale[:-1], scale[1:]):
+        middle = min(max(0.5 * (a + b + db - da), a), b)
+        for s0, sign, length, d in ((a, 1.0, middle - a, da), (b, -1.0, b - middle, db)):
+            if length <= 0.0:
+                continue
+
+            def f(w, s0=s0, sign=sign, d=d):
+                s = s0 + sign * d * math.sinh(w)
+                return _rate_basis(s, pa) @ inner(xa + s * pa, xb, pb) * d * math.cosh(w)
+            # epsabs: entries are O(1e-2..1) (1/(8 pi) log); pieces far below that need no relative accuracy
+            total += quad_vec(f, 0.0, math.asinh(length / d), epsabs=1e-16, epsrel=epsrel, limit=2000)[0]
+    return total
+
+
+GRADED_GAPS = (1e-2, 1e-5, 1e-8)
+
+
+@pytest.mark.parametrize("gap", GRADED_GAPS)
+@pytest.mark.parametrize("case", sorted(_near_pair_cases(1.0)))
+def test_graded_outer_rule_matches_adaptive_quadrature_to_1e_6_at_every_gap(case, gap):
+    # measured (largest block error, outer nodes) at gaps 1e-2 / 1e-5 / 1e-8 L: 4e-12..2e-11 with
+    # 59-169 nodes / 2e-11..9e-10 with 89-301 / 6e-11..4e-9 with 105-360 (worst: nearly parallel
+    # side by side, shallow crossing); the paper's Simpson rule (10 intervals) is off by 0.03-24
+    xa, pa, xb, pb = _near_pair_cases(gap)[case]
+    seg_gap = hydro.segment_closest_points(xa[None], pa[None], xb[None], pb[None], H)[2][0]
+    assert seg_gap == pytest.approx(gap, rel=1e-3 if "1e-6" not in case else 0.02)
+    ref = _mobility_outer_adaptive(xa, pa, xb, pb)
+    graded = hydro.pair_mobility(xa, pa, xb, pb, outer="graded")[0]
+    assert _block_error(graded, ref) < 1e-6 * (1e-2 if gap > 1e-3 else 0.1), case
+    simpson = hydro.pair_mobility(xa, pa, xb, pb, intervals=10)[0]
+    assert _block_error(simpson, ref) > 1e-2                    # what it replaces
+    nodes = hydro.graded_rule(xa[None], pa[None], xb[None], pb[None], H)[1]
+    assert len(nodes) < 400
+
+
+def test_adaptive_reference_agrees_with_fully_nested_quadrature_near_contact():
+    # the reference above uses the closed-form inner integral; here the inner integral is
+    # quadrature too (quad_vec split at the foot), on a crossing 1e-3 L apart: same to 1e-10
+    xa, pa, xb, pb = _near_pair_cases(1e-3)["crossing_skew"]
+    nested = _mobility_outer_adaptive(xa, pa, xb, pb, inner=_inner_reference, epsrel=1e-10)
+    closed = _mobility_outer_adaptive(xa, pa, xb, pb)
+    assert _block_error(closed, nested) < 1e-9
+    assert _block_error(hydro.pair_mobility(xa, pa, xb, pb, outer="graded")[0], nested) < 1e-9
+
+
+def test_closed_form_inner_integral_holds_1e_8_from_the_segment():
+    for y in ([1e-8, 0, 0.1], [0, 1e-8, 0.5 + 1e-8], [1e-8, 0, -0.4999]):
+        y = np.array(y)
+        a0, a1 = hydro.oseen_line(y, Z, H)
+        for k, value in ((0, a0), (1, a1)):
+            assert _relative(value[0], _tensor_reference(hydro.oseen, y, Z, k)) < 1e-8
+
+
+def test_graded_rule_error_falls_geometrically_with_its_node_count():
+    # crossing at the centres 1e-6 L apart; measured nodes / largest block error:
+    # tol 1e-4: 46 / 1.6e-4, 1e-6: 80 / 1.0e-6, 1e-8: 128 / 4.5e-9, 1e-10: 176 / 4.2e-11,
+    # 1e-12: 226 / 1.4e-12 (about 10x per 22 nodes)
+    xa, pa, xb, pb = _near_pair_cases(1e-6)["crossing_centres"]
+    ref = _mobility_outer_adaptive(xa, pa, xb, pb)
+    counts, errors = [], []
+    for tol in (1e-4, 1e-6, 1e-8, 1e-10):
+        counts.append(len(hydro.graded_rule(xa[None], pa[None], xb[None], pb[None], H, tol=tol)[1]))
+        errors.append(_block_error(hydro.pair_mobility(xa, pa, xb, pb, outer="graded", tol=tol)[0], ref))
+    assert counts == sorted(counts) and counts[-1] < 250
+    assert all(e1 < e0 / 20 for e0, e1 in zip(errors, errors[1:])), errors
+    assert errors[-1] < 1e-9
+
+
+@pytest.mark.parametrize("gap", (1e-3, 1e-8))
+def test_graded_pair_mobility_is_reciprocal(gap):
+    # beta -> alpha is the transpose of alpha -> beta; the two directions use different
+    # nodes, so this checks the rule's own error: measured worst block 3e-8 (side by side
+    # diverging at 1e-6 rad, gap 1e-8), 4e-9 and below for the others, 2e-11 at gap 1e-3
+    worst = 0.0
+    for case, (xa, pa, xb, pb) in _near_pair_cases(gap).items():
+        forward = hydro.pair_mobility(xa, pa, xb, pb, outer="graded")[0]
+        backward = hydro.pair_mobility(xb, pb, xa, pa, outer="graded")[0]
+        worst = max(worst, _block_error(forward, backward.T))
+    assert worst < 1e-7
+
+
+def test_graded_rule_handles_lines_intersecting_at_a_simpson_node():
+    # beta crosses alpha exactly (gap 0) at the 4th node of 10-interval Simpson: the paper's
+    # rule evaluates the log-singular inner integral there; the graded rule has no node there
+    nodes, _ = hydro.simpson_rule(10, H)
+    xa, pa = np.zeros(3), EX
+    xb, pb = nodes[3] * EX + 0.2 * EY, EY
+    with pytest.raises(ValueError, match="on the segment"):
+        hydro.pair_mobility(xa, pa, xb, pb, intervals=10)
+    graded = hydro.pair_mobility(xa, pa, xb, pb, outer="graded")[0]
+    assert np.all(np.isfinite(graded))
+    assert _block_error(graded, _mobility_outer_adaptive(xa, pa, xb, pb)) < 1e-8
+    pair, s, w = hydro.graded_rule(xa[None], pa[None], xb[None], pb[None], H)
+    assert np.all(s != nodes[3]) and w.sum() == pytest.approx(1.0, rel=1e-14)
+
+
+def test_auto_outer_rule_uses_graded_below_the_switch_gap_and_simpson_above():
+    cases = list(_near_pair_cases(1e-4).values()) + [PAIR_CASES["generic_far"], PAIR_CASES["distant_5L"]]
+    xa, pa, xb, pb = (np.array([c[i] for c in cases]) for i in range(4))
+    auto = hydro.pair_mobility(xa, pa, xb, pb, outer="auto", graded_gap=0.1)
+    graded = hydro.pair_mobility(xa, pa, xb, pb, outer="graded")
+    simpson = hydro.pair_mobility(xa, pa, xb, pb)
+    np.testing.assert_array_equal(auto[:-2], graded[:-2])
+    np.testing.assert_array_equal(auto[-2:], simpson[-2:])
+    rng = np.random.default_rng(3)
+    force, torque, stresslet = rng.standard_normal((len(xa), 3)), rng.standard_normal((len(xa), 3)), rng.standard_normal(len(xa))
+    velocity = hydro.pair_velocity(xa, pa, xb, pb, force, torque, stresslet, outer="auto")[0]
+    np.testing.assert_allclose(velocity, np.einsum("mij,mj->mi", auto[:, :3], np.hstack([force, torque, stresslet[:, None]])),
+                               rtol=1e-12, atol=1e-14)
+    with pytest.raises(ValueError, match="outer"):
+        hydro.pair_mobility(xa, pa, xb, pb, outer="gauss")

@@ -15,7 +15,9 @@ Building blocks, all vectorized over M field points or fibre pairs, float64:
   exactly, so the Faxen operator of (2.1) applied to J is H with a = sigma/2,
   and sphere-fibre reciprocity holds by construction.
 * ``pair_velocity`` / ``pair_mobility``: fibre-fibre blocks of (2.15), (2.17),
-  inner integral in closed form, outer by Simpson's rule.
+  inner integral in closed form, outer by Simpson's rule (the paper's,
+  outer="simpson") or, for near pairs, by ``graded_rule`` (outer="graded",
+  or "auto" below a switch gap): Gauss panels graded towards the contact.
 
 The Oseen tensor and its Laplacian (nabla acting on the field point y):
 
@@ -80,6 +82,10 @@ __all__ = [
     "faxen_line",
     "sphere_fibre_tensors",
     "simpson_rule",
+    "segment_closest_points",
+    "graded_rule",
+    "OUTER_RULES",
+    "GRADED_GAP",
     "pair_velocity",
     "pair_mobility",
 ]
@@ -457,20 +463,234 @@ def _interval_counts(x_alpha: np.ndarray, x_beta: np.ndarray, intervals: int | S
     return np.where(distance > near_distance, far, near)
 
 
-def _outer_sums(x_alpha, p_alpha, x_beta, p_beta, intervals, near_distance, length):
-    """Simpson sums over fibre alpha of the closed-form inner integrals over beta.
+GRADED_RATIO = 4.0
+"""Geometric grading factor of the ``outer="graded"`` rule: seen from the
+nearest singularity of the outer integrand (distance D from a panel's near
+end), a panel spans [D, GRADED_RATIO D], so the singularity lies 2/(RATIO - 1)
+= 1 half-length beyond the panel's end in the panel's own coordinate, and a
+Gauss rule of n points converges like rho^(-2n) with the Bernstein ellipse
+rho = 2 + 3^(1/2) = 3.73 (or better: the singularity is also off the axis)."""
+
+GRADED_TOL = 1e-10
+"""Target error of one panel of the graded rule relative to L times the size
+of the integrand: a panel of length ell gets n = ceil(log(ell/(tol L)) /
+(2 log rho)) Gauss points (1 to GRADED_MAX_ORDER), so that panels much
+shorter than L, whose share of the integral is small, get few points."""
+
+GRADED_MAX_ORDER = 16
+"""Most Gauss-Legendre points per panel."""
+
+GRADED_DISTANCE_FLOOR = 1e-12
+"""Smallest distance [L] to a singular point the grading resolves: a feature
+closer than this (the lines intersect, the integrand has a true log
+singularity) is graded down to panels of 1e-12 L, whose neglected structure
+weighs ~1e-12 log(1e12) ~ 3e-11 of the integral."""
+
+_NODE_CHUNK = 4096
+"""Outer nodes per call of ``oseen_line`` in the graded rule."""
+
+_GAUSS = {n: np.polynomial.legendre.leggauss(n) for n in range(1, GRADED_MAX_ORDER + 1)}
+
+
+def segment_closest_points(x_alpha, p_alpha, x_beta, p_beta, half: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closest points of two segments x + s p, |s| <= half: (s_alpha, t_beta, distance), each (M,) [L].
+
+    Ericson's clamped solution (Real-Time Collision Detection, 5.1.9): the
+    line-line parameter of alpha, clamped, then beta's parameter for it,
+    clamped, then alpha's again. Nearly parallel pairs (|p_a ^ p_b|^2 < 1e-24)
+    start from s = 0, any point of a parallel overlap being closest.
+    """
+    r = x_alpha - x_beta
+    b = np.einsum("ij,ij->i", p_alpha, p_beta)
+    c = np.einsum("ij,ij->i", p_alpha, r)
+    f = np.einsum("ij,ij->i", p_beta, r)
+    cross = np.cross(p_alpha, p_beta)
+    denom = np.einsum("ij,ij->i", cross, cross)             # 1 - b^2, accurate when nearly parallel
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(denom > 1e-24, (b * f - c) / denom, 0.0)
+    s = np.clip(s, -half, half)
+    t = np.clip(b * s + f, -half, half)
+    s = np.clip(b * t - c, -half, half)
+    gap = x_alpha + s[:, None] * p_alpha - x_beta - t[:, None] * p_beta
+    return s, t, np.sqrt(np.einsum("ij,ij->i", gap, gap))
+
+
+def _singular_features(xa, pa, xb, pb, half):
+    """(M, 3) positions s_f on alpha [L] and distances d_f [L] of the singularities of the outer integrand.
+
+    The inner integral g(s) = int J(x_alpha + s p_alpha - x_beta - t p_beta) (1, t) dt
+    is analytic in s except where its integrand's branch points
+    t = t(s) +- i q(s)^(1/2) hit the ends t = +-half (|x_alpha + s p_alpha -
+    e_beta|^2 = 0 for an end e_beta: complex s at the foot of e_beta on
+    alpha's line, imaginary part its distance from that line) or pinch the
+    contour (q(s) = 0 with |t| < half: where alpha's line comes closest to
+    beta's, imaginary part the line distance over sin(angle)). Each is
+    represented by a real point of [-half, half] and a distance below or at
+    its true distance from that point: the clamped feet of beta's two ends
+    with their distances, and the closest points of the two segments with the
+    segment distance (which bounds the pinch's distance from below).
+    """
+    s_c, _, d_c = segment_closest_points(xa, pa, xb, pb, half)
+    s_f = [s_c]
+    d_f = [d_c]
+    for sign in (-1.0, 1.0):
+        end = xb + sign * half * pb
+        s_e = np.clip(np.einsum("ij,ij->i", end - xa, pa), -half, half)
+        gap = xa + s_e[:, None] * pa - end
+        s_f.append(s_e)
+        d_f.append(np.sqrt(np.einsum("ij,ij->i", gap, gap)))
+    return np.stack(s_f, axis=1), np.stack(d_f, axis=1)
+
+
+def graded_rule(x_alpha, p_alpha, x_beta, p_beta, half: float, tol: float = GRADED_TOL,
+                ratio: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Outer quadrature over fibre alpha graded towards the near-singularities of the inner integral.
+
+    Returns (pair, nodes, weights), flat arrays over all pairs: node s [L] on
+    alpha and weight [L] of pair index ``pair`` (non-decreasing), so that
+    int_{-half}^{half} g(s) ds ~ sum over that pair's nodes of w g(s).
+
+    Why this rule. Near a contact the closed-form inner integral g(s) over
+    fibre beta peaks like log(1/distance) where the fibres come closest
+    (and turns over a length of the gap where alpha passes beta's ends), so
+    the paper's Simpson rule, whose node spacing L/10 is fixed, has an O(1)
+    error at every contact. g is analytic in s on [-half, half] apart from
+    a few complex singular points at a distance d from the real axis
+    (``_singular_features``). A geometric mesh (the hp-quadrature of
+    Schwab 1994 for near-singular integrands) splits [-half, half] at the
+    real parts of these points and, on each side of each one, uses panels
+    [d, ratio d], [ratio d, ratio^2 d], ... measured from it (a first panel of
+    length d at it), so every panel's length is at most (ratio - 1) times its
+    distance from the singularity and Gauss-Legendre converges on every panel
+    at the same geometric rate, whatever the gap: the number of panels grows
+    only like log(L/d)/log(ratio). Since a panel of length ell carries a
+    share ~ell/L of the integral, its order is chosen from its length
+    (``GRADED_TOL``): the big panels get ~9 points, those at the scale of the
+    gap 1 or 2. Gauss nodes are interior, so no node falls on a breakpoint,
+    in particular not at the intersection of two lines that cross (gap 0,
+    a true log singularity, graded down to GRADED_DISTANCE_FLOOR L).
+    Preferred to a sinh change of variables (Johnston & Elliott 2005), which
+    clusters nodes at one point per interval: here an interval can have
+    three (closest point and beta's two ends, all near when nearly
+    parallel fibres lie side by side), and the mesh treats them alike.
+
+    x_alpha, p_alpha, x_beta, p_beta: (M, 3) [L, unit]; half: fibre half-length [L].
+    """
+    xa, pa, xb, pb = (np.asarray(v, dtype=np.float64) for v in (x_alpha, p_alpha, x_beta, p_beta))
+    m = len(xa)
+    ratio = GRADED_RATIO if ratio is None else float(ratio)
+    log_ratio = math.log(ratio)
+    rho = 1.0 + 2.0 / (ratio - 1.0)
+    rho = rho + math.sqrt(rho * rho - 1.0)                   # Bernstein ellipse of the worst panel
+    s_f, d_f = _singular_features(xa, pa, xb, pb, half)
+    d_f = np.maximum(d_f, GRADED_DISTANCE_FLOOR * 2.0 * half)
+    # breakpoints: the two ends of alpha and the three feature points, each
+    # with its distance from the nearest singular point (min over features)
+    points = np.concatenate([np.full((m, 1), -half), np.full((m, 1), half), s_f], axis=1)
+    dist = np.sqrt((points[:, :, None] - s_f[:, None, :]) ** 2 + d_f[:, None, :] ** 2).min(axis=2)
+    order = np.argsort(points, axis=1, kind="stable")
+    points = np.take_along_axis(points, order, axis=1)
+    dist = np.take_along_axis(dist, order, axis=1)
+    a, b = points[:, :-1], points[:, 1:]                     # (M, 4) sub-intervals
+    d_a, d_b = dist[:, :-1], dist[:, 1:]
+    # each sub-interval graded from both ends towards where the distances balance
+    middle = np.clip(0.5 * (a + b + d_b - d_a), a, b)
+    start = np.concatenate([a, b], axis=1).ravel()
+    direction = np.concatenate([np.ones_like(a), -np.ones_like(b)], axis=1).ravel()
+    length = np.concatenate([middle - a, b - middle], axis=1).ravel()
+    scale = np.concatenate([d_a, d_b], axis=1).ravel()
+    side_pair = np.repeat(np.arange(m), 8)
+    keep = length > 0.0
+    start, direction, length, scale, side_pair = (v[keep] for v in (start, direction, length, scale, side_pair))
+    # panels of a side: offsets 0, d, d ratio, d ratio^2, ... < length, then length
+    with np.errstate(divide="ignore"):
+        levels = np.where(length > scale, np.ceil(np.log(length / scale) / log_ratio), 0.0).astype(np.int64)
+    panels = levels + 1
+    side = np.repeat(np.arange(len(start)), panels)
+    k = np.arange(len(side)) - np.repeat(np.cumsum(panels) - panels, panels)
+    lo = np.where(k == 0, 0.0, scale[side] * ratio ** (k - 1.0))
+    hi = np.minimum(scale[side] * ratio ** k.astype(np.float64), length[side])
+    lo = np.minimum(lo, hi)
+    ends0 = start[side] + direction[side] * lo
+    ends1 = start[side] + direction[side] * hi
+    mid, half_width = 0.5 * (ends0 + ends1), 0.5 * np.abs(ends1 - ends0)
+    width = 2.0 * half_width
+    with np.errstate(divide="ignore"):
+        n_points = np.ceil(np.log(width / (tol * 2.0 * half)) / (2.0 * math.log(rho)))
+    n_points = np.clip(np.nan_to_num(n_points, nan=1.0, neginf=1.0), 1, GRADED_MAX_ORDER).astype(np.int64)
+    panel_pair = side_pair[side]
+    pair_parts, node_parts, weight_parts = [], [], []
+    for n in np.unique(n_points):
+        rows = np.flatnonzero(n_points == n)
+        xi, wi = _GAUSS[int(n)]
+        node_parts.append((mid[rows, None] + half_width[rows, None] * xi[None, :]).ravel())
+        weight_parts.append((half_width[rows, None] * wi[None, :]).ravel())
+        pair_parts.append(np.repeat(panel_pair[rows], int(n)))
+    pair = np.concatenate(pair_parts)
+    order = np.argsort(pair, kind="stable")
+    return pair[order], np.concatenate(node_parts)[order], np.concatenate(weight_parts)[order]
+
+
+def _graded_sums(xa, pa, xb, pb, half, tol):
+    """(U0, U1, W0, W1) of ``_outer_sums`` by the graded rule."""
+    pair, nodes, weights = graded_rule(xa, pa, xb, pb, half, tol)
+    terms = np.empty((len(pair), 4, 3, 3))
+    for lo in range(0, len(pair), _NODE_CHUNK):              # chunks stay in cache (2x faster)
+        part = slice(lo, lo + _NODE_CHUNK)
+        rows = pair[part]
+        y = xa[rows] + nodes[part, None] * pa[rows] - xb[rows]
+        a0, a1 = oseen_line(y, pb[rows], half)
+        w0 = weights[part, None, None]
+        w1 = (weights[part] * nodes[part])[:, None, None]
+        terms[part, 0], terms[part, 1], terms[part, 2], terms[part, 3] = w0 * a0, w0 * a1, w1 * a0, w1 * a1
+    first = np.flatnonzero(np.r_[True, pair[1:] != pair[:-1]])
+    sums = np.zeros((len(xa), 4, 3, 3))
+    sums[pair[first]] = np.add.reduceat(terms, first, axis=0)
+    return np.moveaxis(sums, 1, 0)
+
+
+OUTER_RULES = ("simpson", "graded", "auto")
+"""Outer rules of ``pair_velocity`` / ``pair_mobility``: the paper's Simpson rule
+for every pair, the graded rule for every pair, or ("auto") graded for pairs
+whose segments are closer than ``graded_gap`` L and Simpson for the rest."""
+
+GRADED_GAP = 0.1
+"""Default switch distance of outer="auto" [L]: segments closer than this use
+the graded rule. Measured with 10 Simpson intervals (largest block error):
+gap 0.1 L 1.7e-2 crossing at the centres, 1.4e-2 end near a side, 8.5e-3
+parallel; gap 0.3 L 1.2e-4, 1e-2, 3e-4 (Simpson's own far-pair level,
+1e-3 - 1e-2 in some small blocks). The graded rule uses 41-80 nodes at 0.1 L
+(Simpson 11), 1e-12 accurate."""
+
+
+def _outer_sums(x_alpha, p_alpha, x_beta, p_beta, intervals, near_distance, length,
+                outer="simpson", graded_gap=GRADED_GAP, tol=GRADED_TOL):
+    """Outer sums over fibre alpha of the closed-form inner integrals over beta.
 
     Returns (U0, U1, W0, W1), each (M, 3, 3):  U_k = sum_j w_j A_k(y_j),
-    W_k = sum_j w_j s_j A_k(y_j), with y_j = x_alpha + s_j p_alpha - x_beta.
+    W_k = sum_j w_j s_j A_k(y_j), with y_j = x_alpha + s_j p_alpha - x_beta,
+    by Simpson's rule (``intervals``, ``near_distance``), the graded rule, or
+    graded for segment distances below graded_gap * length ("auto").
     """
+    if outer not in OUTER_RULES:
+        raise ValueError(f"outer must be one of {OUTER_RULES}, not {outer!r}")
     xa, pa = _as_points(x_alpha, p_alpha)
     xb, pb = _as_points(x_beta, p_beta)
     xa, pa, xb, pb = np.broadcast_arrays(xa, pa, xb, pb)
     half = 0.5 * length
-    counts = _interval_counts(xa, xb, intervals, near_distance * length)
+    if outer == "simpson":
+        graded = np.zeros(len(xa), dtype=bool)
+    elif outer == "graded":
+        graded = np.ones(len(xa), dtype=bool)
+    else:
+        graded = segment_closest_points(xa, pa, xb, pb, half)[2] < graded_gap * length
     sums = np.zeros((4, len(xa), 3, 3))
-    for count in np.unique(counts):
-        rows = np.flatnonzero(counts == count)
+    if np.any(graded):
+        sums[:, graded] = _graded_sums(xa[graded], pa[graded], xb[graded], pb[graded], half, tol)
+    simpson = np.flatnonzero(~graded)
+    counts = _interval_counts(xa, xb, intervals, near_distance * length)
+    for count in np.unique(counts[simpson]):
+        rows = simpson[counts[simpson] == count]
         nodes, weights = simpson_rule(int(count), half)
         y = xa[rows, None, :] + nodes[None, :, None] * pa[rows, None, :] - xb[rows, None, :]
         pr = np.repeat(pb[rows], len(nodes), axis=0)
@@ -486,7 +706,8 @@ def _outer_sums(x_alpha, p_alpha, x_beta, p_beta, intervals, near_distance, leng
 
 def pair_velocity(x_alpha, p_alpha, x_beta, p_beta, force, torque, stresslet,
                   intervals: int | Sequence[int] = PAPER_INTERVALS, near_distance: float = 1.0,
-                  length: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  length: float = 1.0, outer: str = "simpson", graded_gap: float = GRADED_GAP,
+                  tol: float = GRADED_TOL) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Motion of fibre alpha in the flow of fibre beta's generalized force, (2.6)-(2.8), (2.15), (2.17).
 
     Fibre beta carries the line-force density (2.8)
@@ -509,10 +730,19 @@ def pair_velocity(x_alpha, p_alpha, x_beta, p_beta, force, torque, stresslet,
     peak (~ log 1/gap) that Simpson's rule does not resolve: crossing with a
     1e-3 L gap 0.47 at 6 intervals and 0.27 at 10; an end 1e-4 L from a
     side 1.3 and 0.7. A Simpson node exactly on fibre beta raises ValueError
-    (``line_moments``). All arrays (M, 3), stresslet (M,); returns
+    (``line_moments``).
+    outer="graded" uses ``graded_rule`` instead (Gauss-Legendre panels graded
+    geometrically towards the closest point and beta's ends, per-panel
+    tolerance ``tol``): largest block error below 4e-9 for gaps 1e-2 to 1e-8 L
+    (crossing, an end near a side, end to end, parallel and 1e-6 rad from it)
+    with 59-360 nodes, no node on fibre beta even where the lines intersect;
+    about 10x Simpson's cost. outer="auto": graded for segments closer than
+    graded_gap * L, Simpson (``intervals``) for the rest, the engine's choice.
+    All arrays (M, 3), stresslet (M,); returns
     (velocity (M, 3), rotation (M, 3), stretching (M,)).
     """
-    sums, pa, pb = _outer_sums(x_alpha, p_alpha, x_beta, p_beta, intervals, near_distance, length)
+    sums, pa, pb = _outer_sums(x_alpha, p_alpha, x_beta, p_beta, intervals, near_distance, length,
+                               outer, graded_gap, tol)
     f = np.broadcast_to(np.asarray(force, dtype=np.float64), pa.shape)
     t = np.broadcast_to(np.asarray(torque, dtype=np.float64), pa.shape)
     s = np.broadcast_to(np.asarray(stresslet, dtype=np.float64), pa.shape[:1])
@@ -535,7 +765,8 @@ def _cross_matrix(p: np.ndarray) -> np.ndarray:
 
 
 def pair_mobility(x_alpha, p_alpha, x_beta, p_beta, intervals: int | Sequence[int] = PAPER_INTERVALS,
-                  near_distance: float = 1.0, length: float = 1.0) -> np.ndarray:
+                  near_distance: float = 1.0, length: float = 1.0, outer: str = "simpson",
+                  graded_gap: float = GRADED_GAP, tol: float = GRADED_TOL) -> np.ndarray:
     """The (M, 7, 7) pair mobility from (F, T, S) on beta to (velocity, omega, stretching) of alpha.
 
     omega = p_alpha ^ W is the angular velocity (rotation = omega ^ p_alpha);
@@ -545,7 +776,8 @@ def pair_mobility(x_alpha, p_alpha, x_beta, p_beta, intervals: int | Sequence[in
     one from beta to alpha (J symmetric and even); with Simpson's rule only to
     its error. Same conventions as ``pair_velocity``.
     """
-    sums, pa, pb = _outer_sums(x_alpha, p_alpha, x_beta, p_beta, intervals, near_distance, length)
+    sums, pa, pb = _outer_sums(x_alpha, p_alpha, x_beta, p_beta, intervals, near_distance, length,
+                               outer, graded_gap, tol)
     g = 12.0 / length**3
     cross_b = _cross_matrix(pb)
     # columns: f0 = F/L, f1 = g (T ^ p_b + S p_b) = g (-[p_b]x T + S p_b)
