@@ -632,3 +632,49 @@ def test_auto_outer_rule_uses_graded_below_the_switch_gap_and_simpson_above():
                                rtol=1e-12, atol=1e-14)
     with pytest.raises(ValueError, match="outer"):
         hydro.pair_mobility(xa, pa, xb, pb, outer="gauss")
+
+
+# ---------------------------------------------------------------- Taichi far-pair kernel
+
+def _random_far_pairs(count, seed, lo=1.0, hi=50.0):
+    """Random pairs with centre distances uniform in [lo, hi] L, random directions."""
+    rng = np.random.default_rng(seed)
+    unit = lambda v: v / np.linalg.norm(v, axis=1)[:, None]
+    offset = unit(rng.normal(size=(count, 3))) * rng.uniform(lo, hi, size=(count, 1))
+    xa = rng.normal(size=(count, 3))
+    return xa, unit(rng.normal(size=(count, 3))), xa - offset, unit(rng.normal(size=(count, 3)))
+
+
+@pytest.mark.parametrize("intervals", [6, 10, (10, 6)])
+def test_pair_mobility_kernel_equals_numpy_on_far_pairs(intervals):
+    xa, pa, xb, pb = _random_far_pairs(400, seed=9)
+    ref = hydro.pair_mobility(xa, pa, xb, pb, intervals, outer="simpson")
+    got = hydro.pair_mobility_kernel(xa, pa, xb, pb, intervals)
+    scale = np.abs(ref).max(axis=(1, 2))
+    assert np.all(np.abs(got - ref).max(axis=(1, 2)) <= 1e-12 * scale)
+    # each (F, T, S) x (velocity, omega, stretching) sub-block to 1e-12 of itself, above
+    # the rounding floor of the sums (the stresslet sub-blocks are ~1e-6 of the block far away)
+    groups = [slice(0, 3), slice(3, 6), slice(6, 7)]
+    for rows in groups:
+        for cols in groups:
+            sub = np.abs(ref[:, rows, cols]).max(axis=(1, 2))
+            err = np.abs(got[:, rows, cols] - ref[:, rows, cols]).max(axis=(1, 2))
+            assert np.all(err <= 1e-12 * sub + 1e-15 * scale)
+
+
+def test_pair_mobility_kernel_routes_pairs_with_near_nodes_to_numpy():
+    from tfibre import kernels
+
+    xa, pa, xb, pb = _random_far_pairs(50, seed=3, lo=1.0, hi=1.5)
+    _, status = kernels.far_pair_mobility_blocks(xa, pa, xb, pb, np.full(50, 6))
+    assert np.all(status == 1)                               # some node is nearer than 4 h to beta's centre
+    ref = hydro.pair_mobility(xa, pa, xb, pb, 6)
+    assert np.array_equal(hydro.pair_mobility_kernel(xa, pa, xb, pb, 6), ref)
+
+
+def test_importing_hydro_does_not_initialize_taichi():
+    import subprocess
+    import sys
+
+    code = "import sys, tfibre.hydro; assert 'taichi' not in sys.modules, 'taichi imported'"
+    subprocess.run([sys.executable, "-c", code], check=True)

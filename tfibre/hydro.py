@@ -788,3 +788,34 @@ def pair_mobility(x_alpha, p_alpha, x_beta, p_beta, intervals: int | Sequence[in
     omega_rows = _cross_matrix(pa) @ w_rows
     stretch_rows = np.einsum("ma,mab->mb", pa, w_rows)[:, None, :]
     return np.concatenate([u_rows, omega_rows, stretch_rows], axis=1)
+
+
+def pair_mobility_kernel(x_alpha, p_alpha, x_beta, p_beta, intervals: int | Sequence[int] = PAPER_INTERVALS,
+                         near_distance: float = 1.0, length: float = 1.0) -> np.ndarray:
+    """``pair_mobility(..., outer="simpson")`` by the Taichi kernel ``kernels.far_pair_mobility``.
+
+    Same arguments and result (M, 7, 7) as ``pair_mobility`` with the
+    Simpson outer rule. The kernel implements only the Gegenbauer-series
+    branch of the inner integral, which ``line_moments`` uses for field
+    points with |y| >= FAR_RATIO * half (2 L from beta's centre at L = 1):
+    a pair with any Simpson node nearer than that (in practice centres
+    closer than about 2.5 L) is routed to NumPy ``pair_mobility``, so the
+    result is always that of the NumPy reference (measured equal to 1e-12
+    relative, tests/test_hydro.py). Importing this module does not import
+    or initialize Taichi; the first call does (``kernels.ensure_taichi``).
+    """
+    from tfibre import kernels                               # lazy: Taichi only on first use
+
+    xa, pa = _as_points(x_alpha, p_alpha)
+    xb, pb = _as_points(x_beta, p_beta)
+    xa, pa, xb, pb = (np.ascontiguousarray(v) for v in np.broadcast_arrays(xa, pa, xb, pb))
+    counts = _interval_counts(xa, xb, intervals, near_distance * length)
+    for count in np.unique(counts):
+        simpson_rule(int(count), 0.5 * length)               # same validation as pair_mobility
+    blocks, status = kernels.far_pair_mobility_blocks(xa, pa, xb, pb, counts, length)
+    routed = np.flatnonzero(status != 0)
+    for count in np.unique(counts[routed]):
+        rows = routed[counts[routed] == count]
+        blocks[rows] = pair_mobility(xa[rows], pa[rows], xb[rows], pb[rows], int(count),
+                                     length=length, outer="simpson")
+    return blocks

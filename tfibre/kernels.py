@@ -173,3 +173,189 @@ def composite_layers(
                 value = value * (1.0 - a) + colours[l, channel] * a
             image[i, j, channel] = ti.cast(ti.floor(ti.min(ti.max(value, 0.0), 1.0) * 255.0 + 0.5),
                                            ti.u8)
+
+
+# ---------------------------------------------------------------- far fibre-pair mobility
+
+f64_3d = ti.types.ndarray(dtype=ti.f64, ndim=3)
+
+FAR_PAIR_RATIO = 4.0
+"""Same as hydro.FAR_RATIO: a Simpson node y with |y| >= FAR_PAIR_RATIO * half
+uses the Gegenbauer series; a pair with any nearer node is flagged."""
+
+
+FAR_PAIR_CHUNK = 6
+FAR_PAIR_CHUNKS = 7
+"""The Gegenbauer series is unrolled in FAR_PAIR_CHUNKS chunks of FAR_PAIR_CHUNK terms
+(at most n = 0..41; hydro.SERIES_TERMS always sums n = 0..40), the cutoff tested after
+each chunk; unrolled, every recurrence coefficient is a constant (2.5x faster than a loop)."""
+
+FAR_PAIR_CUTOFF = 1e-18
+"""The kernel stops the series once the bound on the next term falls below this
+(relative to the leading terms): 12 terms at 25 L, 37 at the 2 L switch."""
+
+
+@ti.kernel
+def far_pair_mobility(
+    x_alpha: f64_2d,             # (M, 3) centres of the receiving fibres [L]
+    p_alpha: f64_2d,             # (M, 3) their unit directions
+    x_beta: f64_2d,              # (M, 3) centres of the source fibres [L]
+    p_beta: f64_2d,              # (M, 3) their unit directions
+    intervals: i32_1d,           # (M,) even Simpson interval count per pair
+    length: ti.f64,              # fibre length L [L]
+    out_mobility: f64_3d,        # (M, 7, 7) block of hydro.pair_mobility (outer="simpson")
+    out_status: i32_1d,          # (M,) 0 done; 1 some node has |y| < FAR_PAIR_RATIO half (block not set)
+):
+    """hydro.pair_mobility, outer="simpson", for pairs whose every Simpson node is far from beta.
+
+    Per pair (parallel over pairs), per Simpson node s_j on alpha, field point
+    y = x_alpha + s_j p_alpha - x_beta: the line moments I1[0..1], I3[0..3] of
+    beta by the Gegenbauer series (hydro._far_moments, m = 1, 3 only), the
+    mixed moments X[m][k][j] = sum_i C(j,i) (-t)^(j-i) I[m][k+i], the inner
+    integrals 8 pi A_k = I X1[k][0] + n n X3[k][0] - (n p + p n) X3[k][1]
+    + p p X3[k][2] (hydro.oseen_line), summed with weights w_j and w_j s_j;
+    then the 7 x 7 assembly of hydro.pair_mobility. A pair with a node nearer
+    than FAR_PAIR_RATIO * half to beta's centre (where hydro switches to its
+    closed form) gets out_status 1 and is left for the host to route.
+    """
+    inv8pi = 1.0 / (8.0 * 3.141592653589793)
+    half = 0.5 * length
+    g = 12.0 / (length * length * length)
+    for m in range(x_alpha.shape[0]):
+        xa = ti.Vector([x_alpha[m, 0], x_alpha[m, 1], x_alpha[m, 2]])
+        pa = ti.Vector([p_alpha[m, 0], p_alpha[m, 1], p_alpha[m, 2]])
+        xb = ti.Vector([x_beta[m, 0], x_beta[m, 1], x_beta[m, 2]])
+        pb = ti.Vector([p_beta[m, 0], p_beta[m, 1], p_beta[m, 2]])
+        n_int = intervals[m]
+        step = 2.0 * half / n_int
+        eye = ti.Matrix.identity(ti.f64, 3)
+        pp = pb.outer_product(pb)
+        u0 = ti.Matrix.zero(ti.f64, 3, 3)
+        u1 = ti.Matrix.zero(ti.f64, 3, 3)
+        w0 = ti.Matrix.zero(ti.f64, 3, 3)
+        w1 = ti.Matrix.zero(ti.f64, 3, 3)
+        status = 0
+        for node in range(n_int + 1):
+            s = node * step - half
+            if node == n_int:
+                s = half
+            weight = 2.0
+            if node % 2 == 1:
+                weight = 4.0
+            if node == 0 or node == n_int:
+                weight = 1.0
+            weight *= step / 3.0
+            y = xa + s * pa - xb
+            radius = ti.sqrt(y.dot(y))
+            if radius < FAR_PAIR_RATIO * half:
+                status = 1
+            else:
+                t = y.dot(pb)
+                x_cos = t / radius
+                z = half / radius
+                # Gegenbauer C_n^(1/2) (c1) and C_n^(3/2) (c3); sums e* (k = 0..3)
+                c1_prev, c1 = 0.0, 1.0
+                c3_prev, c3 = 0.0, 1.0
+                e10, e11 = 0.0, 0.0
+                e30, e31, e32, e33 = 0.0, 0.0, 0.0, 0.0
+                z_pow = 1.0
+                active = 1
+                for chunk in ti.static(range(FAR_PAIR_CHUNKS)):          # unrolled in chunks:
+                    if active == 1:                                      # constant coefficients
+                        for slot in ti.static(range(FAR_PAIR_CHUNK)):
+                            n = ti.static(chunk * FAR_PAIR_CHUNK + slot)
+                            if ti.static(n == 1):
+                                c1_prev, c1 = c1, x_cos
+                                c3_prev, c3 = c3, 3.0 * x_cos
+                            elif ti.static(n > 1):
+                                c1_next = ti.static((2.0 * n - 1.0) / n) * x_cos * c1 - ti.static((n - 1.0) / n) * c1_prev
+                                c3_next = ti.static((2.0 * n + 1.0) / n) * x_cos * c3 - ti.static((n + 1.0) / n) * c3_prev
+                                c1_prev, c1 = c1, c1_next
+                                c3_prev, c3 = c3, c3_next
+                            r1 = c1 * z_pow
+                            r3 = c3 * z_pow
+                            if ti.static(n % 2 == 0):
+                                e10 += r1 * ti.static(1.0 / (n + 1))
+                                e30 += r3 * ti.static(1.0 / (n + 1))
+                                e32 += r3 * ti.static(1.0 / (n + 3))
+                            else:
+                                e11 += r1 * ti.static(1.0 / (n + 2))
+                                e31 += r3 * ti.static(1.0 / (n + 2))
+                                e33 += r3 * ti.static(1.0 / (n + 4))
+                            z_pow *= z
+                        # |C_m^(3/2)| <= (m + 1)(m + 2)/2: stop once every later term is below
+                        # FAR_PAIR_CUTOFF of the leading O(1) ones (tail < 2 FAR_PAIR_CUTOFF at z <= 1/4)
+                        last = ti.static((chunk + 1) * FAR_PAIR_CHUNK - 1)
+                        if ti.static(0.5 * (last + 2.0) * (last + 3.0)) * z_pow < FAR_PAIR_CUTOFF:
+                            active = 0
+                inv_r = 1.0 / radius
+                inv_r3 = inv_r * inv_r * inv_r
+                h2 = half * half
+                i10 = 2.0 * half * inv_r * e10
+                i11 = 2.0 * h2 * inv_r * e11
+                i30 = 2.0 * half * inv_r3 * e30
+                i31 = 2.0 * h2 * inv_r3 * e31
+                i32 = 2.0 * h2 * half * inv_r3 * e32
+                i33 = 2.0 * h2 * h2 * inv_r3 * e33
+                # X3[k][j] from I3 by the binomial theorem (s = u + t)
+                x300, x301, x302 = i30, i31 - t * i30, i32 - 2.0 * t * i31 + t * t * i30
+                x310, x311, x312 = i31, i32 - t * i31, i33 - 2.0 * t * i32 + t * t * i31
+                nv = y - t * pb
+                nn = nv.outer_product(nv)
+                npn = nv.outer_product(pb) + pb.outer_product(nv)
+                a0 = (eye * i10 + nn * x300 - npn * x301 + pp * x302) * inv8pi
+                a1 = (eye * i11 + nn * x310 - npn * x311 + pp * x312) * inv8pi
+                u0 += weight * a0
+                u1 += weight * a1
+                w0 += (weight * s) * a0
+                w1 += (weight * s) * a1
+        out_status[m] = status
+        if status == 0:
+            # columns (F, T, S): f0 = F/L, f1 = g (T ^ p_b + S p_b); T ^ p_b = -[p_b]x T
+            cb = ti.Matrix([[0.0, -pb[2], pb[1]], [pb[2], 0.0, -pb[0]], [-pb[1], pb[0], 0.0]])
+            ca = ti.Matrix([[0.0, -pa[2], pa[1]], [pa[2], 0.0, -pa[0]], [-pa[1], pa[0], 0.0]])
+            uf = u0 / (length * length)
+            ut = -g / length * (u1 @ cb)
+            us = g / length * (u1 @ pb)
+            wf = g / length * w0
+            wt = -g * g * (w1 @ cb)
+            ws = g * g * (w1 @ pb)
+            of = ca @ wf
+            ot = ca @ wt
+            os_ = ca @ ws
+            sf = wf.transpose() @ pa
+            st = wt.transpose() @ pa
+            ss = pa.dot(ws)
+            for a in ti.static(range(3)):
+                for b in ti.static(range(3)):
+                    out_mobility[m, a, b] = uf[a, b]
+                    out_mobility[m, a, 3 + b] = ut[a, b]
+                    out_mobility[m, 3 + a, b] = of[a, b]
+                    out_mobility[m, 3 + a, 3 + b] = ot[a, b]
+                out_mobility[m, a, 6] = us[a]
+                out_mobility[m, 3 + a, 6] = os_[a]
+                out_mobility[m, 6, a] = sf[a]
+                out_mobility[m, 6, 3 + a] = st[a]
+            out_mobility[m, 6, 6] = ss
+
+
+def far_pair_mobility_blocks(x_alpha, p_alpha, x_beta, p_beta, intervals, length: float = 1.0):
+    """Host wrapper of ``far_pair_mobility``: (blocks (M, 7, 7), status (M,) int32).
+
+    Arrays are made contiguous float64 (int32 for ``intervals``, one even count
+    per pair). Blocks of pairs with status 1 are zero: the caller must compute
+    them another way (hydro.pair_mobility_kernel routes them to NumPy).
+    """
+    import numpy as np
+
+    ensure_taichi()
+    xa, pa, xb, pb = (np.ascontiguousarray(v, dtype=np.float64).reshape(-1, 3)
+                      for v in (x_alpha, p_alpha, x_beta, p_beta))
+    counts = np.ascontiguousarray(np.broadcast_to(np.asarray(intervals, dtype=np.int32), (len(xa),)))
+    if np.any(counts < 2) or np.any(counts % 2):
+        raise ValueError("Simpson's rule needs even interval counts >= 2")
+    blocks = np.zeros((len(xa), 7, 7), dtype=np.float64)
+    status = np.zeros(len(xa), dtype=np.int32)
+    if len(xa):
+        far_pair_mobility(xa, pa, xb, pb, counts, float(length), blocks, status)
+    return blocks, status
