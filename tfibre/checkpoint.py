@@ -124,6 +124,7 @@ def save(path: str, simulation, summary_path: str = "") -> None:
     folder = os.path.dirname(os.path.abspath(path))
     handle, temporary = tempfile.mkstemp(prefix=".tmp-", suffix=".ckpt", dir=folder)
     try:
+        os.chmod(temporary, 0o644)     # mkstemp makes it private
         with os.fdopen(handle, "wb") as stream:
             pickle.dump(header, stream, pickle.HIGHEST_PROTOCOL)
             stream.write(body)
