@@ -1,6 +1,6 @@
 """The paper's figures without hydrodynamic interactions: tables (markdown + CSV) and PNG plots.
 
-    python demos/figures.py fig6|fig9|fig10|fig11|fig13|all [--quick] [--realizations N] [--max-sigma S]
+    python demos/figures.py fig6|fig9|fig10|fig11|fig13|fig14|all [--quick] [--realizations N] [--max-sigma S]
                             [--workers N] [--scheduler tcp://host:8786] [--out demos/results]
 
 fig6   C_d - 1 against nL^3 up to 12 (sigma = 0.5, r = 20, 8 x 8 column, 64 L high for
@@ -10,6 +10,9 @@ fig9   C_d - 1 against sigma/L from 0.1 to 10 at nL^3 = 0.6; eq. (4.6) small-sph
 fig10  the same at nL^3 = 11.4.
 fig11  C_d - 1 against sigma/L at nL^3 = 0.6 for r = 20, 50, 500 (paper: the r = 500 / r = 20
        ratio is 0.37-0.48, against the mobility ratio log(40)/log(1000) = 0.53).
+fig14  C_d against nL^3 from 0.25 to 120 with chi = 0 and chi = 0.4 (Coulomb friction, section 6;
+       sigma = 0.5, r = 20, 8 x 8 x 64 for nL^3 <= 1, else 8 x 8 x 32); paper: dilute slopes 0.073
+       (chi = 0) and 0.077 (chi = 0.4), and friction raises C_d by about 4/3 at nL^3 = 120.
 fig13  D_h and D_v of a sigma = 0.2 sphere against nL^3 (scaled by U_s sigma), against
        tfibre.theory.small_sphere_diffusivities (fixed fibres) and the paper's lines (which
        include hydrodynamics: D_v = 0.01 nL^3 U_s sigma, D_h = 0.002 nL^3 U_s sigma).
@@ -53,6 +56,9 @@ LARGE_SPHERE_SLOPE = 0.013        # C_d - 1 = 0.013 nL^3, sigma -> infinity (Ros
 PAPER_PEAK = (1.0, 2.0)           # the paper's drag peak, sigma/L between 1 and 2 (Fig. 9)
 PAPER_RATIO_500 = (0.37, 0.48)    # (C_d - 1)_{r=500} / (C_d - 1)_{r=20} (Fig. 11)
 PAPER_DV, PAPER_DH = 0.01, 0.002  # D / (U_s sigma) per nL^3, with hydrodynamics (Fig. 13)
+PAPER_FIG14 = {0.0: 0.073, 0.4: 0.077}   # dilute C_d - 1 per nL^3 without and with friction (section 6)
+PAPER_FIG14_RATIO = 4.0 / 3.0     # C_d with friction over without, nL^3 = 120 (section 6)
+FIG14_FRICTION = 0.4              # the paper's chi_s = chi_d
 
 SIGMAS = [0.1, 0.2, 0.3, 0.5, 0.7, 1.0, 1.5, 2.0, 3.0, 5.0, 7.0, 10.0]
 
@@ -174,6 +180,19 @@ def fig13_uses() -> list:
                   "Fig. 13: sigma = 0.2, r = 20, 8 x 8 x 64, no hydrodynamics; D_h, D_v.")
     quick = {0.5, 1.0, 2.0, 5.0}
     return [Use(group, None, lambda v: v["fibres.concentration"] in quick, 8)]
+
+
+def fig14_uses() -> list:
+    keys = lambda h: scene_keys(0.5, None, **{"column.width": 8.0, "column.depth": 8.0, "column.height": h})
+    chi = [0.0, FIG14_FRICTION]
+    low = Group("fig14-h64", keys(64.0), {"fibres.concentration": [0.25, 0.5, 1.0], "physics.friction": chi}, 25,
+                "Fig. 14, nL^3 <= 1: sigma = 0.5, r = 20, 8 x 8 x 64, no hydrodynamics, chi = 0 and 0.4.")
+    high = Group("fig14-h32", keys(32.0), {"fibres.concentration": [2.0, 4.0, 8.0, 12.0, 24.0, 48.0, 120.0],
+                                           "physics.friction": chi}, 10,
+                 "Fig. 14, nL^3 > 1: sigma = 0.5, r = 20, 8 x 8 x 32, no hydrodynamics, chi = 0 and 0.4.")
+    quick = {0.25, 0.5, 1.0, 2.0, 4.0, 12.0}
+    pick = lambda v: v["fibres.concentration"] in quick
+    return [Use(low, None, pick, 8), Use(high, None, pick, 4)]
 
 
 # ---------------------------------------------------------------- running and collecting
@@ -582,12 +601,82 @@ def fig13(args, run, rows):
                 "wall_seconds_per_realization"], rows_csv, fig
 
 
+def _slope(points):
+    """Least-squares slope through the origin of (nL^3, C_d - 1, 90 % half-width) and its half-width
+    (the points' half-widths propagated as independent errors)."""
+    n = np.array([p[0] for p in points]); y = np.array([p[1] for p in points]); h = np.array([p[2] for p in points])
+    good = np.isfinite(y)
+    if not good.any():
+        return math.nan, math.nan
+    n, y, h = n[good], y[good], h[good]
+    weight = np.sum(n * n)
+    return float(np.sum(n * y) / weight), float(math.sqrt(np.sum((n * np.nan_to_num(h, nan=0.0)) ** 2)) / weight)
+
+
+def fig14(args, run, rows):
+    plt = pyplot()
+    d = drag_rows(rows)
+    for x in d:
+        x["chi"] = value(x["row"], "physics.friction")
+    d.sort(key=lambda x: (x["chi"], x["nL3"]))
+    fig, ax = plt.subplots(figsize=(7, 5))
+    md = header("Fig. 14: C_d against nL^3 with and without friction (sigma = 0.5, r = 20)", args, run, rows,
+                cost_estimate(run.every, rows, lambda s: s["fibres"]["concentration"]),
+                "fig14")
+    md += ["| nL^3 | column | chi | completed/total | C_d | C_d - 1 | contacting fibres | wall s / realization |",
+           "|---|---|---|---|---|---|---|---|"]
+    for x in d:
+        md.append(f"| {x['nL3']:g} | {x['column']} | {x['chi']:g} | {x['completed']}/{x['asked']} | "
+                  f"{fmt(1 + x['cd1'], x['cd1_ci'], 3)} | {fmt(x['cd1'], x['cd1_ci'], 3)} | "
+                  f"{fmt(x['contacting'], x['contacting_ci'], 3)} | {x['wall']:.1f} |")
+    md += [""]
+    slopes = {}
+    for chi, colour, marker in ((0.0, "tab:blue", "o"), (FIG14_FRICTION, "tab:red", "v")):
+        mine = [x for x in d if x["chi"] == chi]
+        if not mine:
+            continue
+        slopes[chi] = _slope([(x["nL3"], x["cd1"], x["cd1_ci"]) for x in mine if x["nL3"] <= 1.0])
+        errorbar(ax, [x["nL3"] for x in mine], [1 + x["cd1"] for x in mine], [x["cd1_ci"] for x in mine],
+                 color=colour, marker=marker, label=f"tfibre, χ = {chi:g} (90 % CI)")
+        grid = np.linspace(0, 1.2, 20)
+        ax.plot(grid, 1 + PAPER_FIG14[chi] * grid, ":", color=colour, lw=1,
+                label=f"paper, χ = {chi:g}: 1 + {PAPER_FIG14[chi]} nL$^3$ (dilute)")
+        md.append(f"Dilute slope (nL^3 <= 1, least squares through the origin), chi = {chi:g}: "
+                  f"{fmt(*slopes[chi], 4)} (paper: {PAPER_FIG14[chi]}).")
+    both = {}
+    for x in d:
+        both.setdefault(x["nL3"], {})[x["chi"]] = x
+    ratios = []
+    for n in sorted(both):
+        pair = both[n]
+        if 0.0 in pair and FIG14_FRICTION in pair and math.isfinite(pair[0.0]["cd1"]) and math.isfinite(pair[FIG14_FRICTION]["cd1"]):
+            a, b = 1 + pair[FIG14_FRICTION]["cd1"], 1 + pair[0.0]["cd1"]
+            rel = math.hypot(pair[FIG14_FRICTION]["cd1_ci"] / a, pair[0.0]["cd1_ci"] / b)
+            ratios.append((n, a / b, a / b * rel))
+    if ratios:
+        md += ["", "C_d with friction over C_d without (same nL^3; interval by error propagation):", "",
+               "| nL^3 | ratio |", "|---|---|"]
+        md += [f"| {n:g} | {fmt(r, h, 3)} |" for n, r, h in ratios]
+        md += ["", f"Paper at nL^3 = 120: about {PAPER_FIG14_RATIO:.2f}."]
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("nL$^3$")
+    ax.set_ylabel("C$_d$")
+    ax.set_title("Fig. 14: σ = 0.5 L, r = 20, no hydrodynamics" + suffix(args, rows))
+    ax.legend(loc="upper left", fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    csv_rows = [[x["chi"], *drag_csv(x)] for x in d]
+    return md, ["friction", *DRAG_CSV], csv_rows, fig
+
+
 FIGURES = {
     "fig6": (fig6_uses, fig6),
     "fig9": (fig9_uses, lambda a, r, rows: sigma_figure(a, r, rows, 0.6, "fig9", 9)),
     "fig10": (fig10_uses, lambda a, r, rows: sigma_figure(a, r, rows, 11.4, "fig10", 10)),
     "fig11": (fig11_uses, fig11),
     "fig13": (fig13_uses, fig13),
+    "fig14": (fig14_uses, fig14),
 }
 
 

@@ -63,7 +63,7 @@ BAD_INPUTS = [
     (["run", "--set", "column.width=0.5"], "column.width"),
     (["run", "--set", "column.height=12"], "column.height"),
     (["run", "--set", "physics.hydrodynamics=true"], "physics.hydrodynamics"),
-    (["run", "--set", "physics.friction=0.3"], "physics.friction"),
+    (["run", "--set", "physics.friction=-0.3"], "physics.friction"),
     (["run", "--set", "scene.kind=monolayer"], "scene.kind"),
     (["run", "--set", "garbage"], "garbage"),
     (["run", "--bogus-flag"], "--bogus-flag"),

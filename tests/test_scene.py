@@ -160,7 +160,7 @@ BAD = [
     ({"column": {"height": 15.0}}, ["column.height = 15.0", "measurement window", "> 15"]),
     ({"column": {"height": 10}}, ["column.height = 10", "measurement window", "> 15"]),
     ({"physics": {"hydrodynamics": True}}, ["physics.hydrodynamics = True", "not implemented yet"]),
-    ({"physics": {"friction": 0.3}}, ["physics.friction = 0.3", "not implemented yet"]),
+    ({"physics": {"friction": -0.3}}, ["physics.friction = -0.3", "cannot be negative"]),
     ({"scene": {"kind": "monolayer"}}, ["scene.kind = 'monolayer'", "not implemented yet", "suspension"]),
     ({"scene": {"kind": "gel"}}, ["scene.kind = 'gel'", "suspension"]),
     ({"numerics": {"max_step": 0.0}}, ["numerics.max_step = 0.0", "<= 1"]),

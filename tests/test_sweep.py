@@ -444,14 +444,16 @@ def test_a_half_done_realization_continues_from_its_checkpoint_to_the_uninterrup
 
 def test_realizations_out_of_wall_time_continue_on_the_next_run_to_the_uninterrupted_result(reference, tmp_path):
     folder, _, _ = reference
-    text = SWEEP.replace('"column.height" = 16', '"column.height" = 16\n"numerics.max_wall_seconds" = 0.4\n'
+    # a budget well below a realization's wall time (about 0.4 s on an idle machine), so that
+    # some realization needs a second one however fast the machine is
+    text = SWEEP.replace('"column.height" = 16', '"column.height" = 16\n"numerics.max_wall_seconds" = 0.1\n'
                          '"output.checkpoint_interval" = 0.5')
     sweep = load_sweep(_sweep_file(tmp_path, "budget", text))
     runs = 0
     while True:
         report = run_sweep(sweep, progress=False)
         runs += 1
-        if report.missing == 0 or runs == 12:
+        if report.missing == 0 or runs == 40:
             break
         assert all("max_wall_seconds" in message for message in report.failures.values())
     assert report.missing == 0 and runs > 1                 # some realization needed a second budget

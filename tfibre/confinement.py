@@ -12,7 +12,7 @@ import numpy as np
 
 from .constraints import assemble, contact_geometry, rows_on
 from .solver import single_threaded_blas, solve_lcp
-from .state import SIDE_SIDE, SPHERE, SPHERE_FIBRE
+from .state import SIDE_SIDE, SPHERE, SPHERE_FIBRE, pair_keys
 
 
 class Free3D:
@@ -39,13 +39,19 @@ class Free3D:
                       velocities.spin * dt)
         state.time += dt
 
-    def project(self, model, state, mobility, movers: np.ndarray, numerics) -> tuple[float, np.ndarray]:
+    def project(self, model, state, mobility, movers: np.ndarray, numerics,
+                hold: np.ndarray | None = None) -> tuple[float, np.ndarray]:
         """Drift correction: push held contacts back to gap >= gap_tolerance.
 
         Solves the position-level LCP  g + A d >= eps, d >= 0, complementary, and
         moves the bodies by M J^T d (linearized, up to numerics.projection_sweeps
         times, until every gap is at least eps/2). Returns the largest shift [L] and
         the bodies it moved: the fibres (sorted), and the sphere as SPHERE (-1) first.
+        `hold`: pair keys (state.pair_keys) of contacts that are brought back to
+        g = eps from either side (d of either sign: the frictional engine holds the
+        contacts that carried force there, so that no gap term lowers their normal
+        forces in the next solve; README, "Friction"); they also count as done only
+        within eps/2 of eps.
         """
         with single_threaded_blas(len(state.contacts)):
             eps = numerics.gap_tolerance
@@ -56,13 +62,15 @@ class Free3D:
                 if rows.size == 0:
                     break
                 gap, _, _, _ = contact_geometry(model, state, rows)
-                if np.min(gap) >= 0.5 * eps:
+                held = None if hold is None else np.isin(pair_keys(state.contacts.pairs[rows],
+                                                                   model.fibre_count), hold)
+                if np.min(gap) >= 0.5 * eps and (held is None or not np.any(gap[held] > 1.5 * eps)):
                     break
                 touched = state.contacts.pairs[rows].ravel()
                 bodies = mobility.coupled(movers, touched[touched >= 0])
                 system = assemble(model, state, rows, bodies, mobility)
                 result = solve_lcp(system.delassus, system.gap - eps, tolerance=numerics.lcp_tolerance,
-                                   regularization=numerics.lcp_regularization)
+                                   regularization=numerics.lcp_regularization, bilateral=held)
                 shift = system.mobility_jt @ result.force
                 largest = max(largest, float(np.max(np.abs(shift))))
                 blocks = shift[3:].reshape(len(bodies), 2, 3)

@@ -58,6 +58,12 @@ class Counters:
     broken_parallel: int = 0
     reached_end: int = 0          # side contacts whose point reached an end: now end-to-side
     end_became_side: int = 0      # end-to-side contacts whose lines crossed inside: side again
+    # friction (not contact events: outside `total` and the summary's "events")
+    friction_solves: int = 0          # frictional contact solves
+    friction_iterations_max: int = 0  # most Newton iterations of one solve
+    friction_fallbacks: int = 0       # solves that needed the Gauss-Seidel fallback
+    stick_to_slip: int = 0            # held contacts that went from sticking to sliding
+    slip_to_stick: int = 0            # and back
 
     @property
     def total(self) -> int:
@@ -72,6 +78,11 @@ class Counters:
                 "broken_parallel": self.broken_parallel,
                 "side_contact_reached_end": self.reached_end,
                 "end_contact_became_side": self.end_became_side}
+
+    def friction_dict(self) -> dict:
+        return {"solves": self.friction_solves, "newton_iterations_max": self.friction_iterations_max,
+                "gauss_seidel_fallbacks": self.friction_fallbacks,
+                "stick_to_slip": self.stick_to_slip, "slip_to_stick": self.slip_to_stick}
 
 
 @dataclass
@@ -129,6 +140,7 @@ class Simulation:
         self.max_sphere_rise = 0.0          # largest upward sphere displacement in one step [L]
         self.pivots = 0                     # LCP pivots of the velocity solves
         self._warm_start = None
+        self._sliding = (np.zeros(0, np.int64), np.zeros(0, bool))   # friction: last step's pressed contacts
         # the run loop's own bookkeeping (state of the Simulation, so that a checkpoint holds it)
         self.wall_seconds_before = 0.0      # wall time of the runs this one continues [s]
         self._progress = (0.0, 0.0)         # (time, height) of the last stall_distance of fall
@@ -148,6 +160,8 @@ class Simulation:
         solve = solve_contacts(model, state, self.mobility, numerics, self.counters, self._warm_start)
         self._warm_start = solve.warm_start(model.fibre_count)
         self.pivots += solve.pivots
+        if solve.sliding is not None:
+            self._count_stick_slip(solve)
         velocities = solve.velocities
         horizon = min(numerics.max_step, sliding_step_limit(model, state, velocities, numerics.contact_turn))
         if velocities.sphere[2] < 0.0:
@@ -167,7 +181,7 @@ class Simulation:
         self.confinement.advance(state, velocities, dt)
         apply_events(model, state, events, self.counters)
         movers = self.mobility.movers(state, state.contacts.sphere_cluster())
-        self._project(movers)
+        self._project(movers, self._hold(solve))
         made, broken = (contact_changes(before, state.contacts.pairs, model.fibre_count)
                         if state.contacts.version != version else (before[:0], before[:0]))
         refresh_held(state)
@@ -179,16 +193,41 @@ class Simulation:
         return StepReport(state.time, dt, solve.cluster, moved, solve.forces,
                           solve.force_pairs, velocities.sphere, made_pairs=made, broken_pairs=broken,
                           transitions={t.name: len(t.rows) for t in events.transitions},
+                          friction=solve.friction, sliding=solve.sliding, slip=solve.slip,
+                          sphere_spin=solve.velocities.sphere_spin,
                           _geometry=self._geometry, _state=state)
 
-    def _project(self, movers) -> None:
+    def _count_stick_slip(self, solve) -> None:
+        """Count the contacts carrying force in this step and the last whose friction changed
+        between sticking and sliding."""
+        pressed = solve.forces > 0.0
+        keys = pair_keys(solve.force_pairs[pressed], self.model.fibre_count)
+        sliding = solve.sliding[pressed]
+        before_keys, before_sliding = self._sliding
+        common, now, then = np.intersect1d(keys, before_keys, assume_unique=True, return_indices=True)
+        if common.size:
+            self.counters.stick_to_slip += int(np.count_nonzero(sliding[now] & ~before_sliding[then]))
+            self.counters.slip_to_stick += int(np.count_nonzero(~sliding[now] & before_sliding[then]))
+        self._sliding = (keys, sliding)
+
+    def _hold(self, solve):
+        """With friction, the pair keys of the contacts that carried force in the step: the
+        projection brings them back to the gap tolerance (Free3D.project); else None."""
+        if solve.sliding is None:
+            return None
+        return pair_keys(solve.force_pairs[solve.forces > 0.0], self.model.fibre_count)
+
+    def _project(self, movers, hold=None) -> None:
         """The confinement's drift projection; a body it pushes onto or through another that it
         did not hold (the sphere onto a fibre, a fibre through a fibre) makes a contact there,
-        and the projection is repeated with it (up to numerics.projection_sweeps times)."""
+        and the projection is repeated with it (up to numerics.projection_sweeps times).
+        `hold`: contacts brought back to the gap tolerance from either side (friction)."""
         model, state, numerics = self.model, self.state, self.scene.numerics
         for _ in range(numerics.projection_sweeps):
             centres, directions = state.centres[movers], state.directions[movers]
-            shift, moved = self.confinement.project(model, state, self.mobility, movers, numerics)
+            shift, moved = (self.confinement.project(model, state, self.mobility, movers, numerics)
+                            if hold is None else
+                            self.confinement.project(model, state, self.mobility, movers, numerics, hold))
             self.max_projection = max(self.max_projection, shift)
             if shift == 0.0:
                 return
@@ -229,7 +268,8 @@ class Simulation:
         # not broken there (the next step's solve decides that, from its start, as euler does),
         # so the bodies that move and the contacts that hold are those of the start solve
         holding = dataclasses.replace(numerics, break_rate=math.inf)
-        return solve_contacts(model, trial, self.mobility, holding, Counters(), self._warm_start).velocities
+        return solve_contacts(model, trial, self.mobility, holding, Counters(), self._warm_start,
+                              baumgarte=self.scene.physics.friction == 0.0).velocities
 
     def _geometry(self, rows):
         return contact_geometry(self.model, self.state, rows)

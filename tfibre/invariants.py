@@ -11,6 +11,11 @@ the closed-form geometry (contacts.line_parameters, sphere_fibre_geometry),
 not the engine's event detection, and looks at every pair within 1 L of a
 moved fibre (cost: moved fibres x all fibres per step).
 
+With friction (report.friction set) also: the largest |T| / (chi N) (at most 1,
+(6.3)), the smallest frictional dissipation -T.v_slip of a contact (>= 0), and the
+largest misalignment 1 + T.v_slip / (|T| |v_slip|) of a sliding contact (0: the
+friction opposes the slip exactly, (6.4)).
+
 Pairs within 1e-6 rad of parallel never count as crossing (their triple
 product is round-off and their closest points are not defined), nor do lines
 meeting within 1e-6 L of an end (an end resting on a side swings past the
@@ -42,6 +47,10 @@ class InvariantChecker:
         self.crossings = 0
         self.nan = False
         self.previous = None
+        self.max_friction_ratio = 0.0            # |T| / (chi N)
+        self.min_friction_dissipation = math.inf  # -T.v_slip per contact [mu U0^2 L]
+        self.max_misalignment = 0.0              # 1 + cos(angle between T and v_slip), sliding
+        self.sliding = 0                         # sliding contacts seen
 
     def start(self, model, state):
         self.previous = state.copy()
@@ -65,6 +74,8 @@ class InvariantChecker:
         self.forces += int(np.count_nonzero(forces > 0))
         self.negative_forces += int(np.count_nonzero(forces < 0))
         self.max_upward_speed = max(self.max_upward_speed, float(report.sphere_velocity[2]))
+        if report.friction is not None and len(forces):
+            self._friction(model.scene.physics.friction, forces, report)
         self.max_rise = max(self.max_rise, float(state.sphere_position[2] - self.previous.sphere_position[2]))
         self.nan |= not (np.all(np.isfinite(state.centres)) and np.all(np.isfinite(state.sphere_position)))
         moved = np.flatnonzero(np.any(state.centres != self.previous.centres, axis=1))
@@ -77,6 +88,23 @@ class InvariantChecker:
             inside_before, sign_before = self._inside_signs(self.previous, a[keep], b[keep])
             self.crossings += int(np.count_nonzero(inside_now & inside_before & (sign_now != sign_before)))
         self.previous = state.copy()
+
+    def _friction(self, chi, forces, report):
+        size = np.linalg.norm(report.friction, axis=1)
+        pressed = forces > 0
+        if np.any(pressed):
+            self.max_friction_ratio = max(self.max_friction_ratio, float(np.max(size[pressed] / (chi * forces[pressed]))))
+        self.max_friction_ratio = max(self.max_friction_ratio, float(np.max(size[~pressed], initial=0.0)) * math.inf
+                                      if np.any(size[~pressed] > 0) else self.max_friction_ratio)
+        power = -np.einsum("ij,ij->i", report.friction, report.slip)
+        self.min_friction_dissipation = min(self.min_friction_dissipation, float(power.min()))
+        slides = report.sliding & (size > 0)
+        speed = np.linalg.norm(report.slip, axis=1)
+        slides &= speed > 0
+        if np.any(slides):
+            self.sliding += int(np.count_nonzero(slides))
+            cosine = np.einsum("ij,ij->i", report.friction[slides], report.slip[slides]) / (size[slides] * speed[slides])
+            self.max_misalignment = max(self.max_misalignment, float(np.max(1.0 + cosine)))
 
     def finish(self, model, state, summary):
         pass

@@ -37,6 +37,11 @@ def sphere_mobility(sphere_diameter: float) -> float:
     return 1.0 / (3.0 * math.pi * sphere_diameter)
 
 
+def sphere_rotational_mobility(sphere_diameter: float) -> float:
+    """Stokes rotational mobility 1/(8 pi a^3) = 1/(pi sigma^3) of a sphere of diameter sigma [1/L^3]."""
+    return 1.0 / (math.pi * sphere_diameter**3)
+
+
 def sphere_weight(sphere_diameter: float) -> float:
     """|W| = 3 pi sigma, so that an isolated sphere falls at U0 = 1."""
     return 3.0 * math.pi * sphere_diameter
@@ -91,6 +96,7 @@ class IsolatedBodies:
         self.translational = fibre_translational_mobility(aspect_ratio)
         self.rotational = fibre_rotational_mobility(aspect_ratio)
         self.sphere = sphere_mobility(sphere_diameter)
+        self.sphere_rotational = sphere_rotational_mobility(sphere_diameter)   # omega per torque
         self.weight = sphere_weight(sphere_diameter)
         self.fibre_count = fibre_count
         self.pinned = pinned

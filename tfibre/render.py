@@ -81,6 +81,8 @@ class Frame:
     contacts: np.ndarray | None = None
     column: np.ndarray | None = None
     contact_forces: np.ndarray | None = None   # (K,) normal forces (read from a recording)
+    contact_friction: np.ndarray | None = None  # (K,) friction force magnitudes (friction recordings)
+    contact_sliding: np.ndarray | None = None   # (K,) bool: sliding, else sticking (friction recordings)
     metrics: dict | None = None                # {name: value} of /metrics/* (from a recording)
     event: int = 0                             # contact changes up to `time` (from a recording)
 

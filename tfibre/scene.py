@@ -189,8 +189,8 @@ class Column:
 
 @dataclass(frozen=True)
 class Physics:
-    """Physics switches: fibre-fibre ``hydrodynamics`` and Coulomb ``friction`` coefficient
-    (only False and 0.0 are implemented)."""
+    """Physics switches: fibre-fibre ``hydrodynamics`` (only False is implemented) and the
+    Coulomb ``friction`` coefficient chi = chi_s = chi_d of (6.1) at every contact (0: none)."""
 
     hydrodynamics: bool = False
     friction: float = 0.0
@@ -230,6 +230,7 @@ class Numerics:
     zero_step: float = 1e-13          # a step shorter than this makes no progress [L/U0]
     max_zero_steps: int = 20_000      # consecutive zero steps before a run is declared stalled
     moving_fibres: str = "cluster"    # "cluster" (section 2.5) or "all" (benchmark: every fibre moves)
+    friction_iterations: int = 60     # Newton iterations of a frictional solve before its fallback
 
 
 @dataclass(frozen=True)
@@ -328,7 +329,7 @@ _RULES: dict[tuple[str, str], _Rule] = {
         "C_d is measured over the column minus its first 10 L and last 5 L, "
         "so a column of 15 L or less has no measurement window", "> 15"),
     ("physics", "hydrodynamics"): (lambda v: v is False, "true is not implemented yet", "false"),
-    ("physics", "friction"): (lambda v: v == 0.0, "friction is not implemented yet", "0.0"),
+    ("physics", "friction"): (lambda v: v >= 0.0, "a friction coefficient cannot be negative", ">= 0"),
     ("numerics", "preset"): (lambda v: v in PRESETS, "unknown preset", '"fast", "default" or "accurate"'),
     ("numerics", "integrator"): (lambda v: v in ("euler", "midpoint"), "unknown integrator",
                                  '"euler" or "midpoint"'),
@@ -357,6 +358,8 @@ _RULES: dict[tuple[str, str], _Rule] = {
                                         "an integer in [1, 1000]"),
     ("numerics", "zero_step"): (lambda v: 0 < v <= 1e-6, "zero step out of range", "> 0 and <= 1e-6"),
     ("numerics", "max_zero_steps"): (lambda v: v >= 1, "at least one zero step is needed", "an integer >= 1"),
+    ("numerics", "friction_iterations"): (lambda v: 1 <= v <= 10_000, "friction iterations out of range",
+                                          "an integer in [1, 10000]"),
     ("numerics", "moving_fibres"): (lambda v: v in ("cluster", "all"), "unknown moving-fibre rule",
                                     '"cluster" or "all"'),
     ("output", "frame_interval"): (lambda v: v > 0, "frame interval must be positive", "> 0"),

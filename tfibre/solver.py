@@ -91,8 +91,9 @@ def _solve_free(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         return np.linalg.lstsq(matrix, rhs, rcond=None)[0]
 
 
-def _block_principal_pivoting(A_reg, q, active, tolerance, limit):
-    """Judice-Pires block pivoting with Murty's fallback; None if `limit` pivots do not suffice."""
+def _block_principal_pivoting(A_reg, q, active, tolerance, limit, bilateral=None):
+    """Judice-Pires block pivoting with Murty's fallback; None if `limit` pivots do not suffice.
+    `bilateral` (bool mask or None): rows whose force has either sign and rate is zero."""
     size = q.size
     scale = max(float(np.max(np.abs(q))), 1.0)
     entry = float(np.max(np.abs(A_reg)))
@@ -109,6 +110,8 @@ def _block_principal_pivoting(A_reg, q, active, tolerance, limit):
         noise = 1e-13 * entry * float(np.max(np.abs(force), initial=0.0))
         threshold = max(tolerance * scale * 1e-3, noise)
         infeasible = (active & (force < -threshold)) | (~active & (rate < -threshold))
+        if bilateral is not None:
+            infeasible &= ~bilateral
         count = int(np.count_nonzero(infeasible))
         if count == 0:
             return force, iteration
@@ -151,6 +154,7 @@ def solve_lcp(
     regularization: float = Numerics.lcp_regularization,
     initial_active: np.ndarray | None = None,
     max_iterations: int | None = None,
+    bilateral: np.ndarray | None = None,
 ) -> LCPResult:
     """Solve w = A N + q, 0 <= N  perp  w >= 0 for symmetric PSD A.
 
@@ -162,6 +166,8 @@ def solve_lcp(
     `tolerance`, or when the problem is infeasible (the rates of the
     unregularized A are negative beyond 1e-6 of the rate scale: only the
     regularization's compliance holds the contacts apart).
+    `bilateral` (K,) bool: rows that are equalities instead (w = 0, N of either sign: a
+    mixed LCP; the frictional drift projection holds pressed contacts at their gap).
     """
     A = np.asarray(matrix, dtype=np.float64)
     q = np.asarray(free_rate, dtype=np.float64)
@@ -178,6 +184,22 @@ def solve_lcp(
     A_reg = A + epsilon * np.eye(size)
     active = (q < 0) if initial_active is None else np.asarray(initial_active, bool).copy()
     limit = max_iterations if max_iterations is not None else 10 * size + 50
+    if bilateral is not None:
+        bilateral = np.asarray(bilateral, bool)
+        active |= bilateral
+        force, iterations = _block_principal_pivoting(A_reg, q, active, tolerance, limit, bilateral)
+        if force is None:
+            raise LCPError(f"mixed contact LCP did not converge after {iterations} pivots ({size} contacts)")
+        held = force.copy()
+        force = np.where(bilateral, held, np.maximum(force, 0.0))
+        rate = A @ force + q
+        regular = A_reg @ force + q
+        residual = max(complementarity_residual(force[~bilateral], regular[~bilateral], scale),
+                       float(np.max(np.abs(regular[bilateral]), initial=0.0)) / scale)
+        if residual > tolerance or not np.all(np.isfinite(force)):
+            raise LCPError(f"mixed contact LCP did not converge: residual {residual:.3e} > tolerance "
+                           f"{tolerance:.1e} after {iterations} pivots ({size} contacts)")
+        return LCPResult(force, rate, iterations, residual)
     force, iterations = _block_principal_pivoting(A_reg, q, active, tolerance, limit)
     if force is None:
         force = _nonnegative_least_squares(A, q, epsilon)
@@ -207,14 +229,26 @@ class ContactSolve:
     cluster: np.ndarray         # the sphere's cluster during the step
     forces: np.ndarray          # (K,) normal forces of the contacts kept
     force_pairs: np.ndarray     # (K, 2) their pairs
-    pivots: int                 # LCP pivots of the solves (more than one after a parallel drop)
+    pivots: int                 # LCP pivots (with friction: Newton iterations) of the solves
+    friction: np.ndarray | None = None       # (K, 3) tangential forces on body a (friction only)
+    sliding: np.ndarray | None = None        # (K,) bool: sliding (True) or sticking (friction only)
+    force_vectors: np.ndarray | None = None  # (K, 3) whole contact forces on body a (friction only)
+    slip: np.ndarray | None = None           # (K, 3) tangential velocity of a's contact point
+                                             # relative to b's (friction only) [U0]
 
-    def warm_start(self, fibre_count: int) -> np.ndarray:
-        """Pair keys of the contacts that carry force: the next step's starting guess."""
-        return pair_keys(self.force_pairs[self.forces > 0.0], fibre_count)
+    def warm_start(self, fibre_count: int):
+        """The next step's starting guess: pair keys of the contacts that carry force; with
+        friction (sorted keys, (K, 3) world-frame forces) of them."""
+        carrying = self.forces > 0.0
+        keys = pair_keys(self.force_pairs[carrying], fibre_count)
+        if self.force_vectors is None:
+            return keys
+        order = np.argsort(keys)
+        return keys[order], self.force_vectors[carrying][order]
 
 
-def solve_contacts(model, state, mobility, numerics, counters, warm_start=None) -> ContactSolve:
+def solve_contacts(model, state, mobility, numerics, counters, warm_start=None,
+                   baumgarte: bool = True) -> ContactSolve:
     """Normal forces and velocities: the LCP on J M J^T with the mobility as an operator.
 
     Free velocities u0 from the mobility, separation rates q = J u0 plus a
@@ -230,7 +264,12 @@ def solve_contacts(model, state, mobility, numerics, counters, warm_start=None) 
     its complementary set unless a contact has force and rate both within the
     pivoting threshold of zero (a contact about to break), where a warm and a
     cold start can end on different sets, equal to that threshold.
+    With physics.friction > 0 the frictional solve (friction.solve_frictional_contacts) runs;
+    `baumgarte=False` leaves the gap term out there (the midpoint's half-step solve).
     """
+    if model.scene.physics.friction > 0.0:
+        from .friction import solve_frictional_contacts
+        return solve_frictional_contacts(model, state, mobility, numerics, counters, warm_start, baumgarte)
     with single_threaded_blas(len(state.contacts)):
         contacts = state.contacts
         pivots = 0

@@ -154,6 +154,7 @@ class Velocities:
     moving: np.ndarray                 # (m,) fibre indices
     fibre: np.ndarray                  # (m, 3) dx/dt [U0]
     spin: np.ndarray                   # (m, 3) dp/dt [U0/L]
+    sphere_spin: np.ndarray | None = None   # (3,) the sphere's angular velocity [U0/L] (with friction)
 
     def of(self, fibres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(dx/dt, dp/dt) of the given fibres, zero for those not moving."""
@@ -175,6 +176,8 @@ class ContactView:
     points: np.ndarray     # (K, 3) contact point on fibre b [L]
     normals: np.ndarray    # (K, 3) unit, from b to a
     forces: np.ndarray     # (K,) normal force of the step's solve, 0 for contacts made since [mu U0 L]
+    friction: np.ndarray | None = None   # (K, 3) friction force on body a (with friction) [mu U0 L]
+    sliding: np.ndarray | None = None    # (K,) bool: sliding, else sticking (with friction)
 
 
 @dataclass
@@ -196,6 +199,10 @@ class StepReport:
     broken_pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))  # broken in it
     transitions: dict = field(default_factory=dict)   # held-contact events of the step, by name
                                                       # (reached_end, crossed, left_side): counts
+    friction: np.ndarray | None = None       # (K, 3) friction forces on body a of force_pairs (friction)
+    sliding: np.ndarray | None = None        # (K,) bool: those contacts sliding, else sticking
+    slip: np.ndarray | None = None           # (K, 3) their slip velocities (a relative to b) [U0]
+    sphere_spin: np.ndarray | None = None    # (3,) the sphere's angular velocity [U0/L] (friction)
     _geometry: object = None     # callable(rows) -> (gap, lam, normal, cross_norm) of the end state
     _state: object = None
     _cache: dict = field(default_factory=dict)
@@ -213,7 +220,8 @@ class StepReport:
     @property
     def contacts(self) -> ContactView:
         if "contacts" not in self._cache:
-            self._cache["contacts"] = contact_view(self._state, self._geometry, self.forces, self.force_pairs)
+            self._cache["contacts"] = contact_view(self._state, self._geometry, self.forces, self.force_pairs,
+                                                   self.friction, self.sliding)
         return self._cache["contacts"]
 
     @property
@@ -234,14 +242,18 @@ def contact_changes(before: np.ndarray, after: np.ndarray, fibre_count: int):
     return after[~np.isin(keys_after, keys_before)], before[~np.isin(keys_before, keys_after)]
 
 
-def contact_view(state: "State", geometry, forces=None, force_pairs=None) -> ContactView:
+def contact_view(state: "State", geometry, forces=None, force_pairs=None, friction=None,
+                 sliding=None) -> ContactView:
     """The ContactView of `state`: geometry(rows) gives each contact's lam and normal;
-    forces of the pairs in `force_pairs` (others 0)."""
+    forces (and, with friction, friction vectors and sliding flags) of the pairs in
+    `force_pairs` (others 0 and sticking)."""
     contacts = state.contacts
     count = len(contacts)
     pairs = contacts.pairs.copy()
+    frictional = friction is not None
     if count == 0:
-        return ContactView(pairs, contacts.kind.copy(), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+        return ContactView(pairs, contacts.kind.copy(), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0),
+                           np.zeros((0, 3)) if frictional else None, np.zeros(0, bool) if frictional else None)
     _, lam, normal, _ = geometry(np.arange(count))
     fibre = pairs[:, 1]
     points = state.centres[fibre] + lam[:, 1:2] * state.directions[fibre]
@@ -254,7 +266,13 @@ def contact_view(state: "State", geometry, forces=None, force_pairs=None) -> Con
         slot = np.minimum(np.searchsorted(known[order], keys), len(known) - 1)
         hit = known[order][slot] == keys
         force[hit] = np.asarray(forces, np.float64)[order][slot[hit]]
-    return ContactView(pairs, contacts.kind.copy(), points, normal, np.maximum(force, 0.0))
+    if not frictional:
+        return ContactView(pairs, contacts.kind.copy(), points, normal, np.maximum(force, 0.0))
+    tangential, slides = np.zeros((count, 3)), np.zeros(count, bool)
+    if force_pairs is not None and len(force_pairs):
+        tangential[hit] = np.asarray(friction)[order][slot[hit]]
+        slides[hit] = np.asarray(sliding)[order][slot[hit]]
+    return ContactView(pairs, contacts.kind.copy(), points, normal, np.maximum(force, 0.0), tangential, slides)
 
 
 def random_directions(count: int, orientation: str, rng: np.random.Generator) -> np.ndarray:

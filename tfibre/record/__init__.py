@@ -28,6 +28,11 @@ number of contact changes so far; every temporal row has both):
   /contacts/forces       normal force on the fibre (body b) at each contact point, an
                          arrow of length force * force_scale (1 / |W|: one sphere
                          weight draws 1 L)
+                         With physics.friction > 0 (recording property friction = true):
+                         /contacts points are coloured per contact, sliding red, sticking
+                         blue (STICK_COLOUR, SLIDE_COLOUR), and
+  /contacts/friction     the friction force on the fibre (body b) at each contact point,
+                         arrows on the same scale as the normal forces
   /metrics/sphere_speed      |U| [U0]
   /metrics/running_cd        running drag coefficient: 1 / mean speed so far over the
                              measurement window (over the fall from the start until

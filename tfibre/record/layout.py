@@ -18,6 +18,9 @@ STATIC, CLUSTER, TOUCHING = 0, 1, 2  # fibre class ids
 FIBRE_COLOUR = (150, 160, 175)      # on the viewer's dark background
 CONTACT_COLOUR = (255, 40, 40)
 FORCE_COLOUR = (250, 220, 40)
+STICK_COLOUR = (60, 200, 255)       # a sticking contact (friction only)
+SLIDE_COLOUR = (255, 40, 40)        # a sliding contact (friction only; CONTACT_COLOUR otherwise)
+FRICTION_COLOUR = (80, 255, 160)
 COLUMN_COLOUR = (90, 95, 110)
 METRICS = {  # entity name: (series name, colour)
     "sphere_speed": ("sphere speed |U| [U0]", (60, 160, 255)),

@@ -10,7 +10,7 @@ import warnings
 import numpy as np
 
 
-from .layout import _FIBRE_INDEX, APPLICATION_ID, FORMAT, METRICS, TOUCHING, RecordingError
+from .layout import _FIBRE_INDEX, APPLICATION_ID, FORMAT, METRICS, SLIDE_COLOUR, TOUCHING, RecordingError
 
 # ---------------------------------------------------------------- reading
 
@@ -221,6 +221,15 @@ def read_frames(path: str, times) -> list:
         vectors = _flat(_cell(table, "/contacts/forces:Arrows3D:vectors", i), 3)
         forces = (np.linalg.norm(vectors, axis=1) / force_scale if len(vectors) == len(contacts)
                   else np.zeros(len(contacts)))
+        friction = sliding = None
+        if props.get("friction"):
+            arrows = _flat(_cell(table, "/contacts/friction:Arrows3D:vectors", i), 3)
+            friction = (np.linalg.norm(arrows, axis=1) / force_scale if len(arrows) == len(contacts)
+                        else np.zeros(len(contacts)))
+            colours = _cell(table, "/contacts:Points3D:colors", i)
+            packed = _ints_or_floats(colours).astype(np.uint32) if colours is not None else np.zeros(0, np.uint32)
+            red = (packed >> 24) & 0xFF
+            sliding = (red == SLIDE_COLOUR[0]) if len(packed) == len(contacts) else np.zeros(len(contacts), bool)
         metrics = {}
         for name in METRICS:
             value = _cell(table, f"/metrics/{name}:Scalars:scalars", i)
@@ -233,6 +242,7 @@ def read_frames(path: str, times) -> list:
             "sphere_radius": float(props["sphere_radius"]), "in_cluster": in_cluster,
             "touching": touching, "path": recording.sphere_positions[:index + 1].copy(),
             "contacts": contacts, "column": column, "contact_forces": forces,
+            "contact_friction": friction, "contact_sliding": sliding,
             "metrics": metrics, "event": int(event.as_py()) if event is not None and event.is_valid else 0,
         }
         frames.append(Frame(**values))

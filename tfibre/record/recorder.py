@@ -8,7 +8,7 @@ import time as wallclock
 
 import numpy as np
 
-from .layout import CD_MIN_WINDOW, CHUNK, CLUSTER, TOUCHING, _segments
+from .layout import CD_MIN_WINDOW, CHUNK, CLUSTER, SLIDE_COLOUR, STICK_COLOUR, TOUCHING, _segments
 from .writer import _ChildWriter, _InProcessWriter
 
 HANDOFF_FRAMES = 64                 # the Recorder hands frames to the writer in batches ...
@@ -67,7 +67,8 @@ class Recorder:
             "sphere_radius": float(0.5 * model.sphere_diameter),
             "column": [float(v) for v in model.column_size], "force_scale": self.force_scale,
             "frame_interval": self.frame_interval, "scene": model.scene.to_toml(),
-            "sphere_start": [float(v) for v in state.sphere_position], "play": self.play}
+            "sphere_start": [float(v) for v in state.sphere_position], "play": self.play,
+            "friction": bool(model.scene.physics.friction > 0.0)}
         self._writer.handle(("start", self._info))
         self._extremes = {}                       # metric name -> (min, max) so far
         self._active = np.zeros(n, bool)         # in /fibres/moving at the last frame
@@ -180,7 +181,17 @@ class Recorder:
             if count:
                 vectors = (-contacts.normals * (contacts.forces * self.force_scale)[:, None]).astype(np.float32)
                 points = contacts.points.astype(np.float32)
-            rows.append(("/contacts", count, {"positions": points}))
+            if self._info["friction"]:     # stick (blue) or slip (red), and the friction arrows
+                colours = np.zeros((count, 4), np.uint8)
+                friction = np.zeros((count, 3), np.float32)
+                if count:
+                    colours[:] = STICK_COLOUR + (255,)
+                    colours[contacts.sliding] = SLIDE_COLOUR + (255,)
+                    friction = (-contacts.friction * self.force_scale).astype(np.float32)
+                rows.append(("/contacts", count, {"positions": points, "colors": colours}))
+                rows.append(("/contacts/friction", count, {"origins": points, "vectors": friction}))
+            else:
+                rows.append(("/contacts", count, {"positions": points}))
             rows.append(("/contacts/forces", count, {"origins": points, "vectors": vectors}))
             self._had_contacts = count > 0
 

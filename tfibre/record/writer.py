@@ -13,7 +13,7 @@ import numpy as np
 
 from ..render import CLUSTER_COLOUR, PATH_COLOUR, SPHERE_COLOUR, TOUCHING_COLOUR  # one palette
 from .layout import (_FIBRE_INDEX, APPLICATION_ID, CHUNK, CLUSTER, COLUMN_COLOUR, CONTACT_COLOUR,
-                     FIBRE_COLOUR, FORCE_COLOUR, FORMAT, METRICS, STATIC, TOUCHING,
+                     FIBRE_COLOUR, FORCE_COLOUR, FORMAT, FRICTION_COLOUR, METRICS, STATIC, TOUCHING,
                      default_blueprint, metric_ranges)
 
 FLUSH_FRAMES = 200                  # the writer sends buffered frames at least this often ...
@@ -79,7 +79,8 @@ class _Writer:
         stream.send_property("tfibre", rr.AnyValues(
             format=FORMAT, fibre_count=info["fibre_count"], fibre_radius=fibre_radius,
             sphere_radius=info["sphere_radius"], column=np.asarray(info["column"], np.float64),
-            force_scale=info["force_scale"], frame_interval=info["frame_interval"]))
+            force_scale=info["force_scale"], frame_interval=info["frame_interval"],
+            friction=bool(info.get("friction", False))))
         stream.log("/scene", rr.TextDocument(info["scene"], media_type="text/plain"), static=True)
         stream.log("/fibres", rr.AnnotationContext([
             (STATIC, "static fibre", FIBRE_COLOUR),
@@ -95,10 +96,15 @@ class _Writer:
                                                       colors=[SPHERE_COLOUR]), static=True)
         stream.log("/sphere/path", rr.LineStrips3D.from_fields(radii=[0.015], colors=[PATH_COLOUR]),
                    static=True)
+        # with friction the colours are per contact and frame (static ones would override them)
+        contact_colours = {} if info.get("friction") else {"colors": [CONTACT_COLOUR]}
         stream.log("/contacts", rr.Points3D.from_fields(radii=[max(0.03, 1.5 * fibre_radius)],
-                                                        colors=[CONTACT_COLOUR]), static=True)
+                                                        **contact_colours), static=True)
         stream.log("/contacts/forces", rr.Arrows3D.from_fields(radii=[0.012], colors=[FORCE_COLOUR]),
                    static=True)
+        if info.get("friction"):
+            stream.log("/contacts/friction", rr.Arrows3D.from_fields(radii=[0.012], colors=[FRICTION_COLOUR]),
+                       static=True)
         for name, (label, colour) in METRICS.items():
             stream.log(f"/metrics/{name}", rr.SeriesLines(names=label, colors=colour, widths=2.0),
                        static=True)

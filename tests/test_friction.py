@@ -1,0 +1,319 @@
+"""Coulomb friction (section 6): the frictional solve, its invariants, and exact single-contact answers."""
+
+import math
+
+import numpy as np
+import pytest
+
+from tfibre import friction as fr
+from tfibre import theory
+from tfibre.engine import Counters, Simulation
+from tfibre.invariants import InvariantChecker
+from tfibre.observables import crossing_time
+from tfibre.scene import load_scene
+from tfibre.solver import solve_contacts, solve_lcp
+
+
+def _check_coulomb(A, q, chi, result, tolerance=1e-8):
+    """Every condition of (6.1)-(6.4) at a solution, on the rates w = A F + q."""
+    force, rate = result.force, result.rate
+    scale = max(float(np.max(np.abs(q))), 1.0)
+    normal, tangent = force[:, 0], force[:, 1:]
+    size = np.linalg.norm(tangent, axis=1)
+    slip = np.linalg.norm(rate[:, 1:], axis=1)
+    assert np.all(normal >= 0.0)
+    assert np.all(rate[:, 0] >= -tolerance * scale)
+    assert np.all(np.abs(normal * rate[:, 0]) <= tolerance * scale * max(1.0, normal.max()))
+    assert np.all(size <= chi * normal * (1 + 1e-14) + 1e-300)               # (6.3), exactly
+    sticking = normal > 0.0
+    sticking &= ~result.sliding
+    assert np.all(slip[sticking] <= 1e-7 * scale)                             # (6.2)
+    slides = result.sliding & (slip > 1e-9)
+    if np.any(slides):                                                         # (6.4)
+        assert size[slides] == pytest.approx(chi * normal[slides], rel=1e-9)
+        expected = -chi * normal[slides, None] * rate[slides, 1:] / slip[slides, None]
+        assert np.allclose(tangent[slides], expected, rtol=1e-7, atol=1e-9 * scale)
+    assert np.all(-np.einsum("ij,ij->i", tangent, rate[:, 1:]) >= -1e-9 * scale)   # dissipates
+
+
+def _random_problem(seed, contacts):
+    rng = np.random.default_rng(seed)
+    B = rng.normal(size=(3 * contacts, 3 * contacts + 4))
+    A = B @ B.T / (3 * contacts) + 0.05 * np.eye(3 * contacts)
+    q = rng.normal(size=3 * contacts)
+    q[0::3] -= 0.5                     # most contacts closing
+    return A, q
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("chi", [0.05, 0.4, 1.5])
+def test_coulomb_solve_meets_every_friction_condition(seed, chi):
+    A, q = _random_problem(seed, 5)
+    result = fr.solve_coulomb(A, q, chi, tolerance=1e-11, regularization=1e-12)
+    _check_coulomb(A, q, chi, result)
+    assert result.residual <= 1e-11
+    assert not result.fallback
+
+
+def test_coulomb_solve_with_zero_friction_is_the_frictionless_lcp():
+    A, q = _random_problem(11, 6)
+    result = fr.solve_coulomb(A, q, 0.0, tolerance=1e-12, regularization=1e-12)
+    lcp = solve_lcp(A[0::3, 0::3], q[0::3], tolerance=1e-12, regularization=1e-12)
+    assert np.all(result.force[:, 1:] == 0.0)
+    assert np.allclose(result.force[:, 0], lcp.force, rtol=1e-9, atol=1e-12)
+
+
+def test_newton_matrix_is_the_derivative_of_the_alart_curnier_function():
+    rng = np.random.default_rng(3)
+    A, q = _random_problem(3, 4)
+    chi = 0.4
+    rho = 1.0 / np.diag(A).reshape(-1, 3).mean(axis=1)
+    force = rng.normal(size=(4, 3)) + np.array([1.0, 0.0, 0.0])
+    rate = (A @ force.ravel() + q).reshape(-1, 3)
+    _, pieces = fr._alart_curnier(force, rate, rho, chi)
+    G = fr._newton_matrix(A, rho, chi, pieces)
+    h = 1e-7
+    for _ in range(5):
+        direction = rng.normal(size=(4, 3))
+
+        def phi(f):
+            return fr._alart_curnier(f, (A @ f.ravel() + q).reshape(-1, 3), rho, chi)[0].ravel()
+        numeric = (phi(force + h * direction) - phi(force - h * direction)) / (2 * h)
+        assert np.allclose(G @ direction.ravel(), numeric, rtol=1e-6, atol=1e-7)
+
+
+def _engine_system(chi=0.4, contacts=4):
+    """A real contact system from a dense frictional run: the first step with `contacts` or more."""
+    scene = load_scene("default", ["column.height=16", "fibres.concentration=5", f"physics.friction={chi}"])
+    simulation = Simulation(scene)
+    for _ in range(3000):
+        simulation.step()
+        state = simulation.state
+        if len(state.contacts) >= contacts:
+            cluster = state.contacts.sphere_cluster()
+            movers = simulation.mobility.movers(state, cluster)
+            from tfibre.constraints import rows_on
+            rows = rows_on(state, movers)
+            system = fr.assemble_frictional(simulation.model, state, rows, movers, simulation.mobility)
+            free = simulation.mobility.free_velocity(state, movers)
+            q = (system.jacobian @ free).ravel()
+            return system.delassus, q
+    raise AssertionError("no step with enough contacts")
+
+
+def test_coulomb_solve_finds_the_same_state_from_any_start():
+    """chi_s = chi_d: the state is unique; Newton from the LCP, from zero, from rest at the cone's
+    rim and from random forces, and Gauss-Seidel, all end on it."""
+    A, q = _engine_system()
+    count = len(q) // 3
+    chi = 0.4
+    reference = fr.solve_coulomb(A, q, chi, tolerance=1e-12, regularization=1e-12)
+    _check_coulomb(A, q, chi, reference)
+    rng = np.random.default_rng(0)
+    starts = [np.zeros((count, 3)), np.tile([10.0, 4.0, 0.0], (count, 1))]
+    starts += [np.abs(rng.normal(size=(count, 3))) * [5.0, 1.0, 1.0] for _ in range(4)]
+    scale = max(1.0, float(np.max(np.abs(reference.force))))
+    for start in starts:
+        other = fr.solve_coulomb(A, q, chi, tolerance=1e-12, regularization=1e-12, initial=start)
+        assert np.allclose(other.force, reference.force, rtol=0, atol=1e-7 * scale)
+    A_reg = A + 1e-12 * np.mean(np.diag(A)) * np.eye(len(q))
+    relaxed = fr._gauss_seidel(A_reg, q, chi, np.zeros((count, 3)), 4000)
+    assert np.allclose(relaxed, reference.force, rtol=0, atol=1e-5 * scale)
+
+
+def test_zero_friction_through_the_frictional_solve_gives_the_frictionless_velocities():
+    scene = load_scene("default", ["column.height=16", "fibres.concentration=5"])
+    simulation = Simulation(scene)
+    compared = 0
+    for _ in range(700):
+        state = simulation.state
+        if len(state.contacts):
+            a = solve_contacts(simulation.model, state.copy(), simulation.mobility, scene.numerics, Counters())
+            b = fr.solve_frictional_contacts(simulation.model, state.copy(), simulation.mobility,
+                                             scene.numerics, Counters())
+            assert np.allclose(a.velocities.sphere, b.velocities.sphere, rtol=0, atol=1e-9)
+            assert np.array_equal(a.velocities.moving, b.velocities.moving)
+            assert np.allclose(a.velocities.fibre, b.velocities.fibre, rtol=0, atol=1e-9)
+            assert np.allclose(a.velocities.spin, b.velocities.spin, rtol=0, atol=1e-9)
+            assert np.allclose(b.velocities.sphere_spin, 0.0, atol=1e-12)
+            assert np.all(b.friction == 0.0)
+            compared += 1
+        simulation.step()
+    assert compared > 50
+
+
+def test_frictional_dense_run_keeps_every_invariant():
+    scene = load_scene("default", ["column.height=16", "fibres.concentration=5", "physics.friction=0.4"])
+    checker = InvariantChecker()
+    summary = Simulation(scene, observers=(checker,)).run()
+    assert summary["status"] == "completed"
+    assert checker.crossings == 0 and not checker.nan and checker.negative_forces == 0
+    assert checker.min_gap >= -1e-9
+    assert checker.max_upward_speed <= 1e-9 and checker.max_rise <= 1e-9   # W.U = dissipation >= 0
+    assert checker.max_friction_ratio <= 1.0 + 1e-12                       # (6.3)
+    assert checker.min_friction_dissipation >= -1e-9
+    assert checker.sliding > 0 and checker.max_misalignment <= 1e-9        # (6.4)
+    counts = summary["friction"]
+    assert counts["solves"] >= summary["steps"]
+    assert counts["stick_to_slip"] > 0 and counts["slip_to_stick"] > 0
+    assert counts["gauss_seidel_fallbacks"] == 0
+
+
+def test_summary_reports_friction_only_when_the_scene_has_it():
+    plain = Simulation(load_scene("default", ["column.height=16", "fibres.concentration=0"])).run()
+    assert "friction" not in plain
+    rough = Simulation(load_scene("default", ["column.height=16", "fibres.concentration=0",
+                                              "physics.friction=0.4"])).run()
+    assert rough["friction"]["solves"] == rough["steps"] and rough["drag_coefficient"] == plain["drag_coefficient"]
+
+
+def test_a_frictional_solve_that_does_not_converge_stops_the_run(monkeypatch):
+    monkeypatch.setattr(fr, "GAUSS_SEIDEL_SWEEPS", 1)
+    scene = load_scene("default", ["column.height=16", "fibres.concentration=5", "physics.friction=0.4",
+                                   "numerics.friction_iterations=1"])
+    summary = Simulation(scene).run()
+    assert summary["status"] == "solver_failed"
+    assert "frictional contact solve did not converge" in summary["message"]
+    assert summary["drag_coefficient"] is None
+
+
+# ---------------------------------------------------------------- exact single-contact answers
+
+def _inclined_fibre_run(tmp_path, beta, chi):
+    """A sphere (sigma = 0.5) dropped onto a pinned fibre inclined at beta, in its vertical plane:
+    (theory prediction, [(U.e, U.n, N, F.e, omega.(n ^ e), sliding)] of every step in contact)."""
+    sigma = 0.5
+    direction = np.array([math.cos(beta), 0.0, -math.sin(beta)])          # e, downhill
+    normal = np.array([math.sin(beta), 0.0, math.cos(beta)])              # n, up from the fibre
+    config = tmp_path / "inclined.toml"
+    config.write_text(f"fibres = [[3.0, 2.0, 8.0, {float(direction[0])!r}, 0.0, {float(direction[2])!r}]]\n"
+                      f"sphere_position = [3.0, 2.0, 9.0]\n")
+    scene = load_scene(None, [f'fibres.configuration="{config}"', "fibres.pinned=true", f"sphere.diameter={sigma}",
+                              "column.width=6", "column.depth=4", "column.height=16",
+                              f"physics.friction={chi}"])
+    seen = []
+
+    class Watch:
+        def start(self, model, state): pass
+        def finish(self, *args): pass
+
+        def step(self, model, state, report):
+            along = (state.sphere_position - np.array([3.0, 2.0, 8.0])) @ direction
+            if len(report.forces) == 1 and report.forces[0] > 0 and abs(along) < 0.45:   # on the side
+                U, F = report.sphere_velocity, report.friction[0]
+                seen.append((U @ direction, U @ normal, report.forces[0], F @ direction,
+                             report.sphere_spin @ np.cross(normal, direction), bool(report.sliding[0])))
+
+    Simulation(scene, observers=(Watch(),)).run()
+    return theory.inclined_fibre_motion(sigma, beta, chi), np.array(seen)
+
+
+@pytest.mark.parametrize("chi, regime", [(0.4, "sticking"), (0.2, "sliding")])
+def test_sphere_on_an_inclined_pinned_fibre_rolls_or_slides_as_derived(tmp_path, chi, regime):
+    """tan(30 deg) = 0.577: below 7 chi/4 = 0.7 it rolls without slip at (3/7) sin(beta),
+    above 7 chi/4 = 0.35 it slides at sin(beta) - chi cos(beta) (tfibre.theory)."""
+    exact, seen = _inclined_fibre_run(tmp_path, math.radians(30.0), chi)
+    assert exact.regime == regime
+    assert len(seen) > 20
+    steady = seen[2:]                             # the first steps still close the contact's gap
+    assert np.allclose(steady[:, 0], exact.speed, rtol=1e-9)
+    assert np.allclose(steady[:, 1], 0.0, atol=1e-9)
+    assert np.allclose(steady[:, 2], exact.normal_force, rtol=1e-9)
+    assert np.allclose(steady[:, 3], exact.tangential_force, rtol=1e-9)
+    assert np.allclose(steady[:, 4], exact.angular_velocity, rtol=1e-9)
+    assert np.all(steady[:, 5] == (regime == "sliding"))
+
+
+def _round_fibre_time(tmp_path, chi, max_step, integrator):
+    """Time at which a sphere dropped 30 degrees off-centre onto a pinned horizontal fibre
+    reaches z = 7 (the fibre at z = 8), and theory's (as test_engine's frictionless case)."""
+    sigma, theta0 = 0.5, math.radians(30.0)
+    radius = sigma / 2
+    config = tmp_path / f"round-{chi}-{max_step}-{integrator}.toml"
+    config.write_text(f"fibres = [[2.0, 2.0, 8.0, 0.0, 1.0, 0.0]]\n"
+                      f"sphere_position = [{2 + radius * math.sin(theta0)!r}, 2.0, 9.0]\n")
+    scene = load_scene(None, [f'fibres.configuration="{config}"', "fibres.pinned=true", f"sphere.diameter={sigma}",
+                              "column.width=4", "column.depth=4", "column.height=16",
+                              f"numerics.max_step={max_step}", "numerics.contact_turn=0",
+                              f"numerics.integrator={integrator}", f"physics.friction={chi}"])
+    simulation = Simulation(scene)
+    summary = simulation.run()
+    assert summary["status"] == "completed"
+    assert summary["friction"]["stick_to_slip"] == 1 and summary["friction"]["slip_to_stick"] == 0
+    times, positions, _ = simulation.trajectory.arrays()
+    exact = 2.0 + theory.pinned_fibre_slide_time_with_friction(sigma, theta0, chi) - radius * math.cos(theta0)
+    return crossing_time(times, 9.0 - positions[:, 2], 2.0), exact
+
+
+def test_time_round_a_pinned_fibre_with_friction_converges_to_the_derived_one(tmp_path):
+    """chi = 0.5: the sphere pivots (sticks) up to atan(7/8) = 41 degrees, then slides off."""
+    errors = {}
+    for integrator in ("euler", "midpoint"):
+        for max_step in (0.02, 0.01):
+            got, exact = _round_fibre_time(tmp_path, 0.5, max_step, integrator)
+            errors[integrator, max_step] = abs(got - exact)
+    assert 1.8 < errors["euler", 0.02] / errors["euler", 0.01] < 2.3          # first order
+    assert errors["midpoint", 0.02] / errors["midpoint", 0.01] > 2.2          # towards second order
+    assert errors["midpoint", 0.01] < 1e-4 < errors["euler", 0.01]
+
+
+# ---------------------------------------------------------------- recordings
+
+def test_recording_shows_stick_or_slip_per_contact_and_the_friction_arrows(tmp_path):
+    from tfibre.record import Recorder, read_frames
+    from tfibre.record.reader import _open
+
+    path = str(tmp_path / "friction.rrd")
+    scene = load_scene("default", ["column.height=16", "fibres.concentration=5", "physics.friction=0.4"])
+    forces, friction, sliding = [], [], []
+
+    class Collect:          # what the engine reported at each frame time
+        def start(self, model, state): pass
+        def finish(self, *args): pass
+        def step(self, model, state, report):
+            view = report.contacts
+            forces.append((state.time, view.forces.copy(), np.linalg.norm(view.friction, axis=1), view.sliding.copy()))
+
+    recorder = Recorder(path, 0.5)
+    summary = Simulation(scene, observers=(recorder, Collect())).run()
+    assert summary["status"] == "completed"
+    assert _open(path).properties["friction"]
+    frames = read_frames(path, np.arange(0.0, summary["sim_time"], 0.5))
+    with_contacts = [f for f in frames if len(f.contacts)]
+    assert with_contacts
+    both = np.concatenate([f.contact_sliding for f in with_contacts])
+    assert both.any() and not both.all()               # sliding and sticking contacts both shown
+    for frame in with_contacts:
+        assert frame.contact_friction.shape == frame.contact_forces.shape
+        assert np.all(frame.contact_friction <= 0.4 * frame.contact_forces * (1 + 1e-6) + 1e-6)
+        # the frame is the engine's state at its time
+        time, normal, size, slides = min(forces, key=lambda row: abs(row[0] - frame.time))
+        assert np.allclose(frame.contact_forces, normal, rtol=1e-5, atol=1e-6)
+        assert np.allclose(frame.contact_friction, size, rtol=1e-5, atol=1e-6)
+        assert np.array_equal(frame.contact_sliding, slides)
+    plain = str(tmp_path / "plain.rrd")
+    Simulation(load_scene("default", ["column.height=16"]), observers=(Recorder(plain, 0.5),)).run()
+    assert not _open(plain).properties.get("friction")
+    assert read_frames(plain, [1.0])[0].contact_sliding is None
+
+
+def test_a_frictional_run_stopped_and_resumed_gives_the_uninterrupted_result(tmp_path):
+    import signal
+
+    from tfibre import api
+
+    scene = api.load_scene("default", {"column.height": 16, "fibres.concentration": 3, "physics.friction": 0.4,
+                                       "output.checkpoint_interval": 2.0})
+    whole = api.run(scene)
+    sim = api.simulation(scene, checkpoint=str(tmp_path / "run.ckpt"))
+
+    def stop(report, state):
+        if sim.steps == 300:
+            sim.stop_request = signal.SIGTERM
+
+    sim.observers.append(api.Callback(stop))
+    assert api.finish(sim).status == "interrupted"
+    resumed = api.resume(str(tmp_path / "run.ckpt"))
+    a, b = whole.to_dict(), resumed.to_dict()
+    a.pop("wall_seconds"), b.pop("wall_seconds")
+    assert a == b and a["friction"]["stick_to_slip"] > 0

@@ -1,0 +1,410 @@
+"""Coulomb friction at contacts (section 6): the frictional contact solve.
+
+The law, (6.1)-(6.4) with chi_s = chi_d = chi (`physics.friction`): contact k carries
+the force F_k = N_k n_k + T_k on body a (minus it on body b), T_k in the tangent plane, and
+
+    N >= 0,  w_n >= 0,  N w_n = 0              unilateral, as without friction
+    |T| <= chi N                               (6.3)
+    |T| <  chi N  =>  w_t = 0                  sticking (6.2)
+    |T| =  chi N  =>  T = -chi N w_t / |w_t|   sliding (6.4): the friction opposes the slip
+
+where w = (n, t1, t2) . (velocity of a's material point at the contact minus b's), the
+normal part w_n the gap rate of the frictionless engine.
+
+Kinematics (the paper is silent on them; derived here, README "Friction"). Fibres are
+the paper's lines: the contact point of fibre f at lam along it moves at
+x_f' + lam p_f', and a force there has no lever arm about the fibre's own axis, so the
+fibre's spin about its axis neither enters nor is driven. The sphere (radius a = sigma/2)
+is torque-free in the fluid: a contact force applied at its material point -a n from the
+centre turns it, with the Stokes rotational mobility 1/(8 pi a^3) = 1/(pi sigma^3):
+
+    U = U_free + sum F / (3 pi sigma),   omega = sum (-a n) ^ F / (pi sigma^3),
+    velocity of the sphere's contact point = U + omega ^ (-a n),
+
+so that the sphere can roll along a fibre as well as slide (tfibre.theory has the
+single-contact solutions: rolling without slip at (3/7) sin(beta) U0 on a pinned fibre).
+The generalized forces are then (F_sphere, T_sphere, per fibre sum F, sum lam F), and the
+contact system is w = A F + q with A = J M J^T over 3 rows per contact.
+
+The solve (why this method): the Coulomb conditions are written as the Alart-Curnier
+equations (Alart & Curnier 1991) with rho_k > 0 per contact,
+
+    Phi_n = N - max(0, N - rho w_n) = 0
+    Phi_t = T - proj_{disk of radius chi max(0, N - rho w_n)} (T - rho w_t) = 0,
+
+whose zeros are exactly the states above, with the exact (round) friction disk: no
+polyhedral cone, so the friction opposes the slip exactly. They are solved by a
+semismooth Newton method with an Armijo line search on |Phi / rho|^2: quadratic near the
+solution, a few iterations from the last step's forces (where that start fails, Newton
+starts again from the frictionless LCP's normal forces). Each iteration is one dense solve
+of the 3K system, as the frictionless pivoting is. The paper's fixed/sliding iteration
+(all contacts fixed, switch violators, repeat) guesses the sliding directions from the
+previous iterate and needs an outer loop on them; here the stick, slide and separation
+branches and the directions are all Newton unknowns. Where Newton fails (a line search
+that stalls, or the iteration budget), projected Gauss-Seidel on the cone (with De
+Saxce's modified velocity) takes over and Newton polishes its result; a solve that still
+misses the tolerance raises FrictionError, which stops the run with status
+`solver_failed`. Starting guess: the last step's forces of the contacts that persist,
+else the frictionless LCP's normal forces. As in the frictionless solve the matrix is
+regularized by eps I (numerics.lcp_regularization of the mean diagonal): a contact
+compliance that makes redundant contacts harmless.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from .constraints import contact_geometry, jacobian, rows_on
+from .solver import LCPError, single_threaded_blas, solve_lcp
+from .state import SPHERE, Velocities, pair_keys
+
+NEWTON_ITERATIONS = 60        # per solve, before the Gauss-Seidel fallback
+WARM_ITERATIONS = 12          # from the last step's forces, before starting again from the LCP's
+GAUSS_SEIDEL_SWEEPS = 3000    # of the fallback
+ARMIJO = 1e-4
+
+
+class FrictionError(LCPError):
+    """The frictional contact solve did not converge."""
+
+
+@dataclass(frozen=True)
+class CoulombResult:
+    force: np.ndarray       # (K, 3) (N, T1, T2) in each contact's frame [viscosity L U0]
+    rate: np.ndarray        # (K, 3) w = A F + q with the unregularized A [U0]
+    sliding: np.ndarray     # (K,) bool: on the rim of the friction disk with N > 0
+    iterations: int         # Newton iterations (plus Gauss-Seidel sweeps where it fell back)
+    residual: float         # max |Phi / rho| / max(|q|, 1)
+    fallback: bool          # the Gauss-Seidel fallback ran
+
+
+# ---------------------------------------------------------------- the Coulomb problem w = A F + q
+
+def project_on_cone(vector: np.ndarray, friction: float) -> np.ndarray:
+    """Euclidean projection of (K, 3) (n, t1, t2) vectors on the cone |t| <= chi n."""
+    normal, tangent = vector[:, 0], vector[:, 1:]
+    size = np.linalg.norm(tangent, axis=1)
+    out = vector.copy()
+    polar = friction * size <= -normal                     # projects to the apex
+    outside = ~polar & (size > friction * normal)
+    scale = (normal + friction * size) / (1.0 + friction * friction)
+    out[polar] = 0.0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out[outside, 0] = scale[outside]
+        out[outside, 1:] = (friction * scale[outside] / size[outside])[:, None] * tangent[outside]
+    return out
+
+
+def _alart_curnier(force, rate, rho, friction):
+    """Phi (K, 3) and what its generalized Jacobian needs, at forces and rates (K, 3)."""
+    augmented = force[:, 0] - rho * rate[:, 0]               # N - rho w_n
+    pressed = augmented > 0.0
+    radius = friction * np.maximum(augmented, 0.0)
+    trial = force[:, 1:] - rho[:, None] * rate[:, 1:]        # T - rho w_t
+    size = np.linalg.norm(trial, axis=1)
+    slide = size > radius
+    phi = np.empty_like(force)
+    phi[:, 0] = force[:, 0] - np.maximum(augmented, 0.0)
+    projected = trial.copy()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        projected[slide] = (radius[slide] / size[slide])[:, None] * trial[slide]
+    phi[:, 1:] = force[:, 1:] - projected
+    return phi, (pressed, radius, trial, size, slide)
+
+
+def _newton_matrix(A, rho, friction, pieces):
+    """G = B1 + B2 A, the generalized Jacobian of Phi(F) with w = A F + q (3K, 3K)."""
+    pressed, radius, trial, size, slide = pieces
+    count = len(rho)
+    B1 = np.zeros((count, 3, 3))
+    B2 = np.zeros((count, 3, 3))
+    B1[~pressed, 0, 0] = 1.0
+    B2[pressed, 0, 0] = rho[pressed]
+    stick = ~slide
+    B2[stick, 1, 1] = B2[stick, 2, 2] = rho[stick]
+    if np.any(slide):
+        s = np.flatnonzero(slide)
+        direction = trial[s] / size[s, None]                          # zeta / |zeta|
+        across = np.eye(2) - direction[:, :, None] * direction[:, None, :]
+        ratio = radius[s] / size[s]
+        tilt = friction * pressed[s]
+        B1[s, 1:, 1:] = np.eye(2) - ratio[:, None, None] * across
+        B1[s, 1:, 0] = -tilt[:, None] * direction
+        B2[s, 1:, 1:] = (rho[s] * ratio)[:, None, None] * across
+        B2[s, 1:, 0] = (rho[s] * tilt)[:, None] * direction
+    G = np.einsum("kij,kjm->kim", B2, A.reshape(count, 3, 3 * count)).reshape(3 * count, 3 * count)
+    for i in range(3):
+        for j in range(3):
+            G[i::3, j::3][np.diag_indices(count)] += B1[:, i, j]
+    return G
+
+
+def _residual(phi, rho, scale):
+    return float(np.max(np.abs(phi / rho[:, None]))) / scale if phi.size else 0.0
+
+
+def _newton(A, q, rho, friction, force, tolerance, scale, limit):
+    """Semismooth Newton on the Alart-Curnier equations; (force, iterations, residual, ok)."""
+    def evaluate(f):
+        phi, pieces = _alart_curnier(f, (A @ f.ravel() + q).reshape(-1, 3), rho, friction)
+        return phi, pieces, 0.5 * float(np.sum((phi / rho[:, None]) ** 2))
+
+    phi, pieces, merit = evaluate(force)
+    for iteration in range(limit + 1):
+        residual = _residual(phi, rho, scale)
+        if residual <= tolerance:
+            return force, iteration, residual, True
+        if iteration == limit:
+            break
+        G = _newton_matrix(A, rho, friction, pieces)
+        try:
+            step = scipy.linalg.solve(G, -phi.ravel(), check_finite=False).reshape(-1, 3)
+        except (np.linalg.LinAlgError, ValueError):
+            step = np.linalg.lstsq(G, -phi.ravel(), rcond=None)[0].reshape(-1, 3)
+        if not np.all(np.isfinite(step)):
+            break
+        length = 1.0
+        while length > 1e-10:
+            trial = force + length * step
+            trial_phi, trial_pieces, trial_merit = evaluate(trial)
+            if trial_merit <= (1.0 - 2.0 * ARMIJO * length) * merit:
+                break
+            length *= 0.5
+        else:
+            break                                  # the line search stalled
+        force, phi, pieces, merit = trial, trial_phi, trial_pieces, trial_merit
+    return force, limit, _residual(phi, rho, scale), False
+
+
+def _gauss_seidel(A, q, friction, force, sweeps):
+    """Projected block Gauss-Seidel on the cone with De Saxce's modified velocity."""
+    count = len(force)
+    blocks = A.reshape(count, 3, count, 3)
+    step = np.array([1.0 / np.linalg.eigvalsh(blocks[k, :, k, :]).max() for k in range(count)])
+    flat = force.ravel().copy()
+    for _ in range(sweeps):
+        for k in range(count):
+            rows = slice(3 * k, 3 * k + 3)
+            rate = A[rows] @ flat + q[rows]
+            modified = rate.copy()
+            modified[0] += friction * np.hypot(rate[1], rate[2])
+            flat[rows] = project_on_cone((flat[rows] - step[k] * modified)[None], friction)[0]
+    return flat.reshape(count, 3)
+
+
+def solve_coulomb(matrix: np.ndarray, free_rate: np.ndarray, friction: float, *,
+                  tolerance: float, regularization: float, initial: np.ndarray | None = None,
+                  max_iterations: int = NEWTON_ITERATIONS) -> CoulombResult:
+    """Solve the Coulomb contact problem w = A F + q for K contacts (module docstring).
+
+    matrix: (3K, 3K) A = J M J^T over the rows (n, t1, t2) of each contact [1/L];
+    free_rate: (3K,) q [U0]; friction: chi >= 0; initial: (K, 3) starting forces, or None
+    for the frictionless LCP's normal forces. Raises FrictionError when the residual
+    (rates, relative to max(|q|, 1)) stays above `tolerance`, or when the contacts cannot
+    all be held apart.
+    """
+    A = np.asarray(matrix, np.float64)
+    q = np.asarray(free_rate, np.float64)
+    count = q.size // 3
+    if count == 0:
+        empty = np.zeros((0, 3))
+        return CoulombResult(empty, empty.copy(), np.zeros(0, bool), 0, 0.0, False)
+    scale = max(float(np.max(np.abs(q))), 1.0)
+    diagonal = np.diag(A)
+    mean = float(np.mean(diagonal))
+    if not mean > 0.0:
+        if np.all(q[0::3] >= -tolerance * scale):
+            zero = np.zeros((count, 3))
+            return CoulombResult(zero, q.reshape(-1, 3).copy(), np.zeros(count, bool), 0, 0.0, False)
+        raise FrictionError("frictional contact problem is infeasible: contacts with zero mobility are closing")
+    A_reg = A + regularization * mean * np.eye(3 * count)
+    rho = 1.0 / np.maximum(diagonal.reshape(count, 3).mean(axis=1), 1e-300)
+    iterations, fallback = 0, False
+    converged = False
+    if initial is not None:                    # the last step's forces (a few iterations: near, or not)
+        force, used, residual, converged = _newton(A_reg, q, rho, friction, np.asarray(initial, float).copy(),
+                                                   tolerance, scale, min(max_iterations, WARM_ITERATIONS))
+        iterations += used
+    if not converged:                          # the frictionless LCP's normal forces
+        normal = solve_lcp(A[0::3, 0::3], q[0::3], tolerance=tolerance, regularization=regularization)
+        start = np.zeros((count, 3))
+        start[:, 0] = normal.force
+        force, used, residual, converged = _newton(A_reg, q, rho, friction, start, tolerance, scale,
+                                                   max_iterations)
+        iterations += normal.iterations + used
+    if not converged:
+        fallback = True
+        guess = _gauss_seidel(A_reg, q, friction, project_on_cone(force, friction), GAUSS_SEIDEL_SWEEPS)
+        force, used, residual, converged = _newton(A_reg, q, rho, friction, guess, tolerance, scale,
+                                                   max_iterations)
+        iterations += GAUSS_SEIDEL_SWEEPS + used
+    if not converged or not np.all(np.isfinite(force)):
+        raise FrictionError(
+            f"frictional contact solve did not converge: residual {residual:.3e} > tolerance "
+            f"{tolerance:.1e} after {iterations} iterations and the Gauss-Seidel fallback "
+            f"({count} contacts, friction {friction:g})")
+    # round onto the cone: N >= 0 and |T| <= chi N hold exactly, not to the tolerance
+    force[:, 0] = np.maximum(force[:, 0], 0.0)
+    size = np.linalg.norm(force[:, 1:], axis=1)
+    over = size > friction * force[:, 0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        force[over, 1:] *= (friction * force[over, 0] / size[over])[:, None]
+    rate = (A @ force.ravel() + q).reshape(-1, 3)
+    _, pieces = _alart_curnier(force, (A_reg @ force.ravel() + q).reshape(-1, 3), rho, friction)
+    sliding = pieces[4] & (force[:, 0] > 0.0)
+    violation = -float(np.min(rate[:, 0]))
+    if violation > 1e-6 * scale:
+        raise FrictionError(f"frictional contact problem is infeasible: the contacts cannot all be held "
+                            f"apart (closing rate {violation:.3e} remains; {count} contacts)")
+    return CoulombResult(force, rate, sliding, iterations, residual, fallback)
+
+
+# ---------------------------------------------------------------- contact frames and the system
+
+def tangent_frames(normal: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit tangents (t1, t2), (K, 3) each, of contacts with unit normals n: t1 along the part
+    of fibre b's axis `axis` normal to n (where that is shorter than 1e-6, the coordinate axis
+    least aligned with n), t2 = n ^ t1. The disk law is isotropic: the frame only names axes."""
+    t1 = axis - np.einsum("ij,ij->i", axis, normal)[:, None] * normal
+    size = np.linalg.norm(t1, axis=1)
+    poor = size < 1e-6
+    if np.any(poor):
+        spare = np.eye(3)[np.argmin(np.abs(normal[poor]), axis=1)]
+        t1[poor] = spare - np.einsum("ij,ij->i", spare, normal[poor])[:, None] * normal[poor]
+        size[poor] = np.linalg.norm(t1[poor], axis=1)
+    t1 /= size[:, None]
+    return t1, np.cross(normal, t1)
+
+
+@dataclass
+class FrictionalSystem:
+    """The 3-row-per-contact system of `rows` over the sphere (translation and rotation) and `bodies`."""
+    rows: np.ndarray
+    bodies: np.ndarray
+    gap: np.ndarray          # (K,) [L]
+    frames: np.ndarray       # (K, 3, 3): n, t1, t2 of each contact (rows of the 3 x 3)
+    cross_norm: np.ndarray   # (K,)
+    jacobian: np.ndarray     # (3K, 3 + 6 m): rates from the sphere's U and the fibres
+    spin_jacobian: np.ndarray  # (3K, 3): rates from the sphere's omega
+    mobility_jt: np.ndarray  # (3 + 6 m, 3K)
+    spin_jt: np.ndarray      # (3, 3K): omega per unit force of each row
+
+    @property
+    def delassus(self) -> np.ndarray:
+        """A = J M J^T + J_omega M_omega J_omega^T (3K, 3K) [1/L]."""
+        return self.jacobian @ self.mobility_jt + self.spin_jacobian @ self.spin_jt
+
+
+def assemble_frictional(model, state, rows, bodies, mobility) -> FrictionalSystem:
+    """The frictional contact system of the contacts `rows` acting on the sphere and `bodies`."""
+    gap, lam, normal, cross_norm = contact_geometry(model, state, rows)
+    pairs = state.contacts.pairs[rows]
+    t1, t2 = tangent_frames(normal, state.directions[pairs[:, 1]]) if len(rows) else (normal, normal)
+    frames = np.stack([normal, t1, t2], axis=1)                      # (K, 3, 3)
+    directions = frames.reshape(-1, 3)
+    matrix = jacobian(np.repeat(pairs, 3, axis=0), np.repeat(lam, 3, axis=0), directions, bodies,
+                      model.fibre_count)
+    # the sphere's contact point -a n turns with omega: d.(omega ^ (-a n)) = -a (n ^ d).omega
+    spin = np.zeros((3 * len(rows), 3))
+    with_sphere = np.repeat(pairs[:, 0] == SPHERE, 3)
+    radius = 0.5 * model.sphere_diameter
+    spin[with_sphere] = -radius * np.cross(np.repeat(normal, 3, axis=0)[with_sphere], directions[with_sphere])
+    mobility_jt = mobility.apply(state, bodies, matrix.T)
+    spin_jt = mobility.sphere_rotational * spin.T
+    return FrictionalSystem(rows, bodies, gap, frames, cross_norm, matrix, spin, mobility_jt, spin_jt)
+
+
+# ---------------------------------------------------------------- the velocity solve of a step
+
+def _initial_forces(frames, keys, warm_start):
+    """Starting forces (K, 3) in the contact frames from the last step's world-frame forces,
+    or None when no contact persists (then the frictionless LCP gives the start)."""
+    if warm_start is None or len(warm_start[0]) == 0 or len(keys) == 0:
+        return None
+    known, vectors = warm_start
+    slot = np.minimum(np.searchsorted(known, keys), len(known) - 1)
+    hit = known[slot] == keys
+    if not np.any(hit):
+        return None
+    world = np.where(hit[:, None], vectors[slot], 0.0)
+    return np.einsum("kij,kj->ki", frames, world)
+
+
+def solve_frictional_contacts(model, state, mobility, numerics, counters, warm_start=None,
+                              baumgarte: bool = True):
+    """Contact forces and velocities with Coulomb friction chi = physics.friction (solve_coulomb).
+
+    As solver.solve_contacts (movers, Baumgarte term, breaking zero-force separating
+    contacts, dropping parallel side contacts), with three rows per contact and the
+    sphere's rotation. warm_start: (sorted pair keys, (K, 3) world-frame forces) of the last
+    step. `baumgarte=False` leaves out the term that lets a positive gap close over one
+    maximum step (the midpoint's half-step state lies O(dt^2) off the contacts; the allowance
+    would lower the normal forces, and so the friction bounds, by O(dt)). Returns a solver.ContactSolve whose `friction` holds the tangential forces and
+    `sliding` the contacts on the rim of the friction disk.
+    """
+    from .solver import ContactSolve
+
+    friction = model.scene.physics.friction
+    with single_threaded_blas(3 * len(state.contacts)):
+        contacts = state.contacts
+        iterations = 0
+        while True:
+            cluster = contacts.sphere_cluster()
+            movers = mobility.movers(state, cluster)
+            rows = rows_on(state, movers)
+            touched = contacts.pairs[rows].ravel()
+            bodies = mobility.coupled(movers, touched[touched >= 0])
+            system = assemble_frictional(model, state, rows, bodies, mobility)
+            free = mobility.free_velocity(state, bodies)
+            q = (system.jacobian @ free).reshape(-1, 3)
+            if baumgarte:
+                q[:, 0] += np.maximum(system.gap - numerics.gap_tolerance, 0.0) / numerics.max_step
+            keys = pair_keys(contacts.pairs[rows], model.fibre_count)
+            initial = _initial_forces(system.frames, keys, warm_start)
+            result = solve_coulomb(system.delassus, q.ravel(), friction, tolerance=numerics.lcp_tolerance,
+                                   regularization=numerics.lcp_regularization, initial=initial,
+                                   max_iterations=numerics.friction_iterations)
+            iterations += result.iterations
+            counters.friction_solves += 1
+            counters.friction_iterations_max = max(counters.friction_iterations_max, result.iterations)
+            counters.friction_fallbacks += int(result.fallback)
+            broken = (result.force[:, 0] <= 0.0) & (result.rate[:, 0] > numerics.break_rate)
+            parallel = system.cross_norm < numerics.parallel_limit
+            drop = broken | parallel
+            if not np.any(drop):
+                break
+            counters.broken_by_force += int(np.count_nonzero(broken))
+            counters.broken_parallel += int(np.count_nonzero(parallel & ~broken))
+            keep = np.ones(len(contacts), bool)
+            keep[rows[drop]] = False
+            contacts.keep(keep)
+            if np.any(parallel & ~broken):        # it may have carried force: solve again without it
+                continue
+            # the broken contacts carried no force: the solution stands without them
+            break
+        kept = ~drop
+        if np.any(drop):     # rows of the contacts kept, in the contact list after contacts.keep
+            pairs_active = contacts.pairs[np.searchsorted(np.flatnonzero(keep), rows[kept])]
+        else:
+            pairs_active = contacts.pairs[rows]
+        flat = result.force.ravel()
+        generalized = free + system.mobility_jt @ flat
+        spin = system.spin_jt @ flat
+        world = np.einsum("kij,ki->kj", system.frames, result.force)          # (K, 3) on body a
+        tangential = world - result.force[:, :1] * system.frames[:, 0]
+        slip = np.einsum("kij,ki->kj", system.frames[:, 1:], result.rate[:, 1:])   # (K, 3) a relative to b
+        movers_after = mobility.movers(state, contacts.sphere_cluster())
+        blocks = generalized[3:].reshape(len(bodies), 2, 3)
+        if len(bodies) != len(movers):        # movers the contacts do not push keep their free velocity
+            everyone = mobility.free_velocity(state, movers)[3:].reshape(len(movers), 2, 3).copy()
+            everyone[np.searchsorted(movers, bodies)] = blocks
+            blocks = everyone
+        moving = np.isin(movers, movers_after)
+        velocities = Velocities(generalized[0:3].copy(), movers[moving], blocks[moving, 0], blocks[moving, 1],
+                                sphere_spin=spin)
+        return ContactSolve(velocities, cluster, result.force[kept, 0], pairs_active, iterations,
+                            friction=tangential[kept], sliding=result.sliding[kept],
+                            force_vectors=world[kept], slip=slip[kept])
