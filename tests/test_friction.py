@@ -151,7 +151,8 @@ def test_frictional_dense_run_keeps_every_invariant():
     assert checker.min_gap >= -1e-9
     assert checker.max_upward_speed <= 1e-9 and checker.max_rise <= 1e-9   # W.U = dissipation >= 0
     assert checker.max_friction_ratio <= 1.0 + 1e-12                       # (6.3)
-    assert checker.min_friction_dissipation >= -1e-9
+    assert checker.min_friction_dissipation >= 0.0                         # sliding: exactly
+    assert checker.max_sticking_slip <= scene.numerics.friction_tolerance   # sticking: to the solve's tolerance
     assert checker.sliding > 0 and checker.max_misalignment <= 1e-9        # (6.4)
     counts = summary["friction"]
     assert counts["solves"] >= summary["steps"]

@@ -36,15 +36,28 @@ whose zeros are exactly the states above, with the exact (round) friction disk: 
 polyhedral cone, so the friction opposes the slip exactly. They are solved by a
 semismooth Newton method with an Armijo line search on |Phi / rho|^2: quadratic near the
 solution, a few iterations from the last step's forces (where that start fails, Newton
-starts again from the frictionless LCP's normal forces). Each iteration is one dense solve
-of the 3K system, as the frictionless pivoting is. The paper's fixed/sliding iteration
+starts again from the frictionless LCP's normal forces). At a contact near the rim of its
+friction disk the function is not differentiable and both branches (stick and slide) are
+elements of its generalized Jacobian; where the line search fails on the iterate's
+branches, the other is tried (`_branch_choices`; without it one of three nL^3 = 12
+realizations of benchmarks/friction.py stops unconverged). Each iteration is one dense
+solve of the 3K system, as the frictionless pivoting is. The paper's fixed/sliding iteration
 (all contacts fixed, switch violators, repeat) guesses the sliding directions from the
 previous iterate and needs an outer loop on them; here the stick, slide and separation
 branches and the directions are all Newton unknowns. Where Newton fails (a line search
 that stalls, or the iteration budget), projected Gauss-Seidel on the cone (with De
 Saxce's modified velocity) takes over and Newton polishes its result; a solve that still
-misses the tolerance raises FrictionError, which stops the run with status
-`solver_failed`. Starting guess: the last step's forces of the contacts that persist,
+misses numerics.friction_tolerance raises FrictionError, which stops the run with status
+`solver_failed`. That tolerance (1e-7 of the rate scale by default, against the LCP's
+1e-10) is looser because of statically indeterminate loops: sticking contacts that close
+a loop of fibres carry internal forces that move nothing (the null space of A), fixed
+only by the regularization's compliance; where such a loop has a contact on the
+stick-slip boundary, Newton and Gauss-Seidel (at a rate of eps per sweep) resolve it
+slowly. Dense runs (nL^3 = 12) need about 1e-7 (benchmarks/friction.md); the rates are
+then right to 1e-7 U0. The gap term that lets positive gaps close over a maximum step
+enters only through its part in the range of A (`_in_range`): its part along a loop's
+null space no force can meet, and it would force the loop to slip at a rate set by the
+gaps' rounding. Starting guess: the last step's forces of the contacts that persist,
 else the frictionless LCP's normal forces. As in the frictionless solve the matrix is
 regularized by eps I (numerics.lcp_regularization of the mean diagonal): a contact
 compliance that makes redundant contacts harmless.
@@ -63,7 +76,7 @@ from .state import SPHERE, Velocities, pair_keys
 
 NEWTON_ITERATIONS = 60        # per solve, before the Gauss-Seidel fallback
 WARM_ITERATIONS = 12          # from the last step's forces, before starting again from the LCP's
-GAUSS_SEIDEL_SWEEPS = 3000    # of the fallback
+GAUSS_SEIDEL_SWEEPS = 500     # of the fallback (it reaches about 1e-8 of the rate scale in a few hundred)
 ARMIJO = 1e-4
 
 
@@ -142,6 +155,19 @@ def _newton_matrix(A, rho, friction, pieces):
     return G
 
 
+def _branch_choices(pieces, near=1e-3):
+    """The elements of the generalized Jacobian to try: the branches of the iterate, and, where
+    some contact lies within `near` (relative) of the friction disk's rim, the same with those
+    contacts on the other branch (stick for slide and back): at the rim, where a contact on
+    the stick-slip boundary brings the iterates, both are elements of it, and the line
+    search can stall on one of them."""
+    pressed, radius, trial, size, slide = pieces
+    yield pieces
+    rim = pressed & (np.abs(size - radius) <= near * np.maximum(radius, 1e-300))
+    if np.any(rim):
+        yield pressed, radius, trial, size, slide ^ rim
+
+
 def _residual(phi, rho, scale):
     return float(np.max(np.abs(phi / rho[:, None]))) / scale if phi.size else 0.0
 
@@ -159,23 +185,31 @@ def _newton(A, q, rho, friction, force, tolerance, scale, limit):
             return force, iteration, residual, True
         if iteration == limit:
             break
-        G = _newton_matrix(A, rho, friction, pieces)
-        try:
-            step = scipy.linalg.solve(G, -phi.ravel(), check_finite=False).reshape(-1, 3)
-        except (np.linalg.LinAlgError, ValueError):
-            step = np.linalg.lstsq(G, -phi.ravel(), rcond=None)[0].reshape(-1, 3)
-        if not np.all(np.isfinite(step)):
+        best = None
+        for branches in _branch_choices(pieces):
+            G = _newton_matrix(A, rho, friction, branches)
+            try:
+                step = scipy.linalg.solve(G, -phi.ravel(), check_finite=False).reshape(-1, 3)
+            except (np.linalg.LinAlgError, ValueError):
+                step = np.linalg.lstsq(G, -phi.ravel(), rcond=None)[0].reshape(-1, 3)
+            if not np.all(np.isfinite(step)):
+                continue
+            length = 1.0
+            while length > 1e-10:
+                trial = force + length * step
+                trial_phi, trial_pieces, trial_merit = evaluate(trial)
+                if trial_merit <= (1.0 - 2.0 * ARMIJO * length) * merit:
+                    break
+                length *= 0.5
+            else:
+                continue                           # the line search stalled on this branch
+            if best is None or trial_merit < best[3]:
+                best = (trial, trial_phi, trial_pieces, trial_merit)
+            if length == 1.0:
+                break                              # a full step: no need for the other branch
+        if best is None:
             break
-        length = 1.0
-        while length > 1e-10:
-            trial = force + length * step
-            trial_phi, trial_pieces, trial_merit = evaluate(trial)
-            if trial_merit <= (1.0 - 2.0 * ARMIJO * length) * merit:
-                break
-            length *= 0.5
-        else:
-            break                                  # the line search stalled
-        force, phi, pieces, merit = trial, trial_phi, trial_pieces, trial_merit
+        force, phi, pieces, merit = best
     return force, limit, _residual(phi, rho, scale), False
 
 
@@ -223,29 +257,37 @@ def solve_coulomb(matrix: np.ndarray, free_rate: np.ndarray, friction: float, *,
     A_reg = A + regularization * mean * np.eye(3 * count)
     rho = 1.0 / np.maximum(diagonal.reshape(count, 3).mean(axis=1), 1e-300)
     iterations, fallback = 0, False
-    converged = False
+    attempts = []                              # (residual, force) of every attempt: the best is kept
     if initial is not None:                    # the last step's forces (a few iterations: near, or not)
         force, used, residual, converged = _newton(A_reg, q, rho, friction, np.asarray(initial, float).copy(),
                                                    tolerance, scale, min(max_iterations, WARM_ITERATIONS))
         iterations += used
-    if not converged:                          # the frictionless LCP's normal forces
+        attempts.append((residual, force))
+    if not any(r <= tolerance for r, _ in attempts):      # the frictionless LCP's normal forces
         normal = solve_lcp(A[0::3, 0::3], q[0::3], tolerance=tolerance, regularization=regularization)
         start = np.zeros((count, 3))
         start[:, 0] = normal.force
         force, used, residual, converged = _newton(A_reg, q, rho, friction, start, tolerance, scale,
                                                    max_iterations)
         iterations += normal.iterations + used
-    if not converged:
+        attempts.append((residual, force))
+    if not any(r <= tolerance for r, _ in attempts):
         fallback = True
-        guess = _gauss_seidel(A_reg, q, friction, project_on_cone(force, friction), GAUSS_SEIDEL_SWEEPS)
+        best = min(attempts, key=lambda a: a[0])[1]
+        guess = _gauss_seidel(A_reg, q, friction, project_on_cone(best, friction), GAUSS_SEIDEL_SWEEPS)
+        attempts.append((_residual(_alart_curnier(guess, (A_reg @ guess.ravel() + q).reshape(-1, 3), rho,
+                                                  friction)[0], rho, scale), guess))
         force, used, residual, converged = _newton(A_reg, q, rho, friction, guess, tolerance, scale,
                                                    max_iterations)
         iterations += GAUSS_SEIDEL_SWEEPS + used
-    if not converged or not np.all(np.isfinite(force)):
+        attempts.append((residual, force))
+    residual, force = min(attempts, key=lambda a: a[0])
+    force = force.copy()
+    if not residual <= tolerance or not np.all(np.isfinite(force)):
         raise FrictionError(
-            f"frictional contact solve did not converge: residual {residual:.3e} > tolerance "
-            f"{tolerance:.1e} after {iterations} iterations and the Gauss-Seidel fallback "
-            f"({count} contacts, friction {friction:g})")
+            f"frictional contact solve did not converge: residual {residual:.3e} > "
+            f"numerics.friction_tolerance {tolerance:.1e} after {iterations} iterations and the "
+            f"Gauss-Seidel fallback ({count} contacts, friction {friction:g})")
     # round onto the cone: N >= 0 and |T| <= chi N hold exactly, not to the tolerance
     force[:, 0] = np.maximum(force[:, 0], 0.0)
     size = np.linalg.norm(force[:, 1:], axis=1)
@@ -319,6 +361,21 @@ def assemble_frictional(model, state, rows, bodies, mobility) -> FrictionalSyste
 
 # ---------------------------------------------------------------- the velocity solve of a step
 
+def _in_range(A, vector):
+    """The part of `vector` in the range of the symmetric PSD A (eigenvalues above 1e-12 of the
+    largest): the gap term's part that contact forces can meet. Its part in the null space of
+    A (a loop of sticking contacts whose gaps differ) no force can change, and left in it would
+    force slip at a rate set by the gaps' rounding, on the stick-slip boundary."""
+    if not np.any(vector):
+        return vector
+    values, vectors = np.linalg.eigh(A)
+    keep = values > 1e-12 * max(float(values.max(initial=0.0)), np.finfo(float).tiny)
+    if np.all(keep):
+        return vector
+    basis = vectors[:, keep]
+    return basis @ (basis.T @ vector)
+
+
 def _initial_forces(frames, keys, warm_start):
     """Starting forces (K, 3) in the contact frames from the last step's world-frame forces,
     or None when no contact persists (then the frictionless LCP gives the start)."""
@@ -361,16 +418,19 @@ def solve_frictional_contacts(model, state, mobility, numerics, counters, warm_s
             free = mobility.free_velocity(state, bodies)
             q = (system.jacobian @ free).reshape(-1, 3)
             if baumgarte:
-                q[:, 0] += np.maximum(system.gap - numerics.gap_tolerance, 0.0) / numerics.max_step
+                closing = np.zeros((len(rows), 3))
+                closing[:, 0] = np.maximum(system.gap - numerics.gap_tolerance, 0.0) / numerics.max_step
+                q += _in_range(system.delassus, closing.ravel()).reshape(-1, 3)
             keys = pair_keys(contacts.pairs[rows], model.fibre_count)
             initial = _initial_forces(system.frames, keys, warm_start)
-            result = solve_coulomb(system.delassus, q.ravel(), friction, tolerance=numerics.lcp_tolerance,
+            result = solve_coulomb(system.delassus, q.ravel(), friction, tolerance=numerics.friction_tolerance,
                                    regularization=numerics.lcp_regularization, initial=initial,
                                    max_iterations=numerics.friction_iterations)
             iterations += result.iterations
             counters.friction_solves += 1
             counters.friction_iterations_max = max(counters.friction_iterations_max, result.iterations)
             counters.friction_fallbacks += int(result.fallback)
+            counters.friction_residual_max = max(counters.friction_residual_max, result.residual)
             broken = (result.force[:, 0] <= 0.0) & (result.rate[:, 0] > numerics.break_rate)
             parallel = system.cross_norm < numerics.parallel_limit
             drop = broken | parallel

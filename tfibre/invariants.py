@@ -12,9 +12,10 @@ not the engine's event detection, and looks at every pair within 1 L of a
 moved fibre (cost: moved fibres x all fibres per step).
 
 With friction (report.friction set) also: the largest |T| / (chi N) (at most 1,
-(6.3)), the smallest frictional dissipation -T.v_slip of a contact (>= 0), and the
-largest misalignment 1 + T.v_slip / (|T| |v_slip|) of a sliding contact (0: the
-friction opposes the slip exactly, (6.4)).
+(6.3)), the smallest frictional dissipation -T.v_slip of a sliding contact (>= 0),
+the largest misalignment 1 + T.v_slip / (|T| |v_slip|) of a sliding contact (0: the
+friction opposes the slip exactly, (6.4)), and the largest slip speed of a sticking
+contact (0 to the frictional solve's tolerance, (6.2)).
 
 Pairs within 1e-6 rad of parallel never count as crossing (their triple
 product is round-off and their closest points are not defined), nor do lines
@@ -48,7 +49,8 @@ class InvariantChecker:
         self.nan = False
         self.previous = None
         self.max_friction_ratio = 0.0            # |T| / (chi N)
-        self.min_friction_dissipation = math.inf  # -T.v_slip per contact [mu U0^2 L]
+        self.min_friction_dissipation = math.inf  # -T.v_slip per sliding contact [mu U0^2 L]
+        self.max_sticking_slip = 0.0             # |v_slip| of a sticking contact [U0]
         self.max_misalignment = 0.0              # 1 + cos(angle between T and v_slip), sliding
         self.sliding = 0                         # sliding contacts seen
 
@@ -97,9 +99,13 @@ class InvariantChecker:
         self.max_friction_ratio = max(self.max_friction_ratio, float(np.max(size[~pressed], initial=0.0)) * math.inf
                                       if np.any(size[~pressed] > 0) else self.max_friction_ratio)
         power = -np.einsum("ij,ij->i", report.friction, report.slip)
-        self.min_friction_dissipation = min(self.min_friction_dissipation, float(power.min()))
-        slides = report.sliding & (size > 0)
         speed = np.linalg.norm(report.slip, axis=1)
+        sticking = pressed & ~report.sliding
+        if np.any(report.sliding):
+            self.min_friction_dissipation = min(self.min_friction_dissipation, float(power[report.sliding].min()))
+        if np.any(sticking):
+            self.max_sticking_slip = max(self.max_sticking_slip, float(speed[sticking].max()))
+        slides = report.sliding & (size > 0)
         slides &= speed > 0
         if np.any(slides):
             self.sliding += int(np.count_nonzero(slides))

@@ -231,6 +231,7 @@ class Numerics:
     max_zero_steps: int = 20_000      # consecutive zero steps before a run is declared stalled
     moving_fibres: str = "cluster"    # "cluster" (section 2.5) or "all" (benchmark: every fibre moves)
     friction_iterations: int = 60     # Newton iterations of a frictional solve before its fallback
+    friction_tolerance: float = 1e-7  # residual accepted from a frictional solve (rates / max(|q|, 1))
 
 
 @dataclass(frozen=True)
@@ -358,6 +359,7 @@ _RULES: dict[tuple[str, str], _Rule] = {
                                         "an integer in [1, 1000]"),
     ("numerics", "zero_step"): (lambda v: 0 < v <= 1e-6, "zero step out of range", "> 0 and <= 1e-6"),
     ("numerics", "max_zero_steps"): (lambda v: v >= 1, "at least one zero step is needed", "an integer >= 1"),
+    ("numerics", "friction_tolerance"): (lambda v: 0 < v <= 1e-3, "tolerance out of range", "> 0 and <= 1e-3"),
     ("numerics", "friction_iterations"): (lambda v: 1 <= v <= 10_000, "friction iterations out of range",
                                           "an integer in [1, 10000]"),
     ("numerics", "moving_fibres"): (lambda v: v in ("cluster", "all"), "unknown moving-fibre rule",

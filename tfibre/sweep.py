@@ -184,7 +184,7 @@ def _integer(table: dict, key: str, default: Any, minimum: int, where: str) -> i
 LATER_NUMERICS = ("preset", "integrator", "max_wall_seconds", "break_rate", "parallel_limit", "end_margin", "event_window", "slide_samples",
                   "touch_tolerance", "touch_iterations", "lcp_regularization", "lcp_warm_start",
                   "projection_sweeps", "zero_step", "max_zero_steps", "moving_fibres",
-                  "friction_iterations")
+                  "friction_iterations", "friction_tolerance")
 
 
 def scene_digest(scene: dict) -> str:
