@@ -1,6 +1,7 @@
 """The paper's figures without hydrodynamic interactions: tables (markdown + CSV) and PNG plots.
 
     python demos/figures.py fig6|fig9|fig10|fig11|fig13|fig14|all [--quick] [--realizations N] [--max-sigma S]
+                            [--max-concentration C]
                             [--workers N] [--scheduler tcp://host:8786] [--out demos/results]
 
 fig6   C_d - 1 against nL^3 up to 12 (sigma = 0.5, r = 20, 8 x 8 column, 64 L high for
@@ -190,9 +191,13 @@ def fig14_uses() -> list:
     high = Group("fig14-h32", keys(32.0), {"fibres.concentration": [2.0, 4.0, 8.0, 12.0, 24.0, 48.0, 120.0],
                                            "physics.friction": chi}, 10,
                  "Fig. 14, nL^3 > 1: sigma = 0.5, r = 20, 8 x 8 x 32, no hydrodynamics, chi = 0 and 0.4.")
+    # which contacts' friction raises the dilute drag: chi at fibre-fibre and at sphere-fibre contacts apart
+    split = Group("fig14-split", {**keys(64.0), "fibres.concentration": 1.0},
+                  {"physics.friction": chi, "physics.sphere_friction": chi}, 25,
+                  "Fig. 14, which contacts: nL^3 = 1, 8 x 8 x 64, chi at fibre-fibre and sphere-fibre contacts apart.")
     quick = {0.25, 0.5, 1.0, 2.0, 4.0, 12.0}
     pick = lambda v: v["fibres.concentration"] in quick
-    return [Use(low, None, pick, 8), Use(high, None, pick, 4)]
+    return [Use(low, None, pick, 8), Use(high, None, pick, 4), Use(split, None, lambda v: True, 8)]
 
 
 # ---------------------------------------------------------------- running and collecting
@@ -204,10 +209,12 @@ class Run:
     sweeps: list = field(default_factory=list)      # restricted Sweeps, one per use
     kept: list = field(default_factory=list)        # point indices per use
     skipped: list = field(default_factory=list)     # sphere diameters left out by --max-sigma
+    skipped_concentrations: list = field(default_factory=list)   # left out by --max-concentration
     wall: float = 0.0
 
 
-def prepare(uses: list, quick: bool, realizations: int | None, max_sigma: float | None = None) -> Run:
+def prepare(uses: list, quick: bool, realizations: int | None, max_sigma: float | None = None,
+            max_concentration: float | None = None) -> Run:
     run = Run(list(uses), [])
     for use in uses:
         use.group.write()      # every sweep file of the figure, so each can be run alone
@@ -215,6 +222,10 @@ def prepare(uses: list, quick: bool, realizations: int | None, max_sigma: float 
         keep = use.keep_quick if quick else (use.keep_full or (lambda v: True))
         if keep is None:
             continue
+        if max_concentration is not None:
+            dense = [c for c in use.group.grid.get("fibres.concentration", []) if c > max_concentration]
+            run.skipped_concentrations += dense
+            keep = (lambda k: lambda v: k(v) and v.get("fibres.concentration", 0.0) <= max_concentration)(keep)
         if max_sigma is not None and use.group.fixed["sphere.diameter"] > max_sigma:
             run.skipped.append(use.group.fixed["sphere.diameter"])
             continue
@@ -290,7 +301,13 @@ def header(title: str, args, run: Run, rows: list, estimate: tuple, name: str) -
     else:
         if run.skipped:
             command += f" --max-sigma {args.max_sigma:g}"
+        if run.skipped_concentrations:
+            command += f" --max-concentration {args.max_concentration:g}"
         lines += [f"Full run (`{command}`): {done} realizations completed of {total}.", ""]
+        if run.skipped_concentrations:
+            left = ", ".join(f"{c:g}" for c in sorted(set(run.skipped_concentrations)))
+            lines += [f"**Not run here:** nL^3 = {left} (--max-concentration {args.max_concentration:g}); "
+                      "see the README for their cost.", ""]
         if run.skipped:
             left = ", ".join(f"{s:g}" for s in sorted(set(run.skipped)))
             lines += [f"**Not run here:** sigma/L = {left} (--max-sigma {args.max_sigma:g}); these points need the "
@@ -615,7 +632,8 @@ def _slope(points):
 
 def fig14(args, run, rows):
     plt = pyplot()
-    d = drag_rows(rows)
+    split = drag_rows([r for r in rows if r["group"] == "fig14-split"])
+    d = drag_rows([r for r in rows if r["group"] != "fig14-split"])
     for x in d:
         x["chi"] = value(x["row"], "physics.friction")
     d.sort(key=lambda x: (x["chi"], x["nL3"]))
@@ -637,7 +655,7 @@ def fig14(args, run, rows):
             continue
         slopes[chi] = _slope([(x["nL3"], x["cd1"], x["cd1_ci"]) for x in mine if x["nL3"] <= 1.0])
         errorbar(ax, [x["nL3"] for x in mine], [1 + x["cd1"] for x in mine], [x["cd1_ci"] for x in mine],
-                 color=colour, marker=marker, label=f"tfibre, χ = {chi:g} (90 % CI)")
+                 color=colour, fmt=marker, label=f"tfibre, χ = {chi:g} (90 % CI)")
         grid = np.linspace(0, 1.2, 20)
         ax.plot(grid, 1 + PAPER_FIG14[chi] * grid, ":", color=colour, lw=1,
                 label=f"paper, χ = {chi:g}: 1 + {PAPER_FIG14[chi]} nL$^3$ (dilute)")
@@ -658,6 +676,16 @@ def fig14(args, run, rows):
                "| nL^3 | ratio |", "|---|---|"]
         md += [f"| {n:g} | {fmt(r, h, 3)} |" for n, r, h in ratios]
         md += ["", f"Paper at nL^3 = 120: about {PAPER_FIG14_RATIO:.2f}."]
+    if split:
+        md += ["", "Which contacts' friction matters (nL^3 = 1, 8 x 8 x 64; `physics.friction` at fibre-fibre "
+               "contacts, `physics.sphere_friction` at the sphere's):", "",
+               "| chi fibre-fibre | chi sphere-fibre | completed/total | C_d - 1 | (C_d - 1)/nL^3 | contacting fibres |",
+               "|---|---|---|---|---|---|"]
+        for x in sorted(split, key=lambda x: (value(x["row"], "physics.friction"),
+                                              value(x["row"], "physics.sphere_friction"))):
+            md.append(f"| {value(x['row'], 'physics.friction'):g} | {value(x['row'], 'physics.sphere_friction'):g} | "
+                      f"{x['completed']}/{x['asked']} | {fmt(x['cd1'], x['cd1_ci'], 3)} | "
+                      f"{fmt(x['cd1'] / x['nL3'], x['cd1_ci'] / x['nL3'], 3)} | {fmt(x['contacting'], x['contacting_ci'], 3)} |")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("nL$^3$")
@@ -689,13 +717,14 @@ def main(argv=None) -> int:
     parser.add_argument("--scheduler", help="address of a running dask.distributed scheduler")
     parser.add_argument("--out", default=os.path.join(HERE, "results"), help="folder of the tables and plots")
     parser.add_argument("--max-sigma", type=float, help="leave out the points with sigma/L above this")
+    parser.add_argument("--max-concentration", type=float, help="leave out the grid points with nL^3 above this")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     pyplot()     # fail early, before any simulation, if matplotlib is missing
     names = list(FIGURES) if args.figure == "all" else [args.figure]
     for name in names:
         uses_of, draw = FIGURES[name]
-        run = prepare(uses_of(), args.quick, args.realizations, args.max_sigma)
+        run = prepare(uses_of(), args.quick, args.realizations, args.max_sigma, args.max_concentration)
         if not args.quiet:
             print(f"{name}: {sum(len(s.jobs) for s in run.sweeps)} realization(s) in {len(run.sweeps)} sweep(s)",
                   file=sys.stderr)

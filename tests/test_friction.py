@@ -318,3 +318,31 @@ def test_a_frictional_run_stopped_and_resumed_gives_the_uninterrupted_result(tmp
     a, b = whole.to_dict(), resumed.to_dict()
     a.pop("wall_seconds"), b.pop("wall_seconds")
     assert a == b and a["friction"]["stick_to_slip"] > 0
+
+
+def test_friction_can_act_at_fibre_contacts_only_or_at_the_sphere_only():
+    """physics.sphere_friction sets chi at the sphere's contacts apart from the fibres' ("auto":
+    the same); with 0 there the sphere's contacts carry no friction and the sphere never turns."""
+    seen = {"sphere": 0, "fibres": 0}
+
+    class Watch:
+        def start(self, model, state): pass
+        def finish(self, *args): pass
+        def step(self, model, state, report):
+            if len(report.forces):
+                at_sphere = report.force_pairs[:, 0] == -1
+                assert np.all(report.friction[at_sphere] == 0.0)
+                assert np.all(report.sphere_spin == 0.0)
+                seen["sphere"] += int(np.count_nonzero(at_sphere & (report.forces > 0)))
+                seen["fibres"] += int(np.count_nonzero(np.any(report.friction[~at_sphere] != 0.0, axis=1)))
+
+    scene = load_scene("default", ["column.height=16", "fibres.concentration=5", "physics.friction=0.4",
+                                   "physics.sphere_friction=0"])
+    assert Simulation(scene, observers=(Watch(),)).run()["status"] == "completed"
+    assert seen["sphere"] > 0 and seen["fibres"] > 0
+    only_sphere = load_scene("default", ["column.height=16", "fibres.concentration=0",
+                                         "physics.sphere_friction=0.4"])
+    assert only_sphere.physics.frictional and "friction" in Simulation(only_sphere).run()
+    assert load_scene("default", ["physics.friction=0.3"]).physics.sphere_contact_friction == 0.3
+    with pytest.raises(Exception, match="physics.sphere_friction"):
+        load_scene("default", ["physics.sphere_friction=-1"])

@@ -270,7 +270,7 @@ class Simulation:
         # so the bodies that move and the contacts that hold are those of the start solve
         holding = dataclasses.replace(numerics, break_rate=math.inf)
         return solve_contacts(model, trial, self.mobility, holding, Counters(), self._warm_start,
-                              baumgarte=self.scene.physics.friction == 0.0).velocities
+                              baumgarte=not self.scene.physics.frictional).velocities
 
     def _geometry(self, rows):
         return contact_geometry(self.model, self.state, rows)

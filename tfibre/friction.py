@@ -96,8 +96,10 @@ class CoulombResult:
 
 # ---------------------------------------------------------------- the Coulomb problem w = A F + q
 
-def project_on_cone(vector: np.ndarray, friction: float) -> np.ndarray:
-    """Euclidean projection of (K, 3) (n, t1, t2) vectors on the cone |t| <= chi n."""
+def project_on_cone(vector: np.ndarray, friction) -> np.ndarray:
+    """Euclidean projection of (K, 3) (n, t1, t2) vectors on the cones |t| <= chi n (chi: a
+    number or (K,))."""
+    friction = np.broadcast_to(np.asarray(friction, np.float64), (len(vector),))
     normal, tangent = vector[:, 0], vector[:, 1:]
     size = np.linalg.norm(tangent, axis=1)
     out = vector.copy()
@@ -107,7 +109,7 @@ def project_on_cone(vector: np.ndarray, friction: float) -> np.ndarray:
     out[polar] = 0.0
     with np.errstate(invalid="ignore", divide="ignore"):
         out[outside, 0] = scale[outside]
-        out[outside, 1:] = (friction * scale[outside] / size[outside])[:, None] * tangent[outside]
+        out[outside, 1:] = (friction[outside] * scale[outside] / size[outside])[:, None] * tangent[outside]
     return out
 
 
@@ -132,6 +134,7 @@ def _newton_matrix(A, rho, friction, pieces):
     """G = B1 + B2 A, the generalized Jacobian of Phi(F) with w = A F + q (3K, 3K)."""
     pressed, radius, trial, size, slide = pieces
     count = len(rho)
+    friction = np.broadcast_to(np.asarray(friction, np.float64), (count,))
     B1 = np.zeros((count, 3, 3))
     B2 = np.zeros((count, 3, 3))
     B1[~pressed, 0, 0] = 1.0
@@ -143,7 +146,7 @@ def _newton_matrix(A, rho, friction, pieces):
         direction = trial[s] / size[s, None]                          # zeta / |zeta|
         across = np.eye(2) - direction[:, :, None] * direction[:, None, :]
         ratio = radius[s] / size[s]
-        tilt = friction * pressed[s]
+        tilt = friction[s] * pressed[s]
         B1[s, 1:, 1:] = np.eye(2) - ratio[:, None, None] * across
         B1[s, 1:, 0] = -tilt[:, None] * direction
         B2[s, 1:, 1:] = (rho[s] * ratio)[:, None, None] * across
@@ -216,6 +219,7 @@ def _newton(A, q, rho, friction, force, tolerance, scale, limit):
 def _gauss_seidel(A, q, friction, force, sweeps):
     """Projected block Gauss-Seidel on the cone with De Saxce's modified velocity."""
     count = len(force)
+    friction = np.broadcast_to(np.asarray(friction, np.float64), (count,))
     blocks = A.reshape(count, 3, count, 3)
     step = np.array([1.0 / np.linalg.eigvalsh(blocks[k, :, k, :]).max() for k in range(count)])
     flat = force.ravel().copy()
@@ -224,18 +228,18 @@ def _gauss_seidel(A, q, friction, force, sweeps):
             rows = slice(3 * k, 3 * k + 3)
             rate = A[rows] @ flat + q[rows]
             modified = rate.copy()
-            modified[0] += friction * np.hypot(rate[1], rate[2])
-            flat[rows] = project_on_cone((flat[rows] - step[k] * modified)[None], friction)[0]
+            modified[0] += friction[k] * np.hypot(rate[1], rate[2])
+            flat[rows] = project_on_cone((flat[rows] - step[k] * modified)[None], friction[k])[0]
     return flat.reshape(count, 3)
 
 
-def solve_coulomb(matrix: np.ndarray, free_rate: np.ndarray, friction: float, *,
+def solve_coulomb(matrix: np.ndarray, free_rate: np.ndarray, friction, *,
                   tolerance: float, regularization: float, initial: np.ndarray | None = None,
                   max_iterations: int = NEWTON_ITERATIONS) -> CoulombResult:
     """Solve the Coulomb contact problem w = A F + q for K contacts (module docstring).
 
     matrix: (3K, 3K) A = J M J^T over the rows (n, t1, t2) of each contact [1/L];
-    free_rate: (3K,) q [U0]; friction: chi >= 0; initial: (K, 3) starting forces, or None
+    free_rate: (3K,) q [U0]; friction: chi >= 0, one for all or (K,) per contact; initial: (K, 3) starting forces, or None
     for the frictionless LCP's normal forces. Raises FrictionError when the residual
     (rates, relative to max(|q|, 1)) stays above `tolerance`, or when the contacts cannot
     all be held apart.
@@ -243,6 +247,7 @@ def solve_coulomb(matrix: np.ndarray, free_rate: np.ndarray, friction: float, *,
     A = np.asarray(matrix, np.float64)
     q = np.asarray(free_rate, np.float64)
     count = q.size // 3
+    friction = np.broadcast_to(np.asarray(friction, np.float64), (count,)).copy()
     if count == 0:
         empty = np.zeros((0, 3))
         return CoulombResult(empty, empty.copy(), np.zeros(0, bool), 0, 0.0, False)
@@ -287,13 +292,13 @@ def solve_coulomb(matrix: np.ndarray, free_rate: np.ndarray, friction: float, *,
         raise FrictionError(
             f"frictional contact solve did not converge: residual {residual:.3e} > "
             f"numerics.friction_tolerance {tolerance:.1e} after {iterations} iterations and the "
-            f"Gauss-Seidel fallback ({count} contacts, friction {friction:g})")
+            f"Gauss-Seidel fallback ({count} contacts, friction up to {friction.max():g})")
     # round onto the cone: N >= 0 and |T| <= chi N hold exactly, not to the tolerance
     force[:, 0] = np.maximum(force[:, 0], 0.0)
     size = np.linalg.norm(force[:, 1:], axis=1)
     over = size > friction * force[:, 0]
     with np.errstate(invalid="ignore", divide="ignore"):
-        force[over, 1:] *= (friction * force[over, 0] / size[over])[:, None]
+        force[over, 1:] *= (friction[over] * force[over, 0] / size[over])[:, None]
     rate = (A @ force.ravel() + q).reshape(-1, 3)
     _, pieces = _alart_curnier(force, (A_reg @ force.ravel() + q).reshape(-1, 3), rho, friction)
     sliding = pieces[4] & (force[:, 0] > 0.0)
@@ -392,7 +397,8 @@ def _initial_forces(frames, keys, warm_start):
 
 def solve_frictional_contacts(model, state, mobility, numerics, counters, warm_start=None,
                               baumgarte: bool = True):
-    """Contact forces and velocities with Coulomb friction chi = physics.friction (solve_coulomb).
+    """Contact forces and velocities with Coulomb friction (solve_coulomb): chi =
+    physics.friction at fibre-fibre contacts, physics.sphere_contact_friction at the sphere's.
 
     As solver.solve_contacts (movers, Baumgarte term, breaking zero-force separating
     contacts, dropping parallel side contacts), with three rows per contact and the
@@ -404,7 +410,7 @@ def solve_frictional_contacts(model, state, mobility, numerics, counters, warm_s
     """
     from .solver import ContactSolve
 
-    friction = model.scene.physics.friction
+    physics = model.scene.physics
     with single_threaded_blas(3 * len(state.contacts)):
         contacts = state.contacts
         iterations = 0
@@ -423,6 +429,8 @@ def solve_frictional_contacts(model, state, mobility, numerics, counters, warm_s
                 q += _in_range(system.delassus, closing.ravel()).reshape(-1, 3)
             keys = pair_keys(contacts.pairs[rows], model.fibre_count)
             initial = _initial_forces(system.frames, keys, warm_start)
+            with_sphere = contacts.pairs[rows, 0] == SPHERE
+            friction = np.where(with_sphere, physics.sphere_contact_friction, physics.friction)
             result = solve_coulomb(system.delassus, q.ravel(), friction, tolerance=numerics.friction_tolerance,
                                    regularization=numerics.lcp_regularization, initial=initial,
                                    max_iterations=numerics.friction_iterations)

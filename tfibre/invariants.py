@@ -77,7 +77,9 @@ class InvariantChecker:
         self.negative_forces += int(np.count_nonzero(forces < 0))
         self.max_upward_speed = max(self.max_upward_speed, float(report.sphere_velocity[2]))
         if report.friction is not None and len(forces):
-            self._friction(model.scene.physics.friction, forces, report)
+            physics = model.scene.physics
+            with_sphere = np.asarray(report.force_pairs)[:, 0] == -1
+            self._friction(np.where(with_sphere, physics.sphere_contact_friction, physics.friction), forces, report)
         self.max_rise = max(self.max_rise, float(state.sphere_position[2] - self.previous.sphere_position[2]))
         self.nan |= not (np.all(np.isfinite(state.centres)) and np.all(np.isfinite(state.sphere_position)))
         moved = np.flatnonzero(np.any(state.centres != self.previous.centres, axis=1))
@@ -94,10 +96,12 @@ class InvariantChecker:
     def _friction(self, chi, forces, report):
         size = np.linalg.norm(report.friction, axis=1)
         pressed = forces > 0
-        if np.any(pressed):
-            self.max_friction_ratio = max(self.max_friction_ratio, float(np.max(size[pressed] / (chi * forces[pressed]))))
-        self.max_friction_ratio = max(self.max_friction_ratio, float(np.max(size[~pressed], initial=0.0)) * math.inf
-                                      if np.any(size[~pressed] > 0) else self.max_friction_ratio)
+        bound = chi * forces                    # chi N; a contact with none must carry no friction
+        if np.any(size[bound <= 0] > 0):
+            self.max_friction_ratio = math.inf
+        rough = bound > 0
+        if np.any(rough):
+            self.max_friction_ratio = max(self.max_friction_ratio, float(np.max(size[rough] / bound[rough])))
         power = -np.einsum("ij,ij->i", report.friction, report.slip)
         speed = np.linalg.norm(report.slip, axis=1)
         sticking = pressed & ~report.sliding

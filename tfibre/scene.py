@@ -190,10 +190,22 @@ class Column:
 @dataclass(frozen=True)
 class Physics:
     """Physics switches: fibre-fibre ``hydrodynamics`` (only False is implemented) and the
-    Coulomb ``friction`` coefficient chi = chi_s = chi_d of (6.1) at every contact (0: none)."""
+    Coulomb ``friction`` coefficient chi = chi_s = chi_d of (6.1) at fibre-fibre contacts (0:
+    none) and ``sphere_friction`` at sphere-fibre contacts ("auto": the same as ``friction``)."""
 
     hydrodynamics: bool = False
     friction: float = 0.0
+    sphere_friction: float | str = "auto"   # chi at sphere-fibre contacts; "auto": physics.friction
+
+    @property
+    def sphere_contact_friction(self) -> float:
+        """chi at sphere-fibre contacts: sphere_friction, or friction where it is "auto"."""
+        return self.friction if self.sphere_friction == "auto" else float(self.sphere_friction)
+
+    @property
+    def frictional(self) -> bool:
+        """Whether any contact has friction (the frictional solve runs)."""
+        return self.friction > 0.0 or self.sphere_contact_friction > 0.0
 
 
 @dataclass(frozen=True)
@@ -331,6 +343,8 @@ _RULES: dict[tuple[str, str], _Rule] = {
         "so a column of 15 L or less has no measurement window", "> 15"),
     ("physics", "hydrodynamics"): (lambda v: v is False, "true is not implemented yet", "false"),
     ("physics", "friction"): (lambda v: v >= 0.0, "a friction coefficient cannot be negative", ">= 0"),
+    ("physics", "sphere_friction"): (lambda v: v == "auto" or v >= 0.0, "a friction coefficient cannot be negative",
+                                     '>= 0, or "auto" (physics.friction)'),
     ("numerics", "preset"): (lambda v: v in PRESETS, "unknown preset", '"fast", "default" or "accurate"'),
     ("numerics", "integrator"): (lambda v: v in ("euler", "midpoint"), "unknown integrator",
                                  '"euler" or "midpoint"'),
@@ -372,7 +386,7 @@ _RULES: dict[tuple[str, str], _Rule] = {
 }
 
 _TYPE_NAMES = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}
-_AUTO_KEYS = {("sphere", "start_height")}    # float keys that also take the string "auto"
+_AUTO_KEYS = {("sphere", "start_height"), ("physics", "sphere_friction")}    # float keys that also take the string "auto"
 
 
 def _show(value: Any) -> str:

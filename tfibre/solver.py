@@ -264,10 +264,10 @@ def solve_contacts(model, state, mobility, numerics, counters, warm_start=None,
     its complementary set unless a contact has force and rate both within the
     pivoting threshold of zero (a contact about to break), where a warm and a
     cold start can end on different sets, equal to that threshold.
-    With physics.friction > 0 the frictional solve (friction.solve_frictional_contacts) runs;
+    With friction at any contact (physics.frictional) the frictional solve (friction.solve_frictional_contacts) runs;
     `baumgarte=False` leaves the gap term out there (the midpoint's half-step solve).
     """
-    if model.scene.physics.friction > 0.0:
+    if model.scene.physics.frictional:
         from .friction import solve_frictional_contacts
         return solve_frictional_contacts(model, state, mobility, numerics, counters, warm_start, baumgarte)
     with single_threaded_blas(len(state.contacts)):

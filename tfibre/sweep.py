@@ -198,6 +198,8 @@ def scene_digest(scene: dict) -> str:
     defaults = Numerics()
     data["numerics"] = {k: v for k, v in data.get("numerics", {}).items()
                         if not (k in LATER_NUMERICS and v == getattr(defaults, k))}
+    if data.get("physics", {}).get("sphere_friction") == "auto":
+        del data["physics"]["sphere_friction"]     # added with friction; "auto" keeps older results
     if data.get("sphere", {}).get("start_height") == "auto":
         # the default since "auto" arrived: every sphere stored before it started (and "auto"
         # still starts it) START_HEIGHT_DEFAULT above the top, so it keeps that digest

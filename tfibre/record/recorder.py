@@ -68,7 +68,7 @@ class Recorder:
             "column": [float(v) for v in model.column_size], "force_scale": self.force_scale,
             "frame_interval": self.frame_interval, "scene": model.scene.to_toml(),
             "sphere_start": [float(v) for v in state.sphere_position], "play": self.play,
-            "friction": bool(model.scene.physics.friction > 0.0)}
+            "friction": bool(model.scene.physics.frictional)}
         self._writer.handle(("start", self._info))
         self._extremes = {}                       # metric name -> (min, max) so far
         self._active = np.zeros(n, bool)         # in /fibres/moving at the last frame
