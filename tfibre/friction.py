@@ -408,18 +408,14 @@ def solve_frictional_contacts(model, state, mobility, numerics, counters, warm_s
     would lower the normal forces, and so the friction bounds, by O(dt)). Returns a solver.ContactSolve whose `friction` holds the tangential forces and
     `sliding` the contacts on the rim of the friction disk.
     """
-    from .solver import ContactSolve
+    from .solver import ContactSolve, contact_bodies, drop_contacts, step_velocities
 
     physics = model.scene.physics
     with single_threaded_blas(3 * len(state.contacts)):
         contacts = state.contacts
         iterations = 0
         while True:
-            cluster = contacts.sphere_cluster()
-            movers = mobility.movers(state, cluster)
-            rows = rows_on(state, movers)
-            touched = contacts.pairs[rows].ravel()
-            bodies = mobility.coupled(movers, touched[touched >= 0])
+            cluster, movers, rows, bodies = contact_bodies(state, mobility)
             system = assemble_frictional(model, state, rows, bodies, mobility)
             free = mobility.free_velocity(state, bodies)
             q = (system.jacobian @ free).reshape(-1, 3)
@@ -444,11 +440,7 @@ def solve_frictional_contacts(model, state, mobility, numerics, counters, warm_s
             drop = broken | parallel
             if not np.any(drop):
                 break
-            counters.broken_by_force += int(np.count_nonzero(broken))
-            counters.broken_parallel += int(np.count_nonzero(parallel & ~broken))
-            keep = np.ones(len(contacts), bool)
-            keep[rows[drop]] = False
-            contacts.keep(keep)
+            keep = drop_contacts(contacts, rows, broken, parallel, counters)
             if np.any(parallel & ~broken):        # it may have carried force: solve again without it
                 continue
             # the broken contacts carried no force: the solution stands without them
@@ -464,15 +456,10 @@ def solve_frictional_contacts(model, state, mobility, numerics, counters, warm_s
         world = np.einsum("kij,ki->kj", system.frames, result.force)          # (K, 3) on body a
         tangential = world - result.force[:, :1] * system.frames[:, 0]
         slip = np.einsum("kij,ki->kj", system.frames[:, 1:], result.rate[:, 1:])   # (K, 3) a relative to b
+        if np.any(drop):
+            cluster = contacts.sphere_cluster()
         movers_after = mobility.movers(state, contacts.sphere_cluster())
-        blocks = generalized[3:].reshape(len(bodies), 2, 3)
-        if len(bodies) != len(movers):        # movers the contacts do not push keep their free velocity
-            everyone = mobility.free_velocity(state, movers)[3:].reshape(len(movers), 2, 3).copy()
-            everyone[np.searchsorted(movers, bodies)] = blocks
-            blocks = everyone
-        moving = np.isin(movers, movers_after)
-        velocities = Velocities(generalized[0:3].copy(), movers[moving], blocks[moving, 0], blocks[moving, 1],
-                                sphere_spin=spin)
+        velocities = step_velocities(state, mobility, movers, bodies, generalized, movers_after, sphere_spin=spin)
         return ContactSolve(velocities, cluster, result.force[kept, 0], pairs_active, iterations,
                             friction=tangential[kept], sliding=result.sliding[kept],
                             force_vectors=world[kept], slip=slip[kept])

@@ -274,11 +274,7 @@ def solve_contacts(model, state, mobility, numerics, counters, warm_start=None,
         contacts = state.contacts
         pivots = 0
         while True:
-            cluster = contacts.sphere_cluster()
-            movers = mobility.movers(state, cluster)
-            rows = rows_on(state, movers)
-            touched = contacts.pairs[rows].ravel()
-            bodies = mobility.coupled(movers, touched[touched >= 0])
+            cluster, movers, rows, bodies = contact_bodies(state, mobility)
             system = assemble(model, state, rows, bodies, mobility)
             free = mobility.free_velocity(state, bodies)
             baumgarte = np.maximum(system.gap - numerics.gap_tolerance, 0.0) / numerics.max_step
@@ -296,11 +292,7 @@ def solve_contacts(model, state, mobility, numerics, counters, warm_start=None,
             if not np.any(drop):
                 pairs_active, movers_after = contacts.pairs[rows], movers
                 break
-            counters.broken_by_force += int(np.count_nonzero(broken))
-            counters.broken_parallel += int(np.count_nonzero(parallel & ~broken))
-            keep = np.ones(len(contacts), bool)
-            keep[rows[drop]] = False
-            contacts.keep(keep)
+            keep = drop_contacts(contacts, rows, broken, parallel, counters)
             if np.any(parallel & ~broken):    # a parallel contact carried force: solve again without it
                 continue
             force = force[~drop]
@@ -309,12 +301,41 @@ def solve_contacts(model, state, mobility, numerics, counters, warm_start=None,
             movers_after = mobility.movers(state, cluster)
             break
         generalized = free + system.mobility_jt @ result.force
-        sphere_velocity = generalized[0:3].copy()
-        blocks = generalized[3:].reshape(len(bodies), 2, 3)
-        if len(bodies) != len(movers):        # movers the contacts do not push keep their free velocity
-            everyone = mobility.free_velocity(state, movers)[3:].reshape(len(movers), 2, 3).copy()
-            everyone[np.searchsorted(movers, bodies)] = blocks
-            blocks = everyone
-        kept = np.isin(movers, movers_after)
-        velocities = Velocities(sphere_velocity, movers[kept], blocks[kept, 0], blocks[kept, 1])
+        velocities = step_velocities(state, mobility, movers, bodies, generalized, movers_after)
         return ContactSolve(velocities, cluster, force, pairs_active, pivots)
+
+
+def contact_bodies(state, mobility):
+    """(cluster, movers, rows, bodies) of a velocity solve: the sphere's cluster, the fibres
+    that may move, the contacts acting on the sphere or on them, and the movers whose
+    velocities those contacts change."""
+    contacts = state.contacts
+    cluster = contacts.sphere_cluster()
+    movers = mobility.movers(state, cluster)
+    rows = rows_on(state, movers)
+    touched = contacts.pairs[rows].ravel()
+    return cluster, movers, rows, mobility.coupled(movers, touched[touched >= 0])
+
+
+def drop_contacts(contacts, rows, broken, parallel, counters) -> np.ndarray:
+    """Remove the contacts rows[broken | parallel] (counted as broken by force, or dropped as
+    parallel); returns the keep mask over the contact list before the removal."""
+    counters.broken_by_force += int(np.count_nonzero(broken))
+    counters.broken_parallel += int(np.count_nonzero(parallel & ~broken))
+    keep = np.ones(len(contacts), bool)
+    keep[rows[broken | parallel]] = False
+    contacts.keep(keep)
+    return keep
+
+
+def step_velocities(state, mobility, movers, bodies, generalized, movers_after, sphere_spin=None) -> Velocities:
+    """The step's Velocities from the generalized velocity (3 + 6 m,) of the sphere and `bodies`:
+    movers the contacts do not push keep their free velocity; only `movers_after` move."""
+    sphere_velocity = generalized[0:3].copy()
+    blocks = generalized[3:].reshape(len(bodies), 2, 3)
+    if len(bodies) != len(movers):
+        everyone = mobility.free_velocity(state, movers)[3:].reshape(len(movers), 2, 3).copy()
+        everyone[np.searchsorted(movers, bodies)] = blocks
+        blocks = everyone
+    kept = np.isin(movers, movers_after)
+    return Velocities(sphere_velocity, movers[kept], blocks[kept, 0], blocks[kept, 1], sphere_spin=sphere_spin)
