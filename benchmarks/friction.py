@@ -19,7 +19,6 @@ import os
 import platform
 import subprocess
 import sys
-import time
 
 CHILD = r"""
 import json, resource, sys, time

@@ -266,7 +266,7 @@ def test_recording_shows_stick_or_slip_per_contact_and_the_friction_arrows(tmp_p
 
     path = str(tmp_path / "friction.rrd")
     scene = load_scene("default", ["column.height=16", "fibres.concentration=5", "physics.friction=0.4"])
-    forces, friction, sliding = [], [], []
+    forces = []
 
     class Collect:          # what the engine reported at each frame time
         def start(self, model, state): pass

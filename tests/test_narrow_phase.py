@@ -174,7 +174,9 @@ def check_slide(args, h, time):
         f"oracle: contact point leaves at {t[out[0]]}, before the package's time {time}")
     assert slide_overshoot(args, np.array([time]))[0] >= -tol, "not at a fibre end"
     clear = np.flatnonzero(over > tol)
-    assert clear.size and time <= t[clear[0]] + 1e-12, "a later exit than the first"
+    # no later exit than the first clear one; where the point never clearly passes an end (it
+    # rides on one within rounding, as with no relative motion), a reported exit is at that end
+    assert clear.size == 0 or time <= t[clear[0]] + 1e-12, "a later exit than the first"
 
 
 def rows(*vectors):

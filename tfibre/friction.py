@@ -70,9 +70,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from .constraints import contact_geometry, jacobian, rows_on
+from .constraints import contact_geometry, jacobian
 from .solver import LCPError, single_threaded_blas, solve_lcp
-from .state import SPHERE, Velocities, pair_keys
+from .state import SPHERE, pair_keys
 
 NEWTON_ITERATIONS = 60        # per solve, before the Gauss-Seidel fallback
 WARM_ITERATIONS = 12          # from the last step's forces, before starting again from the LCP's
