@@ -229,7 +229,7 @@ class ContactSolve:
     cluster: np.ndarray         # the sphere's cluster during the step
     forces: np.ndarray          # (K,) normal forces of the contacts kept
     force_pairs: np.ndarray     # (K, 2) their pairs
-    pivots: int                 # LCP pivots (with friction: Newton iterations) of the solves
+    pivots: int                 # LCP pivots (with friction: Newton iterations and Gauss-Seidel sweeps)
     friction: np.ndarray | None = None       # (K, 3) tangential forces on body a (friction only)
     sliding: np.ndarray | None = None        # (K,) bool: sliding (True) or sticking (friction only)
     force_vectors: np.ndarray | None = None  # (K, 3) whole contact forces on body a (friction only)
