@@ -65,6 +65,7 @@ compliance that makes redundant contacts harmless.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -192,7 +193,9 @@ def _newton(A, q, rho, friction, force, tolerance, scale, limit):
         for branches in _branch_choices(pieces):
             G = _newton_matrix(A, rho, friction, branches)
             try:
-                step = scipy.linalg.solve(G, -phi.ravel(), check_finite=False).reshape(-1, 3)
+                with warnings.catch_warnings():    # an ill-conditioned G is met by the line search
+                    warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
+                    step = scipy.linalg.solve(G, -phi.ravel(), check_finite=False).reshape(-1, 3)
             except (np.linalg.LinAlgError, ValueError):
                 step = np.linalg.lstsq(G, -phi.ravel(), rcond=None)[0].reshape(-1, 3)
             if not np.all(np.isfinite(step)):
