@@ -212,11 +212,10 @@ class Simulation:
         self._sliding = (keys, sliding)
 
     def _hold(self, solve):
-        """With friction, the pair keys of the contacts that carried force in the step: the
-        projection brings them back to the gap tolerance (Free3D.project); else None."""
-        if solve.sliding is None:
-            return None
-        return pair_keys(solve.force_pairs[solve.forces > 0.0], self.model.fibre_count)
+        """With friction, the pair keys of the contacts that carried force in the step (kept by
+        _count_stick_slip): the projection brings them back to the gap tolerance
+        (Free3D.project); else None."""
+        return None if solve.sliding is None else self._sliding[0]
 
     def _project(self, movers, hold=None) -> None:
         """The confinement's drift projection; a body it pushes onto or through another that it
@@ -226,9 +225,7 @@ class Simulation:
         model, state, numerics = self.model, self.state, self.scene.numerics
         for _ in range(numerics.projection_sweeps):
             centres, directions = state.centres[movers], state.directions[movers]
-            shift, moved = (self.confinement.project(model, state, self.mobility, movers, numerics)
-                            if hold is None else
-                            self.confinement.project(model, state, self.mobility, movers, numerics, hold))
+            shift, moved = self.confinement.project(model, state, self.mobility, movers, numerics, hold)
             self.max_projection = max(self.max_projection, shift)
             if shift == 0.0:
                 return
