@@ -62,7 +62,7 @@ BAD_INPUTS = [
     (["run", "--set", "fibres.concentration=-0.5"], "fibres.concentration"),
     (["run", "--set", "column.width=0.5"], "column.width"),
     (["run", "--set", "column.height=12"], "column.height"),
-    (["run", "--set", "physics.hydrodynamics=true"], "physics.hydrodynamics"),
+    (["run", "--set", "physics.hydrodynamics=true", "--set", "fibres.pinned=true"], "physics.hydrodynamics"),
     (["run", "--set", "physics.friction=-0.3"], "physics.friction"),
     (["run", "--set", "scene.kind=monolayer"], "scene.kind"),
     (["run", "--set", "garbage"], "garbage"),

@@ -159,7 +159,7 @@ BAD = [
     ({"column": {"depth": 0.99}}, ["column.depth = 0.99", "narrower than a fibre", ">= 1"]),
     ({"column": {"height": 15.0}}, ["column.height = 15.0", "measurement window", "> 15"]),
     ({"column": {"height": 10}}, ["column.height = 10", "measurement window", "> 15"]),
-    ({"physics": {"hydrodynamics": True}}, ["physics.hydrodynamics = True", "not implemented yet"]),
+    ({"physics": {"hydrodynamics": True, "friction": 0.4}}, ["physics.hydrodynamics = true", "not implemented with friction yet"]),
     ({"physics": {"friction": -0.3}}, ["physics.friction = -0.3", "cannot be negative"]),
     ({"scene": {"kind": "monolayer"}}, ["scene.kind = 'monolayer'", "not implemented yet", "suspension"]),
     ({"scene": {"kind": "gel"}}, ["scene.kind = 'gel'", "suspension"]),

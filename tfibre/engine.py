@@ -225,7 +225,7 @@ class Simulation:
         model, state, numerics = self.model, self.state, self.scene.numerics
         for _ in range(numerics.projection_sweeps):
             centres, directions = state.centres[movers], state.directions[movers]
-            shift, moved = self.confinement.project(model, state, self.mobility, movers, numerics, hold)
+            shift, moved = self.confinement.project(model, state, self.mobility.projection, movers, numerics, hold)
             self.max_projection = max(self.max_projection, shift)
             if shift == 0.0:
                 return

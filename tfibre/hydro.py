@@ -69,6 +69,7 @@ import math
 from typing import Sequence
 
 import numpy as np
+import scipy.linalg
 
 __all__ = [
     "M_ORDERS",
@@ -819,3 +820,231 @@ def pair_mobility_kernel(x_alpha, p_alpha, x_beta, p_beta, intervals: int | Sequ
         blocks[rows] = pair_mobility(xa[rows], pa[rows], xb[rows], pb[rows], int(count),
                                      length=length, outer="simpson")
     return blocks
+
+
+# ---------------------------------------------------------------- the engine's hydrodynamic mobility
+#
+# Generalized forces of a fibre (F, T, S): net force, torque about its centre, stresslet
+# (2.8)-(2.10); their conjugate rates (U, omega, E): centre velocity, angular velocity,
+# stretching rate E = p . (12/L^3) int s (xdot + s pdot) ds, which is zero for a rigid
+# fibre. Write G for the grand mobility from (F_sph; F, T, S of every fibre) to (U_sph; U,
+# omega, E of every fibre): the Stokes and slender-body self terms on the diagonal,
+#
+#     U = log(2r)/(4 pi L) (I + p p) F              (2.2)
+#     omega = 3 log(2r)/(pi L^3) (I - p p) T        (2.3), pdot = omega ^ p
+#     E = 6 log(2r)/(pi L^3) S                      ((2.7) . s p, integrated: the self part of 2.11)
+#
+# and the pair blocks (2.15), (2.17) (``pair_mobility``), the sphere-fibre blocks K, L of
+# (2.13) and their transposes, the Faxen terms (2.16), (2.18) (``sphere_line``) off it.
+# Rigidity E = 0 for every fibre fixes the stresslets: with A_SS the (N, N) block of G from
+# S to E, S = -A_SS^-1 E_direct, where E_direct is the stretching the other forces cause;
+# this is (2.11) for every fibre at once. The effective mobility the contact solve sees is
+# then the Schur complement G_ee - G_eS A_SS^-1 G_Se, applied column by column (``apply``).
+# Why dense: the stresslet block is N x N (2,300 fibres at nL^3 = 1 in 6 x 6 x 64: 42 MB, an
+# LU of 4e9 flops, ~0.1 s) and is factored once per configuration; every contact column then
+# costs one back-substitution. The pair integrals (N^2 blocks, computed per configuration)
+# dominate the cost; GMRES would need them too.
+
+
+def _blocks_for_pairs(xa, pa, xb, pb, intervals, near_distance, outer, kernel: bool) -> np.ndarray:
+    """pair_mobility blocks (P, 7, 7); far pairs by the Taichi kernel where `kernel` (its
+    Gegenbauer branch only: a pair with a Simpson node within FAR_RATIO * half of beta's centre
+    goes to NumPy with the `outer` rule, as does every pair without the kernel)."""
+    counts = _interval_counts(xa, xb, intervals, near_distance)
+    if kernel and len(xa):
+        from tfibre import kernels                           # lazy: Taichi only on first use
+        blocks, status = kernels.far_pair_mobility_blocks(xa, pa, xb, pb, counts)
+        near = np.flatnonzero(status != 0)
+    else:
+        blocks = np.zeros((len(xa), 7, 7))
+        near = np.arange(len(xa))
+    for count in np.unique(counts[near]):
+        rows = near[counts[near] == count]
+        blocks[rows] = pair_mobility(xa[rows], pa[rows], xb[rows], pb[rows], int(count),
+                                     near_distance=near_distance, outer=outer)
+    return blocks
+
+
+class Hydrodynamic:
+    """The mobility with long-range hydrodynamic interactions (2.5)-(2.18): every fibre moves.
+
+    Implements the engine's mobility interface (tfibre.mobility): `movers` are all fibres,
+    every velocity depends on every force (`coupled`), the free velocity is the motion of the
+    whole suspension under the sphere's weight, and `apply` is the Schur complement of the
+    stresslets described above. Lengths in L (L = 1), forces divided by the viscosity.
+
+    Per configuration (cached: the arrays are compared with those of the last computation)
+    the pair integrals of every ordered pair are computed once, keeping their stresslet
+    columns; the force and torque columns of a fibre are computed when a contact force
+    first acts on it. `refresh` > 0 [L] keeps the pair integrals while no fibre centre or
+    direction has changed by more than that since they were computed (0: every
+    configuration, the paper's method); the sphere-fibre integrals are always current.
+    `intervals` (near, far) and `near_distance` [L]: Simpson's rule of section 2.4; `outer`:
+    "auto" (graded rule for nearly touching pairs) or "simpson" (the paper's everywhere).
+    The drift projection uses `projection`, the isolated-body mobility (any positive
+    metric corrects drift; it moves only the bodies in contact).
+    """
+
+    pinned = False
+
+    def __init__(self, aspect_ratio: float, sphere_diameter: float, fibre_count: int,
+                 intervals: Sequence[int] = PAPER_INTERVALS, near_distance: float = 1.0,
+                 outer: str = "auto", refresh: float = 0.0, kernel: bool = True):
+        from .mobility import IsolatedBodies, fibre_rotational_mobility, fibre_translational_mobility, \
+            sphere_mobility, sphere_weight
+        if outer not in OUTER_RULES:
+            raise ValueError(f"outer must be one of {OUTER_RULES}, not {outer!r}")
+        self.translational = fibre_translational_mobility(aspect_ratio)
+        self.rotational = fibre_rotational_mobility(aspect_ratio)
+        self.stretching = 2.0 * self.rotational               # 6 log(2r)/pi, E per S
+        self.sphere = sphere_mobility(sphere_diameter)
+        self.weight = sphere_weight(sphere_diameter)
+        self.radius = 0.5 * sphere_diameter
+        self.fibre_count = fibre_count
+        self.intervals = tuple(int(v) for v in intervals)
+        self.near_distance = float(near_distance)
+        self.outer = outer
+        self.refresh = float(refresh)
+        self.kernel = kernel
+        self.projection = IsolatedBodies(aspect_ratio, sphere_diameter, fibre_count, rule="all")
+        self._all = np.arange(fibre_count, dtype=np.int64)
+        self._configuration = None         # (sphere, centres, directions) of the cached arrays
+        self._pairs_at = None              # (centres, directions) of the cached pair integrals
+        self.pair_computations = 0         # how often the pair integrals were computed
+        self.pair_blocks = 0               # pair blocks computed in all
+
+    # -- the interface
+    def movers(self, state, cluster: np.ndarray) -> np.ndarray:
+        """Every fibre moves in the disturbance flow."""
+        return self._all
+
+    def coupled(self, movers: np.ndarray, touched: np.ndarray) -> np.ndarray:
+        """Every mover's velocity depends on every contact force."""
+        return movers
+
+    def free_velocity(self, state, bodies: np.ndarray) -> np.ndarray:
+        """(3 + 6 N,) the motion under the sphere's weight alone: the sphere falls, the fibres
+        move in its disturbance and their stresslets' flows."""
+        forces = np.zeros((3 + 6 * len(bodies), 1))
+        forces[2, 0] = -self.weight
+        return self.apply(state, bodies, forces)[:, 0]
+
+    def apply(self, state, bodies: np.ndarray, forces: np.ndarray) -> np.ndarray:
+        """M F for generalized forces F (3 + 6 N, k) = (F_sph; per fibre sum N, sum lambda N),
+        with the stresslets eliminated; returns (3 + 6 N, k) = (U_sph; per fibre xdot, pdot)."""
+        if len(bodies) != self.fibre_count:
+            raise ValueError("the hydrodynamic mobility acts on all fibres at once")
+        self._update(state)
+        n, k = self.fibre_count, forces.shape[1]
+        p = state.directions
+        blocks = forces[3:].reshape(n, 2, 3, k)
+        force, moment = blocks[:, 0], blocks[:, 1]                       # (N, 3, k)
+        torque = np.cross(p[:, :, None], moment, axis=1)                 # T = p ^ sum lambda N
+        sphere_force = forces[0:3]
+        sources = np.flatnonzero(np.any(force != 0.0, axis=(1, 2)) | np.any(torque != 0.0, axis=(1, 2)))
+        # direct rates (U, omega, E) of every fibre (N, 7, k) and the sphere's velocity (3, k)
+        rates = np.einsum("nij,jk->nik", self._sphere_to_fibre, sphere_force)
+        sphere = self.sphere * sphere_force
+        ft = np.concatenate([force, torque], axis=1)                     # (N, 6, k)
+        for beta in sources:
+            rates += np.einsum("nij,jk->nik", self._force_columns(state, beta), ft[beta])
+            sphere += self._fibre_to_sphere[beta][:, :6] @ ft[beta]
+        pp = p[sources, :, None] * p[sources, None, :]
+        rates[sources, 0:3] += self.translational * (force[sources] + pp @ force[sources])
+        rates[sources, 3:6] += self.rotational * (torque[sources] - pp @ torque[sources])
+        # rigidity: stresslets S with E = 0, (2.11) for all fibres together
+        stresslet = -scipy.linalg.lu_solve(self._stresslet_factor, rates[:, 6], check_finite=False) \
+            if n else np.zeros((0, k))
+        rates[:, :6] += np.einsum("abj,bk->ajk", self._stresslet_columns[:, :, :6], stresslet)
+        sphere += self._fibre_to_sphere[:, :, 6].T @ stresslet
+        out = np.empty((3 + 6 * n, k))
+        out[0:3] = sphere
+        fibre = out[3:].reshape(n, 2, 3, k)
+        fibre[:, 0] = rates[:, 0:3]
+        fibre[:, 1] = np.cross(rates[:, 3:6], p[:, :, None], axis=1)     # pdot = omega ^ p
+        self.last_stresslets = stresslet
+        return out
+
+    # -- the integrals of a configuration
+    def _update(self, state) -> None:
+        current = (state.sphere_position, state.centres, state.directions)
+        if self._configuration is not None and all(np.array_equal(a, b) for a, b in zip(current, self._configuration)):
+            return
+        self._configuration = tuple(np.array(v, dtype=np.float64) for v in current)
+        x, p = self._configuration[1], self._configuration[2]
+        self._sphere_blocks(self._configuration[0], x, p)
+        if self._pairs_at is not None and self.refresh > 0.0:
+            moved = max(float(np.max(np.abs(x - self._pairs_at[0]), initial=0.0)),
+                        float(np.max(np.abs(p - self._pairs_at[1]), initial=0.0)))
+            if moved <= self.refresh:
+                return
+        self._pair_integrals(x, p)
+
+    def _sphere_blocks(self, sphere, x, p) -> None:
+        """K, L of (2.13) as (N, 7, 3) rows (U, omega, E) per unit sphere force, and their
+        transposes, the Faxen terms (2.16), (2.18): (N, 3, 7) sphere velocity per (F, T, S)."""
+        n = len(x)
+        h0, h1 = sphere_line(np.broadcast_to(sphere, x.shape) - x, p, 0.5, self.radius) if n else \
+            (np.zeros((0, 3, 3)), np.zeros((0, 3, 3)))
+        w = 12.0 * h1                                                     # (12/L^3) int s H ds
+        omega = np.cross(p[:, :, None], w, axis=1)                        # p ^ W, column by column
+        stretch = np.einsum("ni,nij->nj", p, w)[:, None, :]
+        self._sphere_to_fibre = np.concatenate([h0, omega, stretch], axis=1)
+        self._fibre_to_sphere = np.transpose(self._sphere_to_fibre, (0, 2, 1)).copy()
+
+    def _pair_integrals(self, x, p) -> None:
+        """Stresslet columns (N, N, 7) of every ordered pair, the factored stresslet block."""
+        n = len(x)
+        self._pairs_at = (x.copy(), p.copy())
+        self._force_cache = {}
+        self.pair_computations += 1
+        columns = np.zeros((n, n, 7))
+        chunk = max(1, 200_000 // max(n, 1))                              # sources per batch
+        alpha_all = np.arange(n)
+        for start in range(0, n, chunk):
+            beta = np.arange(start, min(n, start + chunk))
+            a, b = np.meshgrid(alpha_all, beta, indexing="ij")
+            a, b = a.ravel(), b.ravel()
+            off = a != b
+            a, b = a[off], b[off]
+            blocks = _blocks_for_pairs(x[a], p[a], x[b], p[b], self.intervals, self.near_distance,
+                                       self.outer, self.kernel)
+            self.pair_blocks += len(a)
+            columns[a, b] = blocks[:, :, 6]
+            self._store_force_columns(a, b, blocks, n)                    # keep F, T columns too
+        self._stresslet_columns = columns
+        matrix = columns[:, :, 6].copy()
+        matrix[alpha_all, alpha_all] += self.stretching
+        self._stresslet_factor = scipy.linalg.lu_factor(matrix, check_finite=False) if n else None
+
+    def _store_force_columns(self, a, b, blocks, n) -> None:
+        """Keep the (F, T) columns of the sources of a batch while they fit in FORCE_CACHE_BYTES."""
+        sources = np.unique(b)
+        if (len(self._force_cache) + len(sources)) * n * 42 * 8 > FORCE_CACHE_BYTES:
+            return
+        for j in sources:
+            rows = b == j
+            column = np.zeros((n, 7, 6))
+            column[a[rows]] = blocks[rows, :, :6]
+            self._force_cache[int(j)] = column
+
+    def _force_columns(self, state, beta: int) -> np.ndarray:
+        """(N, 7, 6): rates of every fibre per unit force and torque on fibre beta (its own
+        row zero: the self terms are added by `apply`), from the cached configuration."""
+        column = self._force_cache.get(int(beta))
+        if column is None:
+            x, p = self._pairs_at
+            a = np.delete(np.arange(len(x)), beta)
+            b = np.full(len(a), beta)
+            blocks = _blocks_for_pairs(x[a], p[a], x[b], p[b], self.intervals, self.near_distance,
+                                       self.outer, self.kernel)
+            self.pair_blocks += len(a)
+            column = np.zeros((len(x), 7, 6))
+            column[a] = blocks[:, :, :6]
+            self._force_cache[int(beta)] = column
+        return column
+
+
+FORCE_CACHE_BYTES = 400e6
+"""Memory for the (F, T) pair columns kept from the stresslet pass (N x N x 42 doubles in
+all: N = 1,200 fits); beyond it a fibre's columns are computed when a force first acts on it."""

@@ -103,6 +103,11 @@ class IsolatedBodies:
         self.rule = rule
         self._all = np.arange(fibre_count, dtype=np.int64)
 
+    @property
+    def projection(self) -> "IsolatedBodies":
+        """The mobility of the drift projection: this one."""
+        return self
+
     def movers(self, state, cluster: np.ndarray) -> np.ndarray:
         """Fibres free to move: the sphere's cluster, all fibres, or none (pinned)."""
         if self.pinned:
@@ -160,7 +165,15 @@ class IsolatedBodies:
         return np.stack([vx, vp], axis=2).reshape(count, -1).T
 
 
-def for_scene(scene, fibre_count: int) -> IsolatedBodies:
-    """The mobility a scene asks for (today: isolated bodies; hydrodynamics plugs in here)."""
+def for_scene(scene, fibre_count: int):
+    """The mobility a scene asks for: hydro.Hydrodynamic with physics.hydrodynamics, else
+    isolated bodies."""
+    if scene.physics.hydrodynamics:
+        from .hydro import Hydrodynamic
+        n = scene.numerics
+        return Hydrodynamic(scene.fibres.aspect_ratio, scene.sphere.diameter, fibre_count,
+                            intervals=(n.hydro_intervals_near, n.hydro_intervals_far),
+                            near_distance=n.hydro_near_distance, outer=n.hydro_outer,
+                            refresh=n.hydro_refresh)
     return IsolatedBodies(scene.fibres.aspect_ratio, scene.sphere.diameter, fibre_count,
                           pinned=scene.fibres.pinned, rule=scene.numerics.moving_fibres)

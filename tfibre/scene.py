@@ -189,7 +189,7 @@ class Column:
 
 @dataclass(frozen=True)
 class Physics:
-    """Physics switches: fibre-fibre ``hydrodynamics`` (only False is implemented) and the
+    """Physics switches: long-range ``hydrodynamics`` (2.5)-(2.18), and the
     Coulomb ``friction`` coefficient chi = chi_s = chi_d of (6.1) at fibre-fibre contacts (0:
     none) and ``sphere_friction`` at sphere-fibre contacts ("auto": the same as ``friction``)."""
 
@@ -244,6 +244,12 @@ class Numerics:
     moving_fibres: str = "cluster"    # "cluster" (section 2.5) or "all" (benchmark: every fibre moves)
     friction_iterations: int = 60     # Newton iterations of a frictional solve before its fallback
     friction_tolerance: float = 1e-7  # residual accepted from a frictional solve (rates / max(|q|, 1))
+    # long-range hydrodynamics (physics.hydrodynamics; README, "Hydrodynamics")
+    hydro_intervals_near: int = 10    # Simpson intervals of the outer pair integral, centres <= near distance
+    hydro_intervals_far: int = 6      # ... and beyond it (section 2.4: 10 and 6)
+    hydro_near_distance: float = 1.0  # centre distance that separates near from far pairs [L]
+    hydro_outer: str = "auto"         # "auto": graded rule for pairs closer than 0.1 L; "simpson": the paper's
+    hydro_refresh: float = 0.0        # keep pair integrals until a fibre moved or turned this much [L] (0: always)
 
 
 @dataclass(frozen=True)
@@ -341,7 +347,13 @@ _RULES: dict[tuple[str, str], _Rule] = {
         lambda v: v > 15,
         "C_d is measured over the column minus its first 10 L and last 5 L, "
         "so a column of 15 L or less has no measurement window", "> 15"),
-    ("physics", "hydrodynamics"): (lambda v: v is False, "true is not implemented yet", "false"),
+    ("numerics", "hydro_intervals_near"): (lambda v: 2 <= v <= 1000 and v % 2 == 0,
+                                           "Simpson's rule needs an even interval count", "an even integer in [2, 1000]"),
+    ("numerics", "hydro_intervals_far"): (lambda v: 2 <= v <= 1000 and v % 2 == 0,
+                                          "Simpson's rule needs an even interval count", "an even integer in [2, 1000]"),
+    ("numerics", "hydro_near_distance"): (lambda v: v >= 0, "a distance cannot be negative", ">= 0"),
+    ("numerics", "hydro_outer"): (lambda v: v in ("auto", "simpson"), "unknown outer rule", '"auto" or "simpson"'),
+    ("numerics", "hydro_refresh"): (lambda v: 0 <= v <= 1, "refresh threshold out of range", ">= 0 and <= 1"),
     ("physics", "friction"): (lambda v: v >= 0.0, "a friction coefficient cannot be negative", ">= 0"),
     ("physics", "sphere_friction"): (lambda v: v == "auto" or v >= 0.0, "a friction coefficient cannot be negative",
                                      '>= 0, or "auto" (physics.friction)'),
@@ -455,6 +467,13 @@ def scene_from_dict(data: dict, *, source: str = "<dict>") -> Scene:
         parts[section] = cls(**values)
     scene = Scene(**parts)
     numerics = scene.numerics
+    if scene.physics.hydrodynamics and scene.fibres.pinned:
+        raise SceneError(f"{source}: physics.hydrodynamics = true: not implemented for a pinned bed "
+                         f"(fibres.pinned = true; valid: hydrodynamics = false there)")
+    if scene.physics.hydrodynamics and scene.physics.frictional:
+        raise SceneError(f"{source}: physics.hydrodynamics = true: not implemented with friction yet "
+                         f"(physics.friction = {_show(scene.physics.friction)}, physics.sphere_friction = "
+                         f"{_show(scene.physics.sphere_friction)}; valid: both 0 with hydrodynamics)")
     if numerics.touch_tolerance >= numerics.gap_tolerance:
         # the drift projection leaves held contacts at gap_tolerance; a pair that separates
         # from there must not count as touching again, or it is made and broken at one instant

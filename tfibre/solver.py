@@ -81,9 +81,14 @@ def complementarity_residual(force: np.ndarray, rate: np.ndarray, scale: float =
     return float(np.max(np.abs(np.minimum(force, rate)))) / scale
 
 
-def _solve_free(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+def _solve_free(matrix: np.ndarray, rhs: np.ndarray, symmetric: bool = True) -> np.ndarray:
     if rhs.size == 0:
         return rhs.copy()
+    if not symmetric:           # hydrodynamic mobilities: symmetric only to the quadrature error
+        try:
+            return scipy.linalg.solve(matrix, rhs, check_finite=False)
+        except (np.linalg.LinAlgError, scipy.linalg.LinAlgWarning):
+            return np.linalg.lstsq(matrix, rhs, rcond=None)[0]
     try:
         factor = scipy.linalg.cho_factor(matrix, check_finite=False)
         return scipy.linalg.cho_solve(factor, rhs, check_finite=False)
@@ -93,8 +98,11 @@ def _solve_free(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 
 def _block_principal_pivoting(A_reg, q, active, tolerance, limit, bilateral=None):
     """Judice-Pires block pivoting with Murty's fallback; None if `limit` pivots do not suffice.
-    `bilateral` (bool mask or None): rows whose force has either sign and rate is zero."""
+    `bilateral` (bool mask or None): rows whose force has either sign and rate is zero.
+    A matrix that is not symmetric to 1e-12 of its largest entry (the hydrodynamic Delassus
+    matrix, symmetric to the quadrature error) has its principal blocks solved by LU."""
     size = q.size
+    symmetric = bool(np.max(np.abs(A_reg - A_reg.T)) <= 1e-12 * np.max(np.abs(A_reg)))
     scale = max(float(np.max(np.abs(q))), 1.0)
     entry = float(np.max(np.abs(A_reg)))
     best_infeasible = size + 1
@@ -102,7 +110,7 @@ def _block_principal_pivoting(A_reg, q, active, tolerance, limit, bilateral=None
     for iteration in range(1, limit + 1):
         force = np.zeros(size)
         free = np.flatnonzero(active)
-        force[free] = _solve_free(A_reg[np.ix_(free, free)], -q[free])
+        force[free] = _solve_free(A_reg[np.ix_(free, free)], -q[free], symmetric)
         if not np.all(np.isfinite(force)):
             return None, iteration
         rate = A_reg @ force + q

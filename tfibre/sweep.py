@@ -184,7 +184,8 @@ def _integer(table: dict, key: str, default: Any, minimum: int, where: str) -> i
 LATER_NUMERICS = ("preset", "integrator", "max_wall_seconds", "break_rate", "parallel_limit", "end_margin", "event_window", "slide_samples",
                   "touch_tolerance", "touch_iterations", "lcp_regularization", "lcp_warm_start",
                   "projection_sweeps", "zero_step", "max_zero_steps", "moving_fibres",
-                  "friction_iterations", "friction_tolerance")
+                  "friction_iterations", "friction_tolerance", "hydro_intervals_near", "hydro_intervals_far",
+                  "hydro_near_distance", "hydro_outer", "hydro_refresh")
 
 
 def scene_digest(scene: dict) -> str:

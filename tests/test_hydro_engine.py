@@ -1,0 +1,226 @@
+"""The engine with long-range hydrodynamics (physics.hydrodynamics, tfibre.hydro.Hydrodynamic).
+
+The pair, sphere-fibre and Faxen integrals are tested against quadrature in
+test_hydro.py; here: the stresslet elimination against a dense saddle-point
+solve, a lone fibre against direct quadrature of the sphere's flow (2.5),
+the effective mobility's symmetry and positivity, and the invariants of
+whole runs.
+"""
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from scipy.integrate import quad_vec
+
+from tfibre import hydro
+from tfibre.engine import Simulation
+from tfibre.invariants import InvariantChecker
+from tfibre.mobility import IsolatedBodies, for_scene
+from tfibre.scene import SceneError, load_scene
+
+ASPECT = 20.0
+SIGMA = 0.5
+
+
+def _unit(v):
+    v = np.asarray(v, np.float64)
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _state(sphere, centres, directions):
+    return SimpleNamespace(sphere_position=np.asarray(sphere, np.float64),
+                           centres=np.asarray(centres, np.float64).reshape(-1, 3),
+                           directions=_unit(np.asarray(directions, np.float64).reshape(-1, 3)))
+
+
+def _weight_column(n):
+    forces = np.zeros((3 + 6 * n, 1))
+    forces[2, 0] = -3.0 * math.pi * SIGMA
+    return forces
+
+
+def test_sphere_alone_falls_at_U0_with_hydrodynamics():
+    scene = load_scene("default", ["physics.hydrodynamics=true", "fibres.concentration=0", "column.height=16"])
+    simulation = Simulation(scene)
+    report = simulation.step()
+    assert np.array_equal(report.sphere_velocity, [0.0, 0.0, -1.0])
+    summary = simulation.run()
+    assert summary["status"] == "completed"
+    assert summary["drag_coefficient"] == pytest.approx(1.0, abs=1e-12)
+
+
+def test_lone_fibre_moves_with_the_sphere_flow_averaged_over_its_length():
+    """A fibre 2 L from a falling sphere: force- and torque-free, it translates at the mean of
+    the flow (2.5), turns with its first moment (2.3) and carries the stresslet (2.11) that keeps
+    it rigid; the sphere feels that stresslet's flow through Faxen's law (2.18)."""
+    sphere, x, p = np.array([0.3, -0.2, 0.1]), np.array([1.2, 1.5, -0.7]), _unit([0.4, -0.3, 0.8])
+    a = 0.5 * SIGMA
+    mobility = hydro.Hydrodynamic(ASPECT, SIGMA, 1, kernel=False)
+    out = mobility.apply(_state(sphere, x, p), np.arange(1), _weight_column(1))[:, 0]
+    weight = np.array([0.0, 0.0, -3.0 * math.pi * SIGMA])
+    opts = dict(epsabs=0.0, epsrel=1e-12)
+    flow = lambda s: hydro.sphere_disturbance(x + s * p - sphere, a)[0] @ weight
+    mean = quad_vec(flow, -0.5, 0.5, **opts)[0]
+    first = quad_vec(lambda s: s * flow(s), -0.5, 0.5, **opts)[0]
+    turn = 12.0 * (first - (first @ p) * p)
+    stresslet = -2.0 * math.pi / math.log(2 * ASPECT) * (first @ p)      # (2.11) with the weight s
+    faxen = quad_vec(lambda s: hydro.sphere_disturbance(sphere - x - s * p, a)[0] @ (12 * s * stresslet * p),
+                     -0.5, 0.5, **opts)[0]
+    assert np.allclose(out[3:6], mean, rtol=0, atol=1e-10 * np.linalg.norm(mean))
+    assert np.allclose(out[6:9], turn, rtol=0, atol=1e-10 * np.linalg.norm(turn))
+    assert mobility.last_stresslets[0, 0] == pytest.approx(stresslet, rel=1e-10)
+    assert np.allclose(out[0:3], weight / (3 * math.pi * SIGMA) + faxen, rtol=0, atol=1e-12)
+
+
+def _dense_saddle_point(state, forces, intervals=hydro.PAPER_INTERVALS):
+    """Reference: the grand mobility G (3 + 7 N) from pair_mobility and the sphere integrals,
+    solved with the N rigidity rows E = 0 for the stresslets in one dense system."""
+    x, p, n = state.centres, state.directions, len(state.centres)
+    mu_t, mu_r = math.log(2 * ASPECT) / (4 * math.pi), 3 * math.log(2 * ASPECT) / math.pi
+    size = 3 + 7 * n
+    grand = np.zeros((size, size))
+    grand[0:3, 0:3] = np.eye(3) / (3 * math.pi * SIGMA)
+    for i in range(n):
+        r = slice(3 + 7 * i, 10 + 7 * i)
+        pp = np.outer(p[i], p[i])
+        grand[r, r][0:3, 0:3] = mu_t * (np.eye(3) + pp)
+        block = np.zeros((7, 7))
+        block[0:3, 0:3], block[3:6, 3:6], block[6, 6] = mu_t * (np.eye(3) + pp), mu_r * (np.eye(3) - pp), 2 * mu_r
+        grand[r, r] = block
+        h0, h1 = hydro.sphere_line(state.sphere_position - x[i], p[i], 0.5, 0.5 * SIGMA)
+        rows = np.vstack([h0[0], np.cross(p[i], 12 * h1[0], axis=0), p[i] @ (12 * h1[0])])
+        grand[r, 0:3] = rows
+        grand[0:3, r] = rows.T
+        for j in range(n):
+            if i != j:
+                grand[r, 3 + 7 * j:10 + 7 * j] = hydro.pair_mobility(x[i], p[i], x[j], p[j], intervals,
+                                                                     outer="auto")[0]
+    # generalized force (F, m) -> (F, T = p ^ m); unknown stresslets with E = 0
+    k = forces.shape[1]
+    known = np.zeros((size, k))
+    known[0:3] = forces[0:3]
+    for i in range(n):
+        f, m = forces[3 + 6 * i:6 + 6 * i], forces[6 + 6 * i:9 + 6 * i]
+        known[3 + 7 * i:6 + 7 * i] = f
+        known[6 + 7 * i:9 + 7 * i] = np.cross(p[i][:, None], m, axis=0)
+    s_index = np.array([9 + 7 * i for i in range(n)], int)
+    stresslet = np.linalg.solve(grand[np.ix_(s_index, s_index)], -(grand[s_index] @ known))
+    known[s_index] = stresslet
+    rates = grand @ known
+    out = np.zeros((3 + 6 * n, k))
+    out[0:3] = rates[0:3]
+    for i in range(n):
+        out[3 + 6 * i:6 + 6 * i] = rates[3 + 7 * i:6 + 7 * i]
+        out[6 + 6 * i:9 + 6 * i] = np.cross(rates[6 + 7 * i:9 + 7 * i], p[i][:, None], axis=0)
+    return out, rates[s_index]
+
+
+def _cluster(count, seed, box=1.6):
+    rng = np.random.default_rng(seed)
+    return _state([box / 2, box / 2, box + 0.4], rng.uniform(0, box, (count, 3)), rng.standard_normal((count, 3)))
+
+
+@pytest.mark.parametrize("kernel", [False, True])
+def test_stresslet_elimination_equals_the_dense_saddle_point_solve(kernel):
+    state = _cluster(7, seed=3, box=3.0)
+    rng = np.random.default_rng(4)
+    forces = np.zeros((3 + 6 * 7, 4))
+    forces[:, 0] = _weight_column(7)[:, 0]
+    forces[:, 1:] = rng.standard_normal((3 + 6 * 7, 3))
+    mobility = hydro.Hydrodynamic(ASPECT, SIGMA, 7, kernel=kernel)
+    out = mobility.apply(state, np.arange(7), forces)
+    reference, stretching = _dense_saddle_point(state, forces)
+    assert np.max(np.abs(stretching)) < 1e-13                      # the reference keeps fibres rigid
+    assert np.allclose(out, reference, rtol=0, atol=1e-12 * np.max(np.abs(reference)))
+
+
+def test_force_columns_computed_on_demand_equal_the_cached_ones():
+    state = _cluster(6, seed=5)
+    forces = np.random.default_rng(6).standard_normal((3 + 36, 3))
+    cached = hydro.Hydrodynamic(ASPECT, SIGMA, 6, kernel=False).apply(state, np.arange(6), forces)
+    saved, hydro.FORCE_CACHE_BYTES = hydro.FORCE_CACHE_BYTES, 0
+    try:
+        on_demand = hydro.Hydrodynamic(ASPECT, SIGMA, 6, kernel=False).apply(state, np.arange(6), forces)
+    finally:
+        hydro.FORCE_CACHE_BYTES = saved
+    assert np.array_equal(cached, on_demand)
+
+
+def test_effective_mobility_is_symmetric_to_the_quadrature_error_and_positive_definite():
+    """Reciprocity: the Schur complement of a symmetric grand mobility is symmetric; with
+    Simpson's rule its asymmetry is the quadrature error (~1e-3 of the entries at 1 L); every
+    eigenvalue of the symmetric part is positive (dissipation W . U >= 0)."""
+    n = 8
+    state = _cluster(n, seed=7, box=2.0)
+    mobility = hydro.Hydrodynamic(ASPECT, SIGMA, n, kernel=False)
+    matrix = mobility.apply(state, np.arange(n), np.eye(3 + 6 * n))
+    # in the coordinates (F, T) the operator is symmetric; (F, m) -> (U, pdot) keeps that
+    asymmetry = np.max(np.abs(matrix - matrix.T)) / np.max(np.abs(matrix))
+    assert asymmetry < 5e-3
+    exact = hydro.Hydrodynamic(ASPECT, SIGMA, n, intervals=(200, 200), kernel=False)
+    precise = exact.apply(state, np.arange(n), np.eye(3 + 6 * n))
+    assert np.max(np.abs(precise - precise.T)) / np.max(np.abs(precise)) < asymmetry / 20
+    values = np.linalg.eigvalsh(0.5 * (matrix + matrix.T))
+    # p-components of m give no torque: one zero mode per fibre; the rest positive
+    assert np.sum(np.abs(values) < 1e-12 * values.max()) == n
+    assert values.min() > -1e-12 * values.max()
+
+
+def test_hydrodynamic_mobility_refresh_keeps_pair_integrals_until_a_fibre_moves_past_it():
+    state = _cluster(5, seed=8)
+    mobility = hydro.Hydrodynamic(ASPECT, SIGMA, 5, refresh=1e-3, kernel=False)
+    forces = _weight_column(5)
+    first = mobility.apply(state, np.arange(5), forces)
+    state.centres[0, 0] += 5e-4
+    mobility.apply(state, np.arange(5), forces)
+    assert mobility.pair_computations == 1
+    state.centres[0, 0] += 1e-3
+    mobility.apply(state, np.arange(5), forces)
+    assert mobility.pair_computations == 2
+    assert first.shape == (3 + 30, 1)
+
+
+def test_scene_selects_the_hydrodynamic_mobility_and_its_knobs():
+    scene = load_scene("default", ["physics.hydrodynamics=true", "numerics.hydro_intervals_far=4",
+                                   "numerics.hydro_outer=\"simpson\"", "fibres.concentration=0.01"])
+    mobility = for_scene(scene, 3)
+    assert isinstance(mobility, hydro.Hydrodynamic)
+    assert mobility.intervals == (10, 4) and mobility.outer == "simpson"
+    assert isinstance(mobility.projection, IsolatedBodies)
+    assert isinstance(for_scene(load_scene("default"), 3), IsolatedBodies)
+
+
+@pytest.mark.parametrize("overrides, needle", [
+    (["physics.hydrodynamics=true", "fibres.pinned=true"], "pinned"),
+    (["physics.hydrodynamics=true", "physics.friction=0.4"], "friction"),
+    (["numerics.hydro_intervals_near=7"], "even"),
+    (["numerics.hydro_outer=\"gauss\""], "unknown outer rule"),
+])
+def test_unsupported_hydrodynamic_scenes_are_refused_with_one_line(overrides, needle):
+    with pytest.raises(SceneError) as error:
+        load_scene("default", overrides)
+    assert needle in str(error.value) and "\n" not in str(error.value)
+
+
+def test_dense_hydrodynamic_run_keeps_the_invariants():
+    """nL^3 = 3 in a 2 x 2 x 16 column (192 fibres, all moving): no crossing, sphere-fibre gap
+    >= 0, normal forces >= 0, and the weight's power W . U_sph > 0 at every step (with the
+    contacts doing no work it is the whole dissipation)."""
+    scene = load_scene("default", ["physics.hydrodynamics=true", "fibres.concentration=3", "column.width=2",
+                                   "column.depth=2", "column.height=16", "sphere.start_height=0.3",
+                                   "scene.seed=2"])
+    checker = InvariantChecker()
+    simulation = Simulation(scene, observers=(checker,))
+    checker.start(simulation.model, simulation.state)
+    contacts = 0
+    for _ in range(60):
+        report = simulation.step()
+        checker.step(simulation.model, simulation.state, report)
+        contacts += len(report.forces)
+        assert report.sphere_velocity[2] < 0.0
+        assert len(report.moving) > 100                    # every fibre moves in the flow
+    assert contacts > 0
+    assert checker.crossings == 0 and checker.negative_forces == 0 and not checker.nan
+    assert checker.min_gap >= -1e-9
