@@ -649,7 +649,7 @@ def _random_far_pairs(count, seed, lo=1.0, hi=50.0):
 def test_pair_mobility_kernel_equals_numpy_on_far_pairs(intervals):
     xa, pa, xb, pb = _random_far_pairs(400, seed=9)
     ref = hydro.pair_mobility(xa, pa, xb, pb, intervals, outer="simpson")
-    got = hydro.pair_mobility_kernel(xa, pa, xb, pb, intervals)
+    got = hydro.pair_mobility_kernel(xa, pa, xb, pb, intervals, near=False)   # the series branch alone
     scale = np.abs(ref).max(axis=(1, 2))
     assert np.all(np.abs(got - ref).max(axis=(1, 2)) <= 1e-12 * scale)
     # each (F, T, S) x (velocity, omega, stretching) sub-block to 1e-12 of itself, above
@@ -662,14 +662,43 @@ def test_pair_mobility_kernel_equals_numpy_on_far_pairs(intervals):
             assert np.all(err <= 1e-12 * sub + 1e-15 * scale)
 
 
-def test_pair_mobility_kernel_routes_pairs_with_near_nodes_to_numpy():
+def test_pair_mobility_kernel_routes_pairs_with_near_nodes_to_numpy_when_asked():
     from tfibre import kernels
 
     xa, pa, xb, pb = _random_far_pairs(50, seed=3, lo=1.0, hi=1.5)
     _, status = kernels.far_pair_mobility_blocks(xa, pa, xb, pb, np.full(50, 6))
     assert np.all(status == 1)                               # some node is nearer than 4 h to beta's centre
     ref = hydro.pair_mobility(xa, pa, xb, pb, 6)
-    assert np.array_equal(hydro.pair_mobility_kernel(xa, pa, xb, pb, 6), ref)
+    assert np.array_equal(hydro.pair_mobility_kernel(xa, pa, xb, pb, 6, near=False), ref)
+
+
+@pytest.mark.parametrize("lo, hi", [(0.15, 0.6), (0.6, 1.2), (1.2, 2.6)])
+def test_pair_mobility_kernel_closed_form_near_nodes_equal_numpy(lo, hi):
+    """Near nodes in the kernel's closed form (m = 1, 3) against NumPy's, centres 0.15-2.6 L
+    apart (segments crossing, beyond ends, nearly touching): every sub-block to 3e-12 of
+    itself (each closed form is accurate to ~6e-13 near |y| = 2 L, hydro.FAR_RATIO)."""
+    from tfibre import kernels
+
+    xa, pa, xb, pb = _random_far_pairs(400, seed=11, lo=lo, hi=hi)
+    _, status = kernels.far_pair_mobility_blocks(xa, pa, xb, pb, np.full(400, 10), near=True)
+    assert np.all(status == 0)
+    ref = hydro.pair_mobility(xa, pa, xb, pb, (10, 6), outer="simpson")
+    got = hydro.pair_mobility_kernel(xa, pa, xb, pb, (10, 6))
+    scale = np.abs(ref).max(axis=(1, 2))
+    groups = [slice(0, 3), slice(3, 6), slice(6, 7)]
+    for rows in groups:
+        for cols in groups:
+            sub = np.abs(ref[:, rows, cols]).max(axis=(1, 2))
+            err = np.abs(got[:, rows, cols] - ref[:, rows, cols]).max(axis=(1, 2))
+            assert np.all(err <= 3e-12 * sub + 1e-14 * scale)
+
+
+def test_pair_mobility_kernel_hands_a_node_on_the_other_fibre_to_numpy_which_raises():
+    # alpha's Simpson node s = 0 sits on beta (crossing lines through both centres)
+    xa, pa = np.zeros((1, 3)), np.array([[1.0, 0.0, 0.0]])
+    xb, pb = np.zeros((1, 3)), np.array([[0.0, 1.0, 0.0]])
+    with pytest.raises(ValueError, match="on the segment"):
+        hydro.pair_mobility_kernel(xa, pa, xb, pb, 6)
 
 
 def test_importing_hydro_does_not_initialize_taichi():

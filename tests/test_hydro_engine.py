@@ -136,16 +136,26 @@ def test_stresslet_elimination_equals_the_dense_saddle_point_solve(kernel):
     assert np.allclose(out, reference, rtol=0, atol=1e-12 * np.max(np.abs(reference)))
 
 
-def test_force_columns_computed_on_demand_equal_the_cached_ones():
+def test_refresh_recomputes_the_pairs_of_fibres_that_moved_past_it_and_keeps_the_rest():
+    """With refresh 1e-3 L: a fibre moved 2e-3 gets its row and column of pair integrals again,
+    so the result equals a fresh computation (the refinement on the old LU converges to
+    1e-12); one moved 5e-4 keeps its old integrals, an error of the order of the move."""
     state = _cluster(6, seed=5)
     forces = np.random.default_rng(6).standard_normal((3 + 36, 3))
-    cached = hydro.Hydrodynamic(ASPECT, SIGMA, 6, kernel=False).apply(state, np.arange(6), forces)
-    saved, hydro.FORCE_CACHE_BYTES = hydro.FORCE_CACHE_BYTES, 0
-    try:
-        on_demand = hydro.Hydrodynamic(ASPECT, SIGMA, 6, kernel=False).apply(state, np.arange(6), forces)
-    finally:
-        hydro.FORCE_CACHE_BYTES = saved
-    assert np.array_equal(cached, on_demand)
+    mobility = hydro.Hydrodynamic(ASPECT, SIGMA, 6, refresh=1e-3, kernel=False)
+    mobility.apply(state, np.arange(6), forces)
+    state.centres[2] += [2e-3, -1e-3, 0.0]
+    state.directions[4] = _unit(state.directions[4] + [0.0, 3e-3, 0.0])
+    refreshed = mobility.apply(state, np.arange(6), forces)
+    fresh = hydro.Hydrodynamic(ASPECT, SIGMA, 6, kernel=False).apply(state, np.arange(6), forces)
+    assert mobility.factorizations == 1 and mobility.pair_computations == 2
+    assert np.allclose(refreshed, fresh, rtol=0, atol=1e-11 * np.max(np.abs(fresh)))
+    state.centres[1] += [5e-4, 0.0, 0.0]
+    stale = mobility.apply(state, np.arange(6), forces)
+    fresh = hydro.Hydrodynamic(ASPECT, SIGMA, 6, kernel=False).apply(state, np.arange(6), forces)
+    assert mobility.pair_computations == 2
+    difference = np.max(np.abs(stale - fresh)) / np.max(np.abs(fresh))
+    assert 1e-9 < difference < 5e-3
 
 
 def test_effective_mobility_is_symmetric_to_the_quadrature_error_and_positive_definite():
@@ -166,20 +176,6 @@ def test_effective_mobility_is_symmetric_to_the_quadrature_error_and_positive_de
     # p-components of m give no torque: one zero mode per fibre; the rest positive
     assert np.sum(np.abs(values) < 1e-12 * values.max()) == n
     assert values.min() > -1e-12 * values.max()
-
-
-def test_hydrodynamic_mobility_refresh_keeps_pair_integrals_until_a_fibre_moves_past_it():
-    state = _cluster(5, seed=8)
-    mobility = hydro.Hydrodynamic(ASPECT, SIGMA, 5, refresh=1e-3, kernel=False)
-    forces = _weight_column(5)
-    first = mobility.apply(state, np.arange(5), forces)
-    state.centres[0, 0] += 5e-4
-    mobility.apply(state, np.arange(5), forces)
-    assert mobility.pair_computations == 1
-    state.centres[0, 0] += 1e-3
-    mobility.apply(state, np.arange(5), forces)
-    assert mobility.pair_computations == 2
-    assert first.shape == (3 + 30, 1)
 
 
 def test_scene_selects_the_hydrodynamic_mobility_and_its_knobs():

@@ -71,6 +71,8 @@ from typing import Sequence
 import numpy as np
 import scipy.linalg
 
+from .solver import LCPError
+
 __all__ = [
     "M_ORDERS",
     "line_moments",
@@ -792,17 +794,18 @@ def pair_mobility(x_alpha, p_alpha, x_beta, p_beta, intervals: int | Sequence[in
 
 
 def pair_mobility_kernel(x_alpha, p_alpha, x_beta, p_beta, intervals: int | Sequence[int] = PAPER_INTERVALS,
-                         near_distance: float = 1.0, length: float = 1.0) -> np.ndarray:
+                         near_distance: float = 1.0, length: float = 1.0, near: bool = True) -> np.ndarray:
     """``pair_mobility(..., outer="simpson")`` by the Taichi kernel ``kernels.far_pair_mobility``.
 
     Same arguments and result (M, 7, 7) as ``pair_mobility`` with the
-    Simpson outer rule. The kernel implements only the Gegenbauer-series
-    branch of the inner integral, which ``line_moments`` uses for field
-    points with |y| >= FAR_RATIO * half (2 L from beta's centre at L = 1):
-    a pair with any Simpson node nearer than that (in practice centres
-    closer than about 2.5 L) is routed to NumPy ``pair_mobility``, so the
-    result is always that of the NumPy reference (measured equal to 1e-12
-    relative, tests/test_hydro.py). Importing this module does not import
+    Simpson outer rule. The kernel evaluates the inner integral by the same
+    two branches as ``line_moments``: the Gegenbauer series for field points
+    with |y| >= FAR_RATIO * half (2 L from beta's centre at L = 1) and the
+    cancellation-free closed form nearer (m = 1, 3). With near=False a pair
+    with any node nearer is routed to NumPy ``pair_mobility`` instead (the
+    benchmark of the far branch alone); so is a pair with a node on fibre
+    beta itself (NumPy raises there). Equal to the NumPy reference to 1e-12
+    relative (tests/test_hydro.py). Importing this module does not import
     or initialize Taichi; the first call does (``kernels.ensure_taichi``).
     """
     from tfibre import kernels                               # lazy: Taichi only on first use
@@ -813,7 +816,7 @@ def pair_mobility_kernel(x_alpha, p_alpha, x_beta, p_beta, intervals: int | Sequ
     counts = _interval_counts(xa, xb, intervals, near_distance * length)
     for count in np.unique(counts):
         simpson_rule(int(count), 0.5 * length)               # same validation as pair_mobility
-    blocks, status = kernels.far_pair_mobility_blocks(xa, pa, xb, pb, counts, length)
+    blocks, status = kernels.far_pair_mobility_blocks(xa, pa, xb, pb, counts, length, near=near)
     routed = np.flatnonzero(status != 0)
     for count in np.unique(counts[routed]):
         rows = routed[counts[routed] == count]
@@ -847,21 +850,34 @@ def pair_mobility_kernel(x_alpha, p_alpha, x_beta, p_beta, intervals: int | Sequ
 
 
 def _blocks_for_pairs(xa, pa, xb, pb, intervals, near_distance, outer, kernel: bool) -> np.ndarray:
-    """pair_mobility blocks (P, 7, 7); far pairs by the Taichi kernel where `kernel` (its
-    Gegenbauer branch only: a pair with a Simpson node within FAR_RATIO * half of beta's centre
-    goes to NumPy with the `outer` rule, as does every pair without the kernel)."""
+    """pair_mobility blocks (P, 7, 7) with the Simpson counts of `intervals` (near, far).
+
+    With `kernel` the Taichi kernel computes every Simpson pair (far nodes by the series,
+    near ones in closed form); pairs closer than GRADED_GAP L take the graded rule in NumPy
+    where outer = "auto", as do those the kernel flags (a node on the other fibre, where
+    NumPy raises). Without `kernel`, NumPy ``pair_mobility(outer=outer)`` for all."""
     counts = _interval_counts(xa, xb, intervals, near_distance)
-    if kernel and len(xa):
-        from tfibre import kernels                           # lazy: Taichi only on first use
-        blocks, status = kernels.far_pair_mobility_blocks(xa, pa, xb, pb, counts)
-        near = np.flatnonzero(status != 0)
-    else:
+    if not kernel or not len(xa):
         blocks = np.zeros((len(xa), 7, 7))
-        near = np.arange(len(xa))
-    for count in np.unique(counts[near]):
-        rows = near[counts[near] == count]
+        for count in np.unique(counts):
+            rows = np.flatnonzero(counts == count)
+            blocks[rows] = pair_mobility(xa[rows], pa[rows], xb[rows], pb[rows], int(count),
+                                         near_distance=near_distance, outer=outer)
+        return blocks
+    from tfibre import kernels                               # lazy: Taichi only on first use
+    blocks, status = kernels.far_pair_mobility_blocks(xa, pa, xb, pb, counts, near=True)
+    graded = np.zeros(len(xa), bool)
+    if outer == "auto":
+        close = np.flatnonzero(np.einsum("ij,ij->i", xa - xb, xa - xb) < (1.0 + GRADED_GAP) ** 2)
+        graded[close] = segment_closest_points(xa[close], pa[close], xb[close], pb[close], 0.5)[2] < GRADED_GAP
+    if np.any(graded):
+        blocks[graded] = pair_mobility(xa[graded], pa[graded], xb[graded], pb[graded], intervals,
+                                       near_distance=near_distance, outer="graded")
+    flagged = np.flatnonzero((status != 0) & ~graded)
+    for count in np.unique(counts[flagged]):
+        rows = flagged[counts[flagged] == count]
         blocks[rows] = pair_mobility(xa[rows], pa[rows], xb[rows], pb[rows], int(count),
-                                     near_distance=near_distance, outer=outer)
+                                     near_distance=near_distance, outer="simpson")
     return blocks
 
 
@@ -875,10 +891,12 @@ class Hydrodynamic:
 
     Per configuration (cached: the arrays are compared with those of the last computation)
     the pair integrals of every ordered pair are computed once, keeping their stresslet
-    columns; the force and torque columns of a fibre are computed when a contact force
-    first acts on it. `refresh` > 0 [L] keeps the pair integrals while no fibre centre or
-    direction has changed by more than that since they were computed (0: every
-    configuration, the paper's method); the sphere-fibre integrals are always current.
+    columns, and the stresslet block is LU-factored; the force and torque columns of a fibre
+    are computed when a contact force acts on it. `refresh` > 0 [L]: a fibre's pair
+    integrals (its row and column) are computed again only once its centre or direction
+    has changed by more than that (max norm) since they last were, and the stresslets are
+    solved by refinement on the last LU (0: every pair at every configuration, the paper's
+    method). The sphere-fibre integrals are always current.
     `intervals` (near, far) and `near_distance` [L]: Simpson's rule of section 2.4; `outer`:
     "auto" (graded rule for nearly touching pairs) or "simpson" (the paper's everywhere).
     The drift projection uses `projection`, the isolated-body mobility (any positive
@@ -909,9 +927,13 @@ class Hydrodynamic:
         self.projection = IsolatedBodies(aspect_ratio, sphere_diameter, fibre_count, rule="all")
         self._all = np.arange(fibre_count, dtype=np.int64)
         self._configuration = None         # (sphere, centres, directions) of the cached arrays
-        self._pairs_at = None              # (centres, directions) of the cached pair integrals
-        self.pair_computations = 0         # how often the pair integrals were computed
+        self._pairs_at = None              # (centres, directions) each fibre's pair integrals are at
+        self._stresslet_factor = None
+        self._force_cache = {}
+        self.pair_computations = 0         # how often pair integrals were computed (all or some fibres)
         self.pair_blocks = 0               # pair blocks computed in all
+        self.factorizations = 0            # LU factorizations of the stresslet block
+        self.refinement_sweeps = 0         # most refinement sweeps one stresslet solve took
 
     # -- the interface
     def movers(self, state, cluster: np.ndarray) -> np.ndarray:
@@ -946,6 +968,7 @@ class Hydrodynamic:
         rates = np.einsum("nij,jk->nik", self._sphere_to_fibre, sphere_force)
         sphere = self.sphere * sphere_force
         ft = np.concatenate([force, torque], axis=1)                     # (N, 6, k)
+        self._compute_force_columns(sources)
         for beta in sources:
             rates += np.einsum("nij,jk->nik", self._force_columns(state, beta), ft[beta])
             sphere += self._fibre_to_sphere[beta][:, :6] @ ft[beta]
@@ -953,8 +976,7 @@ class Hydrodynamic:
         rates[sources, 0:3] += self.translational * (force[sources] + pp @ force[sources])
         rates[sources, 3:6] += self.rotational * (torque[sources] - pp @ torque[sources])
         # rigidity: stresslets S with E = 0, (2.11) for all fibres together
-        stresslet = -scipy.linalg.lu_solve(self._stresslet_factor, rates[:, 6], check_finite=False) \
-            if n else np.zeros((0, k))
+        stresslet = self._stresslets(rates[:, 6])
         rates[:, :6] += np.einsum("abj,bk->ajk", self._stresslet_columns[:, :, :6], stresslet)
         sphere += self._fibre_to_sphere[:, :, 6].T @ stresslet
         out = np.empty((3 + 6 * n, k))
@@ -973,12 +995,14 @@ class Hydrodynamic:
         self._configuration = tuple(np.array(v, dtype=np.float64) for v in current)
         x, p = self._configuration[1], self._configuration[2]
         self._sphere_blocks(self._configuration[0], x, p)
-        if self._pairs_at is not None and self.refresh > 0.0:
-            moved = max(float(np.max(np.abs(x - self._pairs_at[0]), initial=0.0)),
-                        float(np.max(np.abs(p - self._pairs_at[1]), initial=0.0)))
-            if moved <= self.refresh:
-                return
-        self._pair_integrals(x, p)
+        self._force_cache = {}
+        if self._pairs_at is None or self.refresh == 0.0:
+            self._pair_integrals(x, p, np.arange(len(x)))
+            return
+        moved = np.flatnonzero((np.max(np.abs(x - self._pairs_at[0]), axis=1) > self.refresh)
+                               | (np.max(np.abs(p - self._pairs_at[1]), axis=1) > self.refresh))
+        if moved.size:
+            self._pair_integrals(x, p, moved)
 
     def _sphere_blocks(self, sphere, x, p) -> None:
         """K, L of (2.13) as (N, 7, 3) rows (U, omega, E) per unit sphere force, and their
@@ -992,59 +1016,104 @@ class Hydrodynamic:
         self._sphere_to_fibre = np.concatenate([h0, omega, stretch], axis=1)
         self._fibre_to_sphere = np.transpose(self._sphere_to_fibre, (0, 2, 1)).copy()
 
-    def _pair_integrals(self, x, p) -> None:
-        """Stresslet columns (N, N, 7) of every ordered pair, the factored stresslet block."""
+    def _pair_integrals(self, x, p, fibres: np.ndarray) -> None:
+        """Stresslet columns (N, N, 7) of the ordered pairs with a fibre of `fibres` (sorted)
+        in either place, at the current configuration; all pairs when `fibres` is everyone,
+        and then the stresslet block is factored again."""
         n = len(x)
-        self._pairs_at = (x.copy(), p.copy())
-        self._force_cache = {}
+        everyone = len(fibres) == n
+        if everyone:
+            self._pairs_at = (x.copy(), p.copy())
+            self._stresslet_columns = np.zeros((n, n, 7))
+        else:
+            self._pairs_at[0][fibres] = x[fibres]
+            self._pairs_at[1][fibres] = p[fibres]
         self.pair_computations += 1
-        columns = np.zeros((n, n, 7))
-        chunk = max(1, 200_000 // max(n, 1))                              # sources per batch
-        alpha_all = np.arange(n)
-        for start in range(0, n, chunk):
-            beta = np.arange(start, min(n, start + chunk))
-            a, b = np.meshgrid(alpha_all, beta, indexing="ij")
-            a, b = a.ravel(), b.ravel()
+        others = np.ones(n, bool)
+        others[fibres] = False
+        rest = np.flatnonzero(others)
+        chunk = max(1, 200_000 // max(n, 1))                              # fibres per batch
+        for start in range(0, len(fibres), chunk):
+            batch = fibres[start:start + chunk]
+            # rows: alpha in the batch, every beta; columns: beta in the batch, alpha not refreshed
+            a = np.concatenate([np.repeat(batch, n), np.tile(rest, len(batch))])
+            b = np.concatenate([np.tile(np.arange(n), len(batch)), np.repeat(batch, len(rest))])
             off = a != b
             a, b = a[off], b[off]
             blocks = _blocks_for_pairs(x[a], p[a], x[b], p[b], self.intervals, self.near_distance,
                                        self.outer, self.kernel)
             self.pair_blocks += len(a)
-            columns[a, b] = blocks[:, :, 6]
-            self._store_force_columns(a, b, blocks, n)                    # keep F, T columns too
-        self._stresslet_columns = columns
-        matrix = columns[:, :, 6].copy()
-        matrix[alpha_all, alpha_all] += self.stretching
-        self._stresslet_factor = scipy.linalg.lu_factor(matrix, check_finite=False) if n else None
+            self._stresslet_columns[a, b] = blocks[:, :, 6]
+        self._stresslet_matrix = self._stresslet_columns[:, :, 6].copy()
+        self._stresslet_matrix[np.arange(n), np.arange(n)] += self.stretching
+        if everyone or self._stresslet_factor is None:
+            self._factor()
 
-    def _store_force_columns(self, a, b, blocks, n) -> None:
-        """Keep the (F, T) columns of the sources of a batch while they fit in FORCE_CACHE_BYTES."""
-        sources = np.unique(b)
-        if (len(self._force_cache) + len(sources)) * n * 42 * 8 > FORCE_CACHE_BYTES:
+    def _factor(self) -> None:
+        n = len(self._stresslet_matrix)
+        self._stresslet_factor = scipy.linalg.lu_factor(self._stresslet_matrix, check_finite=False) if n else None
+        self.factorizations += 1
+
+    def _stresslets(self, stretching: np.ndarray) -> np.ndarray:
+        """S (N, k) with A_SS S = -stretching: the LU of the configuration, or, while pair
+        integrals are refreshed fibre by fibre, iterative refinement preconditioned by the last
+        LU (each sweep S += LU^-1 (b - A_SS S)) until the residual is below
+        STRESSLET_TOLERANCE of |b|; factored again when it does not converge in
+        STRESSLET_SWEEPS sweeps."""
+        rhs = -stretching
+        if rhs.size == 0:
+            return np.zeros_like(rhs)
+        solution = scipy.linalg.lu_solve(self._stresslet_factor, rhs, check_finite=False)
+        scale = max(float(np.max(np.abs(rhs))), np.finfo(float).tiny)
+        for sweep in range(STRESSLET_SWEEPS + 1):
+            residual = rhs - self._stresslet_matrix @ solution
+            if float(np.max(np.abs(residual))) <= STRESSLET_TOLERANCE * scale:
+                self.refinement_sweeps = max(self.refinement_sweeps, sweep)
+                return solution
+            if sweep == STRESSLET_SWEEPS:
+                break
+            solution = solution + scipy.linalg.lu_solve(self._stresslet_factor, residual, check_finite=False)
+        self._factor()
+        solution = scipy.linalg.lu_solve(self._stresslet_factor, rhs, check_finite=False)
+        residual = float(np.max(np.abs(rhs - self._stresslet_matrix @ solution)))
+        if not residual <= STRESSLET_TOLERANCE * scale:
+            raise HydrodynamicError(f"the stresslet system (2.11) is singular or ill-conditioned: residual "
+                                    f"{residual / scale:.2e} of the right-hand side after a fresh LU "
+                                    f"({len(rhs)} fibres)")
+        return solution
+
+    def _compute_force_columns(self, sources: np.ndarray) -> None:
+        """The (F, T) columns of the fibres `sources` not yet computed at this configuration,
+        in one batch: (N, 7, 6) rates of every fibre per unit force and torque on the source
+        (its own row zero: `apply` adds the self terms)."""
+        missing = [int(b) for b in sources if int(b) not in self._force_cache]
+        if not missing:
             return
-        for j in sources:
-            rows = b == j
-            column = np.zeros((n, 7, 6))
-            column[a[rows]] = blocks[rows, :, :6]
-            self._force_cache[int(j)] = column
+        x, p = self._configuration[1], self._configuration[2]
+        n = len(x)
+        a = np.tile(np.arange(n), len(missing))
+        b = np.repeat(missing, n)
+        off = a != b
+        blocks = np.zeros((len(a), 7, 7))
+        blocks[off] = _blocks_for_pairs(x[a[off]], p[a[off]], x[b[off]], p[b[off]], self.intervals,
+                                        self.near_distance, self.outer, self.kernel)
+        self.pair_blocks += int(np.count_nonzero(off))
+        for slot, beta in enumerate(missing):
+            self._force_cache[beta] = blocks[slot * n:(slot + 1) * n, :, :6].copy()
 
     def _force_columns(self, state, beta: int) -> np.ndarray:
-        """(N, 7, 6): rates of every fibre per unit force and torque on fibre beta (its own
-        row zero: the self terms are added by `apply`), from the cached configuration."""
-        column = self._force_cache.get(int(beta))
-        if column is None:
-            x, p = self._pairs_at
-            a = np.delete(np.arange(len(x)), beta)
-            b = np.full(len(a), beta)
-            blocks = _blocks_for_pairs(x[a], p[a], x[b], p[b], self.intervals, self.near_distance,
-                                       self.outer, self.kernel)
-            self.pair_blocks += len(a)
-            column = np.zeros((len(x), 7, 6))
-            column[a] = blocks[:, :, :6]
-            self._force_cache[int(beta)] = column
-        return column
+        """(N, 7, 6) (F, T) columns of fibre beta at the current configuration."""
+        self._compute_force_columns(np.array([beta]))
+        return self._force_cache[int(beta)]
 
 
-FORCE_CACHE_BYTES = 400e6
-"""Memory for the (F, T) pair columns kept from the stresslet pass (N x N x 42 doubles in
-all: N = 1,200 fits); beyond it a fibre's columns are computed when a force first acts on it."""
+STRESSLET_TOLERANCE = 1e-12
+"""Largest stresslet residual |A_SS S + E| accepted, relative to max |E|."""
+
+STRESSLET_SWEEPS = 8
+"""Refinement sweeps with the last LU before the stresslet block is factored again."""
+
+
+class HydrodynamicError(LCPError):
+    """The stresslet system could not be solved (a singular configuration): the run stops
+    with status solver_failed, as for a contact solve that does not converge."""

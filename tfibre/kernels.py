@@ -195,6 +195,68 @@ FAR_PAIR_CUTOFF = 1e-18
 (relative to the leading terms): 12 terms at 25 L, 37 at the 2 L switch."""
 
 
+@ti.func
+def _log1p(x: ti.f64) -> ti.f64:
+    """log(1 + x), accurate for small x (Goldberg: log(u) x / (u - 1), u = 1 + x rounded)."""
+    u = 1.0 + x
+    out = x
+    if u != 1.0:
+        out = ti.log(u) * x / (u - 1.0)
+    return out
+
+
+@ti.func
+def _asinh_positive(z: ti.f64) -> ti.f64:
+    """asinh(z) for z >= 0 (no cancellation there)."""
+    return ti.log(z + ti.sqrt(z * z + 1.0))
+
+
+@ti.func
+def _near_oseen_moments(t: ti.f64, q: ti.f64, half: ti.f64):
+    """(I1[0], I1[1], X3[0][0..2], X3[1][0..2]) in closed form near a segment, as
+    hydro._near_mixed_moments and hydro._near_u_moments (m = 1, 3) compute them:
+    folded to tau = |t|, u-moments G by cancellation-free antiderivatives, then
+    X[m][k][j] = sign^(k+j) sum_i C(k, i) tau^(k-i) eps^(i+j) G[m][i+j] for k <= 1."""
+    sign = 1.0
+    if t < 0.0:
+        sign = -1.0
+    tau = ti.abs(t)
+    eps = 1.0
+    a = -half - tau
+    b = half - tau
+    straddle = tau <= half
+    if not straddle:
+        eps = -1.0
+        a = tau - half
+        b = tau + half
+    ra = ti.sqrt(a * a + q)
+    rb = ti.sqrt(b * b + q)
+    d = b - a
+    sigma = a + b
+    dr = d * sigma / (ra + rb)                                   # rb - ra
+    rr = (a * a * b * b + q * (a * a + b * b)) / (ra * rb + q)    # ra rb - q
+    g10 = 0.0
+    big_p = 0.0
+    if straddle:
+        root_q = ti.sqrt(q)
+        g10 = _asinh_positive(b / root_q) + _asinh_positive(-a / root_q)
+        big_p = (b / rb - a / ra) / q
+    else:
+        g10 = _log1p(d * (1.0 + sigma / (ra + rb)) / (a + ra))
+        big_p = d * sigma / (ra * rb * (b * ra + a * rb))
+    g11 = dr
+    g30, g31, g32, g33 = big_p, dr / (ra * rb), g10 - q * big_p, dr * rr / (ra * rb)
+    i10 = g10
+    i11 = sign * (tau * g10 + eps * g11)
+    x300 = g30
+    x301 = sign * eps * g31
+    x302 = g32
+    x310 = sign * (tau * g30 + eps * g31)
+    x311 = tau * eps * g31 + g32                                 # sign^2 = eps^2 = 1
+    x312 = sign * (tau * g32 + eps * g33)
+    return ti.Vector([i10, i11, x300, x301, x302, x310, x311, x312])
+
+
 @ti.kernel
 def far_pair_mobility(
     x_alpha: f64_2d,             # (M, 3) centres of the receiving fibres [L]
@@ -203,10 +265,11 @@ def far_pair_mobility(
     p_beta: f64_2d,              # (M, 3) their unit directions
     intervals: i32_1d,           # (M,) even Simpson interval count per pair
     length: ti.f64,              # fibre length L [L]
+    near_pairs: ti.i32,          # 1: nodes within FAR_PAIR_RATIO half in closed form too; 0: flag them
     out_mobility: f64_3d,        # (M, 7, 7) block of hydro.pair_mobility (outer="simpson")
-    out_status: i32_1d,          # (M,) 0 done; 1 some node has |y| < FAR_PAIR_RATIO half (block not set)
+    out_status: i32_1d,          # (M,) 0 done; 1 a node near beta not computed (block not set)
 ):
-    """hydro.pair_mobility, outer="simpson", for pairs whose every Simpson node is far from beta.
+    """hydro.pair_mobility, outer="simpson": far nodes by the series, near ones in closed form.
 
     Per pair (parallel over pairs), per Simpson node s_j on alpha, field point
     y = x_alpha + s_j p_alpha - x_beta: the line moments I1[0..1], I3[0..3] of
@@ -214,9 +277,11 @@ def far_pair_mobility(
     mixed moments X[m][k][j] = sum_i C(j,i) (-t)^(j-i) I[m][k+i], the inner
     integrals 8 pi A_k = I X1[k][0] + n n X3[k][0] - (n p + p n) X3[k][1]
     + p p X3[k][2] (hydro.oseen_line), summed with weights w_j and w_j s_j;
-    then the 7 x 7 assembly of hydro.pair_mobility. A pair with a node nearer
-    than FAR_PAIR_RATIO * half to beta's centre (where hydro switches to its
-    closed form) gets out_status 1 and is left for the host to route.
+    then the 7 x 7 assembly of hydro.pair_mobility. A node nearer than
+    FAR_PAIR_RATIO * half to beta's centre (where hydro switches to its closed
+    form) takes the closed form of _near_oseen_moments when near_pairs is 1; when
+    it is 0, or the node lies on beta itself (the integrals diverge), the pair
+    gets out_status 1 and is left for the host to route.
     """
     inv8pi = 1.0 / (8.0 * 3.141592653589793)
     half = 0.5 * length
@@ -247,10 +312,19 @@ def far_pair_mobility(
             weight *= step / 3.0
             y = xa + s * pa - xb
             radius = ti.sqrt(y.dot(y))
+            t = y.dot(pb)
+            i10, i11 = 0.0, 0.0
+            x300, x301, x302, x310, x311, x312 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             if radius < FAR_PAIR_RATIO * half:
-                status = 1
+                cross = y.cross(pb)
+                q = cross.dot(cross)
+                if near_pairs == 0 or (q == 0.0 and ti.abs(t) <= half):
+                    status = 1                   # not asked, or on the segment: the host decides
+                else:
+                    near = _near_oseen_moments(t, q, half)
+                    i10, i11 = near[0], near[1]
+                    x300, x301, x302, x310, x311, x312 = near[2], near[3], near[4], near[5], near[6], near[7]
             else:
-                t = y.dot(pb)
                 x_cos = t / radius
                 z = half / radius
                 # Gegenbauer C_n^(1/2) (c1) and C_n^(3/2) (c3); sums e* (k = 0..3)
@@ -300,6 +374,7 @@ def far_pair_mobility(
                 # X3[k][j] from I3 by the binomial theorem (s = u + t)
                 x300, x301, x302 = i30, i31 - t * i30, i32 - 2.0 * t * i31 + t * t * i30
                 x310, x311, x312 = i31, i32 - t * i31, i33 - 2.0 * t * i32 + t * t * i31
+            if status == 0:
                 nv = y - t * pb
                 nn = nv.outer_product(nv)
                 npn = nv.outer_product(pb) + pb.outer_product(nv)
@@ -339,8 +414,10 @@ def far_pair_mobility(
             out_mobility[m, 6, 6] = ss
 
 
-def far_pair_mobility_blocks(x_alpha, p_alpha, x_beta, p_beta, intervals, length: float = 1.0):
+def far_pair_mobility_blocks(x_alpha, p_alpha, x_beta, p_beta, intervals, length: float = 1.0,
+                             near: bool = False):
     """Host wrapper of ``far_pair_mobility``: (blocks (M, 7, 7), status (M,) int32).
+    `near`: compute nodes near beta in closed form too (else those pairs get status 1).
 
     Arrays are made contiguous float64 (int32 for ``intervals``, one even count
     per pair). Blocks of pairs with status 1 are zero: the caller must compute
@@ -357,5 +434,5 @@ def far_pair_mobility_blocks(x_alpha, p_alpha, x_beta, p_beta, intervals, length
     blocks = np.zeros((len(xa), 7, 7), dtype=np.float64)
     status = np.zeros(len(xa), dtype=np.int32)
     if len(xa):
-        far_pair_mobility(xa, pa, xb, pb, counts, float(length), blocks, status)
+        far_pair_mobility(xa, pa, xb, pb, counts, float(length), int(bool(near)), blocks, status)
     return blocks, status
