@@ -654,12 +654,19 @@ def test_pair_mobility_kernel_equals_numpy_on_far_pairs(intervals):
     assert np.all(np.abs(got - ref).max(axis=(1, 2)) <= 1e-12 * scale)
     # each (F, T, S) x (velocity, omega, stretching) sub-block to 1e-12 of itself, above
     # the rounding floor of the sums (the stresslet sub-blocks are ~1e-6 of the block far away)
+    _assert_sub_blocks_close(got, ref, 1e-12, 1e-15)
+
+
+def _assert_sub_blocks_close(got, ref, relative, floor):
+    """Every (F, T, S) x (velocity, omega, stretching) sub-block of each 7 x 7 block within
+    `relative` of its own size plus `floor` of the whole block's."""
+    scale = np.abs(ref).max(axis=(1, 2))
     groups = [slice(0, 3), slice(3, 6), slice(6, 7)]
     for rows in groups:
         for cols in groups:
             sub = np.abs(ref[:, rows, cols]).max(axis=(1, 2))
             err = np.abs(got[:, rows, cols] - ref[:, rows, cols]).max(axis=(1, 2))
-            assert np.all(err <= 1e-12 * sub + 1e-15 * scale)
+            assert np.all(err <= relative * sub + floor * scale)
 
 
 def test_pair_mobility_kernel_routes_pairs_with_near_nodes_to_numpy_when_asked():
@@ -684,13 +691,7 @@ def test_pair_mobility_kernel_closed_form_near_nodes_equal_numpy(lo, hi):
     assert np.all(status == 0)
     ref = hydro.pair_mobility(xa, pa, xb, pb, (10, 6), outer="simpson")
     got = hydro.pair_mobility_kernel(xa, pa, xb, pb, (10, 6))
-    scale = np.abs(ref).max(axis=(1, 2))
-    groups = [slice(0, 3), slice(3, 6), slice(6, 7)]
-    for rows in groups:
-        for cols in groups:
-            sub = np.abs(ref[:, rows, cols]).max(axis=(1, 2))
-            err = np.abs(got[:, rows, cols] - ref[:, rows, cols]).max(axis=(1, 2))
-            assert np.all(err <= 3e-12 * sub + 1e-14 * scale)
+    _assert_sub_blocks_close(got, ref, 3e-12, 1e-14)
 
 
 def test_pair_mobility_kernel_hands_a_node_on_the_other_fibre_to_numpy_which_raises():

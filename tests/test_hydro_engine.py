@@ -220,3 +220,19 @@ def test_dense_hydrodynamic_run_keeps_the_invariants():
     assert contacts > 0
     assert checker.crossings == 0 and checker.negative_forces == 0 and not checker.nan
     assert checker.min_gap >= -1e-9
+
+
+def test_summary_has_a_hydrodynamics_section_only_with_hydrodynamics():
+    from tfibre.api import Summary
+
+    common = ["fibres.concentration=0.3", "column.width=2", "column.depth=2", "column.height=16"]
+    with_hydro = Simulation(load_scene("default", common + ["physics.hydrodynamics=true"])).run()
+    section = with_hydro["hydrodynamics"]
+    assert with_hydro["status"] == "completed"
+    assert with_hydro["fibre_count"] == 19
+    assert section["pair_computations"] == with_hydro["steps"]            # once per configuration
+    assert section["pair_blocks"] >= with_hydro["steps"] * 19 * 18        # every ordered pair each time
+    assert section["stresslet_factorizations"] == section["pair_computations"]
+    assert Summary.from_dict(with_hydro).to_dict() == with_hydro
+    without = Simulation(load_scene("default", common)).run()
+    assert "hydrodynamics" not in without and Summary.from_dict(without).hydrodynamics is None

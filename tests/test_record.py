@@ -301,3 +301,32 @@ def test_an_interrupted_run_leaves_a_readable_file_that_says_so(tmp_path):
     assert recorder._writer.close() is None       # the simulation's process stops here
     with pytest.raises(RecordingError, match="summary is missing"):
         inspect_recording(path)
+
+
+def test_hydrodynamic_recording_logs_fibres_that_moved_visibly_coloured_by_speed(tmp_path, monkeypatch):
+    """With hydrodynamics every fibre moves: static chunks are slabs in height, re-logged only
+    when a fibre in them moved more than HYDRO_RECORD_TOLERANCE, so every frame reads back
+    within that of the true state; the recording says it has hydrodynamics and colours the
+    static fibres by speed (the slow ones at the plain fibre colour)."""
+    from tfibre.record import recorder as recorder_module
+    from tfibre.record.layout import FIBRE_COLOUR, speed_colours
+
+    tolerance = 0.02                     # coarser than the default, so that far slabs are skipped
+    monkeypatch.setattr(recorder_module, "HYDRO_RECORD_TOLERANCE", tolerance)
+    path = str(tmp_path / "hydro.rrd")
+    scene = load_scene(None, ["physics.hydrodynamics=true", "fibres.concentration=1", "column.width=3",
+                              "column.depth=3", "column.height=16", "output.frame_interval=0.5"])
+    simulation = Simulation(scene)
+    recorder = Recorder(path, scene.output.frame_interval)
+    spy = Spy(recorder)
+    simulation.observers = [recorder, spy]
+    assert simulation.run()["status"] == "completed"
+    assert recorder.error is None and len(recorder._chunks) == 3          # 144 fibres, 64 a slab
+    truth = spy.frames
+    frames = read_frames(path, [f["time"] for f in truth])
+    worst = max(float(np.max(np.abs(got.segments - want["segments"]))) for got, want in zip(frames, truth))
+    assert 1e-3 < worst <= 2 * tolerance                                 # ends: centre + p/2 both off
+    from tfibre.record.reader import _open
+    assert bool(_open(path).properties["hydrodynamics"]) is True
+    assert np.array_equal(speed_colours(np.array([0.0, 1e-4]))[:, :3], [FIBRE_COLOUR] * 2)
+    assert speed_colours(np.array([1.0]))[0, 0] == 255

@@ -26,7 +26,7 @@ from .scene import Scene, SceneError, load_scene
 # ---------------------------------------------------------------- summaries
 
 _ADDED_LATER = {"lcp_pivots": None}   # summary keys newer than tfibre 0.1.0's first recordings
-_ONLY_WITH_FRICTION = ("friction",)    # keys a summary has only when its scene has friction
+_OPTIONAL_SECTIONS = ("friction", "hydrodynamics")   # keys a summary has only when its scene has that physics
 
 
 @dataclass(frozen=True, eq=False)
@@ -45,7 +45,9 @@ class Summary:
     output.sample_interval; speed_profile {"depth_bin": L, "speeds": mean
     downward speed [U0] per depth bin from the column top, None where not crossed};
     friction (only with physics.friction > 0, else None and absent from the JSON):
-    {solves, newton_iterations_max, gauss_seidel_fallbacks, stick_to_slip, slip_to_stick}.
+    {solves, newton_iterations_max, gauss_seidel_fallbacks, stick_to_slip, slip_to_stick};
+    hydrodynamics (only with physics.hydrodynamics, else None and absent): {pair_computations,
+    pair_blocks, stresslet_factorizations, refinement_sweeps_max, pair_seconds}.
     Two summaries are equal when their JSON is.
     """
     version: str
@@ -68,6 +70,7 @@ class Summary:
     path_samples: np.ndarray
     speed_profile: dict
     friction: dict | None = None
+    hydrodynamics: dict | None = None
 
     @property
     def completed(self) -> bool:
@@ -76,7 +79,7 @@ class Summary:
     @classmethod
     def from_dict(cls, data: Mapping) -> "Summary":
         """From the summary JSON; a key this type does not know is an error (ValueError)."""
-        values = {**_ADDED_LATER, **{key: None for key in _ONLY_WITH_FRICTION}, **dict(data)}
+        values = {**_ADDED_LATER, **{key: None for key in _OPTIONAL_SECTIONS}, **dict(data)}
         names = {f.name for f in dataclasses.fields(cls)}
         if set(values) - names:
             raise ValueError(f"summary keys {sorted(set(values) - names)} are not fields of tfibre.Summary")
@@ -90,7 +93,7 @@ class Summary:
         read from an older file gains lcp_pivots = None)."""
         out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         out["path_samples"] = self.path_samples.tolist()
-        for key in _ONLY_WITH_FRICTION:
+        for key in _OPTIONAL_SECTIONS:
             if out[key] is None:
                 del out[key]
         return out

@@ -278,7 +278,7 @@ class Simulation:
 
         A Simulation loaded from a checkpoint continues where it was saved; its
         observers are resumed (observer.resume, where they have it) or started."""
-        model, state, numerics = self.model, self.state, self.scene.numerics
+        model, state = self.model, self.state
         start_wall = wallclock.perf_counter()
         if self.status == "not started":
             for observer in self.observers:

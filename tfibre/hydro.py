@@ -66,6 +66,7 @@ The printed equations, derived again (L the fibre length):
 from __future__ import annotations
 
 import math
+import time
 from typing import Sequence
 
 import numpy as np
@@ -934,6 +935,7 @@ class Hydrodynamic:
         self.pair_blocks = 0               # pair blocks computed in all
         self.factorizations = 0            # LU factorizations of the stresslet block
         self.refinement_sweeps = 0         # most refinement sweeps one stresslet solve took
+        self.pair_seconds = 0.0            # wall time in pair integrals [s]
 
     # -- the interface
     def movers(self, state, cluster: np.ndarray) -> np.ndarray:
@@ -986,6 +988,14 @@ class Hydrodynamic:
         fibre[:, 1] = np.cross(rates[:, 3:6], p[:, :, None], axis=1)     # pdot = omega ^ p
         self.last_stresslets = stresslet
         return out
+
+    def summary(self) -> dict:
+        """The summary's "hydrodynamics" section: how often pair integrals were computed
+        (for all fibres or some), the pair blocks in all, LU factorizations of the stresslet
+        block, the most refinement sweeps of one stresslet solve, wall time in pair integrals."""
+        return {"pair_computations": self.pair_computations, "pair_blocks": self.pair_blocks,
+                "stresslet_factorizations": self.factorizations,
+                "refinement_sweeps_max": self.refinement_sweeps, "pair_seconds": self.pair_seconds}
 
     # -- the integrals of a configuration
     def _update(self, state) -> None:
@@ -1040,8 +1050,10 @@ class Hydrodynamic:
             b = np.concatenate([np.tile(np.arange(n), len(batch)), np.repeat(batch, len(rest))])
             off = a != b
             a, b = a[off], b[off]
+            started = time.perf_counter()
             blocks = _blocks_for_pairs(x[a], p[a], x[b], p[b], self.intervals, self.near_distance,
                                        self.outer, self.kernel)
+            self.pair_seconds += time.perf_counter() - started
             self.pair_blocks += len(a)
             self._stresslet_columns[a, b] = blocks[:, :, 6]
         self._stresslet_matrix = self._stresslet_columns[:, :, 6].copy()
@@ -1095,8 +1107,10 @@ class Hydrodynamic:
         b = np.repeat(missing, n)
         off = a != b
         blocks = np.zeros((len(a), 7, 7))
+        started = time.perf_counter()
         blocks[off] = _blocks_for_pairs(x[a[off]], p[a[off]], x[b[off]], p[b[off]], self.intervals,
                                         self.near_distance, self.outer, self.kernel)
+        self.pair_seconds += time.perf_counter() - started
         self.pair_blocks += int(np.count_nonzero(off))
         for slot, beta in enumerate(missing):
             self._force_cache[beta] = blocks[slot * n:(slot + 1) * n, :, :6].copy()

@@ -189,6 +189,7 @@ def summarize(simulation, wall_seconds: float) -> dict:
         "grid_rebins": simulation.rebins,
         "lcp_pivots": simulation.pivots,
         **({"friction": counters.friction_dict()} if scene.physics.frictional else {}),
+        **({"hydrodynamics": simulation.mobility.summary()} if scene.physics.hydrodynamics else {}),
         # [t, x, y, z] every output.sample_interval, and mean speed per depth bin (nan -> null)
         "path_samples": sample_path(times, positions, scene.output.sample_interval).tolist(),
         "speed_profile": {"depth_bin": scene.output.depth_bin,

@@ -103,7 +103,7 @@ def check_memory(scene: "Scene", source: str, fibre_count: int | None = None,
         raise SceneError(
             f"{source}: column.{key} = {_show(getattr(c, key))}: a {c.width:g} x {c.depth:g} x "
             f"{c.height:g} column has a broad-phase grid of {cells:.4g} cells of 1 L^3, which "
-            + (f"is more than its kernel can index" if cells > MAX_GRID_CELLS else need)
+            + ("is more than its kernel can index" if cells > MAX_GRID_CELLS else need)
             + f" (valid: (width + 2)(depth + 2)(height + 2) at most {most:.4g} cells)")
     value = {"fibres.concentration": scene.fibres.concentration, "numerics.max_step": scene.numerics.max_step,
              "output.sample_interval": scene.output.sample_interval,

@@ -22,6 +22,8 @@ STICK_COLOUR = (60, 200, 255)       # a sticking contact (friction only)
 SLIDE_COLOUR = (255, 40, 40)        # a sliding contact (friction only; CONTACT_COLOUR otherwise)
 FRICTION_COLOUR = (80, 255, 160)
 COLUMN_COLOUR = (90, 95, 110)
+FAST_COLOUR = (255, 120, 30)        # hydrodynamics: fibres coloured by speed, FIBRE_COLOUR to this
+SPEED_RANGE = (1e-3, 0.3)           # ... on a log scale between these speeds [U0]
 METRICS = {  # entity name: (series name, colour)
     "sphere_speed": ("sphere speed |U| [U0]", (60, 160, 255)),
     "running_cd": ("running C_d", (250, 200, 40)),
@@ -34,6 +36,18 @@ _FIBRE_INDEX = "tfibre.Fibres"       # archetype name of the fibre-index compone
 
 class RecordingError(ValueError):
     """A file that is missing, not a Rerun recording, not a tfibre one, or truncated."""
+
+
+def speed_colours(speed: np.ndarray) -> np.ndarray:
+    """(N, 4) uint8 colours of fibres moving at `speed` [U0] (hydrodynamic recordings): the
+    static fibre colour at SPEED_RANGE[0] and below, FAST_COLOUR at SPEED_RANGE[1] and above,
+    interpolated in log(speed) between: the sphere's disturbance flow made visible."""
+    low, high = SPEED_RANGE
+    with np.errstate(divide="ignore"):
+        weight = np.clip(np.log(np.maximum(speed, 1e-300) / low) / math.log(high / low), 0.0, 1.0)
+    slow, fast = np.array(FIBRE_COLOUR, np.float64), np.array(FAST_COLOUR, np.float64)
+    rgb = slow + weight[:, None] * (fast - slow)
+    return np.column_stack([np.rint(rgb), np.full(len(speed), 255.0)]).astype(np.uint8)
 
 
 def _segments(centres: np.ndarray, directions: np.ndarray) -> np.ndarray:

@@ -8,8 +8,11 @@ import time as wallclock
 
 import numpy as np
 
-from .layout import CD_MIN_WINDOW, CHUNK, CLUSTER, SLIDE_COLOUR, STICK_COLOUR, TOUCHING, _segments
+from .layout import CD_MIN_WINDOW, CHUNK, CLUSTER, SLIDE_COLOUR, STICK_COLOUR, TOUCHING, _segments, speed_colours
 from .writer import _ChildWriter, _InProcessWriter
+
+HYDRO_CHUNK = 64                 # fibres per static chunk with hydrodynamics (a slab in height)
+HYDRO_RECORD_TOLERANCE = 2e-3    # a fibre that moved or turned more than this [L] is logged again
 
 HANDOFF_FRAMES = 64                 # the Recorder hands frames to the writer in batches ...
 HANDOFF_SECONDS = 0.2               # ... at least this often
@@ -68,11 +71,26 @@ class Recorder:
             "column": [float(v) for v in model.column_size], "force_scale": self.force_scale,
             "frame_interval": self.frame_interval, "scene": model.scene.to_toml(),
             "sphere_start": [float(v) for v in state.sphere_position], "play": self.play,
-            "friction": bool(model.scene.physics.frictional)}
-        self._writer.handle(("start", self._info))
+            "friction": bool(model.scene.physics.frictional),
+            "hydrodynamics": bool(model.scene.physics.hydrodynamics)}
         self._extremes = {}                       # metric name -> (min, max) so far
         self._active = np.zeros(n, bool)         # in /fibres/moving at the last frame
         self._moved = np.ones(n, bool)           # moved since the last frame (all: first frame)
+        if model.scene.physics.hydrodynamics:
+            # every fibre moves: static chunks are slabs of HYDRO_CHUNK fibres in height, and a
+            # chunk is logged again only when one of its fibres has moved or turned more than
+            # HYDRO_RECORD_TOLERANCE since it was (far from the sphere they hardly move)
+            order = np.argsort(state.centres[:, 2], kind="stable")
+            self._chunks = [np.sort(order[i:i + HYDRO_CHUNK]) for i in range(0, n, HYDRO_CHUNK)]
+            self._logged = (state.centres.copy(), state.directions.copy())
+        else:
+            self._chunks = [np.arange(i, min(i + CHUNK, n)) for i in range(0, n, CHUNK)]
+            self._logged = None
+        self._chunk_of = np.zeros(n, np.int64)
+        for k, members in enumerate(self._chunks):
+            self._chunk_of[members] = k
+        self._info["chunks"] = max(1, len(self._chunks))
+        self._writer.handle(("start", self._info))
         self._events = 0                          # contact changes (made or broken) so far
         self._report = None
         self._speed = float(np.linalg.norm(model.free_fall_velocity))
@@ -84,10 +102,11 @@ class Recorder:
         self._last_handoff = wallclock.perf_counter()
         self._had_contacts = False
         self._next_frame = 0.0
+        self._frame_centres = (float(state.time), state.centres.copy())   # hydrodynamics: fibre speeds
         self._frame(state, None)
 
     def step(self, model, state, report) -> None:
-        if len(report.moving):
+        if len(report.moving) and self._logged is None:
             self._moved[np.asarray(report.moving, np.int64)] = True
         self._events += report.contact_changes
         self._report = report
@@ -151,13 +170,24 @@ class Recorder:
         touching = report.touching if report is not None else np.zeros(0, np.int64)
 
         # fibres: the static chunks whose content changed, and the cluster
+        speed = None
+        if self._logged is not None:   # hydrodynamics: who moved visibly; colours by speed
+            then, centres = self._frame_centres
+            speed = np.linalg.norm(state.centres - centres, axis=1) / max(time - then, 1e-300)
+            self._frame_centres = (time, state.centres.copy())
+            self._moved |= ((np.max(np.abs(state.centres - self._logged[0]), axis=1) > HYDRO_RECORD_TOLERANCE)
+                            | (np.max(np.abs(state.directions - self._logged[1]), axis=1) > HYDRO_RECORD_TOLERANCE))
         changed = np.flatnonzero((self._moved & ~active) | (active ^ self._active))
-        for chunk in np.unique(changed // CHUNK):
-            lo, hi = chunk * CHUNK, min((chunk + 1) * CHUNK, n)
-            indices = np.arange(lo, hi)[~active[lo:hi]]
-            rows.append((f"/fibres/static/{chunk}", len(indices), {
-                "strips": _segments(state.centres[indices], state.directions[indices]),
-                "fibre_index": indices.astype(np.int32)}))
+        for chunk in np.unique(self._chunk_of[changed]):
+            members = self._chunks[chunk]
+            indices = members[~active[members]]
+            values = {"strips": _segments(state.centres[indices], state.directions[indices]),
+                      "fibre_index": indices.astype(np.int32)}
+            if speed is not None:
+                values["colors"] = speed_colours(speed[indices])
+                self._logged[0][members] = state.centres[members]
+                self._logged[1][members] = state.directions[members]
+            rows.append((f"/fibres/static/{chunk}", len(indices), values))
         if cluster.size or self._active.any():
             classes = np.full(cluster.size, CLUSTER, np.uint16)
             classes[np.isin(cluster, touching)] = TOUCHING

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import os
 import time as wallclock
 from dataclasses import dataclass, field
@@ -80,13 +79,13 @@ class _Writer:
             format=FORMAT, fibre_count=info["fibre_count"], fibre_radius=fibre_radius,
             sphere_radius=info["sphere_radius"], column=np.asarray(info["column"], np.float64),
             force_scale=info["force_scale"], frame_interval=info["frame_interval"],
-            friction=bool(info.get("friction", False))))
+            friction=bool(info.get("friction", False)), hydrodynamics=bool(info.get("hydrodynamics", False))))
         stream.log("/scene", rr.TextDocument(info["scene"], media_type="text/plain"), static=True)
         stream.log("/fibres", rr.AnnotationContext([
             (STATIC, "static fibre", FIBRE_COLOUR),
             (CLUSTER, "in the sphere's cluster", CLUSTER_COLOUR),
             (TOUCHING, "touching the sphere", TOUCHING_COLOUR)]), static=True)
-        for chunk in range(max(1, -(-info["fibre_count"] // CHUNK))):
+        for chunk in range(info.get("chunks", max(1, -(-info["fibre_count"] // CHUNK)))):
             stream.log(f"/fibres/static/{chunk}",
                        rr.LineStrips3D.from_fields(radii=[fibre_radius], class_ids=[STATIC]),
                        static=True)
