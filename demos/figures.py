@@ -1,9 +1,12 @@
-"""The paper's figures without hydrodynamic interactions: tables (markdown + CSV) and PNG plots.
+"""The paper's figures: tables (markdown + CSV) and PNG plots (all but fig5 without hydrodynamics).
 
-    python demos/figures.py fig6|fig9|fig10|fig11|fig13|fig14|all [--quick] [--realizations N] [--max-sigma S]
+    python demos/figures.py fig5|fig6|fig9|fig10|fig11|fig13|fig14|all [--quick] [--realizations N] [--max-sigma S]
                             [--max-concentration C]
                             [--workers N] [--scheduler tcp://host:8786] [--out demos/results]
 
+fig5   with hydrodynamics: C_d - 1 (Fig. 5) and contacting fibres (Fig. 7) against nL^3 = 0.25-1 at
+       sigma = 0.5 and 1.0 (6 x 6 x 64), with and without hydrodynamics, and vertical fibres (Fig. 8);
+       paper: 0.044 nL^3, 0.5 nL^3 contacting, 0.013 nL^3 vertical.
 fig6   C_d - 1 against nL^3 up to 12 (sigma = 0.5, r = 20, 8 x 8 column, 64 L high for
        nL^3 <= 1, else 32 L); paper: 0.072 nL^3 and the departure from linear near nL^3 = 2.
 fig9   C_d - 1 against sigma/L from 0.1 to 10 at nL^3 = 0.6; eq. (4.6) small-sphere asymptote,
@@ -60,6 +63,9 @@ PAPER_DV, PAPER_DH = 0.01, 0.002  # D / (U_s sigma) per nL^3, with hydrodynamics
 PAPER_FIG14 = {0.0: 0.073, 0.4: 0.077}   # dilute C_d - 1 per nL^3 without and with friction (section 6)
 PAPER_FIG14_RATIO = 4.0 / 3.0     # C_d with friction over without, nL^3 = 120 (section 6)
 FIG14_FRICTION = 0.4              # the paper's chi_s = chi_d
+PAPER_FIG5, PAPER_FIG7 = 0.044, 0.5   # with hydrodynamics: C_d - 1 and contacting fibres per nL^3 (Figs. 5, 7)
+PAPER_FIG8 = 0.013                # with hydrodynamics, vertically aligned fibres: C_d - 1 per nL^3 (Fig. 8)
+FIG5_REFRESH = 0.01               # numerics.hydro_refresh of the hydrodynamic runs (benchmarks/hydro-knobs.md)
 
 SIGMAS = [0.1, 0.2, 0.3, 0.5, 0.7, 1.0, 1.5, 2.0, 3.0, 5.0, 7.0, 10.0]
 
@@ -200,6 +206,28 @@ def fig14_uses() -> list:
     return [Use(low, None, pick, 8), Use(high, None, pick, 4), Use(split, None, lambda v: True, 8)]
 
 
+def fig5_uses() -> list:
+    """Figs. 5, 7 and 8 with hydrodynamics (6 x 6 x 64, the paper's column), against the same
+    without; sigma = 1.0 L too (the hypothesis that the paper's contact geometry took sigma as
+    the sphere's radius)."""
+    def keys(sigma, orientation="isotropic"):
+        fixed = scene_keys(sigma, None, **{"column.width": 6.0, "column.depth": 6.0, "column.height": 64.0,
+                                           "fibres.orientation": orientation,
+                                           "numerics.hydro_refresh": FIG5_REFRESH})
+        del fixed["physics.hydrodynamics"]                     # a grid key here
+        return fixed
+    grid = {"fibres.concentration": [0.25, 0.5, 1.0], "physics.hydrodynamics": [False, True]}
+    groups = [Group(f"fig5-s{sigma:g}", keys(sigma), grid, 25,
+                    f"Figs. 5, 7: sigma = {sigma:g}, r = 20, 6 x 6 x 64, with and without hydrodynamics "
+                    f"(numerics.hydro_refresh = {FIG5_REFRESH:g}).") for sigma in (0.5, 1.0)]
+    groups.append(Group("fig8-vertical", keys(0.5, "vertical"), grid, 25,
+                        "Fig. 8: vertically aligned fibres, sigma = 0.5, r = 20, 6 x 6 x 64, with and without "
+                        "hydrodynamics."))
+    quick = lambda v: True
+    dense = lambda v: v["fibres.concentration"] == 1.0
+    return [Use(groups[0], None, quick, 3), Use(groups[1], None, dense, 1), Use(groups[2], None, dense, 1)]
+
+
 # ---------------------------------------------------------------- running and collecting
 
 @dataclass
@@ -288,7 +316,11 @@ def hours(seconds: float) -> str:
     return f"{seconds / 3600:.1f} core-h" if seconds >= 3600 else f"{seconds / 60:.0f} core-min"
 
 
-def header(title: str, args, run: Run, rows: list, estimate: tuple, name: str) -> list:
+NO_HI_NOTE = ("No hydrodynamic interactions, isotropic free fibres. Means over the completed realizations "
+              "with 90 % Student-t intervals (jackknife for the diffusivities).")
+
+
+def header(title: str, args, run: Run, rows: list, estimate: tuple, name: str, note: str = NO_HI_NOTE) -> list:
     asked = sorted({int(r["point"]["realizations"]) for r in rows})
     done = sum(int(r["point"]["completed"]) for r in rows)
     total = sum(int(r["point"]["realizations"]) for r in rows)
@@ -320,8 +352,7 @@ def header(title: str, args, run: Run, rows: list, estimate: tuple, name: str) -
               f"table (some may have been run by another figure sharing its sweeps). "
               f"Estimated full run: {hours(estimate[0])}"
               f"{' or more (points beyond the measured ones are costed as the largest measured one; large spheres cost far more)' if estimate[1] else ''}.",
-              "", "No hydrodynamic interactions, isotropic free fibres. Means over the completed realizations "
-              "with 90 % Student-t intervals (jackknife for the diffusivities).", ""]
+              "", note, ""]
     return lines
 
 
@@ -698,7 +729,59 @@ def fig14(args, run, rows):
     return md, ["friction", *DRAG_CSV], csv_rows, fig
 
 
+def fig5(args, run, rows):
+    """C_d - 1 and contacting fibres against nL^3 with and without hydrodynamics (Figs. 5, 7, 8)."""
+    plt = pyplot()
+    d = drag_rows(rows)
+    for x in d:
+        x["hi"] = bool(value(x["row"], "physics.hydrodynamics"))
+        x["orientation"] = value(x["row"], "fibres.orientation")
+    d.sort(key=lambda x: (x["orientation"], x["sigma"], x["hi"], x["nL3"]))
+    note = (f"Hydrodynamic runs with numerics.hydro_refresh = {FIG5_REFRESH:g} (pair integrals of a fibre "
+            "recomputed once it moved 0.01 L; its effect on C_d is measured in benchmarks/hydro-knobs.md), "
+            "every other knob at the paper's method. Means over the completed realizations with 90 % "
+            "Student-t intervals.")
+    md = header("Figs. 5, 7, 8: C_d - 1 and contacting fibres with hydrodynamics (r = 20, 6 x 6 x 64)", args, run,
+                rows, cost_estimate(run.every, rows, lambda s: s["fibres"]["concentration"]), "fig5", note)
+    md += ["| orientation | sigma | hydrodynamics | nL^3 | completed/total | C_d - 1 | (C_d - 1)/nL^3 | contacting fibres "
+           "| contacting/nL^3 | wall s / realization |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for x in d:
+        md.append(f"| {x['orientation']} | {x['sigma']:g} | {'yes' if x['hi'] else 'no'} | {x['nL3']:g} | "
+                  f"{x['completed']}/{x['asked']} | {fmt(x['cd1'], x['cd1_ci'], 4)} | "
+                  f"{fmt(x['cd1'] / x['nL3'], x['cd1_ci'] / x['nL3'], 4)} | {fmt(x['contacting'], x['contacting_ci'], 3)} | "
+                  f"{fmt(x['contacting'] / x['nL3'], x['contacting_ci'] / x['nL3'], 3)} | {x['wall']:.0f} |")
+    md += ["", f"Paper (with hydrodynamics, sigma = 0.5): C_d - 1 = {PAPER_FIG5} nL^3 (Fig. 5), contacting fibres "
+           f"{PAPER_FIG7} nL^3 (Fig. 7); vertical fibres {PAPER_FIG8} nL^3 (Fig. 8)."]
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.5))
+    grid = np.linspace(0, 1.1, 20)
+    styles = {(0.5, False): ("tab:blue", "o"), (0.5, True): ("tab:red", "s"),
+              (1.0, False): ("tab:cyan", "^"), (1.0, True): ("tab:orange", "v")}
+    for (sigma, hi), (colour, marker) in styles.items():
+        mine = [x for x in d if x["sigma"] == sigma and x["hi"] == hi and x["orientation"] == "isotropic"]
+        if not mine:
+            continue
+        label = f"σ = {sigma:g}, {'with' if hi else 'no'} HI"
+        errorbar(left, [x["nL3"] for x in mine], [x["cd1"] for x in mine], [x["cd1_ci"] for x in mine],
+                 color=colour, fmt=marker, label=label)
+        errorbar(right, [x["nL3"] for x in mine], [x["contacting"] for x in mine],
+                 [x["contacting_ci"] for x in mine], color=colour, fmt=marker, label=label)
+    left.plot(grid, PAPER_FIG5 * grid, ":", color="k", label=f"paper Fig. 5: {PAPER_FIG5} nL$^3$ (HI)")
+    left.plot(grid, PAPER_SLOPE_FIG6 * grid, "--", color="gray", lw=1, label=f"paper: {PAPER_SLOPE_FIG6} nL$^3$ (no HI)")
+    right.plot(grid, PAPER_FIG7 * grid, ":", color="k", label=f"paper Fig. 7: {PAPER_FIG7} nL$^3$ (HI)")
+    for ax, ylabel in ((left, "C$_d$ − 1"), (right, "contacting fibres")):
+        ax.set_xlabel("nL$^3$")
+        ax.set_ylabel(ylabel)
+        ax.set_xlim(0, 1.1)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper left")
+    fig.suptitle("Figs. 5, 7: r = 20, 6 × 6 × 64, isotropic" + suffix(args, rows))
+    fig.tight_layout()
+    csv_rows = [[x["orientation"], int(x["hi"]), *drag_csv(x)] for x in d]
+    return md, ["orientation", "hydrodynamics", *DRAG_CSV], csv_rows, fig
+
+
 FIGURES = {
+    "fig5": (fig5_uses, fig5),
     "fig6": (fig6_uses, fig6),
     "fig9": (fig9_uses, lambda a, r, rows: sigma_figure(a, r, rows, 0.6, "fig9", 9)),
     "fig10": (fig10_uses, lambda a, r, rows: sigma_figure(a, r, rows, 11.4, "fig10", 10)),

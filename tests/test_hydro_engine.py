@@ -236,3 +236,12 @@ def test_summary_has_a_hydrodynamics_section_only_with_hydrodynamics():
     assert Summary.from_dict(with_hydro).to_dict() == with_hydro
     without = Simulation(load_scene("default", common)).run()
     assert "hydrodynamics" not in without and Summary.from_dict(without).hydrodynamics is None
+
+
+def test_a_stresslet_solve_that_misses_its_tolerance_stops_the_run_as_solver_failed():
+    scene = load_scene("default", ["physics.hydrodynamics=true", "fibres.concentration=0.3", "column.width=2",
+                                   "column.depth=2", "column.height=16", "numerics.hydro_tolerance=1e-300"])
+    summary = Simulation(scene).run()
+    assert summary["status"] == "solver_failed"
+    assert "stresslet system" in summary["message"] and "\n" not in summary["message"]
+    assert summary["drag_coefficient"] is None

@@ -315,7 +315,8 @@ def test_hydrodynamic_recording_logs_fibres_that_moved_visibly_coloured_by_speed
     monkeypatch.setattr(recorder_module, "HYDRO_RECORD_TOLERANCE", tolerance)
     path = str(tmp_path / "hydro.rrd")
     scene = load_scene(None, ["physics.hydrodynamics=true", "fibres.concentration=1", "column.width=3",
-                              "column.depth=3", "column.height=16", "output.frame_interval=0.5"])
+                              "column.depth=3", "column.height=16", "output.frame_interval=0.5",
+                              "numerics.hydro_refresh=0.03"])                 # the recording, not the physics
     simulation = Simulation(scene)
     recorder = Recorder(path, scene.output.frame_interval)
     spy = Spy(recorder)

@@ -908,7 +908,8 @@ class Hydrodynamic:
 
     def __init__(self, aspect_ratio: float, sphere_diameter: float, fibre_count: int,
                  intervals: Sequence[int] = PAPER_INTERVALS, near_distance: float = 1.0,
-                 outer: str = "auto", refresh: float = 0.0, kernel: bool = True):
+                 outer: str = "auto", refresh: float = 0.0, kernel: bool = True,
+                 tolerance: float = None):
         from .mobility import IsolatedBodies, fibre_rotational_mobility, fibre_translational_mobility, \
             sphere_mobility, sphere_weight
         if outer not in OUTER_RULES:
@@ -925,6 +926,7 @@ class Hydrodynamic:
         self.outer = outer
         self.refresh = float(refresh)
         self.kernel = kernel
+        self.tolerance = STRESSLET_TOLERANCE if tolerance is None else float(tolerance)
         self.projection = IsolatedBodies(aspect_ratio, sphere_diameter, fibre_count, rule="all")
         self._all = np.arange(fibre_count, dtype=np.int64)
         self._configuration = None         # (sphere, centres, directions) of the cached arrays
@@ -1070,7 +1072,7 @@ class Hydrodynamic:
         """S (N, k) with A_SS S = -stretching: the LU of the configuration, or, while pair
         integrals are refreshed fibre by fibre, iterative refinement preconditioned by the last
         LU (each sweep S += LU^-1 (b - A_SS S)) until the residual is below
-        STRESSLET_TOLERANCE of |b|; factored again when it does not converge in
+        `tolerance` (numerics.hydro_tolerance) of |b|; factored again when it does not converge in
         STRESSLET_SWEEPS sweeps."""
         rhs = -stretching
         if rhs.size == 0:
@@ -1079,7 +1081,7 @@ class Hydrodynamic:
         scale = max(float(np.max(np.abs(rhs))), np.finfo(float).tiny)
         for sweep in range(STRESSLET_SWEEPS + 1):
             residual = rhs - self._stresslet_matrix @ solution
-            if float(np.max(np.abs(residual))) <= STRESSLET_TOLERANCE * scale:
+            if float(np.max(np.abs(residual))) <= self.tolerance * scale:
                 self.refinement_sweeps = max(self.refinement_sweeps, sweep)
                 return solution
             if sweep == STRESSLET_SWEEPS:
@@ -1088,7 +1090,7 @@ class Hydrodynamic:
         self._factor()
         solution = scipy.linalg.lu_solve(self._stresslet_factor, rhs, check_finite=False)
         residual = float(np.max(np.abs(rhs - self._stresslet_matrix @ solution)))
-        if not residual <= STRESSLET_TOLERANCE * scale:
+        if not residual <= self.tolerance * scale:
             raise HydrodynamicError(f"the stresslet system (2.11) is singular or ill-conditioned: residual "
                                     f"{residual / scale:.2e} of the right-hand side after a fresh LU "
                                     f"({len(rhs)} fibres)")
@@ -1122,7 +1124,8 @@ class Hydrodynamic:
 
 
 STRESSLET_TOLERANCE = 1e-12
-"""Largest stresslet residual |A_SS S + E| accepted, relative to max |E|."""
+"""Default largest stresslet residual |A_SS S + E| accepted, relative to max |E|
+(numerics.hydro_tolerance)."""
 
 STRESSLET_SWEEPS = 8
 """Refinement sweeps with the last LU before the stresslet block is factored again."""

@@ -250,6 +250,7 @@ class Numerics:
     hydro_near_distance: float = 1.0  # centre distance that separates near from far pairs [L]
     hydro_outer: str = "auto"         # "auto": graded rule for pairs closer than 0.1 L; "simpson": the paper's
     hydro_refresh: float = 0.0        # keep pair integrals until a fibre moved or turned this much [L] (0: always)
+    hydro_tolerance: float = 1e-12    # stresslet residual accepted, relative to the right-hand side
 
 
 @dataclass(frozen=True)
@@ -354,6 +355,7 @@ _RULES: dict[tuple[str, str], _Rule] = {
     ("numerics", "hydro_near_distance"): (lambda v: v >= 0, "a distance cannot be negative", ">= 0"),
     ("numerics", "hydro_outer"): (lambda v: v in ("auto", "simpson"), "unknown outer rule", '"auto" or "simpson"'),
     ("numerics", "hydro_refresh"): (lambda v: 0 <= v <= 1, "refresh threshold out of range", ">= 0 and <= 1"),
+    ("numerics", "hydro_tolerance"): (lambda v: 0 < v <= 1e-3, "tolerance out of range", "> 0 and <= 1e-3"),
     ("physics", "friction"): (lambda v: v >= 0.0, "a friction coefficient cannot be negative", ">= 0"),
     ("physics", "sphere_friction"): (lambda v: v == "auto" or v >= 0.0, "a friction coefficient cannot be negative",
                                      '>= 0, or "auto" (physics.friction)'),
