@@ -65,7 +65,7 @@ PAPER_FIG14_RATIO = 4.0 / 3.0     # C_d with friction over without, nL^3 = 120 (
 FIG14_FRICTION = 0.4              # the paper's chi_s = chi_d
 PAPER_FIG5, PAPER_FIG7 = 0.044, 0.5   # with hydrodynamics: C_d - 1 and contacting fibres per nL^3 (Figs. 5, 7)
 PAPER_FIG8 = 0.013                # with hydrodynamics, vertically aligned fibres: C_d - 1 per nL^3 (Fig. 8)
-FIG5_REFRESH = 0.01               # numerics.hydro_refresh of the hydrodynamic runs (benchmarks/hydro-knobs.md)
+FIG5_REFRESH = 0.03               # numerics.hydro_refresh of the hydrodynamic runs (benchmarks/hydro-knobs.md)
 
 SIGMAS = [0.1, 0.2, 0.3, 0.5, 0.7, 1.0, 1.5, 2.0, 3.0, 5.0, 7.0, 10.0]
 
@@ -738,7 +738,7 @@ def fig5(args, run, rows):
         x["orientation"] = value(x["row"], "fibres.orientation")
     d.sort(key=lambda x: (x["orientation"], x["sigma"], x["hi"], x["nL3"]))
     note = (f"Hydrodynamic runs with numerics.hydro_refresh = {FIG5_REFRESH:g} (pair integrals of a fibre "
-            "recomputed once it moved 0.01 L; its effect on C_d is measured in benchmarks/hydro-knobs.md), "
+            "recomputed once it moved 0.03 L; its effect on C_d is measured in benchmarks/hydro-knobs.md), "
             "every other knob at the paper's method. Means over the completed realizations with 90 % "
             "Student-t intervals.")
     md = header("Figs. 5, 7, 8: C_d - 1 and contacting fibres with hydrodynamics (r = 20, 6 x 6 x 64)", args, run,
