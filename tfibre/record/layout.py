@@ -23,7 +23,7 @@ SLIDE_COLOUR = (255, 40, 40)        # a sliding contact (friction only; CONTACT_
 FRICTION_COLOUR = (80, 255, 160)
 COLUMN_COLOUR = (90, 95, 110)
 FAST_COLOUR = (255, 120, 30)        # hydrodynamics: fibres coloured by speed, FIBRE_COLOUR to this
-SPEED_RANGE = (1e-3, 0.3)           # ... on a log scale between these speeds [U0]
+SPEED_RANGE = (1e-2, 1.0)           # ... on a log scale between these speeds [U0]
 METRICS = {  # entity name: (series name, colour)
     "sphere_speed": ("sphere speed |U| [U0]", (60, 160, 255)),
     "running_cd": ("running C_d", (250, 200, 40)),

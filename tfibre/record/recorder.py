@@ -12,7 +12,7 @@ from .layout import CD_MIN_WINDOW, CHUNK, CLUSTER, SLIDE_COLOUR, STICK_COLOUR, T
 from .writer import _ChildWriter, _InProcessWriter
 
 HYDRO_CHUNK = 64                 # fibres per static chunk with hydrodynamics (a slab in height)
-HYDRO_RECORD_TOLERANCE = 2e-3    # a fibre that moved or turned more than this [L] is logged again
+HYDRO_RECORD_TOLERANCE = 1e-2    # a fibre that moved or turned more than this [L] is logged again
 
 HANDOFF_FRAMES = 64                 # the Recorder hands frames to the writer in batches ...
 HANDOFF_SECONDS = 0.2               # ... at least this often
