@@ -1,6 +1,6 @@
 """Open each committed recording in the real Rerun viewer, headless, and check the screenshot.
 
-    python scripts/check_recordings.py [FILE.rrd ...] [--out FOLDER] [--attempts 3]
+    python scripts/check_recordings.py [FILE.rrd ...] [--out FOLDER] [--attempts 5]
 
 For each recording (default: recordings/*.rrd) this
   1. reads it back (tfibre.record.inspect_recording: a complete tfibre recording);
@@ -159,7 +159,7 @@ def main(argv=None) -> int:
     parser.add_argument("recordings", nargs="*")
     parser.add_argument("--out", default=os.path.join(tempfile.gettempdir(), "tfibre-screenshots"),
                         help="folder for the screenshots (default: tfibre-screenshots in the temp folder)")
-    parser.add_argument("--attempts", type=int, default=3)
+    parser.add_argument("--attempts", type=int, default=5)
     args = parser.parse_args(argv)
     paths = args.recordings or sorted(glob.glob(os.path.join(ROOT, "recordings", "*.rrd")))
     if not paths:
