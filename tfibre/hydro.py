@@ -981,7 +981,7 @@ class Hydrodynamic:
         rates[sources, 3:6] += self.rotational * (torque[sources] - pp @ torque[sources])
         # rigidity: stresslets S with E = 0, (2.11) for all fibres together
         stresslet = self._stresslets(rates[:, 6])
-        rates[:, :6] += np.einsum("abj,bk->ajk", self._stresslet_columns[:, :, :6], stresslet)
+        rates[:, :6] += (self._stresslet_rates.reshape(6 * n, n) @ stresslet).reshape(n, 6, k)
         sphere += self._fibre_to_sphere[:, :, 6].T @ stresslet
         out = np.empty((3 + 6 * n, k))
         out[0:3] = sphere
@@ -1029,14 +1029,15 @@ class Hydrodynamic:
         self._fibre_to_sphere = np.transpose(self._sphere_to_fibre, (0, 2, 1)).copy()
 
     def _pair_integrals(self, x, p, fibres: np.ndarray) -> None:
-        """Stresslet columns (N, N, 7) of the ordered pairs with a fibre of `fibres` (sorted)
+        """Stresslet columns of the ordered pairs with a fibre of `fibres` (sorted)
         in either place, at the current configuration; all pairs when `fibres` is everyone,
         and then the stresslet block is factored again."""
         n = len(x)
         everyone = len(fibres) == n
         if everyone:
             self._pairs_at = (x.copy(), p.copy())
-            self._stresslet_columns = np.zeros((n, n, 7))
+            self._stresslet_rates = np.zeros((n, 6, n))       # (U, omega) of alpha per S of beta
+            self._stresslet_block = np.zeros((n, n))          # E of alpha per S of beta (alpha != beta)
         else:
             self._pairs_at[0][fibres] = x[fibres]
             self._pairs_at[1][fibres] = p[fibres]
@@ -1057,8 +1058,9 @@ class Hydrodynamic:
                                        self.outer, self.kernel)
             self.pair_seconds += time.perf_counter() - started
             self.pair_blocks += len(a)
-            self._stresslet_columns[a, b] = blocks[:, :, 6]
-        self._stresslet_matrix = self._stresslet_columns[:, :, 6].copy()
+            self._stresslet_rates[a, :, b] = blocks[:, :6, 6]
+            self._stresslet_block[a, b] = blocks[:, 6, 6]
+        self._stresslet_matrix = self._stresslet_block.copy()
         self._stresslet_matrix[np.arange(n), np.arange(n)] += self.stretching
         if everyone or self._stresslet_factor is None:
             self._factor()
@@ -1083,6 +1085,8 @@ class Hydrodynamic:
             residual = rhs - self._stresslet_matrix @ solution
             if float(np.max(np.abs(residual))) <= self.tolerance * scale:
                 self.refinement_sweeps = max(self.refinement_sweeps, sweep)
+                if sweep > STALE_SWEEPS:          # the LU has grown stale: a fresh one for the next
+                    self._factor()
                 return solution
             if sweep == STRESSLET_SWEEPS:
                 break
@@ -1129,6 +1133,11 @@ STRESSLET_TOLERANCE = 1e-12
 
 STRESSLET_SWEEPS = 8
 """Refinement sweeps with the last LU before the stresslet block is factored again."""
+
+STALE_SWEEPS = 5
+"""A solve that needed more refinement sweeps than this factors the block again for the next
+(each sweep is an N^2 product and solve, an LU N^3/3; right after a fresh LU the next step,
+whose moved fibres changed their rows, takes about 3: at nL^3 = 0.5, 1,152 fibres, refresh 3e-2)."""
 
 
 class HydrodynamicError(LCPError):
