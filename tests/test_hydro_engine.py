@@ -245,3 +245,22 @@ def test_a_stresslet_solve_that_misses_its_tolerance_stops_the_run_as_solver_fai
     assert summary["status"] == "solver_failed"
     assert "stresslet system" in summary["message"] and "\n" not in summary["message"]
     assert summary["drag_coefficient"] is None
+
+
+@pytest.mark.parametrize("refresh", [0.0, 0.03])
+def test_a_pickled_hydrodynamic_mobility_continues_bit_for_bit_and_small(refresh):
+    """Checkpoints pickle the Simulation: the mobility leaves out what the next configuration
+    recomputes (everything at refresh 0), and gives the same results as one never pickled."""
+    import pickle
+
+    state = _cluster(40, seed=12, box=3.0)
+    forces = np.random.default_rng(13).standard_normal((3 + 6 * 40, 3))
+    kept = hydro.Hydrodynamic(ASPECT, SIGMA, 40, refresh=refresh)
+    kept.apply(state, np.arange(40), forces)
+    data = pickle.dumps(kept)
+    copy = pickle.loads(data)
+    if refresh == 0.0:
+        assert len(data) < 20_000                        # 40 x 40 x 7 doubles would be 90 kB
+    for move in (0.0, 0.05):
+        state.centres[3] += move
+        assert np.array_equal(copy.apply(state, np.arange(40), forces), kept.apply(state, np.arange(40), forces))

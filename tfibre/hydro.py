@@ -991,6 +991,28 @@ class Hydrodynamic:
         self.last_stresslets = stresslet
         return out
 
+    def __getstate__(self) -> dict:
+        """What a checkpoint keeps: no cached integrals that the next configuration recomputes
+        anyway (all of them at refresh 0; at refresh > 0 the pair integrals and the LU they are
+        refined on stay, since later steps depend on them), so a resumed run is the same bit for
+        bit and its checkpoint small."""
+        state = dict(self.__dict__)
+        state.update(_configuration=None, _force_cache={}, _stresslet_matrix=None)
+        for name in ("_sphere_to_fibre", "_fibre_to_sphere"):
+            state.pop(name, None)
+        if self.refresh == 0.0:
+            state.update(_pairs_at=None, _stresslet_factor=None)
+            for name in ("_stresslet_rates", "_stresslet_block"):
+                state.pop(name, None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if self._pairs_at is not None:
+            n = len(self._stresslet_block)
+            self._stresslet_matrix = self._stresslet_block.copy()
+            self._stresslet_matrix[np.arange(n), np.arange(n)] += self.stretching
+
     def summary(self) -> dict:
         """The summary's "hydrodynamics" section: how often pair integrals were computed
         (for all fibres or some), the pair blocks in all, LU factorizations of the stresslet
