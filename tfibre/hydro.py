@@ -904,8 +904,6 @@ class Hydrodynamic:
     metric corrects drift; it moves only the bodies in contact).
     """
 
-    pinned = False
-
     def __init__(self, aspect_ratio: float, sphere_diameter: float, fibre_count: int,
                  intervals: Sequence[int] = PAPER_INTERVALS, near_distance: float = 1.0,
                  outer: str = "auto", refresh: float = 0.0, kernel: bool = True,
