@@ -311,8 +311,9 @@ def test_hydrodynamic_recording_logs_fibres_that_moved_visibly_coloured_by_speed
     from tfibre.record import recorder as recorder_module
     from tfibre.record.layout import FIBRE_COLOUR, speed_colours
 
-    tolerance = 0.02                     # coarser than the default, so that far slabs are skipped
+    tolerance = 0.02                     # slabs and skipping (off by default, see the recorder)
     monkeypatch.setattr(recorder_module, "HYDRO_RECORD_TOLERANCE", tolerance)
+    monkeypatch.setattr(recorder_module, "HYDRO_CHUNK", 64)
     path = str(tmp_path / "hydro.rrd")
     scene = load_scene(None, ["physics.hydrodynamics=true", "fibres.concentration=1", "column.width=3",
                               "column.depth=3", "column.height=16", "output.frame_interval=0.5",

@@ -11,8 +11,12 @@ import numpy as np
 from .layout import CD_MIN_WINDOW, CHUNK, CLUSTER, SLIDE_COLOUR, STICK_COLOUR, TOUCHING, _segments, speed_colours
 from .writer import _ChildWriter, _InProcessWriter
 
-HYDRO_CHUNK = 64                 # fibres per static chunk with hydrodynamics (a slab in height)
-HYDRO_RECORD_TOLERANCE = 1e-2    # a fibre that moved or turned more than this [L] is logged again
+HYDRO_CHUNK = 1 << 30            # fibres per static slab with hydrodynamics (default: one slab)
+HYDRO_RECORD_TOLERANCE = 0.0     # a fibre that moved or turned more than this [L] is logged again
+# (Defaults: every fibre every frame, in one entity. With slabs of 64 fibres re-logged past
+# 0.002-0.01 L (a third smaller files at 288 fibres) the stock viewer 0.41 often showed an empty
+# 3-D view and empty plots in its first seconds, on an idle machine too, although the files read
+# back correctly; the cause is not found yet, so slabs and skipping are off by default.)
 
 HANDOFF_FRAMES = 64                 # the Recorder hands frames to the writer in batches ...
 HANDOFF_SECONDS = 0.2               # ... at least this often
