@@ -972,7 +972,7 @@ class Hydrodynamic:
         ft = np.concatenate([force, torque], axis=1)                     # (N, 6, k)
         self._compute_force_columns(sources)
         for beta in sources:
-            rates += np.einsum("nij,jk->nik", self._force_columns(state, beta), ft[beta])
+            rates += np.einsum("nij,jk->nik", self._force_cache[int(beta)], ft[beta])
             sphere += self._fibre_to_sphere[beta][:, :6] @ ft[beta]
         pp = p[sources, :, None] * p[sources, None, :]
         rates[sources, 0:3] += self.translational * (force[sources] + pp @ force[sources])
@@ -1140,11 +1140,6 @@ class Hydrodynamic:
         self.pair_blocks += int(np.count_nonzero(off))
         for slot, beta in enumerate(missing):
             self._force_cache[beta] = blocks[slot * n:(slot + 1) * n, :, :6].copy()
-
-    def _force_columns(self, state, beta: int) -> np.ndarray:
-        """(N, 7, 6) (F, T) columns of fibre beta at the current configuration."""
-        self._compute_force_columns(np.array([beta]))
-        return self._force_cache[int(beta)]
 
 
 STRESSLET_TOLERANCE = 1e-12
