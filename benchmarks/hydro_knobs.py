@@ -7,6 +7,10 @@ A second table times single steps of the nL^3 = 1, 6 x 6 x 64 column (2,304 fibr
 each refresh threshold.
 
     python benchmarks/hydro_knobs.py --seeds 4 --workers 2 --out benchmarks/hydro-knobs.md
+    python benchmarks/hydro_knobs.py --only multipoles --seeds 3 --out benchmarks/hydro-knobs-far.md
+
+--only TEXT runs the paper method and the settings whose name contains TEXT (side by side,
+the same seeds).
 
 Scene: sigma = 0.5 L, r = 20, nL^3 = 1, random orientation, a 3 x 3 x 32 column (288
 fibres: small enough to run every setting; the knobs' effects, not the paper's C_d).
@@ -35,6 +39,9 @@ SETTINGS = [
     ("refresh 1e-3 L", ["numerics.hydro_refresh=0.001"]),
     ("refresh 1e-2 L", ["numerics.hydro_refresh=0.01"]),
     ("refresh 3e-2 L", ["numerics.hydro_refresh=0.03"]),
+    ("point multipoles beyond 2 L", ["numerics.hydro_far_distance=2"]),
+    ("point multipoles beyond 4 L", ["numerics.hydro_far_distance=4"]),
+    ("multipoles beyond 3 L + refresh 3e-2 L", ["numerics.hydro_far_distance=3", "numerics.hydro_refresh=0.03"]),
     ("no hydrodynamics", ["physics.hydrodynamics=false"]),
 ]
 
@@ -82,10 +89,12 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--step-steps", type=int, default=10)
     parser.add_argument("--skip-steps", action="store_true", help="leave out the 2,304-fibre step timing")
+    parser.add_argument("--only", default="", help="the paper method and the settings whose name contains this")
     parser.add_argument("--out", default="")
     args = parser.parse_args()
     seeds = list(range(1, args.seeds + 1))
-    jobs = [(name, overrides, seed) for name, overrides in SETTINGS for seed in seeds]
+    settings = [row for index, row in enumerate(SETTINGS) if index == 0 or args.only in row[0]]
+    jobs = [(name, overrides, seed) for name, overrides in settings for seed in seeds]
     with ThreadPoolExecutor(args.workers) as pool:
         results = list(pool.map(lambda job: run_one(job[1], job[2]), jobs))
     by = {}
@@ -93,13 +102,14 @@ def main() -> None:
         by.setdefault(name, {})[seed] = summary
     reference = by[SETTINGS[0][0]]
     lines = ["# Hydrodynamic accuracy knobs: cost and effect on C_d (same seeds)", "",
-             f"`python benchmarks/hydro_knobs.py --seeds {args.seeds} --workers {args.workers}` on "
+             f"`python benchmarks/hydro_knobs.py --seeds {args.seeds} --workers {args.workers}"
+             f"{f' --only {args.only}' if args.only else ''}` on "
              f"{platform.machine()}, {os.cpu_count()} cores ({args.workers} realizations at a time). "
              "Scene: " + ", ".join(BASE) + " (288 fibres), sigma = 0.5 L, r = 20. "
              "dC_d: per-seed difference from the paper's method, mean +- standard error.", "",
              "| setting | wall per realization [s] | steps | C_d | contacting fibres | dC_d vs paper method | max abs dC_d |",
              "|---|---:|---:|---:|---:|---:|---:|"]
-    for name, _ in SETTINGS:
+    for name, _ in settings:
         runs = by[name]
         wall = mean_error([runs[s]["wall"] for s in seeds])[0]
         steps = mean_error([runs[s]["steps"] for s in seeds])[0]
@@ -118,9 +128,13 @@ def main() -> None:
                   "|---|---:|---:|---:|---:|"]
         big = ["physics.hydrodynamics=true", "fibres.concentration=1", "column.width=6", "column.depth=6",
                "column.height=64"]
-        for name, extra in [("paper method", []), ("refresh 1e-3 L", ["numerics.hydro_refresh=0.001"]),
-                            ("refresh 1e-2 L", ["numerics.hydro_refresh=0.01"]),
-                            ("refresh 3e-2 L", ["numerics.hydro_refresh=0.03"])]:
+        steps = [("paper method", []), ("refresh 1e-3 L", ["numerics.hydro_refresh=0.001"]),
+                 ("refresh 1e-2 L", ["numerics.hydro_refresh=0.01"]),
+                 ("refresh 3e-2 L", ["numerics.hydro_refresh=0.03"]),
+                 ("point multipoles beyond 3 L", ["numerics.hydro_far_distance=3"]),
+                 ("multipoles beyond 3 L + refresh 3e-2 L", ["numerics.hydro_far_distance=3",
+                                                             "numerics.hydro_refresh=0.03"])]
+        for name, extra in [row for index, row in enumerate(steps) if index == 0 or args.only in row[0]]:
             out = subprocess.run([sys.executable, "-c", STEP_CHILD, json.dumps(big + extra), str(args.step_steps)],
                                  check=True, capture_output=True, text=True).stdout
             row = json.loads(out.strip().splitlines()[-1])

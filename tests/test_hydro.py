@@ -451,6 +451,49 @@ def test_distant_fibres_interact_as_point_forces_and_point_stresslets():
         assert 3.5 < near / far < 4.5                                # the error is O((L/R)^2)
 
 
+def test_oseen_gradients_match_finite_differences_of_the_oseen_tensor():
+    rng = np.random.default_rng(21)
+    y = rng.normal(size=(6, 3)) * 2.0
+    p = rng.normal(size=(6, 3))
+    q = rng.normal(size=(6, 3))
+    p, q = p / np.linalg.norm(p, axis=1)[:, None], q / np.linalg.norm(q, axis=1)[:, None]
+    h = 1e-5
+    first = (hydro.oseen(y + h * p) - hydro.oseen(y - h * p)) / (2 * h)
+    assert np.max(np.abs(first - hydro.oseen_gradient(y, p))) < 1e-9 * np.max(np.abs(first))
+    assert np.allclose(hydro.oseen_gradient(y[:1], p[:1])[0], np.einsum("ijk,k->ij", _oseen_gradient(y[0]), p[0]))
+    second = (hydro.oseen_gradient(y + h * q, p) - hydro.oseen_gradient(y - h * q, p)) / (2 * h)
+    assert np.max(np.abs(second - hydro.oseen_second_gradient(y, p, q))) < 1e-9 * np.max(np.abs(second))
+    assert np.allclose(hydro.oseen_second_gradient(y, p, q), hydro.oseen_second_gradient(y, q, p), rtol=1e-13)
+
+
+def test_point_multipole_blocks_approach_the_pair_integrals_as_the_inverse_square_distance():
+    """Point multipoles against the pair integrals (Simpson, 200 intervals: exact to ~1e-10
+    here): the largest block error relative to the block falls as (L/R)^2, 1.5 % at 3 L."""
+    rng = np.random.default_rng(22)
+    worst = {}
+    for distance in (3.0, 6.0, 12.0):
+        errors = []
+        for _ in range(12):
+            pa, pb, direction = (_unit(rng.normal(size=3)) for _ in range(3))
+            r = (distance * direction)[None]
+            exact = hydro.pair_mobility(r, pa[None], np.zeros((1, 3)), pb[None], 200)[0]
+            point = hydro.point_multipole_mobility(r, pa[None], np.zeros((1, 3)), pb[None])[0]
+            errors.append(np.max(np.abs(point - exact)) / np.max(np.abs(exact)))
+        worst[distance] = max(errors)
+    assert worst[3.0] < 0.02
+    assert 3.0 < worst[3.0] / worst[6.0] < 5.5 and 3.0 < worst[6.0] / worst[12.0] < 5.5, worst
+
+
+def test_point_multipole_blocks_are_exactly_reciprocal_and_the_kernel_equals_numpy():
+    from tfibre import kernels
+
+    xa, pa, xb, pb = _random_far_pairs(300, seed=23, lo=1.5, hi=40.0)
+    ref = hydro.point_multipole_mobility(xa, pa, xb, pb)
+    back = hydro.point_multipole_mobility(xb, pb, xa, pa)
+    assert np.max(np.abs(ref - np.transpose(back, (0, 2, 1)))) <= 1e-14 * np.max(np.abs(ref))
+    _assert_sub_blocks_close(kernels.point_multipole_blocks(xa, pa, xb, pb), ref, 1e-13, 1e-16)
+
+
 # ------------------------------------------- graded outer rule for near pairs
 
 EX, EY, EZ = np.eye(3)

@@ -178,6 +178,21 @@ def test_effective_mobility_is_symmetric_to_the_quadrature_error_and_positive_de
     assert values.min() > -1e-12 * values.max()
 
 
+def test_far_distance_makes_distant_pairs_point_multipoles_and_leaves_near_pairs_exact():
+    state = _cluster(6, seed=8, box=6.0)
+    forces = np.random.default_rng(9).standard_normal((3 + 36, 2))
+    exact = hydro.Hydrodynamic(ASPECT, SIGMA, 6, kernel=False).apply(state, np.arange(6), forces)
+    above_all = hydro.Hydrodynamic(ASPECT, SIGMA, 6, kernel=False, far_distance=50.0)
+    assert np.array_equal(above_all.apply(state, np.arange(6), forces), exact)
+    approximate = {}
+    for kernel in (False, True):
+        mobility = hydro.Hydrodynamic(ASPECT, SIGMA, 6, kernel=kernel, far_distance=1.5)
+        approximate[kernel] = mobility.apply(state, np.arange(6), forces)
+    assert np.allclose(approximate[True], approximate[False], rtol=0, atol=1e-13 * np.max(np.abs(exact)))
+    difference = np.max(np.abs(approximate[False] - exact)) / np.max(np.abs(exact))
+    assert 1e-6 < difference < 0.05
+
+
 def test_scene_selects_the_hydrodynamic_mobility_and_its_knobs():
     scene = load_scene("default", ["physics.hydrodynamics=true", "numerics.hydro_intervals_far=4",
                                    "numerics.hydro_outer=\"simpson\"", "fibres.concentration=0.01"])
@@ -193,6 +208,7 @@ def test_scene_selects_the_hydrodynamic_mobility_and_its_knobs():
     (["physics.hydrodynamics=true", "physics.friction=0.4"], "friction"),
     (["numerics.hydro_intervals_near=7"], "even"),
     (["numerics.hydro_outer=\"gauss\""], "unknown outer rule"),
+    (["numerics.hydro_far_distance=1.2"], "beyond one fibre length"),
 ])
 def test_unsupported_hydrodynamic_scenes_are_refused_with_one_line(overrides, needle):
     with pytest.raises(SceneError) as error:

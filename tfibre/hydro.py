@@ -92,6 +92,9 @@ __all__ = [
     "GRADED_GAP",
     "pair_velocity",
     "pair_mobility",
+    "oseen_gradient",
+    "oseen_second_gradient",
+    "point_multipole_mobility",
 ]
 
 M_ORDERS = (1, 3, 5)
@@ -782,6 +785,12 @@ def pair_mobility(x_alpha, p_alpha, x_beta, p_beta, intervals: int | Sequence[in
     """
     sums, pa, pb = _outer_sums(x_alpha, p_alpha, x_beta, p_beta, intervals, near_distance, length,
                                outer, graded_gap, tol)
+    return _mobility_from_sums(sums, pa, pb, length)
+
+
+def _mobility_from_sums(sums: np.ndarray, pa: np.ndarray, pb: np.ndarray, length: float) -> np.ndarray:
+    """The 7 x 7 blocks from the double integrals sums = (A00, A01, A10, A11), (4, M, 3, 3),
+    A_mn = int int s_alpha^m s_beta^n J(x_alpha + s_alpha p_alpha - x_beta - s_beta p_beta)."""
     g = 12.0 / length**3
     cross_b = _cross_matrix(pb)
     # columns: f0 = F/L, f1 = g (T ^ p_b + S p_b) = g (-[p_b]x T + S p_b)
@@ -792,6 +801,67 @@ def pair_mobility(x_alpha, p_alpha, x_beta, p_beta, intervals: int | Sequence[in
     omega_rows = _cross_matrix(pa) @ w_rows
     stretch_rows = np.einsum("ma,mab->mb", pa, w_rows)[:, None, :]
     return np.concatenate([u_rows, omega_rows, stretch_rows], axis=1)
+
+
+# ---------------------------------------------------------------- point multipoles (far field)
+#
+# Beyond a cutoff (numerics.hydro_far_distance) a fibre pair can be treated as point
+# multipoles at the centres. With R = x_alpha - x_beta and d = s_alpha p_alpha - s_beta p_beta
+# (|d| <= L < |R|), Taylor's series J(R + d) = sum_k (d . nabla)^k J(R) / k! in the double
+# integrals A_mn above, with int s^0 ds = L, int s ds = 0 and int s^2 ds = L^3/12, gives to
+# leading order in L/|R|:
+#
+#     A00 = L^2 J,  A01 = -(L^4/12) (p_beta . nabla) J,  A10 = (L^4/12) (p_alpha . nabla) J,
+#     A11 = -(L^3/12)^2 (p_alpha . nabla)(p_beta . nabla) J,
+#
+# i.e. fibre beta as a point force F plus a force dipole (T ^ p_beta + S p_beta) p_beta (its
+# rotlet and stresslet) at its centre, and fibre alpha sees the flow u and the gradient
+# (p_alpha . nabla) u at its centre: velocity = u(x_alpha), W = (p_alpha . nabla) u(x_alpha).
+# Each next term is smaller by (L/|R|)^2 (the k + 2 terms carry int s^2 or s^4), so each
+# block's relative error falls as |R|^-2 (tests/test_hydro.py). The blocks are reciprocal
+# exactly: J is even, its gradient odd, and each derivative tensor symmetric in (i, j).
+
+
+def oseen_gradient(y: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(p . nabla) J(y) = ([-I (y.p) + p y + y p]/r^3 - 3 y y (y.p)/r^5) / (8 pi),
+    (M, 3), (M, 3) -> (M, 3, 3) [1/L^2]."""
+    y, p = _as_points(y, p)
+    r = np.linalg.norm(y, axis=-1)[:, None, None]
+    yp = np.einsum("mi,mi->m", y, p)[:, None, None]
+    yy = y[:, :, None] * y[:, None, :]
+    sym = p[:, :, None] * y[:, None, :] + y[:, :, None] * p[:, None, :]
+    return ((sym - np.eye(3) * yp) / r**3 - 3.0 * yy * yp / r**5) / (8.0 * math.pi)
+
+
+def oseen_second_gradient(y: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(q . nabla)(p . nabla) J(y), (M, 3) x 3 -> (M, 3, 3) [1/L^3]: the q-derivative of
+    ``oseen_gradient`` term by term (grad r^-3 = -3 y r^-5, grad r^-5 = -5 y r^-7)."""
+    y, p = _as_points(y, p)
+    q = np.broadcast_to(np.asarray(q, dtype=np.float64), y.shape)
+    r = np.linalg.norm(y, axis=-1)[:, None, None]
+    yp = np.einsum("mi,mi->m", y, p)[:, None, None]
+    yq = np.einsum("mi,mi->m", y, q)[:, None, None]
+    pq = np.einsum("mi,mi->m", p, q)[:, None, None]
+    outer = lambda a, b: a[:, :, None] * b[:, None, :]
+    sym = lambda a, b: outer(a, b) + outer(b, a)
+    yy = outer(y, y)
+    out = (-np.eye(3) * (pq / r**3 - 3.0 * yp * yq / r**5)
+           + sym(p, q) / r**3 - 3.0 * sym(p, y) * yq / r**5
+           - 3.0 * (sym(q, y) * yp + yy * pq) / r**5 + 15.0 * yy * yp * yq / r**7)
+    return out / (8.0 * math.pi)
+
+
+def point_multipole_mobility(x_alpha, p_alpha, x_beta, p_beta, length: float = 1.0) -> np.ndarray:
+    """``pair_mobility`` to leading order in L/|x_alpha - x_beta| (point multipoles, above):
+    (M, 7, 7), relative error O((L/R)^2) per block. Same conventions as ``pair_mobility``."""
+    xa, pa = _as_points(x_alpha, p_alpha)
+    xb, pb = _as_points(x_beta, p_beta)
+    xa, pa, xb, pb = np.broadcast_arrays(xa, pa, xb, pb)
+    r = xa - xb
+    second = length**3 / 12.0                               # int s^2 ds
+    sums = np.stack([length**2 * oseen(r), -length * second * oseen_gradient(r, pb),
+                     length * second * oseen_gradient(r, pa), -second**2 * oseen_second_gradient(r, pb, pa)])
+    return _mobility_from_sums(sums, pa, pb, length)
 
 
 def pair_mobility_kernel(x_alpha, p_alpha, x_beta, p_beta, intervals: int | Sequence[int] = PAPER_INTERVALS,
@@ -850,13 +920,27 @@ def pair_mobility_kernel(x_alpha, p_alpha, x_beta, p_beta, intervals: int | Sequ
 # dominate the cost; GMRES would need them too.
 
 
-def _blocks_for_pairs(xa, pa, xb, pb, intervals, near_distance, outer, kernel: bool) -> np.ndarray:
+def _blocks_for_pairs(xa, pa, xb, pb, intervals, near_distance, outer, kernel: bool,
+                      far_distance: float = 0.0) -> np.ndarray:
     """pair_mobility blocks (P, 7, 7) with the Simpson counts of `intervals` (near, far).
 
     With `kernel` the Taichi kernel computes every Simpson pair (far nodes by the series,
     near ones in closed form); pairs closer than GRADED_GAP L take the graded rule in NumPy
     where outer = "auto", as do those the kernel flags (a node on the other fibre, where
-    NumPy raises). Without `kernel`, NumPy ``pair_mobility(outer=outer)`` for all."""
+    NumPy raises). Without `kernel`, NumPy ``pair_mobility(outer=outer)`` for all.
+    far_distance > 0 [L]: pairs whose centres are further apart are point multipoles
+    (``point_multipole_mobility``, by the Taichi kernel with `kernel`)."""
+    if far_distance > 0.0 and len(xa):
+        far = np.einsum("ij,ij->i", xa - xb, xa - xb) > far_distance**2
+        if np.any(far):
+            from tfibre import kernels                       # lazy: Taichi only on first use
+            multipoles = kernels.point_multipole_blocks if kernel else point_multipole_mobility
+            blocks = np.empty((len(xa), 7, 7))
+            blocks[far] = multipoles(xa[far], pa[far], xb[far], pb[far])
+            near = ~far
+            blocks[near] = _blocks_for_pairs(xa[near], pa[near], xb[near], pb[near], intervals,
+                                             near_distance, outer, kernel)
+            return blocks
     counts = _interval_counts(xa, xb, intervals, near_distance)
     if not kernel or not len(xa):
         blocks = np.zeros((len(xa), 7, 7))
@@ -900,6 +984,8 @@ class Hydrodynamic:
     method). The sphere-fibre integrals are always current.
     `intervals` (near, far) and `near_distance` [L]: Simpson's rule of section 2.4; `outer`:
     "auto" (graded rule for nearly touching pairs) or "simpson" (the paper's everywhere).
+    `far_distance` > 0 [L]: pairs with centres further apart are point multipoles (a force,
+    rotlet and stresslet at each centre; 0: none, the paper's method).
     The drift projection uses `projection`, the isolated-body mobility (any positive
     metric corrects drift; it moves only the bodies in contact).
     """
@@ -907,7 +993,7 @@ class Hydrodynamic:
     def __init__(self, aspect_ratio: float, sphere_diameter: float, fibre_count: int,
                  intervals: Sequence[int] = PAPER_INTERVALS, near_distance: float = 1.0,
                  outer: str = "auto", refresh: float = 0.0, kernel: bool = True,
-                 tolerance: float = None):
+                 tolerance: float = None, far_distance: float = 0.0):
         from .mobility import IsolatedBodies, fibre_rotational_mobility, fibre_translational_mobility, \
             sphere_mobility, sphere_weight
         if outer not in OUTER_RULES:
@@ -923,6 +1009,7 @@ class Hydrodynamic:
         self.near_distance = float(near_distance)
         self.outer = outer
         self.refresh = float(refresh)
+        self.far_distance = float(far_distance)
         self.kernel = kernel
         self.tolerance = STRESSLET_TOLERANCE if tolerance is None else float(tolerance)
         self.projection = IsolatedBodies(aspect_ratio, sphere_diameter, fibre_count, rule="all")
@@ -995,21 +1082,14 @@ class Hydrodynamic:
         refined on stay, since later steps depend on them), so a resumed run is the same bit for
         bit and its checkpoint small."""
         state = dict(self.__dict__)
-        state.update(_configuration=None, _force_cache={}, _stresslet_matrix=None)
+        state.update(_configuration=None, _force_cache={})
         for name in ("_sphere_to_fibre", "_fibre_to_sphere"):
             state.pop(name, None)
         if self.refresh == 0.0:
             state.update(_pairs_at=None, _stresslet_factor=None)
-            for name in ("_stresslet_rates", "_stresslet_block"):
+            for name in ("_stresslet_rates", "_stresslet_matrix"):
                 state.pop(name, None)
         return state
-
-    def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state)
-        if self._pairs_at is not None:
-            n = len(self._stresslet_block)
-            self._stresslet_matrix = self._stresslet_block.copy()
-            self._stresslet_matrix[np.arange(n), np.arange(n)] += self.stretching
 
     def summary(self) -> dict:
         """The summary's "hydrodynamics" section: how often pair integrals were computed
@@ -1057,7 +1137,8 @@ class Hydrodynamic:
         if everyone:
             self._pairs_at = (x.copy(), p.copy())
             self._stresslet_rates = np.zeros((n, 6, n))       # (U, omega) of alpha per S of beta
-            self._stresslet_block = np.zeros((n, n))          # E of alpha per S of beta (alpha != beta)
+            self._stresslet_matrix = np.zeros((n, n))         # A_SS: E of alpha per S of beta
+            self._stresslet_matrix[np.arange(n), np.arange(n)] = self.stretching   # the self term
         else:
             self._pairs_at[0][fibres] = x[fibres]
             self._pairs_at[1][fibres] = p[fibres]
@@ -1075,13 +1156,11 @@ class Hydrodynamic:
             a, b = a[off], b[off]
             started = time.perf_counter()
             blocks = _blocks_for_pairs(x[a], p[a], x[b], p[b], self.intervals, self.near_distance,
-                                       self.outer, self.kernel)
+                                       self.outer, self.kernel, self.far_distance)
             self.pair_seconds += time.perf_counter() - started
             self.pair_blocks += len(a)
             self._stresslet_rates[a, :, b] = blocks[:, :6, 6]
-            self._stresslet_block[a, b] = blocks[:, 6, 6]
-        self._stresslet_matrix = self._stresslet_block.copy()
-        self._stresslet_matrix[np.arange(n), np.arange(n)] += self.stretching
+            self._stresslet_matrix[a, b] = blocks[:, 6, 6]   # in place: alpha != beta here
         if everyone or self._stresslet_factor is None:
             self._factor()
 
@@ -1135,7 +1214,7 @@ class Hydrodynamic:
         blocks = np.zeros((len(a), 7, 7))
         started = time.perf_counter()
         blocks[off] = _blocks_for_pairs(x[a[off]], p[a[off]], x[b[off]], p[b[off]], self.intervals,
-                                        self.near_distance, self.outer, self.kernel)
+                                        self.near_distance, self.outer, self.kernel, self.far_distance)
         self.pair_seconds += time.perf_counter() - started
         self.pair_blocks += int(np.count_nonzero(off))
         for slot, beta in enumerate(missing):

@@ -285,7 +285,6 @@ def far_pair_mobility(
     """
     inv8pi = 1.0 / (8.0 * 3.141592653589793)
     half = 0.5 * length
-    g = 12.0 / (length * length * length)
     for m in range(x_alpha.shape[0]):
         xa = ti.Vector([x_alpha[m, 0], x_alpha[m, 1], x_alpha[m, 2]])
         pa = ti.Vector([p_alpha[m, 0], p_alpha[m, 1], p_alpha[m, 2]])
@@ -386,32 +385,99 @@ def far_pair_mobility(
                 w1 += (weight * s) * a1
         out_status[m] = status
         if status == 0:
-            # columns (F, T, S): f0 = F/L, f1 = g (T ^ p_b + S p_b); T ^ p_b = -[p_b]x T
-            cb = ti.Matrix([[0.0, -pb[2], pb[1]], [pb[2], 0.0, -pb[0]], [-pb[1], pb[0], 0.0]])
-            ca = ti.Matrix([[0.0, -pa[2], pa[1]], [pa[2], 0.0, -pa[0]], [-pa[1], pa[0], 0.0]])
-            uf = u0 / (length * length)
-            ut = -g / length * (u1 @ cb)
-            us = g / length * (u1 @ pb)
-            wf = g / length * w0
-            wt = -g * g * (w1 @ cb)
-            ws = g * g * (w1 @ pb)
-            of = ca @ wf
-            ot = ca @ wt
-            os_ = ca @ ws
-            sf = wf.transpose() @ pa
-            st = wt.transpose() @ pa
-            ss = pa.dot(ws)
-            for a in ti.static(range(3)):
-                for b in ti.static(range(3)):
-                    out_mobility[m, a, b] = uf[a, b]
-                    out_mobility[m, a, 3 + b] = ut[a, b]
-                    out_mobility[m, 3 + a, b] = of[a, b]
-                    out_mobility[m, 3 + a, 3 + b] = ot[a, b]
-                out_mobility[m, a, 6] = us[a]
-                out_mobility[m, 3 + a, 6] = os_[a]
-                out_mobility[m, 6, a] = sf[a]
-                out_mobility[m, 6, 3 + a] = st[a]
-            out_mobility[m, 6, 6] = ss
+            block = _mobility_block(pa, pb, u0, u1, w0, w1, length)
+            for a in ti.static(range(7)):
+                for b in ti.static(range(7)):
+                    out_mobility[m, a, b] = block[a, b]
+
+
+@ti.func
+def _mobility_block(pa, pb, a00, a01, a10, a11, length: ti.f64):
+    """The 7 x 7 block from the double integrals A_mn = int int s_alpha^m s_beta^n J (as
+    hydro._mobility_from_sums): rows (velocity, omega, stretching) of alpha, columns (F, T, S)
+    of beta."""
+    g = 12.0 / (length * length * length)
+    # columns (F, T, S): f0 = F/L, f1 = g (T ^ p_b + S p_b); T ^ p_b = -[p_b]x T
+    cb = ti.Matrix([[0.0, -pb[2], pb[1]], [pb[2], 0.0, -pb[0]], [-pb[1], pb[0], 0.0]])
+    ca = ti.Matrix([[0.0, -pa[2], pa[1]], [pa[2], 0.0, -pa[0]], [-pa[1], pa[0], 0.0]])
+    uf = a00 / (length * length)
+    ut = -g / length * (a01 @ cb)
+    us = g / length * (a01 @ pb)
+    wf = g / length * a10
+    wt = -g * g * (a11 @ cb)
+    ws = g * g * (a11 @ pb)
+    of = ca @ wf
+    ot = ca @ wt
+    os_ = ca @ ws
+    sf = wf.transpose() @ pa
+    st = wt.transpose() @ pa
+    ss = pa.dot(ws)
+    block = ti.Matrix.zero(ti.f64, 7, 7)
+    for a in ti.static(range(3)):
+        for b in ti.static(range(3)):
+            block[a, b] = uf[a, b]
+            block[a, 3 + b] = ut[a, b]
+            block[3 + a, b] = of[a, b]
+            block[3 + a, 3 + b] = ot[a, b]
+        block[a, 6] = us[a]
+        block[3 + a, 6] = os_[a]
+        block[6, a] = sf[a]
+        block[6, 3 + a] = st[a]
+    block[6, 6] = ss
+    return block
+
+
+@ti.kernel
+def point_multipole_mobility(
+    x_alpha: f64_2d,             # (M, 3) centres of the receiving fibres [L]
+    p_alpha: f64_2d,             # (M, 3) their unit directions
+    x_beta: f64_2d,              # (M, 3) centres of the source fibres [L]
+    p_beta: f64_2d,              # (M, 3) their unit directions
+    length: ti.f64,              # fibre length L [L]
+    out_mobility: f64_3d,        # (M, 7, 7) block of hydro.point_multipole_mobility
+):
+    """hydro.point_multipole_mobility: the pair blocks to leading order in L/|R|, from the
+    Oseen tensor J and its derivatives (p . nabla) J, (q . nabla)(p . nabla) J at R = x_alpha -
+    x_beta (hydro.oseen_gradient, hydro.oseen_second_gradient)."""
+    inv8pi = 1.0 / (8.0 * 3.141592653589793)
+    second = length * length * length / 12.0
+    for m in range(x_alpha.shape[0]):
+        pa = ti.Vector([p_alpha[m, 0], p_alpha[m, 1], p_alpha[m, 2]])
+        pb = ti.Vector([p_beta[m, 0], p_beta[m, 1], p_beta[m, 2]])
+        y = ti.Vector([x_alpha[m, 0] - x_beta[m, 0], x_alpha[m, 1] - x_beta[m, 1], x_alpha[m, 2] - x_beta[m, 2]])
+        inv_r = 1.0 / ti.sqrt(y.dot(y))
+        inv_r3 = inv_r * inv_r * inv_r
+        inv_r5 = inv_r3 * inv_r * inv_r
+        inv_r7 = inv_r5 * inv_r * inv_r
+        eye = ti.Matrix.identity(ti.f64, 3)
+        yy = y.outer_product(y)
+        ya, yb, ab = y.dot(pa), y.dot(pb), pa.dot(pb)
+        sym_by = pb.outer_product(y) + y.outer_product(pb)
+        sym_ay = pa.outer_product(y) + y.outer_product(pa)
+        oseen = (eye * inv_r + yy * inv_r3) * inv8pi
+        grad_b = ((sym_by - eye * yb) * inv_r3 - 3.0 * yy * yb * inv_r5) * inv8pi
+        grad_a = ((sym_ay - eye * ya) * inv_r3 - 3.0 * yy * ya * inv_r5) * inv8pi
+        second_ab = (-eye * (ab * inv_r3 - 3.0 * ya * yb * inv_r5)
+                     + (pb.outer_product(pa) + pa.outer_product(pb)) * inv_r3 - 3.0 * sym_by * ya * inv_r5
+                     - 3.0 * (sym_ay * yb + yy * ab) * inv_r5 + 15.0 * yy * ya * yb * inv_r7) * inv8pi
+        block = _mobility_block(pa, pb, length * length * oseen, -length * second * grad_b,
+                                length * second * grad_a, -second * second * second_ab, length)
+        for a in ti.static(range(7)):
+            for b in ti.static(range(7)):
+                out_mobility[m, a, b] = block[a, b]
+
+
+def point_multipole_blocks(x_alpha, p_alpha, x_beta, p_beta, length: float = 1.0):
+    """Host wrapper of ``point_multipole_mobility``: blocks (M, 7, 7) float64."""
+    import numpy as np
+
+    ensure_taichi()
+    xa, pa, xb, pb = (np.ascontiguousarray(v, dtype=np.float64).reshape(-1, 3)
+                      for v in (x_alpha, p_alpha, x_beta, p_beta))
+    blocks = np.zeros((len(xa), 7, 7), dtype=np.float64)
+    if len(xa):
+        point_multipole_mobility(xa, pa, xb, pb, float(length), blocks)
+    return blocks
 
 
 def far_pair_mobility_blocks(x_alpha, p_alpha, x_beta, p_beta, intervals, length: float = 1.0,

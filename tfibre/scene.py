@@ -251,6 +251,7 @@ class Numerics:
     hydro_outer: str = "auto"         # "auto": graded rule for pairs closer than 0.1 L; "simpson": the paper's
     hydro_refresh: float = 0.0        # keep pair integrals until a fibre moved or turned this much [L] (0: always)
     hydro_tolerance: float = 1e-12    # stresslet residual accepted, relative to the right-hand side
+    hydro_far_distance: float = 0.0   # pairs with centres further apart are point multipoles [L] (0: none)
 
 
 @dataclass(frozen=True)
@@ -356,6 +357,9 @@ _RULES: dict[tuple[str, str], _Rule] = {
     ("numerics", "hydro_outer"): (lambda v: v in ("auto", "simpson"), "unknown outer rule", '"auto" or "simpson"'),
     ("numerics", "hydro_refresh"): (lambda v: 0 <= v <= 1, "refresh threshold out of range", ">= 0 and <= 1"),
     ("numerics", "hydro_tolerance"): (lambda v: 0 < v <= 1e-3, "tolerance out of range", "> 0 and <= 1e-3"),
+    ("numerics", "hydro_far_distance"): (lambda v: v == 0 or v >= 1.5,
+                                         "point multipoles need centres well beyond one fibre length apart",
+                                         "0 (off) or >= 1.5"),
     ("physics", "friction"): (lambda v: v >= 0.0, "a friction coefficient cannot be negative", ">= 0"),
     ("physics", "sphere_friction"): (lambda v: v == "auto" or v >= 0.0, "a friction coefficient cannot be negative",
                                      '>= 0, or "auto" (physics.friction)'),

@@ -185,7 +185,8 @@ LATER_NUMERICS = ("preset", "integrator", "max_wall_seconds", "break_rate", "par
                   "touch_tolerance", "touch_iterations", "lcp_regularization", "lcp_warm_start",
                   "projection_sweeps", "zero_step", "max_zero_steps", "moving_fibres",
                   "friction_iterations", "friction_tolerance", "hydro_intervals_near", "hydro_intervals_far",
-                  "hydro_near_distance", "hydro_outer", "hydro_refresh", "hydro_tolerance")
+                  "hydro_near_distance", "hydro_outer", "hydro_refresh", "hydro_tolerance",
+                  "hydro_far_distance")
 
 
 def scene_digest(scene: dict) -> str:
