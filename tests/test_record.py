@@ -309,7 +309,7 @@ def test_hydrodynamic_recording_logs_fibres_that_moved_visibly_coloured_by_speed
     within that of the true state; the recording says it has hydrodynamics and colours the
     static fibres by speed (the slow ones at the plain fibre colour)."""
     from tfibre.record import recorder as recorder_module
-    from tfibre.record.layout import FIBRE_COLOUR, speed_colours
+    from tfibre.record.layout import FIBRE_COLOUR, speed_colours, speeds_from_colours
 
     tolerance = 0.02                     # slabs and skipping (off by default, see the recorder)
     monkeypatch.setattr(recorder_module, "HYDRO_RECORD_TOLERANCE", tolerance)
@@ -332,3 +332,8 @@ def test_hydrodynamic_recording_logs_fibres_that_moved_visibly_coloured_by_speed
     assert bool(_open(path).properties["hydrodynamics"]) is True
     assert np.array_equal(speed_colours(np.array([0.0, 1e-4]))[:, :3], [FIBRE_COLOUR] * 2)
     assert speed_colours(np.array([1.0]))[0, 0] == 255
+    # the speeds come back from the colours, to their resolution (4.5 % in speed)
+    speeds = np.array([0.012, 0.05, 0.3, 0.9])
+    np.testing.assert_allclose(speeds_from_colours(speed_colours(speeds)[:, 0]), speeds, rtol=0.025)
+    static = ~(frames[-1].in_cluster | frames[-1].touching)
+    assert frames[-1].speed is not None and np.all(frames[-1].speed[static] >= 1e-2)

@@ -111,6 +111,22 @@ def test_highlighted_fibres_have_the_highlight_colours():
                 render.SPHERE_COLOUR, render.CONTACT_COLOUR}) == 5
 
 
+def test_hydrodynamic_frames_colour_static_fibres_by_speed_on_a_log_scale():
+    from tfibre.record.layout import SPEED_RANGE
+
+    segments = [[CENTRE + [-0.4, 0, z], CENTRE + [0.4, 0, z]] for z in (0.2, 0.3, 0.4, -0.3)]
+    low, high = SPEED_RANGE
+    speeds = [0.1 * low, high, np.sqrt(low * high) * 0.99, 2 * high]
+    image = draw(frame(segments, speed=speeds, in_cluster=[False, False, False, True]))
+    assert colour(image, *pixel(0.35, 0.2)) == render.FIBRE_COLOUR                # below the range
+    assert colour(image, *pixel(0.35, 0.3)) == render.FAST_COLOUR                 # at its top
+    half_way = colour(image, *pixel(0.35, 0.4))                                    # level 2 of 4
+    assert half_way == render.COLOURS[render.LAYERS.index("speed2")]
+    assert colour(image, *pixel(0.35, -0.3)) == render.CLUSTER_COLOUR            # the cluster wins
+    plain = draw(frame(segments[:1]))
+    assert np.array_equal(plain, draw(frame(segments[:1], speed=[0.0])))           # slow = no speed
+
+
 def test_touching_defaults_to_geometry_and_contacts_are_drawn():
     fibre = [CENTRE + [-0.3, 0, RADIUS], CENTRE + [0.3, 0, RADIUS]]  # grazes the sphere top
     f = frame([fibre], contacts=[CENTRE + [0, 0, RADIUS]])
@@ -220,7 +236,23 @@ def test_frame_from_a_live_simulation():
     assert f.segments.shape == (simulation.model.fibre_count, 2, 3)
     assert not f.in_cluster.any() and not f.touching.any() and len(f.contacts) == 0
     assert f.fibre_radius == pytest.approx(0.5 / simulation.model.aspect_ratio)
+    assert f.speed is None
     np.testing.assert_allclose(f.column, simulation.model.column_size)
+
+
+def test_frame_from_a_hydrodynamic_step_carries_speeds_not_an_all_moving_cluster():
+    from tfibre.engine import Simulation
+    from tfibre.scene import load_scene
+
+    simulation = Simulation(load_scene(None, ["column.height=16", "column.width=2", "column.depth=2",
+                                              "fibres.concentration=1", "physics.hydrodynamics=true"]))
+    report = simulation.step()
+    f = render.frame_from_state(simulation.model, simulation.state, report)
+    assert len(report.moving) == simulation.model.fibre_count and not f.in_cluster.any()
+    assert f.speed.shape == (simulation.model.fibre_count,) and np.all(f.speed > 0)
+    # the sphere's flow falls off with distance: the nearest fibre moves faster than the farthest
+    distance = np.linalg.norm(simulation.state.centres - simulation.state.sphere_position, axis=1)
+    assert f.speed[np.argmin(distance)] > 3 * f.speed[np.argmax(distance)]
 
 
 def _run(*args):

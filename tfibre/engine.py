@@ -190,12 +190,14 @@ class Simulation:
         self.steps += 1
         self.max_sphere_rise = max(self.max_sphere_rise, state.sphere_position[2] - z_before)
         self.trajectory.append(state.time, state.sphere_position, len(solve.cluster))
-        moved = velocities.moving[np.any(velocities.fibre != 0.0, axis=1) | np.any(velocities.spin != 0.0, axis=1)]
+        moving = np.any(velocities.fibre != 0.0, axis=1) | np.any(velocities.spin != 0.0, axis=1)
+        moved = velocities.moving[moving]
         return StepReport(state.time, dt, solve.cluster, moved, solve.forces,
                           solve.force_pairs, velocities.sphere, made_pairs=made, broken_pairs=broken,
                           transitions={t.name: len(t.rows) for t in events.transitions},
                           friction=solve.friction, sliding=solve.sliding, slip=solve.slip,
                           sphere_spin=solve.velocities.sphere_spin,
+                          speeds=np.linalg.norm(velocities.fibre[moving], axis=1),
                           _geometry=self._geometry, _state=state)
 
     def _count_stick_slip(self, solve) -> None:

@@ -36,8 +36,14 @@ CONTACT_COLOUR = (225, 20, 20)
 HALO_COLOUR = (255, 255, 255)
 INK_COLOUR = (20, 20, 25)
 
-LAYERS = ("guides", "fibres", "path", "cluster", "touching", "sphere", "contacts", "halo", "ink")
-COLOURS = (GUIDE_COLOUR, FIBRE_COLOUR, PATH_COLOUR, CLUSTER_COLOUR, TOUCHING_COLOUR,
+FAST_COLOUR = (200, 35, 45)     # hydrodynamics: static fibres from FIBRE_COLOUR to this by speed
+SPEED_LEVELS = 4                # ... in this many colour steps (record.layout.SPEED_RANGE, log scale)
+
+_SPEED_COLOURS = tuple(tuple(round(a + (level / SPEED_LEVELS) * (b - a)) for a, b in zip(FIBRE_COLOUR, FAST_COLOUR))
+                       for level in range(1, SPEED_LEVELS + 1))
+LAYERS = ("guides", "fibres", *(f"speed{level}" for level in range(1, SPEED_LEVELS + 1)), "path", "cluster",
+          "touching", "sphere", "contacts", "halo", "ink")
+COLOURS = (GUIDE_COLOUR, FIBRE_COLOUR, *_SPEED_COLOURS, PATH_COLOUR, CLUSTER_COLOUR, TOUCHING_COLOUR,
            SPHERE_COLOUR, CONTACT_COLOUR, HALO_COLOUR, INK_COLOUR)
 _LAYER = {name: index for index, name in enumerate(LAYERS)}
 
@@ -69,6 +75,9 @@ class Frame:
     contacts        (K, 3) contact points (default: none)
     column          (3,) column size (width, depth, height), drawn as an outline and
                     used as the default window; None: fit the window to the content
+    speed           (N,) fibre centre speeds [U0] (hydrodynamics; default None): static
+                    fibres coloured from FIBRE_COLOUR to FAST_COLOUR in SPEED_LEVELS steps
+                    over record.layout.SPEED_RANGE on a log scale, as the recording's colours
     """
     time: float
     segments: np.ndarray
@@ -85,6 +94,7 @@ class Frame:
     contact_sliding: np.ndarray | None = None   # (K,) bool: sliding, else sticking (friction recordings)
     metrics: dict | None = None                # {name: value} of /metrics/* (from a recording)
     event: int = 0                             # contact changes up to `time` (from a recording)
+    speed: np.ndarray | None = None            # (N,) fibre speeds [U0] (hydrodynamics)
 
     def __post_init__(self):
         self.time = float(self.time)
@@ -106,6 +116,8 @@ class Frame:
                          else np.asarray(self.contacts, np.float64).reshape(-1, 3))
         if self.column is not None:
             self.column = np.asarray(self.column, np.float64).reshape(3)
+        if self.speed is not None:
+            self.speed = np.asarray(self.speed, np.float64).reshape(count)
 
 
 def segment_distance(segments: np.ndarray, point: np.ndarray) -> np.ndarray:
@@ -360,7 +372,16 @@ def _panel(frame: Frame, label: str, view: View, projection: _Projection,
         else:
             near, far = depth.min(), depth.max()
         fraction = np.clip((depth - near) / (far - near), 0.0, 1.0) if far > near else 0.0
-        prims.add(ends[static, 0], ends[static, 1], half, 1.0 - DEPTH_FADE * fraction, "fibres")
+        level = np.zeros(int(np.count_nonzero(static)), np.int64)
+        if frame.speed is not None:                       # 0: slow, 1..SPEED_LEVELS: faster
+            from .record.layout import speed_weight
+            level = np.ceil(speed_weight(frame.speed[static]) * SPEED_LEVELS).astype(np.int64)
+        opacity = 1.0 - DEPTH_FADE * np.broadcast_to(fraction, level.shape)
+        indices = np.flatnonzero(static)
+        for value in np.unique(level):
+            rows = indices[level == value]
+            prims.add(ends[rows, 0], ends[rows, 1], half, opacity[level == value],
+                      "fibres" if value == 0 else f"speed{value}")
     prims.add(ends[cluster, 0], ends[cluster, 1], half, 1.0, "cluster")
     prims.add(ends[touching, 0], ends[touching, 1], half, 1.0, "touching")
 
@@ -514,17 +535,24 @@ def frame_from_state(model, state, report=None, path: np.ndarray | None = None) 
 
     The cluster, touching fibres and contact points come from the step's
     report (state.StepReport); the fibres that moved in that step count as
-    in the cluster too. Without a report the state must have no contacts (a
-    start). `path` is the sphere path so far (default: the current centre only).
+    in the cluster too, except with hydrodynamics, where every fibre moves
+    and the frame carries their speeds instead. Without a report the state
+    must have no contacts (a start). `path` is the sphere path so far
+    (default: the current centre only).
     """
     count = model.fibre_count
     in_cluster = np.zeros(count, bool)
     touching = np.zeros(count, bool)
     contacts = np.zeros((0, 3), np.float32)
+    hydrodynamic = bool(model.scene.physics.hydrodynamics)
+    speed = np.zeros(count) if hydrodynamic else None
     if report is not None:
         in_cluster[report.cluster_now] = True
-        if len(report.moving):
-            in_cluster[np.asarray(report.moving, np.int64)] = True
+        moving = np.asarray(report.moving, np.int64)
+        if hydrodynamic and report.speeds is not None:
+            speed[moving] = report.speeds
+        elif len(moving):
+            in_cluster[moving] = True
         touching[report.touching] = True
         contacts = report.contacts.points.astype(np.float32)
     elif len(state.contacts):
@@ -536,7 +564,7 @@ def frame_from_state(model, state, report=None, path: np.ndarray | None = None) 
                  sphere_radius=0.5 * model.sphere_diameter, in_cluster=in_cluster,
                  touching=touching,
                  path=state.sphere_position[None] if path is None else path,
-                 contacts=contacts, column=np.asarray(model.column_size))
+                 contacts=contacts, column=np.asarray(model.column_size), speed=speed)
 
 
 class Snapshots:

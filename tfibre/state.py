@@ -203,6 +203,7 @@ class StepReport:
     sliding: np.ndarray | None = None        # (K,) bool: those contacts sliding, else sticking
     slip: np.ndarray | None = None           # (K, 3) their slip velocities (a relative to b) [U0]
     sphere_spin: np.ndarray | None = None    # (3,) the sphere's angular velocity [U0/L] (friction)
+    speeds: np.ndarray | None = None         # (len(moving),) their centre speeds [U0]
     _geometry: object = None     # callable(rows) -> (gap, lam, normal, cross_norm) of the end state
     _state: object = None
     _cache: dict = field(default_factory=dict)

@@ -38,16 +38,31 @@ class RecordingError(ValueError):
     """A file that is missing, not a Rerun recording, not a tfibre one, or truncated."""
 
 
+def speed_weight(speed: np.ndarray) -> np.ndarray:
+    """(N,) in [0, 1]: log(speed / SPEED_RANGE[0]) / log(SPEED_RANGE[1] / SPEED_RANGE[0]),
+    clipped (speed in U0); the position of a fibre's colour between slow and fast."""
+    low, high = SPEED_RANGE
+    with np.errstate(divide="ignore"):
+        return np.clip(np.log(np.maximum(np.asarray(speed, np.float64), 1e-300) / low) / math.log(high / low),
+                       0.0, 1.0)
+
+
 def speed_colours(speed: np.ndarray) -> np.ndarray:
     """(N, 4) uint8 colours of fibres moving at `speed` [U0] (hydrodynamic recordings): the
     static fibre colour at SPEED_RANGE[0] and below, FAST_COLOUR at SPEED_RANGE[1] and above,
     interpolated in log(speed) between: the sphere's disturbance flow made visible."""
-    low, high = SPEED_RANGE
-    with np.errstate(divide="ignore"):
-        weight = np.clip(np.log(np.maximum(speed, 1e-300) / low) / math.log(high / low), 0.0, 1.0)
     slow, fast = np.array(FIBRE_COLOUR, np.float64), np.array(FAST_COLOUR, np.float64)
-    rgb = slow + weight[:, None] * (fast - slow)
-    return np.column_stack([np.rint(rgb), np.full(len(speed), 255.0)]).astype(np.uint8)
+    rgb = slow + speed_weight(speed)[:, None] * (fast - slow)
+    return np.column_stack([np.rint(rgb), np.full(len(rgb), 255.0)]).astype(np.uint8)
+
+
+def speeds_from_colours(red: np.ndarray) -> np.ndarray:
+    """The inverse of ``speed_colours`` from the red channel (N,): speeds [U0] to the
+    colour's resolution (the red channel has 105 levels over SPEED_RANGE, 4.5 % in speed),
+    SPEED_RANGE[0] for the slowest colour."""
+    low, high = SPEED_RANGE
+    weight = np.clip((np.asarray(red, np.float64) - FIBRE_COLOUR[0]) / (FAST_COLOUR[0] - FIBRE_COLOUR[0]), 0.0, 1.0)
+    return low * (high / low) ** weight
 
 
 def _segments(centres: np.ndarray, directions: np.ndarray) -> np.ndarray:

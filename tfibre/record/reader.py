@@ -10,7 +10,8 @@ import warnings
 import numpy as np
 
 
-from .layout import _FIBRE_INDEX, APPLICATION_ID, FORMAT, METRICS, SLIDE_COLOUR, TOUCHING, RecordingError
+from .layout import (_FIBRE_INDEX, APPLICATION_ID, FORMAT, METRICS, SLIDE_COLOUR, TOUCHING, RecordingError,
+                     speeds_from_colours)
 
 # ---------------------------------------------------------------- reading
 
@@ -200,6 +201,7 @@ def read_frames(path: str, times) -> list:
         segments = np.full((n, 2, 3), np.nan)
         in_cluster = np.zeros(n, bool)
         touching = np.zeros(n, bool)
+        speed = np.zeros(n) if props.get("hydrodynamics") else None
         for entity in static_chunks + ["/fibres/moving"]:
             strips_col = f"{entity}:LineStrips3D:strips"
             if strips_col not in names:
@@ -210,6 +212,11 @@ def read_frames(path: str, times) -> list:
                 raise RecordingError(f"corrupt: {entity} has {len(strips)} strips and "
                                      f"{len(fibres)} fibre indices")
             segments[fibres] = strips
+            if speed is not None and entity != "/fibres/moving" and len(fibres):
+                colours = _cell(table, f"{entity}:LineStrips3D:colors", i)
+                packed = _ints_or_floats(colours).astype(np.uint32) if colours is not None else np.zeros(0, np.uint32)
+                if len(packed) == len(fibres):
+                    speed[fibres] = speeds_from_colours((packed >> 24) & 0xFF)
             if entity == "/fibres/moving" and len(fibres):
                 classes = _ints(table.column(f"{entity}:LineStrips3D:class_ids")[i])
                 in_cluster[fibres] = True
@@ -241,7 +248,7 @@ def read_frames(path: str, times) -> list:
             "sphere_centre": recording.sphere_positions[index].copy(),
             "sphere_radius": float(props["sphere_radius"]), "in_cluster": in_cluster,
             "touching": touching, "path": recording.sphere_positions[:index + 1].copy(),
-            "contacts": contacts, "column": column, "contact_forces": forces,
+            "contacts": contacts, "column": column, "contact_forces": forces, "speed": speed,
             "contact_friction": friction, "contact_sliding": sliding,
             "metrics": metrics, "event": int(event.as_py()) if event is not None and event.is_valid else 0,
         }
