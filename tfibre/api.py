@@ -26,7 +26,7 @@ from .scene import Scene, SceneError, load_scene
 # ---------------------------------------------------------------- summaries
 
 _ADDED_LATER = {"lcp_pivots": None}   # summary keys newer than tfibre 0.1.0's first recordings
-_OPTIONAL_SECTIONS = ("friction", "hydrodynamics")   # keys a summary has only when its scene has that physics
+_OPTIONAL_SECTIONS = ("friction", "hydrodynamics", "monolayer")   # keys a summary has only when its scene has that physics
 
 
 @dataclass(frozen=True, eq=False)
@@ -47,7 +47,10 @@ class Summary:
     friction (only with physics.friction > 0, else None and absent from the JSON):
     {solves, newton_iterations_max, gauss_seidel_fallbacks, stick_to_slip, slip_to_stick};
     hydrodynamics (only with physics.hydrodynamics, else None and absent): {pair_computations,
-    pair_blocks, stresslet_factorizations, refinement_sweeps_max, pair_seconds}.
+    pair_blocks, stresslet_factorizations, refinement_sweeps_max, pair_seconds};
+    monolayer (only with scene.kind = "monolayer", else None and absent): {initial_nematic_order,
+    and for a completed run mode_fractions {free_fall, rolling, blocked}, blockages,
+    mean_blockage_time [L/U0]} (observables.mode_statistics).
     Two summaries are equal when their JSON is.
     """
     version: str
@@ -71,6 +74,7 @@ class Summary:
     speed_profile: dict
     friction: dict | None = None
     hydrodynamics: dict | None = None
+    monolayer: dict | None = None
 
     @property
     def completed(self) -> bool:

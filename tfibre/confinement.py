@@ -2,17 +2,18 @@
 
 A confinement owns the update of the configuration from a generalized
 displacement (the step's velocities times dt, or the projection's shift) and
-which contact kinds can form first: `Free3D` now; a plane for the monolayer
-(section 7) restricts the same update and detects end-side first contacts.
+which contact kinds can form first: `Free3D`, and `Plane` for the monolayer
+(section 7), which restricts the same update and detects end-side first contacts.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from . import events
 from .constraints import assemble, contact_geometry, rows_on
-from .solver import single_threaded_blas, solve_lcp
-from .state import SIDE_SIDE, SPHERE, SPHERE_FIBRE, pair_keys
+from .solver import LCPError, single_threaded_blas, solve_lcp
+from .state import END_SIDE, SIDE_SIDE, SPHERE, SPHERE_FIBRE, pair_keys
 
 
 class Free3D:
@@ -32,6 +33,21 @@ class Free3D:
             state.centres[fibres] += centres
             p = state.directions[fibres] + directions
             state.directions[fibres] = p / np.linalg.norm(p, axis=1, keepdims=True)
+
+    def crossed_by_projection(self, model, state, fibres, centres_before, directions_before, broadphase) -> list:
+        """Contacts the drift projection made by pushing fibres through each other
+        (events.crossed_by_projection: side-side)."""
+        return events.crossed_by_projection(model, state, fibres, centres_before, directions_before, broadphase)
+
+    def projected(self, movers: np.ndarray, moved: np.ndarray) -> np.ndarray:
+        """The bodies whose contacts the drift projection corrects after a step: the movers of
+        the end-of-step contact set."""
+        return movers
+
+    def check(self, model, state, moved: np.ndarray, broadphase, start=None, repair: bool = True) -> list:
+        """A guard after each step: nothing to check in 3-D (the events and the projection's
+        crossing test keep fibres apart); returns the contacts that repair a crossing (none)."""
+        return []
 
     def advance(self, state, velocities, dt: float) -> None:
         """The step with frozen velocities (2.1)-(2.3), (2.12)."""
@@ -81,6 +97,119 @@ class Free3D:
             return largest, moved
 
 
+class Plane(Free3D):
+    """A monolayer (section 7): fibre centres and axes and the sphere's centre in the plane
+    y = plane_y, motion in it (translation in the plane, rotation about its normal e = y).
+
+    The mobilities are the 3-D ones (the monolayer sits between two half-spaces of fluid),
+    and every force of a frictionless monolayer lies in the plane (the weight, and contact
+    normals: the sphere's from its centre to a point of a fibre, an end-side one normal to the
+    side's axis within the plane), so in-plane forces give in-plane velocities, (2.2)-(2.3)
+    with p in the plane; `displace` puts the y components back to the plane exactly all the
+    same, so that rounding never lets a body drift out of it. First contacts: sphere-fibre, and
+    an end of one fibre reaching the other's side (two coplanar lines always meet, so the
+    triple product of the 3-D test is identically zero; section 7)."""
+    first_contact_kinds = (SPHERE_FIBRE, END_SIDE)
+
+    def __init__(self, plane_y: float):
+        self.plane_y = float(plane_y)
+        self.plane_normal = np.array([0.0, 1.0, 0.0])
+
+    def crossed_by_projection(self, model, state, fibres, centres_before, directions_before, broadphase) -> list:
+        """In the plane an end is pushed across a side (events.planar_crossed_by_projection)."""
+        return events.planar_crossed_by_projection(model, state, fibres, centres_before, directions_before,
+                                                   broadphase, self.plane_normal)
+
+    def projected(self, movers: np.ndarray, moved: np.ndarray) -> np.ndarray:
+        """The movers and every fibre that moved in the step: a contact whose pair an event at
+        the end of the step cut off from the sphere still has the step's drift to correct (in
+        a plane an end drifting through a side is a crossing)."""
+        return np.union1d(movers, moved)
+
+    def check(self, model, state, moved: np.ndarray, broadphase, start=None, repair: bool = True) -> list:
+        """The fibres that moved in the step against their neighbours in the plane (the exact
+        segment test of tfibre.monolayer). A crossing where an end of one lies within
+        REPAIR_DISTANCE of the other fibre, on the other side of its axis from where it was at
+        the step's start (`start`: centres, directions of `moved` then), is the step's drift
+        at an end that has just slid off a side's end: the returned END_SIDE contact on its
+        old side lets the projection put it back. Any other crossing (an end that passed a
+        side unseen), or one left after the repair (`repair` False), raises CrossingError:
+        the run must not go on from it."""
+        if len(moved) == 0:
+            return []
+        from .monolayer import fibres_intersect
+
+        found = broadphase.grid.query(state.centres[moved], np.full(len(moved), 1.0 + 1e-9), state.centres,
+                                      np.ones(model.fibre_count, np.int32))
+        a, b = moved[found[:, 0]], found[:, 1].astype(np.int64)
+        keep = a != b
+        a, b = a[keep], b[keep]
+        flat = [0, 2]
+        crossing = fibres_intersect(state.centres[a][:, flat], state.directions[a][:, flat],
+                                    state.centres[b][:, flat], state.directions[b][:, flat])
+        if not np.any(crossing):
+            return []
+        a, b = a[crossing], b[crossing]
+        repairs = self._repairs(state, a, b, moved, start) if repair and start is not None else None
+        if repairs is None:
+            i, j = sorted((int(a[0]), int(b[0])))
+            raise CrossingError(f"fibres {i} and {j} cross in the monolayer's plane (an end passed a side "
+                                f"unseen; README, \"Monolayer\")")
+        return repairs
+
+    def _repairs(self, state, a, b, moved, start):
+        """END_SIDE contacts for the crossing pairs (a, b) whose crossing is an end just across
+        the other's axis (see check), or None if some pair's is not."""
+        from .constraints import NewContact
+
+        e = self.plane_normal
+        then = lambda f: ((start[0][np.searchsorted(moved, f)], start[1][np.searchsorted(moved, f)])
+                          if np.isin(f, moved) else (state.centres[f], state.directions[f]))
+        repairs = []
+        for i, j in {tuple(sorted((int(x), int(y)))) for x, y in zip(a, b)}:
+            found = None
+            for end_fibre, side_fibre in ((i, j), (j, i)):
+                for sign in (1.0, -1.0):
+                    tip = state.centres[end_fibre] + 0.5 * sign * state.directions[end_fibre]
+                    x, p = state.centres[side_fibre], state.directions[side_fibre]
+                    along = np.clip((tip - x) @ p, -0.5, 0.5)
+                    if np.linalg.norm(tip - x - along * p) > REPAIR_DISTANCE:
+                        continue
+                    (x0, p0), (xs0, ps0) = then(end_fibre), then(side_fibre)
+                    side_normal = np.cross(ps0, e)
+                    before = (x0 + 0.5 * sign * p0 - xs0) @ side_normal
+                    now = (tip - x) @ np.cross(p, e)
+                    if before != 0.0 and np.sign(now) != np.sign(before):
+                        found = NewContact((end_fibre, side_fibre), END_SIDE, sign,
+                                           np.sign(before) * side_normal / np.linalg.norm(side_normal))
+            if found is None:
+                return None
+            repairs.append(found)
+        return repairs
+
+    def displace(self, state, fibres, sphere, centres, directions) -> None:
+        super().displace(state, fibres, sphere, centres, directions)
+        state.sphere_position[1] = self.plane_y
+        if len(fibres):
+            state.centres[fibres, 1] = self.plane_y
+            p = state.directions[fibres]
+            p[:, 1] = 0.0
+            state.directions[fibres] = p / np.linalg.norm(p, axis=1, keepdims=True)
+
+
+REPAIR_DISTANCE = 1e-5
+"""[L] an end this close to a fibre it crossed in a step is the step's drift, repaired by a
+contact (Plane.check); the frozen-velocity drift of a step is ~|w|^2 L dt^2 / 2, 1e-6 - 1e-5 L
+for fibres turning at 0.3 rad per L/U0 over max_step 0.025."""
+
+
+class CrossingError(LCPError):
+    """Two fibres intersect after a step (a missed event): the run stops as solver_failed."""
+
+
 def for_scene(scene) -> Free3D:
-    """The confinement a scene asks for (a plane for scene.kind = "monolayer", later)."""
+    """The confinement a scene asks for: the plane y = column.depth / 2 for scene.kind =
+    "monolayer", else free 3-D motion."""
+    if scene.monolayer:
+        return Plane(0.5 * scene.column.depth)
     return Free3D()

@@ -84,9 +84,13 @@ def normal_point_rows(matrix, index, pairs, lam, normal, slot) -> None:
 
 
 class ConstraintType(ABC):
-    """Base of the contact kinds: a normal point contact, unilateral (force >= 0)."""
+    """Base of the contact kinds: a normal point contact, unilateral (force >= 0).
+
+    `repeats_pairs`: whether a contact of this kind can form on a pair of bodies already in
+    contact (first_contacts then sees those pairs too)."""
     kind: int = -1
     name: str = ""
+    repeats_pairs: bool = False
 
     @abstractmethod
     def geometry(self, model, state, rows: np.ndarray) -> tuple:
@@ -139,7 +143,8 @@ class SphereFibre(ConstraintType):
         t, touched = geo.sphere_touch_times(state.sphere_position, velocities.sphere, model.sphere_diameter,
                                             state.centres[fibres], v, state.directions[fibres], w, horizon,
                                             touch_tolerance=numerics.touch_tolerance,
-                                            max_iterations=numerics.touch_iterations)
+                                            max_iterations=numerics.touch_iterations,
+                                            curvature=confinement.plane_normal is not None)
         finite = np.isfinite(t)
         if not np.any(finite):
             return [], np.inf
@@ -214,6 +219,7 @@ class EndSide(ConstraintType):
     plane, on its own (`first_contacts`). Ends when the end leaves b's side,
     and becomes a side contact again when the lines cross inside both fibres."""
     kind, name = END_SIDE, "end-side"
+    repeats_pairs = True        # in a plane: the two ends of an overlap of nearly aligned fibres
 
     def geometry(self, model, state, rows):
         contacts = state.contacts
@@ -226,14 +232,20 @@ class EndSide(ConstraintType):
 
     def first_contacts(self, model, state, candidates, velocities, horizon, numerics, confinement):
         """Candidate pairs of fibres in the confinement's plane: an end of one reaching the
-        other's side (contacts.planar_end_side_times); the end's fibre becomes body a."""
+        other's side (contacts.planar_end_side_times); the end's fibre becomes body a.
+
+        A pair may already be in contact: an end resting on the other fibre is not tested
+        again, but the other ends are, so that two nearly aligned fibres touching at one end
+        of their overlap get a second contact at its other end when they would otherwise
+        turn through each other (in a plane the lines then cross along the overlap)."""
         a, b = candidates.pair_a, candidates.pair_b
         if a.size == 0 or confinement.plane_normal is None:
             return [], np.inf
+        skip = _resting_ends(state.contacts, a, b, model.fibre_count)
         (va, wa), (vb, wb) = velocities.of(a), velocities.of(b)
         t, swap, end, reference = geo.planar_end_side_times(
             state.centres[a], va, state.directions[a], wa, state.centres[b], vb, state.directions[b], wb,
-            horizon, confinement.plane_normal, samples=numerics.slide_samples)
+            horizon, confinement.plane_normal, samples=numerics.slide_samples, skip=skip)
         finite = np.flatnonzero(np.isfinite(t))
         if finite.size == 0:
             return [], np.inf
@@ -275,6 +287,27 @@ class EndSide(ConstraintType):
         length = np.linalg.norm(separation, axis=1)
         fine = length > 0.0
         contacts.reference[rows[fine]] = separation[fine] / length[fine, None]
+
+
+def _resting_ends(contacts, a: np.ndarray, b: np.ndarray, fibre_count: int) -> np.ndarray:
+    """(P, 4) bool for fibre pairs (a, b): whether a's +1 end, a's -1 end, b's +1 end, b's -1
+    end already rests on the other fibre (a held END_SIDE contact); None when no pair is in
+    contact."""
+    rows = np.flatnonzero(contacts.kind == END_SIDE)
+    if rows.size == 0:
+        return None
+    held_a, held_b = contacts.pairs[rows, 0], contacts.pairs[rows, 1]
+    n = fibre_count + 1
+    keys = {}
+    for end_fibre, side_fibre, sign in zip(held_a, held_b, contacts.sign[rows]):
+        keys.setdefault(int(min(end_fibre, side_fibre)) * n + int(max(end_fibre, side_fibre)), []).append(
+            (int(end_fibre), float(sign)))
+    skip = np.zeros((len(a), 4), bool)
+    pair = np.minimum(a, b) * n + np.maximum(a, b)
+    for k in np.flatnonzero(np.isin(pair, list(keys))):
+        for end_fibre, sign in keys[int(pair[k])]:
+            skip[k, (0 if end_fibre == a[k] else 2) + (0 if sign > 0 else 1)] = True
+    return skip
 
 
 SPHERE_FIBRE_TYPE, SIDE_SIDE_TYPE, END_SIDE_TYPE = SphereFibre(), SideSide(), EndSide()

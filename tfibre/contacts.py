@@ -233,7 +233,8 @@ def fibre_crossing_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, end_margin=0.0
 
 def sphere_touch_times(sphere_position, sphere_velocity, sphere_diameter,
                        centres, velocities, directions, spins, horizon,
-                       touch_tolerance=DEFAULTS.touch_tolerance, max_iterations=DEFAULTS.touch_iterations):
+                       touch_tolerance=DEFAULTS.touch_tolerance, max_iterations=DEFAULTS.touch_iterations,
+                       curvature=False):
     """Earliest time in [0, horizon] at which the sphere touches each fibre.
 
     Conservative advancement: the gap changes no faster than
@@ -241,6 +242,8 @@ def sphere_touch_times(sphere_position, sphere_velocity, sphere_diameter,
     Returns (time (P,), touched (P,) bool). time = inf: no touch within the
     horizon. touched False with finite time: advancement had not resolved the
     approach by then, so the step must not go beyond that time.
+    `curvature`: approaches left unresolved go on by ``_curvature_advancement``
+    (a gap bound of second order, for a gap that stays tiny without closing).
     """
     count = len(centres)
     time = np.zeros(count)
@@ -273,6 +276,65 @@ def sphere_touch_times(sphere_position, sphere_velocity, sphere_diameter,
             time[i], touched[i] = _advance_one(
                 sphere, centres[i].tolist(), velocities[i].tolist(), directions[i].tolist(), spins[i].tolist(),
                 float(time[i]), float(bound[i]), horizon, touch_tolerance, max_iterations - iteration)
+    if curvature:
+        open_ = np.flatnonzero(np.isfinite(time) & ~touched)
+        if open_.size:
+            time[open_], touched[open_] = _curvature_advancement(
+                sphere_position, sphere_velocity, 0.5 * sphere_diameter, centres[open_], velocities[open_],
+                directions[open_], spins[open_], time[open_], horizon, touch_tolerance, max_iterations)
+    return time, touched
+
+
+def _curvature_advancement(sphere_position, sphere_velocity, radius, centres, velocities, directions, spins,
+                           start, horizon, touch_tolerance, iterations):
+    """(time, touched) of sphere-fibre approaches from `start`, advanced by a second-order bound.
+
+    In the frame that moves with the fibre's centre and turns with it the segment is
+    fixed and convex, so the distance D(t) from it to the sphere's centre, as a function
+    of that centre's path c(t) there, has D'' >= -|c''| (the distance to a convex set is
+    convex and 1-Lipschitz). With frozen velocities, relative velocity u = U - v, spin w
+    (|w| the turning rate, |d/dt of it| <= |w|^2) and r = |c - x| <= r_now + |u| (horizon - t):
+    |c''| <= B = 2 |w| |u| + 2 |w|^2 r. Hence D(t + s) >= D + D' s - B s^2 / 2, where the
+    rate D' = n . (u - lam dp/dt) is exact (the closest point's own motion does not change
+    the distance to first order), and the gap cannot close before the smallest root
+    s = (D' + sqrt(D'^2 + 2 B g)) / B of the bound (g/(-D') for B = 0 and D' < 0; never
+    for B = 0, D' >= 0). Each iteration advances by the larger of that and the linear
+    gap / V; a grazing gap of 1e-9 L that the linear bound crosses in steps of 1e-9 is
+    crossed in steps of ~sqrt(2 g / B)."""
+    count = len(centres)
+    time = np.array(start, np.float64)
+    touched = np.zeros(count, bool)
+    relative = sphere_velocity - velocities
+    speed = np.linalg.norm(relative, axis=1)
+    turn = np.linalg.norm(spins, axis=1)
+    linear = speed + HALF_LENGTH * turn + 1e-300
+    active = np.arange(count)
+    for _ in range(iterations):
+        if active.size == 0:
+            break
+        t = time[active][:, None]
+        raw = directions[active] + spins[active] * t
+        size = np.linalg.norm(raw, axis=1, keepdims=True)
+        p = raw / size
+        centre = centres[active] + velocities[active] * t
+        gap, lam, normal = sphere_fibre_geometry(sphere_position + sphere_velocity * t, 2.0 * radius, centre, p)
+        done = gap <= touch_tolerance
+        touched[active[done]] = True
+        p_rate = (spins[active] - _dot(p, spins[active])[:, None] * p) / size
+        rate = _dot(normal, relative[active] - lam[:, None] * p_rate)
+        reach = (np.linalg.norm(sphere_position + sphere_velocity * t - centre, axis=1)
+                 + speed[active] * (horizon - time[active]))
+        bend = 2.0 * turn[active] * speed[active] + 2.0 * turn[active] ** 2 * reach
+        g = np.maximum(gap, 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            quadratic = np.where(bend > 0.0, (rate + np.sqrt(rate * rate + 2.0 * bend * g)) / bend,
+                                 np.where(rate < 0.0, g / -rate, np.inf))
+        advance = time[active] + np.maximum(quadratic, g / linear[active])
+        beyond = ~done & (advance > horizon)
+        time[active[beyond]] = np.inf
+        keep = ~done & ~beyond
+        time[active[keep]] = advance[keep]
+        active = active[keep]
     return time, touched
 
 
@@ -371,7 +433,7 @@ def end_slide_off_times(xa, va, pa, wa, end, xb, vb, pb, wb, horizon, samples=DE
 
 
 def planar_end_side_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, plane_normal,
-                          samples=DEFAULTS.slide_samples):
+                          samples=DEFAULTS.slide_samples, skip=None):
     """Earliest time at which an end of one fibre of a pair reaches the other's side, in a plane.
 
     For fibres whose axes lie in the plane with unit normal e, the triple
@@ -383,9 +445,11 @@ def planar_end_side_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, plane_normal,
     step, then bisected to the last instant on the original side (a shorter
     excursion is missed; its depth is second order in horizon/samples).
 
-    Inputs (P, 3) as in fibre_crossing_times. Returns (time (P,), swap (P,)
-    bool: the end is b's, end (P,) +1/-1, reference (P, 3) the unit normal
-    from the side fibre's axis to the end at contact); time = inf where none.
+    Inputs (P, 3) as in fibre_crossing_times; `skip` (P, 4) bool (default none)
+    leaves out the ends (a's +1, a's -1, b's +1, b's -1) that already rest on
+    the other fibre. Returns (time (P,), swap (P,) bool: the end is b's, end
+    (P,) +1/-1, reference (P, 3) the unit normal from the side fibre's axis to
+    the end at contact); time = inf where none.
     """
     count = len(xa)
     time = np.full(count, np.inf)
@@ -397,8 +461,9 @@ def planar_end_side_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, plane_normal,
     e = np.asarray(plane_normal, np.float64)
     grid = np.linspace(0.0, horizon, samples + 1)
     bodies = ((xa, va, pa, wa, xb, vb, pb, wb, False), (xb, vb, pb, wb, xa, va, pa, wa, True))
-    for x1, v1, p1, w1, x2, v2, p2, w2, swapped in bodies:
-        for s in (1.0, -1.0):
+    for body, (x1, v1, p1, w1, x2, v2, p2, w2, swapped) in enumerate(bodies):
+        for column, s in enumerate((1.0, -1.0)):
+            tested = np.ones(count, bool) if skip is None else ~skip[:, 2 * body + column]
             def distance(t, rows):
                 tt = t[..., None]
                 tip = x1[rows] + v1[rows] * tt + 0.5 * s * _normalize(p1[rows] + w1[rows] * tt)
@@ -408,7 +473,7 @@ def planar_end_side_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, plane_normal,
 
             f, _ = distance(np.broadcast_to(grid[:, None], (samples + 1, count)), np.arange(count))
             start = np.sign(f[0])
-            crossed = (np.sign(f[1:]) == -start[None]) & (start[None] != 0.0)
+            crossed = (np.sign(f[1:]) == -start[None]) & (start[None] != 0.0) & tested[None]
             rows = np.flatnonzero(crossed.any(axis=0))
             if rows.size == 0:
                 continue

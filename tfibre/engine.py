@@ -36,7 +36,7 @@ from . import confinement as confinements
 from . import mobility as mobilities
 from .broadphase import BroadPhase
 from .constraints import contact_geometry
-from .events import (ContactEvents, apply_events, crossed_by_projection, find_events, refresh_held,
+from .events import (ContactEvents, apply_events, find_events, refresh_held,
                      sliding_step_limit, touched_by_projection)
 from .observables import summarize
 from .scene import Scene
@@ -148,6 +148,10 @@ class Simulation:
         self._zero_steps = 0                # consecutive steps shorter than numerics.zero_step
         self.checkpoint = None              # a checkpoint.Checkpointer, or None
         self.stop_request = None            # a signal number: stop cleanly after this step
+        if scene.monolayer:                 # the placement's 2-D nematic order (section 7.2)
+            from .monolayer import nematic_order_2d
+            self.initial_nematic_order = (float(nematic_order_2d(self.state.directions[:, [0, 2]]))
+                                          if self.model.fibre_count else None)
 
     @property
     def rebins(self) -> int:
@@ -179,13 +183,22 @@ class Simulation:
             dt, events = find_events(model, state, velocities, max(horizon, 0.0), self.broadphase,
                                      self.confinement, numerics)
         z_before = state.sphere_position[2]
+        start = (state.centres[velocities.moving].copy(), state.directions[velocities.moving].copy())
         self.confinement.advance(state, velocities, dt)
         apply_events(model, state, events, self.counters)
-        movers = self.mobility.movers(state, state.contacts.sphere_cluster())
+        movers = self.confinement.projected(self.mobility.movers(state, state.contacts.sphere_cluster()),
+                                            velocities.moving)
         self._project(movers, self._hold(solve))
+        refresh_held(state)
+        repairs = self.confinement.check(model, state, velocities.moving, self.broadphase, start)
+        if repairs:                            # an end's drift across a side (the plane): back
+            apply_events(model, state, ContactEvents(repairs), self.counters)
+            self._project(self.confinement.projected(self.mobility.movers(state, state.contacts.sphere_cluster()),
+                                                     velocities.moving), self._hold(solve))
+            refresh_held(state)
+            self.confinement.check(model, state, velocities.moving, self.broadphase, start, repair=False)
         made, broken = (contact_changes(before, state.contacts.pairs, model.fibre_count)
                         if state.contacts.version != version else (before[:0], before[:0]))
-        refresh_held(state)
         self.broadphase.refresh(state.centres, velocities.moving)
         self.steps += 1
         self.max_sphere_rise = max(self.max_sphere_rise, state.sphere_position[2] - z_before)
@@ -197,7 +210,7 @@ class Simulation:
                           transitions={t.name: len(t.rows) for t in events.transitions},
                           friction=solve.friction, sliding=solve.sliding, slip=solve.slip,
                           sphere_spin=solve.velocities.sphere_spin,
-                          speeds=np.linalg.norm(velocities.fibre[moving], axis=1),
+                          speeds=np.linalg.norm(velocities.fibre[moving], axis=1), force_signs=solve.force_signs,
                           _geometry=self._geometry, _state=state)
 
     def _count_stick_slip(self, solve) -> None:
@@ -235,7 +248,7 @@ class Simulation:
             moved = moved[moved != SPHERE]                        # or a fibre may have moved
             if moved.size:
                 slot = np.searchsorted(movers, moved)
-                made += crossed_by_projection(model, state, moved, centres[slot], directions[slot],
+                made += self.confinement.crossed_by_projection(model, state, moved, centres[slot], directions[slot],
                                               self.broadphase)
             if not made:
                 return

@@ -16,9 +16,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .broadphase import Candidates
-from .constraints import SPHERE_FIBRE_TYPE, TYPES, NewContact, Transition, body_mask
+from .constraints import SPHERE_FIBRE_TYPE, TYPES, NewContact, Transition, _resting_ends, body_mask
 from .contacts import PARALLEL_LIMIT, line_parameters, sphere_fibre_geometry
-from .state import SIDE_SIDE, SPHERE, SPHERE_FIBRE, pair_keys
+from .state import END_SIDE, SIDE_SIDE, SPHERE, SPHERE_FIBRE, pair_keys
 
 
 @dataclass
@@ -46,14 +46,16 @@ def find_events(model, state, velocities, horizon: float, broadphase, confinemen
         fibres = fibres[~np.isin(pair_keys(np.column_stack([np.full(fibres.size, SPHERE), fibres]),
                                            model.fibre_count), existing)]
     lo, hi = np.minimum(candidates.pair_a, candidates.pair_b), np.maximum(candidates.pair_a, candidates.pair_b)
+    every_pair = Candidates(fibres, lo, hi)
     if lo.size:
         fresh = ~np.isin(pair_keys(np.column_stack([lo, hi]), model.fibre_count), existing)
         lo, hi = lo[fresh], hi[fresh]
     fresh_candidates = Candidates(fibres, lo, hi)
     for constraint in TYPES:
         if constraint.kind in confinement.first_contact_kinds:
-            made, bound = constraint.first_contacts(model, state, fresh_candidates, velocities, horizon,
-                                                    numerics, confinement)
+            made, bound = constraint.first_contacts(model, state,
+                                                    every_pair if constraint.repeats_pairs else fresh_candidates,
+                                                    velocities, horizon, numerics, confinement)
             step = min(step, bound)
             found += made
 
@@ -126,14 +128,12 @@ def touched_by_projection(model, state, broadphase, numerics) -> list:
     return [NewContact((SPHERE, int(f)), SPHERE_FIBRE, 1.0) for f in fibres[gap < numerics.touch_tolerance]]
 
 
-def crossed_by_projection(model, state, fibres, centres_before, directions_before, broadphase) -> list:
-    """Side-side contacts the drift projection made: pairs of a fibre of `fibres` (moved by the
-    projection from centres_before, directions_before) and a neighbour that the projection
-    pushed through each other (the triple product changed sign while the lines meet inside
-    both fibres, at more than numerics' degeneracy angle). Each becomes a contact with the
-    sign it had before, so that the next projection puts the pair back on its own sides."""
+def _neighbour_pairs(model, state, fibres, broadphase, fresh: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) sorted unique fibre pairs, lo < hi, of a fibre of `fibres` and a neighbour whose
+    centre is within L (the broad phase's grid); `fresh`: only pairs not in contact."""
+    empty = np.zeros(0, np.int64)
     if len(fibres) == 0:
-        return []
+        return empty, empty
     found = broadphase.grid.query(state.centres[fibres], np.full(len(fibres), 1.0 + 1e-9), state.centres,
                                   np.ones(model.fibre_count, np.int32))
     a, b = fibres[found[:, 0]], found[:, 1].astype(np.int64)
@@ -141,17 +141,31 @@ def crossed_by_projection(model, state, fibres, centres_before, directions_befor
     a, b = a[keep], b[keep]
     lo, hi = np.minimum(a, b), np.maximum(a, b)
     keys = np.unique(pair_keys(np.column_stack([lo, hi]), model.fibre_count))
-    keys = keys[~np.isin(keys, pair_keys(state.contacts.pairs, model.fibre_count))]
-    if keys.size == 0:
-        return []
+    if fresh:
+        keys = keys[~np.isin(keys, pair_keys(state.contacts.pairs, model.fibre_count))]
     n = model.fibre_count + 1
-    lo, hi = keys // n - 1, keys % n - 1
-    def before(rows):                                 # positions and directions before the projection
-        x, p = state.centres[rows], state.directions[rows]
-        where = np.minimum(np.searchsorted(fibres, rows), len(fibres) - 1)
-        hit = fibres[where] == rows
-        x[hit], p[hit] = centres_before[where[hit]], directions_before[where[hit]]
-        return x, p
+    return keys // n - 1, keys % n - 1
+
+
+def _before_projection(state, rows, fibres, centres_before, directions_before):
+    """Centres and directions of fibres `rows` before the projection moved `fibres` (sorted)."""
+    x, p = state.centres[rows], state.directions[rows]
+    where = np.minimum(np.searchsorted(fibres, rows), len(fibres) - 1)
+    hit = fibres[where] == rows
+    x[hit], p[hit] = centres_before[where[hit]], directions_before[where[hit]]
+    return x, p
+
+
+def crossed_by_projection(model, state, fibres, centres_before, directions_before, broadphase) -> list:
+    """Side-side contacts the drift projection made: pairs of a fibre of `fibres` (moved by the
+    projection from centres_before, directions_before) and a neighbour that the projection
+    pushed through each other (the triple product changed sign while the lines meet inside
+    both fibres, at more than numerics' degeneracy angle). Each becomes a contact with the
+    sign it had before, so that the next projection puts the pair back on its own sides."""
+    lo, hi = _neighbour_pairs(model, state, fibres, broadphase, fresh=True)
+    if lo.size == 0:
+        return []
+    before = lambda rows: _before_projection(state, rows, fibres, centres_before, directions_before)
 
     def sign_inside(xa, pa, xb, pb, cross=None):
         cross = np.cross(pa, pb) if cross is None else cross
@@ -177,6 +191,43 @@ def crossed_by_projection(model, state, fibres, centres_before, directions_befor
     crossed = inside_after & inside_before & (sign_before != 0) & (sign_after != sign_before)
     return [NewContact((int(i), int(j)), SIDE_SIDE, float(s))
             for i, j, s in zip(lo[crossed], hi[crossed], sign_before[crossed])]
+
+
+def planar_crossed_by_projection(model, state, fibres, centres_before, directions_before, broadphase,
+                                 plane_normal) -> list:
+    """End-side contacts the drift projection made in a plane (the monolayer's counterpart of
+    crossed_by_projection): an end of a fibre that the projection pushed across the axis of a
+    neighbour (its signed distance from that axis changed sign, the end within the
+    neighbour's length afterwards), one of the pair having moved (`fibres`, from
+    centres_before, directions_before). Ends already resting on the other fibre are left
+    out. Each becomes an END_SIDE contact whose normal is the side the end was on before,
+    so that the next projection puts it back there."""
+    lo, hi = _neighbour_pairs(model, state, fibres, broadphase, fresh=False)
+    if lo.size == 0:
+        return []
+    skip = _resting_ends(state.contacts, lo, hi, model.fibre_count)
+    e = np.asarray(plane_normal, np.float64)
+    then = {body: _before_projection(state, rows, fibres, centres_before, directions_before)
+            for body, rows in (("lo", lo), ("hi", hi))}
+    now = {"lo": (state.centres[lo], state.directions[lo]), "hi": (state.centres[hi], state.directions[hi])}
+    made = []
+    for column, (end_body, side_body, sign) in enumerate((("lo", "hi", 1.0), ("lo", "hi", -1.0),
+                                                          ("hi", "lo", 1.0), ("hi", "lo", -1.0))):
+        def offsets(frame):
+            (xe, pe), (xs, ps) = frame[end_body], frame[side_body]
+            tip = xe + 0.5 * sign * pe
+            side_normal = np.cross(ps, e)
+            return np.einsum("ij,ij->i", tip - xs, side_normal), np.einsum("ij,ij->i", tip - xs, ps), side_normal
+        f_then, _, normal_then = offsets(then)
+        f_now, along_now, _ = offsets(now)
+        crossed = (f_then != 0.0) & (np.sign(f_now) == -np.sign(f_then)) & (np.abs(along_now) <= 0.5)
+        if skip is not None:
+            crossed &= ~skip[:, column]
+        ends, sides = (lo, hi) if end_body == "lo" else (hi, lo)
+        for k in np.flatnonzero(crossed):
+            reference = np.sign(f_then[k]) * normal_then[k] / np.linalg.norm(normal_then[k])
+            made.append(NewContact((int(ends[k]), int(sides[k])), END_SIDE, sign, reference))
+    return made
 
 
 def refresh_held(state) -> None:

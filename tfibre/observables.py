@@ -78,6 +78,40 @@ def mean_contacting_fibres(times, depths, cluster_sizes, column_height) -> float
     return float(np.sum(weight * cluster_sizes[1:]) / (t_bottom - t_top))
 
 
+SPHERE_MODES = ("free_fall", "rolling", "blocked")
+"""The sphere's modes in a monolayer (section 7.3), by the size of its cluster during a step:
+0 fibres, free fall; 1 (a fibre touching no other), rolling along it; 2 or more, blocked (the
+sphere pushes on fibres that must be pushed apart or out of the way)."""
+
+
+def sphere_modes(cluster_sizes) -> np.ndarray:
+    """Index into SPHERE_MODES of each step, from its cluster size."""
+    return np.minimum(np.asarray(cluster_sizes, np.int64), 2)
+
+
+def mode_statistics(times, depths, cluster_sizes, column_height) -> dict:
+    """Over the C_d window: the fraction of time in each of SPHERE_MODES, the blockages (blocked
+    spells that begin inside the window) and their mean duration [L/U0] (the time to clear
+    one; None without blockages). Empty when the sphere did not cross the window."""
+    top, bottom = measurement_window(column_height)
+    t_top, t_bottom = crossing_time(times, depths, top), crossing_time(times, depths, bottom)
+    if (not (math.isfinite(t_top) and math.isfinite(t_bottom)) or t_bottom <= t_top
+            or window_unmeasured(depths, column_height)):
+        return {}
+    modes = sphere_modes(cluster_sizes[1:])                   # step i covers (times[i-1], times[i]]
+    start, end = times[:-1], times[1:]
+    weight = np.clip(end, t_top, t_bottom) - np.clip(start, t_top, t_bottom)
+    fractions = {name: float(np.sum(weight[modes == k]) / (t_bottom - t_top)) for k, name in enumerate(SPHERE_MODES)}
+    blocked = np.concatenate([[False], modes == 2, [False]])
+    begins = np.flatnonzero(blocked[1:] & ~blocked[:-1])      # first step of each spell
+    ends = np.flatnonzero(~blocked[1:] & blocked[:-1]) - 1     # its last step
+    spell_start, spell_end = start[begins], end[ends]
+    inside = (spell_start >= t_top) & (spell_start < t_bottom)
+    durations = spell_end[inside] - spell_start[inside]
+    return {"mode_fractions": fractions, "blockages": int(inside.sum()),
+            "mean_blockage_time": float(np.mean(durations)) if durations.size else None}
+
+
 class RunningDrag:
     """The drag coefficient so far, step by step (the recordings' running C_d).
 
@@ -190,6 +224,9 @@ def summarize(simulation, wall_seconds: float) -> dict:
         "lcp_pivots": simulation.pivots,
         **({"friction": counters.friction_dict()} if scene.physics.frictional else {}),
         **({"hydrodynamics": simulation.mobility.summary()} if scene.physics.hydrodynamics else {}),
+        **({"monolayer": {"initial_nematic_order": simulation.initial_nematic_order,
+                          **(mode_statistics(times, depths, clusters, model.column_size[2]) if complete else {})}}
+           if scene.monolayer else {}),
         # [t, x, y, z] every output.sample_interval, and mean speed per depth bin (nan -> null)
         "path_samples": sample_path(times, positions, scene.output.sample_interval).tolist(),
         "speed_profile": {"depth_bin": scene.output.depth_bin,

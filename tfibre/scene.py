@@ -109,7 +109,7 @@ def check_memory(scene: "Scene", source: str, fibre_count: int | None = None,
              "output.sample_interval": scene.output.sample_interval,
              "output.depth_bin": scene.output.depth_bin}[largest]
     if largest == "fibres.concentration":
-        bound = f"at most {max(room, 0.0) / BYTES_PER_FIBRE / (c.width * c.depth * c.height):.4g} here"
+        bound = f"at most {max(room, 0.0) / BYTES_PER_FIBRE / scene.filled_measure:.4g} here"
         what = f"{parts[largest] / BYTES_PER_FIBRE:.4g} fibres"
     else:
         per = {"numerics.max_step": BYTES_PER_STEP, "output.sample_interval": BYTES_PER_PATH_SAMPLE,
@@ -299,10 +299,21 @@ class Scene:
 
     @property
     def fibre_count(self) -> int:
-        """Number of generated fibres, round(nL^3 * width * depth * height)
-        (meaningful only when ``fibres.configuration`` is "")."""
+        """Number of generated fibres, round(nL^3 * width * depth * height), or for a
+        monolayer round(nL^2 * width * height) (meaningful only when ``fibres.configuration``
+        is "")."""
+        return round(self.fibres.concentration * self.filled_measure)
+
+    @property
+    def filled_measure(self) -> float:
+        """The volume [L^3] (suspension) or, for a monolayer, the area [L^2] filled with fibres."""
         c = self.column
-        return round(self.fibres.concentration * c.width * c.depth * c.height)
+        return c.width * c.height * (1.0 if self.monolayer else c.depth)
+
+    @property
+    def monolayer(self) -> bool:
+        """Whether fibres and sphere are confined to the plane y = column.depth / 2 (section 7)."""
+        return self.scene.kind == "monolayer"
 
     @property
     def column_top(self) -> float:
@@ -331,10 +342,8 @@ SECTIONS: dict[str, type] = {
 # (section, key) -> (accepts(value), problem when not accepted, valid range).
 _Rule = tuple[Callable[[Any], bool], str | Callable[[Any], str], str]
 _RULES: dict[tuple[str, str], _Rule] = {
-    ("scene", "kind"): (
-        lambda v: v == "suspension",
-        lambda v: "'monolayer' is not implemented yet" if v == "monolayer" else "unknown scene kind",
-        '"suspension"'),
+    ("scene", "kind"): (lambda v: v in ("suspension", "monolayer"), "unknown scene kind",
+                        '"suspension" or "monolayer"'),
     ("scene", "seed"): (lambda v: v >= 0, "seed must be non-negative", "an integer >= 0"),
     ("fibres", "aspect_ratio"): (lambda v: v > 1, "a fibre must be longer than it is thick", "> 1"),
     ("fibres", "concentration"): (lambda v: v >= 0, "concentration must be non-negative", ">= 0"),
@@ -480,6 +489,8 @@ def scene_from_dict(data: dict, *, source: str = "<dict>") -> Scene:
         raise SceneError(f"{source}: physics.hydrodynamics = true: not implemented with friction yet "
                          f"(physics.friction = {_show(scene.physics.friction)}, physics.sphere_friction = "
                          f"{_show(scene.physics.sphere_friction)}; valid: both 0 with hydrodynamics)")
+    if scene.monolayer:
+        _check_monolayer(scene, source)
     if numerics.touch_tolerance >= numerics.gap_tolerance:
         # the drift projection leaves held contacts at gap_tolerance; a pair that separates
         # from there must not count as touching again, or it is made and broken at one instant
@@ -489,14 +500,39 @@ def scene_from_dict(data: dict, *, source: str = "<dict>") -> Scene:
                          f"projected to (valid: touch_tolerance < gap_tolerance)")
     if scene.fibres.configuration == "":
         c = scene.column
-        n = scene.fibres.concentration * c.width * c.depth * c.height
+        n = scene.fibres.concentration * scene.filled_measure
+        box = f"{c.width:g} x {c.height:g} plane" if scene.monolayer else f"{c.width:g} x {c.depth:g} x {c.height:g} column"
         if not math.isfinite(n) or round(n) > MAX_FIBRES:
             raise SceneError(
                 f"{source}: fibres.concentration = {_show(scene.fibres.concentration)}: "
-                f"a {c.width:g} x {c.depth:g} x {c.height:g} column gives {n:.4g} fibres, "
-                f"too large for this machine (valid: at most {MAX_FIBRES:,} fibres)")
+                f"a {box} gives {n:.4g} fibres, too large for this machine (valid: at most {MAX_FIBRES:,} fibres)")
     check_memory(scene, source)
     return scene
+
+
+MONOLAYER_MAX_CONCENTRATION = 12.0
+"""Largest nL^2 a random monolayer is placed at (random sequential addition slows as the
+square of nL^2 beyond 6 and stops near 13.7: tfibre.monolayer)."""
+
+
+def _check_monolayer(scene: Scene, source: str) -> None:
+    """What a monolayer (section 7) supports: no long-range hydrodynamics (as in the paper),
+    frictionless contacts, random isotropic placement (random sequential addition) up to
+    MONOLAYER_MAX_CONCENTRATION."""
+    if scene.physics.hydrodynamics:
+        raise SceneError(f"{source}: physics.hydrodynamics = true: not available for a monolayer "
+                         f"(scene.kind = \"monolayer\"; section 7.3 of the paper has none; valid: false)")
+    if scene.physics.frictional:
+        raise SceneError(f"{source}: physics.friction = {_show(scene.physics.friction)}: not implemented for a "
+                         f"monolayer yet (valid: 0 with scene.kind = \"monolayer\")")
+    if scene.fibres.configuration == "" and scene.fibres.orientation != "isotropic":
+        raise SceneError(f"{source}: fibres.orientation = {_show(scene.fibres.orientation)}: a random monolayer "
+                         f"is placed isotropically by random sequential addition (valid: \"isotropic\", or a "
+                         f"fibres.configuration file)")
+    if scene.fibres.configuration == "" and scene.fibres.concentration > MONOLAYER_MAX_CONCENTRATION:
+        raise SceneError(f"{source}: fibres.concentration = {_show(scene.fibres.concentration)}: beyond what random "
+                         f"sequential addition places in reasonable time (valid: nL^2 <= "
+                         f"{MONOLAYER_MAX_CONCENTRATION:g} for scene.kind = \"monolayer\")")
 
 
 def _builtin_files() -> dict:
@@ -731,9 +767,29 @@ def load_configuration(path: str, scene: Scene) -> tuple[np.ndarray, np.ndarray,
     check_memory(scene, path, fibre_count=len(centres),
                  fall=None if sphere is None else max(float(sphere[2]), 0.0))
     directions = directions / norms[:, None]
+    if scene.monolayer:
+        _check_in_plane(centres, directions, sphere, 0.5 * c.depth, path)
     _check_fibres_apart(centres, directions, INTERSECTION_DISTANCE, path)
     return (np.ascontiguousarray(centres), np.ascontiguousarray(directions), sphere)
 
+
+
+PLANE_TOLERANCE = 1e-12         # [L] a monolayer's fibres and sphere lie this close to its plane
+
+
+def _check_in_plane(centres, directions, sphere, plane_y: float, path: str) -> None:
+    """SceneError for a monolayer configuration whose fibres or sphere leave the plane
+    y = plane_y (column.depth / 2): centres, sphere y and direction y components within
+    PLANE_TOLERANCE."""
+    off = np.flatnonzero((np.abs(centres[:, 1] - plane_y) > PLANE_TOLERANCE)
+                         | (np.abs(directions[:, 1]) > PLANE_TOLERANCE))
+    if off.size:
+        raise SceneError(f"{path}: fibre {off[0]}: centre {centres[off[0]].tolist()}, direction "
+                         f"{directions[off[0]].tolist()} is not in the monolayer's plane (valid: centre y = "
+                         f"column.depth / 2 = {plane_y:g} and direction y = 0 for scene.kind = \"monolayer\")")
+    if sphere is not None and abs(sphere[1] - plane_y) > PLANE_TOLERANCE:
+        raise SceneError(f"{path}: sphere_position {sphere.tolist()} is not in the monolayer's plane "
+                         f"(valid: y = column.depth / 2 = {plane_y:g})")
 
 
 INTERSECTION_DISTANCE = 1e-12   # fibres are infinitely thin lines (section 2.2): axes closer than

@@ -243,6 +243,7 @@ class ContactSolve:
     force_vectors: np.ndarray | None = None  # (K, 3) whole contact forces on body a (friction only)
     slip: np.ndarray | None = None           # (K, 3) tangential velocity of a's contact point
                                              # relative to b's (friction only) [U0]
+    force_signs: np.ndarray | None = None    # (K,) their contacts' signs (which end, for END_SIDE)
 
     def warm_start(self, fibre_count: int):
         """The next step's starting guess: pair keys of the contacts that carry force; with
@@ -298,19 +299,21 @@ def solve_contacts(model, state, mobility, numerics, counters, warm_start=None,
             parallel = system.cross_norm < numerics.parallel_limit
             drop = broken | parallel
             if not np.any(drop):
-                pairs_active, movers_after = contacts.pairs[rows], movers
+                active = rows
+                movers_after = movers
                 break
             keep = drop_contacts(contacts, rows, broken, parallel, counters)
             if np.any(parallel & ~broken):    # a parallel contact carried force: solve again without it
                 continue
             force = force[~drop]
-            pairs_active = contacts.pairs[np.searchsorted(np.flatnonzero(keep), rows[~drop])]
+            active = np.searchsorted(np.flatnonzero(keep), rows[~drop])
             cluster = contacts.sphere_cluster()
             movers_after = mobility.movers(state, cluster)
             break
         generalized = free + system.mobility_jt @ result.force
         velocities = step_velocities(state, mobility, movers, bodies, generalized, movers_after)
-        return ContactSolve(velocities, cluster, force, pairs_active, pivots)
+        return ContactSolve(velocities, cluster, force, contacts.pairs[active], pivots,
+                            force_signs=contacts.sign[active])
 
 
 def contact_bodies(state, mobility):

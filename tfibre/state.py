@@ -204,6 +204,8 @@ class StepReport:
     slip: np.ndarray | None = None           # (K, 3) their slip velocities (a relative to b) [U0]
     sphere_spin: np.ndarray | None = None    # (3,) the sphere's angular velocity [U0/L] (friction)
     speeds: np.ndarray | None = None         # (len(moving),) their centre speeds [U0]
+    force_signs: np.ndarray | None = None    # (K,) signs of the force_pairs' contacts (tell apart two
+                                             # END_SIDE contacts of one pair, in a monolayer)
     _geometry: object = None     # callable(rows) -> (gap, lam, normal, cross_norm) of the end state
     _state: object = None
     _cache: dict = field(default_factory=dict)
@@ -222,7 +224,7 @@ class StepReport:
     def contacts(self) -> ContactView:
         if "contacts" not in self._cache:
             self._cache["contacts"] = contact_view(self._state, self._geometry, self.forces, self.force_pairs,
-                                                   self.friction, self.sliding)
+                                                   self.friction, self.sliding, self.force_signs)
         return self._cache["contacts"]
 
     @property
@@ -244,10 +246,11 @@ def contact_changes(before: np.ndarray, after: np.ndarray, fibre_count: int):
 
 
 def contact_view(state: "State", geometry, forces=None, force_pairs=None, friction=None,
-                 sliding=None) -> ContactView:
+                 sliding=None, force_signs=None) -> ContactView:
     """The ContactView of `state`: geometry(rows) gives each contact's lam and normal;
     forces (and, with friction, friction vectors and sliding flags) of the pairs in
-    `force_pairs` (others 0 and sticking)."""
+    `force_pairs` (others 0 and sticking). Where a pair holds two contacts (the two ends
+    of an overlap, END_SIDE in a monolayer) `force_signs` tells them apart."""
     contacts = state.contacts
     count = len(contacts)
     pairs = contacts.pairs.copy()
@@ -263,6 +266,9 @@ def contact_view(state: "State", geometry, forces=None, force_pairs=None, fricti
         n = len(state.centres)
         known = pair_keys(force_pairs, n)
         keys = pair_keys(pairs, n)
+        if force_signs is not None and len(np.unique(keys)) < len(keys):
+            known = _contact_keys(known, force_pairs, force_signs)
+            keys = _contact_keys(keys, pairs, contacts.sign)
         order = np.argsort(known)
         slot = np.minimum(np.searchsorted(known[order], keys), len(known) - 1)
         hit = known[order][slot] == keys
@@ -276,6 +282,12 @@ def contact_view(state: "State", geometry, forces=None, force_pairs=None, fricti
     return ContactView(pairs, contacts.kind.copy(), points, normal, np.maximum(force, 0.0), tangential, slides)
 
 
+def _contact_keys(keys: np.ndarray, pairs: np.ndarray, sign: np.ndarray) -> np.ndarray:
+    """One integer per contact where a pair may hold two: the pair key, the order of the pair
+    (which fibre's end) and the sign (which end)."""
+    return keys * 4 + 2 * (pairs[:, 0] > pairs[:, 1]) + (np.asarray(sign) > 0)
+
+
 def random_directions(count: int, orientation: str, rng: np.random.Generator) -> np.ndarray:
     """Unit vectors, isotropic (uniform on the sphere) or all vertical."""
     if orientation == "vertical":
@@ -285,6 +297,25 @@ def random_directions(count: int, orientation: str, rng: np.random.Generator) ->
     vectors = rng.standard_normal((count, 3))
     norms = np.linalg.norm(vectors, axis=1, keepdims=True)
     return vectors / np.maximum(norms, 1e-300)
+
+
+def monolayer_placement(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """(centres, directions) (N, 3) of a random monolayer: random sequential addition in the
+    x-z rectangle of the column (tfibre.monolayer, periodic images), in the plane
+    y = column.depth / 2. Raises SceneError naming the concentration where the placement
+    stops short of it."""
+    from .monolayer import random_sequential_addition
+
+    c = scene.column
+    try:
+        flat_centres, flat_directions = random_sequential_addition(
+            scene.fibres.concentration, c.width, c.height, np.random.default_rng(scene.scene.seed))
+    except ValueError as error:
+        raise SceneError(f"fibres.concentration = {scene.fibres.concentration!r}: {error}") from None
+    count = len(flat_centres)
+    centres = np.column_stack([flat_centres[:, 0], np.full(count, 0.5 * c.depth), flat_centres[:, 1]])
+    directions = np.column_stack([flat_directions[:, 0], np.zeros(count), flat_directions[:, 1]])
+    return centres, directions
 
 
 def initial_state(scene: Scene) -> tuple[Model, State]:
@@ -309,6 +340,8 @@ def initial_state(scene: Scene) -> tuple[Model, State]:
         if sphere_start is not None:
             sphere_position = np.asarray(sphere_start, np.float64)
             from_file = True
+    elif scene.monolayer:
+        centres, directions = monolayer_placement(scene)
     else:
         rng = np.random.default_rng(scene.scene.seed)
         count = scene.fibre_count

@@ -1,0 +1,222 @@
+"""The monolayer as a scene (section 7): placement in the plane, the plane's contacts and
+confinement, the sphere's modes, bad scenes, and the invariants of a short run."""
+
+import numpy as np
+import pytest
+
+from tfibre import contacts as geo
+from tfibre.confinement import CrossingError, Free3D, Plane, for_scene
+from tfibre.constraints import NewContact
+from tfibre.engine import Simulation
+from tfibre.events import planar_crossed_by_projection
+from tfibre.monolayer import intersecting_pairs
+from tfibre.observables import mode_statistics, sphere_modes
+from tfibre.scene import SceneError, load_scene
+from tfibre.state import END_SIDE, SPHERE, Contacts, State
+
+MONOLAYER = ["scene.kind=\"monolayer\"", "sphere.diameter=0.4"]
+
+
+def _scene(*extra):
+    return load_scene(None, MONOLAYER + list(extra))
+
+
+def test_a_monolayer_scene_places_nL2_times_the_area_fibres_in_the_column_mid_plane():
+    scene = _scene("fibres.concentration=2", "column.width=6", "column.height=20")
+    simulation = Simulation(scene)
+    state, model = simulation.state, simulation.model
+    plane = 0.5 * scene.column.depth
+    assert model.fibre_count == scene.fibre_count == round(2 * 6 * 20)
+    assert np.all(state.centres[:, 1] == plane) and np.all(state.directions[:, 1] == 0.0)
+    assert state.sphere_position[1] == plane
+    assert len(intersecting_pairs(state.centres[:, [0, 2]], state.directions[:, [0, 2]])) == 0
+    assert isinstance(simulation.confinement, Plane) and isinstance(for_scene(load_scene(None)), Free3D)
+    assert 0.0 <= simulation.initial_nematic_order < 0.3
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (["physics.hydrodynamics=true"], "not available for a monolayer"),
+    (["physics.friction=0.4"], "not implemented for a monolayer"),
+    (["fibres.orientation=\"vertical\""], "random sequential addition"),
+    (["fibres.concentration=13"], "nL^2 <= 12"),
+    (["scene.kind=\"slab\""], "unknown scene kind"),
+])
+def test_bad_monolayer_scenes_are_refused_with_one_line_naming_the_key(extra, needle):
+    with pytest.raises(SceneError) as error:
+        _scene(*extra)
+    assert needle in str(error.value) and "\n" not in str(error.value)
+
+
+def test_a_configuration_out_of_the_monolayer_plane_is_refused(tmp_path):
+    plane = 0.5 * _scene().column.depth
+    path = tmp_path / "fibres.toml"
+    path.write_text(f"fibres = [[2.0, {plane}, 10.0, 1.0, 0.0, 0.0], [3.0, {plane + 0.1}, 12.0, 0.0, 0.0, 1.0]]\n")
+    with pytest.raises(SceneError) as error:
+        Simulation(_scene(f"fibres.configuration=\"{path}\"", "column.width=6", "column.height=20"))
+    assert "not in the monolayer's plane" in str(error.value) and "fibre 1" in str(error.value)
+
+
+def test_the_plane_keeps_every_body_in_it_exactly():
+    state = State(0.0, np.array([1.0, 2.0, 5.0]), np.array([[1.0, 2.0, 3.0]]), np.array([[0.6, 0.0, 0.8]]),
+                  Contacts())
+    plane = Plane(2.0)
+    plane.displace(state, np.array([0]), np.array([0.1, 1e-9, -0.2]), np.array([[0.0, 3e-10, 0.1]]),
+                   np.array([[0.01, 1e-7, 0.0]]))
+    assert state.sphere_position[1] == 2.0 and state.centres[0, 1] == 2.0 and state.directions[0, 1] == 0.0
+    assert np.linalg.norm(state.directions[0]) == pytest.approx(1.0, abs=1e-15)
+
+
+class _Grid:
+    """A broad phase stand-in: every fibre is every fibre's neighbour."""
+
+    def query(self, points, radii, centres, include):
+        return np.array([(i, j) for i in range(len(points)) for j in range(len(centres))], np.int64)
+
+
+class _BroadPhase:
+    grid = _Grid()
+
+
+def _two_fibres(offset):
+    """Fibre 0 along x at the origin; fibre 1 along z with its lower end `offset` above 0's axis."""
+    centres = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.5 + offset]])
+    directions = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    return State(0.0, np.array([5.0, 0.0, 5.0]), centres, directions, Contacts())
+
+
+def test_an_end_the_projection_pushes_across_a_side_becomes_an_end_side_contact_on_its_old_side():
+    state = _two_fibres(1e-9)
+    before = state.centres.copy(), state.directions.copy()
+    state.centres[1, 2] -= 3e-9                                     # the projection's push
+    model = Simulation(_scene("fibres.concentration=0", "column.width=4", "column.height=20")).model
+    model = type(model)(**{**model.__dict__, "fibre_count": 2})
+    made = planar_crossed_by_projection(model, state, np.array([1]), before[0][[1]], before[1][[1]],
+                                        _BroadPhase(), np.array([0.0, 1.0, 0.0]))
+    assert len(made) == 1
+    contact = made[0]
+    assert isinstance(contact, NewContact) and contact.kind == END_SIDE
+    assert contact.pair == (1, 0) and contact.sign == -1.0               # fibre 1's lower end on 0's side
+    np.testing.assert_allclose(contact.reference, [0.0, 0.0, 1.0], atol=1e-15)   # the side it came from
+    # resting there already: not made again
+    state.contacts.add([(1, 0)], [-1.0], [END_SIDE], [contact.reference])
+    assert planar_crossed_by_projection(model, state, np.array([1]), before[0][[1]], before[1][[1]],
+                                        _BroadPhase(), np.array([0.0, 1.0, 0.0])) == []
+
+
+def test_the_plane_guard_stops_a_run_on_a_crossing_instead_of_going_on():
+    state = _two_fibres(-1e-6)                                     # the end is below 0's axis: crossed
+    model = Simulation(_scene("fibres.concentration=0", "column.width=4", "column.height=20")).model
+    model = type(model)(**{**model.__dict__, "fibre_count": 2})
+    with pytest.raises(CrossingError, match="fibres 0 and 1 cross"):
+        Plane(0.0).check(model, state, np.array([1]), _BroadPhase())
+    Plane(0.0).check(model, _two_fibres(1e-9), np.array([1]), _BroadPhase())   # touching is not crossing
+
+
+def _grazing_case():
+    """The sphere sliding along a fibre 2e-9 L below it and not closing: the gap stays tiny."""
+    radius = 0.2
+    sphere = np.array([0.0, 0.0, radius + 2e-9])
+    return (sphere, np.array([0.3, 0.0, 0.0]), 2 * radius, np.array([[0.0, 0.0, 0.0]]), np.zeros((1, 3)),
+            np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 0.0, 1e-3]]))
+
+
+def test_curvature_advancement_resolves_a_grazing_approach_the_linear_bound_cannot():
+    sphere, velocity, diameter, centres, fibre_velocity, directions, spins = _grazing_case()
+    horizon = 0.02
+    linear, touched = geo.sphere_touch_times(sphere, velocity, diameter, centres, fibre_velocity, directions,
+                                             spins, horizon, touch_tolerance=1e-11, max_iterations=200)
+    assert np.isfinite(linear[0]) and not touched[0] and linear[0] < 1e-5      # the step would be cut there
+    # the fibre turns up at 1e-3 rad/U0 while the sphere moves along it: the gap closes at
+    # about 1e-3 * 0.3 t^2 + ..., touching near t = sqrt(2e-9 / 3e-4) ~ 2.6e-3 only if it bends
+    # towards the sphere; find the true first touch by fine sampling
+    t = np.linspace(0.0, horizon, 200_001)
+    gap = geo.sphere_fibre_geometry(sphere + velocity * t[:, None], diameter,
+                                    centres + fibre_velocity * t[:, None],
+                                    geo._normalize(directions + spins * t[:, None]))[0]
+    closes = np.flatnonzero(gap <= 0.0)                   # the advancement is conservative to gap = 0
+    truth = t[closes[0]] if closes.size else np.inf
+    curved, touched = geo.sphere_touch_times(sphere, velocity, diameter, centres, fibre_velocity, directions,
+                                             spins, horizon, touch_tolerance=1e-11, max_iterations=200,
+                                             curvature=True)
+    assert curved[0] > 100 * linear[0]                               # far past the linear cut
+    assert curved[0] <= truth + horizon / 200_000                    # and never beyond the touch
+    if np.isfinite(curved[0]):
+        assert touched[0]
+
+
+def test_curvature_advancement_never_steps_over_a_touch():
+    rng = np.random.default_rng(5)
+    horizon = 0.05
+    for _ in range(40):
+        sphere = rng.uniform(-0.3, 0.3, 3)
+        sphere[1] = 0.0
+        direction = geo._normalize(np.array([rng.normal(), 0.0, rng.normal()]))
+        normal = np.array([-direction[2], 0.0, direction[0]])
+        centre = sphere - normal * (0.2 + rng.uniform(1e-9, 1e-3)) - direction * rng.uniform(-0.4, 0.4)
+        velocity = rng.normal(size=3) * [1, 0, 1]
+        fibre_velocity = rng.normal(size=3) * [0.3, 0, 0.3]
+        spin = np.cross(rng.normal() * np.array([0.0, 1.0, 0.0]), direction)
+        args = (sphere, velocity, 0.4, centre[None], fibre_velocity[None], direction[None], spin[None], horizon)
+        t = np.linspace(0.0, horizon, 50_001)
+        gap = geo.sphere_fibre_geometry(sphere + velocity * t[:, None], 0.4, centre + fibre_velocity * t[:, None],
+                                        geo._normalize(direction + spin * t[:, None]))[0]
+        closes = np.flatnonzero(gap <= 0.0)
+        truth = t[closes[0]] if closes.size else np.inf
+        got, _ = geo.sphere_touch_times(*args, touch_tolerance=1e-11, max_iterations=5, curvature=True)
+        assert got[0] <= truth + horizon / 50_000
+
+
+def test_sphere_modes_are_free_fall_rolling_and_blocked_by_cluster_size():
+    assert sphere_modes([0, 1, 2, 5]).tolist() == [0, 1, 2, 2]
+    height = 40.0
+    times = np.arange(0.0, 41.0)                    # one step per unit time, falling 1 L per step
+    depths = times.copy()
+    clusters = np.zeros(len(times), np.int64)
+    clusters[12:15] = 2                             # a blockage of 3 steps inside the window [10, 35]
+    clusters[20:22] = 1
+    clusters[25:26] = 3                             # a second, 1 step
+    stats = mode_statistics(times, depths, clusters, height)
+    window = 25.0
+    assert stats["blockages"] == 2
+    assert stats["mean_blockage_time"] == pytest.approx(2.0)
+    assert stats["mode_fractions"]["blocked"] == pytest.approx(4 / window)
+    assert stats["mode_fractions"]["rolling"] == pytest.approx(2 / window)
+    assert sum(stats["mode_fractions"].values()) == pytest.approx(1.0)
+    assert mode_statistics(times[:20], depths[:20], clusters[:20], height) == {}   # window not crossed
+
+
+def test_a_short_monolayer_run_keeps_the_plane_invariants_and_reports_its_modes():
+    scene = _scene("fibres.concentration=1", "column.width=6", "column.height=20", "scene.seed=3")
+    simulation = Simulation(scene)
+    plane = 0.5 * scene.column.depth
+    worst = {"gap": np.inf, "force": np.inf}
+
+    class Check:
+        def start(self, model, state):
+            pass
+
+        def step(self, model, state, report):
+            assert np.all(state.centres[:, 1] == plane) and np.all(state.directions[:, 1] == 0.0)
+            assert state.sphere_position[1] == plane
+            flat = [0, 2]
+            assert len(intersecting_pairs(state.centres[:, flat], state.directions[:, flat])) == 0
+            gap = geo.sphere_fibre_geometry(state.sphere_position, model.sphere_diameter, state.centres,
+                                            state.directions)[0]
+            worst["gap"] = min(worst["gap"], float(gap.min()))
+            if len(report.forces):
+                worst["force"] = min(worst["force"], float(np.min(report.forces)))
+            fibre_pairs = state.contacts.pairs[state.contacts.pairs[:, 0] != SPHERE]
+            assert np.all(state.contacts.kind[state.contacts.pairs[:, 0] != SPHERE] == END_SIDE)
+            assert len(fibre_pairs) == len(state.contacts) - len(state.contacts.touching_sphere())
+
+        def finish(self, model, state, summary):
+            pass
+
+    simulation.observers.append(Check())
+    summary = simulation.run()
+    assert summary["status"] == "completed", summary["message"]
+    assert worst["gap"] >= -1e-9 and worst["force"] >= 0.0
+    monolayer = summary["monolayer"]
+    assert sum(monolayer["mode_fractions"].values()) == pytest.approx(1.0)
+    assert monolayer["mode_fractions"]["free_fall"] < 1.0 and summary["drag_coefficient"] > 1.0
+    assert "monolayer" not in Simulation(load_scene(None, ["column.height=16"])).run()
