@@ -60,7 +60,7 @@ def slide_error(max_step, integrator, sigma=0.5, theta0=math.radians(30.0)):
                                   "numerics.contact_turn=0", f"numerics.integrator={integrator}"])
         simulation = Simulation(scene)
         simulation.run()
-    times, positions, _ = simulation.trajectory.arrays()
+    times, positions, _, _ = simulation.trajectory.arrays()
     exact = 2.0 + theory.pinned_fibre_slide_time(sigma, theta0) - radius * math.cos(theta0)
     return abs(crossing_time(times, 9.0 - positions[:, 2], 2.0) - exact), simulation.steps
 

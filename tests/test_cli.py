@@ -64,7 +64,7 @@ BAD_INPUTS = [
     (["run", "--set", "column.height=12"], "column.height"),
     (["run", "--set", "physics.hydrodynamics=true", "--set", "fibres.pinned=true"], "physics.hydrodynamics"),
     (["run", "--set", "physics.friction=-0.3"], "physics.friction"),
-    (["run", "--set", "scene.kind=monolayer"], "scene.kind"),
+    (["run", "--set", "scene.kind=slab"], "scene.kind"),
     (["run", "--set", "garbage"], "garbage"),
     (["run", "--bogus-flag"], "--bogus-flag"),
 ]

@@ -242,7 +242,7 @@ def _slide_round_a_pinned_fibre(tmp_path, max_step, integrator):
                               "numerics.contact_turn=0", f"numerics.integrator={integrator}"])
     simulation = Simulation(scene)
     assert simulation.run()["status"] == "completed"
-    times, positions, _ = simulation.trajectory.arrays()
+    times, positions, _, _ = simulation.trajectory.arrays()
     exact = 2.0 + theory.pinned_fibre_slide_time(sigma, theta0) - radius * math.cos(theta0)
     return crossing_time(times, 9.0 - positions[:, 2], 2.0), exact
 

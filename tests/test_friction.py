@@ -241,7 +241,7 @@ def _round_fibre_time(tmp_path, chi, max_step, integrator):
     summary = simulation.run()
     assert summary["status"] == "completed"
     assert summary["friction"]["stick_to_slip"] == 1 and summary["friction"]["slip_to_stick"] == 0
-    times, positions, _ = simulation.trajectory.arrays()
+    times, positions, _, _ = simulation.trajectory.arrays()
     exact = 2.0 + theory.pinned_fibre_slide_time_with_friction(sigma, theta0, chi) - radius * math.cos(theta0)
     return crossing_time(times, 9.0 - positions[:, 2], 2.0), exact
 

@@ -166,23 +166,23 @@ def test_curvature_advancement_never_steps_over_a_touch():
         assert got[0] <= truth + horizon / 50_000
 
 
-def test_sphere_modes_are_free_fall_rolling_and_blocked_by_cluster_size():
+def test_sphere_modes_are_free_fall_rolling_and_blocked_by_the_fibres_touching_it():
     assert sphere_modes([0, 1, 2, 5]).tolist() == [0, 1, 2, 2]
     height = 40.0
     times = np.arange(0.0, 41.0)                    # one step per unit time, falling 1 L per step
     depths = times.copy()
-    clusters = np.zeros(len(times), np.int64)
-    clusters[12:15] = 2                             # a blockage of 3 steps inside the window [10, 35]
-    clusters[20:22] = 1
-    clusters[25:26] = 3                             # a second, 1 step
-    stats = mode_statistics(times, depths, clusters, height)
+    touching = np.zeros(len(times), np.int64)
+    touching[12:15] = 2                             # a blockage of 3 steps inside the window [10, 35]
+    touching[20:22] = 1
+    touching[25:26] = 3                             # a second, 1 step
+    stats = mode_statistics(times, depths, touching, height)
     window = 25.0
     assert stats["blockages"] == 2
     assert stats["mean_blockage_time"] == pytest.approx(2.0)
     assert stats["mode_fractions"]["blocked"] == pytest.approx(4 / window)
     assert stats["mode_fractions"]["rolling"] == pytest.approx(2 / window)
     assert sum(stats["mode_fractions"].values()) == pytest.approx(1.0)
-    assert mode_statistics(times[:20], depths[:20], clusters[:20], height) == {}   # window not crossed
+    assert mode_statistics(times[:20], depths[:20], touching[:20], height) == {}   # window not crossed
 
 
 def test_a_short_monolayer_run_keeps_the_plane_invariants_and_reports_its_modes():

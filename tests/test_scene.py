@@ -161,7 +161,7 @@ BAD = [
     ({"column": {"height": 10}}, ["column.height = 10", "measurement window", "> 15"]),
     ({"physics": {"hydrodynamics": True, "friction": 0.4}}, ["physics.hydrodynamics = true", "not implemented with friction yet"]),
     ({"physics": {"friction": -0.3}}, ["physics.friction = -0.3", "cannot be negative"]),
-    ({"scene": {"kind": "monolayer"}}, ["scene.kind = 'monolayer'", "not implemented yet", "suspension"]),
+    ({"scene": {"kind": "monolayer", "seed": -1}}, ["scene.seed = -1", "non-negative"]),
     ({"scene": {"kind": "gel"}}, ["scene.kind = 'gel'", "suspension"]),
     ({"numerics": {"max_step": 0.0}}, ["numerics.max_step = 0.0", "<= 1"]),
     ({"numerics": {"max_step": 2.0}}, ["numerics.max_step = 2.0", "<= 1"]),

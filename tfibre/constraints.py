@@ -108,7 +108,7 @@ class ConstraintType(ABC):
         when an approach is not resolved)."""
         return [], np.inf
 
-    def held_events(self, state, rows, velocity_of, horizon, numerics) -> list[Transition]:
+    def held_events(self, state, rows, velocity_of, horizon, numerics, confinement=None) -> list[Transition]:
         """Changes of the held contacts `rows` of this kind within [0, horizon]."""
         return []
 
@@ -182,7 +182,7 @@ class SideSide(ConstraintType):
                  for i, j, s, time in zip(a[finite], b[finite], sign[finite], t[finite])]
         return found, float(np.min(t[finite]))
 
-    def held_events(self, state, rows, velocity_of, horizon, numerics):
+    def held_events(self, state, rows, velocity_of, horizon, numerics, confinement=None):
         a, b = state.contacts.pairs[rows, 0], state.contacts.pairs[rows, 1]
         (va, wa), (vb, wb) = velocity_of(a), velocity_of(b)
         x, p = state.centres, state.directions
@@ -255,13 +255,15 @@ class EndSide(ConstraintType):
             found.append((NewContact(pair, END_SIDE, float(end[k]), reference[k]), t[k]))
         return found, float(np.min(t[finite]))
 
-    def held_events(self, state, rows, velocity_of, horizon, numerics):
+    def held_events(self, state, rows, velocity_of, horizon, numerics, confinement=None):
         contacts = state.contacts
         a, b = contacts.pairs[rows, 0], contacts.pairs[rows, 1]
         (va, wa), (vb, wb) = velocity_of(a), velocity_of(b)
         x, p = state.centres, state.directions
+        planar = confinement is not None and confinement.plane_normal is not None
         left = geo.end_slide_off_times(x[a], va, p[a], wa, contacts.sign[rows], x[b], vb, p[b], wb,
-                                       horizon, samples=numerics.slide_samples)
+                                       horizon, samples=numerics.slide_samples,
+                                       margin=geo.PLANAR_CORNER if planar else 0.0)
         crossed, sign = geo.fibre_crossing_times(x[a], va, p[a], wa, x[b], vb, p[b], wb, horizon,
                                                  end_margin=numerics.end_margin)
         return [Transition(self.kind, "left_side", rows, left),

@@ -418,18 +418,27 @@ def slide_off_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, samples=DEFAULTS.sl
     return _first_exit_times(overshoot, len(xa), horizon, samples)
 
 
-def end_slide_off_times(xa, va, pa, wa, end, xb, vb, pb, wb, horizon, samples=DEFAULTS.slide_samples):
+def end_slide_off_times(xa, va, pa, wa, end, xb, vb, pb, wb, horizon, samples=DEFAULTS.slide_samples,
+                        margin=0.0):
     """Earliest time at which the end x_a + end p_a/2 of a held END_SIDE contact leaves b's side.
 
-    The end leaves when its projection onto b's axis passes an end of b.
+    The end leaves when its projection onto b's axis passes an end of b by more than
+    `margin` [L] (PLANAR_CORNER in a plane, else 0).
     Returns time (P,), inf where it stays on b within the horizon.
     """
     def overshoot(t, rows):
         tt = t[..., None]
         tip = xa[rows] + va[rows] * tt + 0.5 * end[rows][..., None] * _normalize(pa[rows] + wa[rows] * tt)
-        return np.abs(_dot(tip - xb[rows] - vb[rows] * tt, _normalize(pb[rows] + wb[rows] * tt))) - HALF_LENGTH
+        return np.abs(_dot(tip - xb[rows] - vb[rows] * tt, _normalize(pb[rows] + wb[rows] * tt))) - HALF_LENGTH - margin
 
     return _first_exit_times(overshoot, len(xa), horizon, samples)
+
+
+PLANAR_CORNER = 1e-9
+"""[L] In a plane, an end counts as on a side until it is this far beyond the side's end, both
+when an end-side contact forms and when it slides off: two ends meeting end to end (the
+first has just slid off the second) turn past each other exactly at the corner, where a
+test without this margin can miss the end entering the other's side by 1e-16 L."""
 
 
 def planar_end_side_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, plane_normal,
@@ -480,7 +489,7 @@ def planar_end_side_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, plane_normal,
             first = np.argmax(crossed[:, rows], axis=0)
             low, _ = _bisect(lambda t: distance(t, rows)[0], grid[first], grid[first + 1])
             _, along = distance(low, rows)
-            inside = np.abs(along) <= HALF_LENGTH
+            inside = np.abs(along) <= HALF_LENGTH + PLANAR_CORNER
             better = inside & (low < time[rows])
             hit = rows[better]
             time[hit], swap[hit], end[hit] = low[better], swapped, s

@@ -88,19 +88,23 @@ class Counters:
 
 @dataclass
 class Trajectory:
-    """Piecewise-linear sphere path: positions at step ends, cluster size during each step."""
+    """Piecewise-linear sphere path: positions at step ends, and during each step the size of
+    the sphere's cluster and the number of fibres touching the sphere."""
     times: list = field(default_factory=list)
     positions: list = field(default_factory=list)
     cluster_sizes: list = field(default_factory=list)   # during the step ending at times[i]
+    touching: list = field(default_factory=list)        # the same, fibres touching the sphere
 
-    def append(self, time: float, position: np.ndarray, cluster_size: int) -> None:
+    def append(self, time: float, position: np.ndarray, cluster_size: int, touching: int = 0) -> None:
         self.times.append(time)
         self.positions.append(position.copy())
         self.cluster_sizes.append(cluster_size)
+        self.touching.append(touching)
 
     def arrays(self):
+        """(times, positions (T, 3), cluster sizes, touching counts)."""
         return (np.asarray(self.times), np.asarray(self.positions).reshape(-1, 3),
-                np.asarray(self.cluster_sizes))
+                np.asarray(self.cluster_sizes), np.asarray(self.touching))
 
 
 def _remakes_broken(events, before: np.ndarray, after_solve: np.ndarray, fibre_count: int) -> bool:
@@ -202,7 +206,8 @@ class Simulation:
         self.broadphase.refresh(state.centres, velocities.moving)
         self.steps += 1
         self.max_sphere_rise = max(self.max_sphere_rise, state.sphere_position[2] - z_before)
-        self.trajectory.append(state.time, state.sphere_position, len(solve.cluster))
+        self.trajectory.append(state.time, state.sphere_position, len(solve.cluster),
+                               int(np.count_nonzero(solve.force_pairs[:, 0] == SPHERE)))
         moving = np.any(velocities.fibre != 0.0, axis=1) | np.any(velocities.spin != 0.0, axis=1)
         moved = velocities.moving[moving]
         return StepReport(state.time, dt, solve.cluster, moved, solve.forces,

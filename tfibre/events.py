@@ -17,7 +17,7 @@ import numpy as np
 
 from .broadphase import Candidates
 from .constraints import SPHERE_FIBRE_TYPE, TYPES, NewContact, Transition, _resting_ends, body_mask
-from .contacts import PARALLEL_LIMIT, line_parameters, sphere_fibre_geometry
+from .contacts import PARALLEL_LIMIT, PLANAR_CORNER, line_parameters, sphere_fibre_geometry
 from .state import END_SIDE, SIDE_SIDE, SPHERE, SPHERE_FIBRE, pair_keys
 
 
@@ -70,7 +70,7 @@ def find_events(model, state, velocities, horizon: float, broadphase, confinemen
             rows = np.flatnonzero(on & (contacts.kind == constraint.kind))
             if rows.size == 0:
                 continue
-            transitions = constraint.held_events(state, rows, velocity_of, horizon, numerics)
+            transitions = constraint.held_events(state, rows, velocity_of, horizon, numerics, confinement)
             for transition in transitions:
                 held.append(transition)
             times = np.concatenate([transition.times for transition in transitions]) if transitions else []
@@ -220,7 +220,8 @@ def planar_crossed_by_projection(model, state, fibres, centres_before, direction
             return np.einsum("ij,ij->i", tip - xs, side_normal), np.einsum("ij,ij->i", tip - xs, ps), side_normal
         f_then, _, normal_then = offsets(then)
         f_now, along_now, _ = offsets(now)
-        crossed = (f_then != 0.0) & (np.sign(f_now) == -np.sign(f_then)) & (np.abs(along_now) <= 0.5)
+        crossed = ((f_then != 0.0) & (np.sign(f_now) == -np.sign(f_then))
+                   & (np.abs(along_now) <= 0.5 + PLANAR_CORNER))
         if skip is not None:
             crossed &= ~skip[:, column]
         ends, sides = (lo, hi) if end_body == "lo" else (hi, lo)

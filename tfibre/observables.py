@@ -79,17 +79,18 @@ def mean_contacting_fibres(times, depths, cluster_sizes, column_height) -> float
 
 
 SPHERE_MODES = ("free_fall", "rolling", "blocked")
-"""The sphere's modes in a monolayer (section 7.3), by the size of its cluster during a step:
-0 fibres, free fall; 1 (a fibre touching no other), rolling along it; 2 or more, blocked (the
-sphere pushes on fibres that must be pushed apart or out of the way)."""
+"""The sphere's modes in a monolayer (section 7.3), by the fibres touching it during a step:
+none, free fall; one, rolling along it (pushing it, and whatever it pushes); two or more,
+blocked ("strikes another fibre which blocks its motion": two or more fibres must be pushed
+apart before it can go on)."""
 
 
-def sphere_modes(cluster_sizes) -> np.ndarray:
-    """Index into SPHERE_MODES of each step, from its cluster size."""
-    return np.minimum(np.asarray(cluster_sizes, np.int64), 2)
+def sphere_modes(touching) -> np.ndarray:
+    """Index into SPHERE_MODES of each step, from the number of fibres touching the sphere."""
+    return np.minimum(np.asarray(touching, np.int64), 2)
 
 
-def mode_statistics(times, depths, cluster_sizes, column_height) -> dict:
+def mode_statistics(times, depths, touching, column_height) -> dict:
     """Over the C_d window: the fraction of time in each of SPHERE_MODES, the blockages (blocked
     spells that begin inside the window) and their mean duration [L/U0] (the time to clear
     one; None without blockages). Empty when the sphere did not cross the window."""
@@ -98,7 +99,7 @@ def mode_statistics(times, depths, cluster_sizes, column_height) -> dict:
     if (not (math.isfinite(t_top) and math.isfinite(t_bottom)) or t_bottom <= t_top
             or window_unmeasured(depths, column_height)):
         return {}
-    modes = sphere_modes(cluster_sizes[1:])                   # step i covers (times[i-1], times[i]]
+    modes = sphere_modes(touching[1:])                        # step i covers (times[i-1], times[i]]
     start, end = times[:-1], times[1:]
     weight = np.clip(end, t_top, t_bottom) - np.clip(start, t_top, t_bottom)
     fractions = {name: float(np.sum(weight[modes == k]) / (t_bottom - t_top)) for k, name in enumerate(SPHERE_MODES)}
@@ -196,7 +197,7 @@ def crossing_times(times, depths, levels) -> np.ndarray:
 def summarize(simulation, wall_seconds: float) -> dict:
     """The summary JSON of a finished (or stopped) run."""
     model, scene = simulation.model, simulation.scene
-    times, positions, clusters = simulation.trajectory.arrays()
+    times, positions, clusters, touching = simulation.trajectory.arrays()
     depths = model.column_size[2] - positions[:, 2]
     complete = simulation.status == "completed"
     unmeasured = window_unmeasured(depths, model.column_size[2]) if complete else ""
@@ -225,7 +226,7 @@ def summarize(simulation, wall_seconds: float) -> dict:
         **({"friction": counters.friction_dict()} if scene.physics.frictional else {}),
         **({"hydrodynamics": simulation.mobility.summary()} if scene.physics.hydrodynamics else {}),
         **({"monolayer": {"initial_nematic_order": simulation.initial_nematic_order,
-                          **(mode_statistics(times, depths, clusters, model.column_size[2]) if complete else {})}}
+                          **(mode_statistics(times, depths, touching, model.column_size[2]) if complete else {})}}
            if scene.monolayer else {}),
         # [t, x, y, z] every output.sample_interval, and mean speed per depth bin (nan -> null)
         "path_samples": sample_path(times, positions, scene.output.sample_interval).tolist(),
