@@ -63,7 +63,7 @@ def test_builtin_list():
     names = builtin_scenes()
     assert next(iter(names)) == "default"
     assert set(names) == {"default", "paper-dilute", "paper-n0.5", "paper-n1", "paper-n2",
-                          "paper-n12", "vertical", "pinned-bed"}
+                          "paper-n12", "vertical", "pinned-bed", "monolayer"}
     assert load_scene("paper-n12").fibre_count == 24_576
     assert load_scene("vertical").fibres.orientation == "vertical"
     bed = load_scene("pinned-bed")

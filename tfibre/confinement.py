@@ -8,6 +8,8 @@ which contact kinds can form first: `Free3D`, and `Plane` for the monolayer
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from . import events
@@ -43,6 +45,10 @@ class Free3D:
         """The bodies whose contacts the drift projection corrects after a step: the movers of
         the end-of-step contact set."""
         return movers
+
+    def step_limit(self, state, velocities) -> float:
+        """A cap on the step from the confinement (none in 3-D)."""
+        return np.inf
 
     def check(self, model, state, moved: np.ndarray, broadphase, start=None, repair: bool = True) -> list:
         """A guard after each step: nothing to check in 3-D (the events and the projection's
@@ -126,6 +132,22 @@ class Plane(Free3D):
         a plane an end drifting through a side is a crossing)."""
         return np.union1d(movers, moved)
 
+    def step_limit(self, state, velocities) -> float:
+        """The step at which the frozen-velocity drift of a held end-side contact reaches
+        PLANAR_DRIFT: the gap's second derivative is at most A = (|w_a|^2 + |w_b|^2)/2 +
+        2 |w_b| |v_a - v_b| + |w_a| |w_b| (the end and the side point turning, L = 1), so
+        dt = sqrt(2 PLANAR_DRIFT / A). In a plane an end drifting across a side is a crossing;
+        the drift projection corrects what is left, and REPAIR_DISTANCE is 100 times this."""
+        rows = np.flatnonzero(state.contacts.kind == END_SIDE)
+        if rows.size == 0:
+            return np.inf
+        (va, wa), (vb, wb) = velocities.of(state.contacts.pairs[rows, 0]), velocities.of(state.contacts.pairs[rows, 1])
+        turn_a, turn_b = np.linalg.norm(wa, axis=1), np.linalg.norm(wb, axis=1)
+        bend = (0.5 * (turn_a ** 2 + turn_b ** 2) + 2.0 * turn_b * np.linalg.norm(va - vb, axis=1)
+                + turn_a * turn_b)
+        largest = float(np.max(bend))
+        return math.sqrt(2.0 * PLANAR_DRIFT / largest) if largest > 0.0 else np.inf
+
     def check(self, model, state, moved: np.ndarray, broadphase, start=None, repair: bool = True) -> list:
         """The fibres that moved in the step against their neighbours in the plane (the exact
         segment test of tfibre.monolayer). A crossing where an end of one lies within
@@ -153,8 +175,8 @@ class Plane(Free3D):
         repairs = self._repairs(state, a, b, moved, start) if repair and start is not None else None
         if repairs is None:
             i, j = sorted((int(a[0]), int(b[0])))
-            raise CrossingError(f"fibres {i} and {j} cross in the monolayer's plane (an end passed a side "
-                                f"unseen; README, \"Monolayer\")")
+            raise CrossingError(f"fibres {i} and {j} cross in the monolayer's plane after a step (an end "
+                                f"passed a side unseen, or a drift the projection left; README, \"Monolayer\")")
         return repairs
 
     def _repairs(self, state, a, b, moved, start):
@@ -165,11 +187,16 @@ class Plane(Free3D):
         e = self.plane_normal
         then = lambda f: ((start[0][np.searchsorted(moved, f)], start[1][np.searchsorted(moved, f)])
                           if np.isin(f, moved) else (state.centres[f], state.directions[f]))
+        contacts = state.contacts
+        resting = {(int(p[0]), int(p[1]), float(sg)) for p, k, sg in zip(contacts.pairs, contacts.kind, contacts.sign)
+                   if k == END_SIDE}
         repairs = []
         for i, j in {tuple(sorted((int(x), int(y)))) for x, y in zip(a, b)}:
             found = None
             for end_fibre, side_fibre in ((i, j), (j, i)):
                 for sign in (1.0, -1.0):
+                    if (end_fibre, side_fibre, sign) in resting:    # held: the projection's to keep
+                        continue
                     tip = state.centres[end_fibre] + 0.5 * sign * state.directions[end_fibre]
                     x, p = state.centres[side_fibre], state.directions[side_fibre]
                     along = np.clip((tip - x) @ p, -0.5, 0.5)
@@ -197,10 +224,12 @@ class Plane(Free3D):
             state.directions[fibres] = p / np.linalg.norm(p, axis=1, keepdims=True)
 
 
+PLANAR_DRIFT = 1e-7
+"""[L] the largest frozen-velocity drift of a held end-side contact in one step (Plane.step_limit)."""
+
 REPAIR_DISTANCE = 1e-5
 """[L] an end this close to a fibre it crossed in a step is the step's drift, repaired by a
-contact (Plane.check); the frozen-velocity drift of a step is ~|w|^2 L dt^2 / 2, 1e-6 - 1e-5 L
-for fibres turning at 0.3 rad per L/U0 over max_step 0.025."""
+contact (Plane.check); 100 times the drift Plane.step_limit allows in a step."""
 
 
 class CrossingError(LCPError):

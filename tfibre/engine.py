@@ -172,7 +172,8 @@ class Simulation:
         if solve.sliding is not None:
             self._count_stick_slip(solve)
         velocities = solve.velocities
-        horizon = min(numerics.max_step, sliding_step_limit(model, state, velocities, numerics.contact_turn))
+        horizon = min(numerics.max_step, sliding_step_limit(model, state, velocities, numerics.contact_turn),
+                      self.confinement.step_limit(state, velocities))
         if velocities.sphere[2] < 0.0:
             horizon = min(horizon, state.sphere_position[2] / -velocities.sphere[2])
         if numerics.integrator == "midpoint" and len(state.contacts):
