@@ -220,3 +220,19 @@ def test_a_short_monolayer_run_keeps_the_plane_invariants_and_reports_its_modes(
     assert sum(monolayer["mode_fractions"].values()) == pytest.approx(1.0)
     assert monolayer["mode_fractions"]["free_fall"] < 1.0 and summary["drag_coefficient"] > 1.0
     assert "monolayer" not in Simulation(load_scene(None, ["column.height=16"])).run()
+
+
+def test_a_monolayer_recording_reads_back_in_its_plane_and_renders_face_on(tmp_path):
+    from tfibre import api
+    from tfibre.record import read_frames
+    from tfibre.render import View, render_panels
+
+    path = str(tmp_path / "monolayer.rrd")
+    summary = api.run(_scene("fibres.concentration=1", "column.width=6", "column.height=16"), record=path)
+    assert summary.completed and summary.monolayer["mode_fractions"]["free_fall"] < 1.0
+    frames = read_frames(path, [1.0, 4.0])
+    plane = 0.5 * _scene().column.depth
+    for frame in frames:
+        assert np.allclose(frame.segments[:, :, 1], plane, atol=1e-5)        # float32 in the file
+    image = render_panels(frames, View(width=120, height=200, plane="xz"))
+    assert image.shape == (200, 240, 3)
