@@ -751,3 +751,14 @@ def test_importing_hydro_does_not_initialize_taichi():
 
     code = "import sys, tfibre.hydro; assert 'taichi' not in sys.modules, 'taichi imported'"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.parametrize("far_distance", [0.0, 2.0])
+@pytest.mark.parametrize("kernel", [False, True])
+def test_stresslet_columns_alone_equal_those_of_the_whole_blocks_bit_for_bit(kernel, far_distance):
+    """What the stresslet block keeps, computed alone (a seventh of the kernel's output):
+    the same numbers as column 6 of the whole 7 x 7 blocks, every rule included."""
+    xa, pa, xb, pb = _random_far_pairs(600, seed=31, lo=0.05, hi=6.0)
+    full = hydro._blocks_for_pairs(xa, pa, xb, pb, (10, 6), 1.0, "auto", kernel, far_distance)
+    alone = hydro._blocks_for_pairs(xa, pa, xb, pb, (10, 6), 1.0, "auto", kernel, far_distance, first_column=6)
+    assert alone.shape == (600, 7, 1) and np.array_equal(alone, full[:, :, 6:])

@@ -921,8 +921,10 @@ def pair_mobility_kernel(x_alpha, p_alpha, x_beta, p_beta, intervals: int | Sequ
 
 
 def _blocks_for_pairs(xa, pa, xb, pb, intervals, near_distance, outer, kernel: bool,
-                      far_distance: float = 0.0) -> np.ndarray:
-    """pair_mobility blocks (P, 7, 7) with the Simpson counts of `intervals` (near, far).
+                      far_distance: float = 0.0, first_column: int = 0) -> np.ndarray:
+    """pair_mobility blocks (P, 7, 7 - first_column) with the Simpson counts of `intervals`
+    (near, far); first_column 6 gives the stresslet columns only (what the stresslet block
+    keeps), computed the same way.
 
     With `kernel` the Taichi kernel computes every Simpson pair (far nodes by the series,
     near ones in closed form); pairs closer than GRADED_GAP L take the graded rule in NumPy
@@ -930,39 +932,40 @@ def _blocks_for_pairs(xa, pa, xb, pb, intervals, near_distance, outer, kernel: b
     NumPy raises). Without `kernel`, NumPy ``pair_mobility(outer=outer)`` for all.
     far_distance > 0 [L]: pairs whose centres are further apart are point multipoles
     (``point_multipole_mobility``, by the Taichi kernel with `kernel`)."""
+    width = 7 - first_column
     if far_distance > 0.0 and len(xa):
         far = np.einsum("ij,ij->i", xa - xb, xa - xb) > far_distance**2
         if np.any(far):
             from tfibre import kernels                       # lazy: Taichi only on first use
-            multipoles = kernels.point_multipole_blocks if kernel else point_multipole_mobility
-            blocks = np.empty((len(xa), 7, 7))
-            blocks[far] = multipoles(xa[far], pa[far], xb[far], pb[far])
+            blocks = np.empty((len(xa), 7, width))
+            blocks[far] = (kernels.point_multipole_blocks(xa[far], pa[far], xb[far], pb[far], first_column=first_column)
+                           if kernel else point_multipole_mobility(xa[far], pa[far], xb[far], pb[far])[:, :, first_column:])
             near = ~far
             blocks[near] = _blocks_for_pairs(xa[near], pa[near], xb[near], pb[near], intervals,
-                                             near_distance, outer, kernel)
+                                             near_distance, outer, kernel, first_column=first_column)
             return blocks
     counts = _interval_counts(xa, xb, intervals, near_distance)
     if not kernel or not len(xa):
-        blocks = np.zeros((len(xa), 7, 7))
+        blocks = np.zeros((len(xa), 7, width))
         for count in np.unique(counts):
             rows = np.flatnonzero(counts == count)
             blocks[rows] = pair_mobility(xa[rows], pa[rows], xb[rows], pb[rows], int(count),
-                                         near_distance=near_distance, outer=outer)
+                                         near_distance=near_distance, outer=outer)[:, :, first_column:]
         return blocks
     from tfibre import kernels                               # lazy: Taichi only on first use
-    blocks, status = kernels.far_pair_mobility_blocks(xa, pa, xb, pb, counts, near=True)
+    blocks, status = kernels.far_pair_mobility_blocks(xa, pa, xb, pb, counts, near=True, first_column=first_column)
     graded = np.zeros(len(xa), bool)
     if outer == "auto":
         close = np.flatnonzero(np.einsum("ij,ij->i", xa - xb, xa - xb) < (1.0 + GRADED_GAP) ** 2)
         graded[close] = segment_closest_points(xa[close], pa[close], xb[close], pb[close], 0.5)[2] < GRADED_GAP
     if np.any(graded):
         blocks[graded] = pair_mobility(xa[graded], pa[graded], xb[graded], pb[graded], intervals,
-                                       near_distance=near_distance, outer="graded")
+                                       near_distance=near_distance, outer="graded")[:, :, first_column:]
     flagged = np.flatnonzero((status != 0) & ~graded)
     for count in np.unique(counts[flagged]):
         rows = flagged[counts[flagged] == count]
         blocks[rows] = pair_mobility(xa[rows], pa[rows], xb[rows], pb[rows], int(count),
-                                     near_distance=near_distance, outer="simpson")
+                                     near_distance=near_distance, outer="simpson")[:, :, first_column:]
     return blocks
 
 
@@ -1156,11 +1159,11 @@ class Hydrodynamic:
             a, b = a[off], b[off]
             started = time.perf_counter()
             blocks = _blocks_for_pairs(x[a], p[a], x[b], p[b], self.intervals, self.near_distance,
-                                       self.outer, self.kernel, self.far_distance)
+                                       self.outer, self.kernel, self.far_distance, first_column=6)
             self.pair_seconds += time.perf_counter() - started
             self.pair_blocks += len(a)
-            self._stresslet_rates[a, :, b] = blocks[:, :6, 6]
-            self._stresslet_matrix[a, b] = blocks[:, 6, 6]   # in place: alpha != beta here
+            self._stresslet_rates[a, :, b] = blocks[:, :6, 0]
+            self._stresslet_matrix[a, b] = blocks[:, 6, 0]   # in place: alpha != beta here
         if everyone or self._stresslet_factor is None:
             self._factor()
 

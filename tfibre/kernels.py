@@ -266,7 +266,8 @@ def far_pair_mobility(
     intervals: i32_1d,           # (M,) even Simpson interval count per pair
     length: ti.f64,              # fibre length L [L]
     near_pairs: ti.i32,          # 1: nodes within FAR_PAIR_RATIO half in closed form too; 0: flag them
-    out_mobility: f64_3d,        # (M, 7, 7) block of hydro.pair_mobility (outer="simpson")
+    first_column: ti.i32,        # columns first_column..6 of each block are written (0: all; 6: the stresslet's)
+    out_mobility: f64_3d,        # (M, 7, 7 - first_column) block of hydro.pair_mobility (outer="simpson")
     out_status: i32_1d,          # (M,) 0 done; 1 a node near beta not computed (block not set)
 ):
     """hydro.pair_mobility, outer="simpson": far nodes by the series, near ones in closed form.
@@ -386,9 +387,16 @@ def far_pair_mobility(
         out_status[m] = status
         if status == 0:
             block = _mobility_block(pa, pb, u0, u1, w0, w1, length)
-            for a in ti.static(range(7)):
-                for b in ti.static(range(7)):
-                    out_mobility[m, a, b] = block[a, b]
+            _store_block(out_mobility, m, block, first_column)
+
+
+@ti.func
+def _store_block(out: ti.template(), m: ti.i32, block, first_column: ti.i32):
+    """Columns first_column..6 of the 7 x 7 `block` into out[m, :, 0..6 - first_column]."""
+    for a in ti.static(range(7)):
+        for b in ti.static(range(7)):
+            if b >= first_column:
+                out[m, a, b - first_column] = block[a, b]
 
 
 @ti.func
@@ -434,7 +442,8 @@ def point_multipole_mobility(
     x_beta: f64_2d,              # (M, 3) centres of the source fibres [L]
     p_beta: f64_2d,              # (M, 3) their unit directions
     length: ti.f64,              # fibre length L [L]
-    out_mobility: f64_3d,        # (M, 7, 7) block of hydro.point_multipole_mobility
+    first_column: ti.i32,        # as far_pair_mobility
+    out_mobility: f64_3d,        # (M, 7, 7 - first_column) block of hydro.point_multipole_mobility
 ):
     """hydro.point_multipole_mobility: the pair blocks to leading order in L/|R|, from the
     Oseen tensor J and its derivatives (p . nabla) J, (q . nabla)(p . nabla) J at R = x_alpha -
@@ -462,28 +471,28 @@ def point_multipole_mobility(
                      - 3.0 * (sym_ay * yb + yy * ab) * inv_r5 + 15.0 * yy * ya * yb * inv_r7) * inv8pi
         block = _mobility_block(pa, pb, length * length * oseen, -length * second * grad_b,
                                 length * second * grad_a, -second * second * second_ab, length)
-        for a in ti.static(range(7)):
-            for b in ti.static(range(7)):
-                out_mobility[m, a, b] = block[a, b]
+        _store_block(out_mobility, m, block, first_column)
 
 
-def point_multipole_blocks(x_alpha, p_alpha, x_beta, p_beta, length: float = 1.0):
-    """Host wrapper of ``point_multipole_mobility``: blocks (M, 7, 7) float64."""
+def point_multipole_blocks(x_alpha, p_alpha, x_beta, p_beta, length: float = 1.0, first_column: int = 0):
+    """Host wrapper of ``point_multipole_mobility``: blocks (M, 7, 7 - first_column) float64
+    (first_column 6: the stresslet columns only)."""
     import numpy as np
 
     ensure_taichi()
     xa, pa, xb, pb = (np.ascontiguousarray(v, dtype=np.float64).reshape(-1, 3)
                       for v in (x_alpha, p_alpha, x_beta, p_beta))
-    blocks = np.zeros((len(xa), 7, 7), dtype=np.float64)
+    blocks = np.empty((len(xa), 7, 7 - first_column), dtype=np.float64)
     if len(xa):
-        point_multipole_mobility(xa, pa, xb, pb, float(length), blocks)
+        point_multipole_mobility(xa, pa, xb, pb, float(length), int(first_column), blocks)
     return blocks
 
 
 def far_pair_mobility_blocks(x_alpha, p_alpha, x_beta, p_beta, intervals, length: float = 1.0,
-                             near: bool = False):
-    """Host wrapper of ``far_pair_mobility``: (blocks (M, 7, 7), status (M,) int32).
-    `near`: compute nodes near beta in closed form too (else those pairs get status 1).
+                             near: bool = False, first_column: int = 0):
+    """Host wrapper of ``far_pair_mobility``: (blocks (M, 7, 7 - first_column), status (M,) int32).
+    `near`: compute nodes near beta in closed form too (else those pairs get status 1);
+    `first_column` 6: the stresslet columns only (a seventh of the memory traffic).
 
     Arrays are made contiguous float64 (int32 for ``intervals``, one even count
     per pair). Blocks of pairs with status 1 are zero: the caller must compute
@@ -497,8 +506,9 @@ def far_pair_mobility_blocks(x_alpha, p_alpha, x_beta, p_beta, intervals, length
     counts = np.ascontiguousarray(np.broadcast_to(np.asarray(intervals, dtype=np.int32), (len(xa),)))
     if np.any(counts < 2) or np.any(counts % 2):
         raise ValueError("Simpson's rule needs even interval counts >= 2")
-    blocks = np.zeros((len(xa), 7, 7), dtype=np.float64)
+    blocks = np.zeros((len(xa), 7, 7 - first_column), dtype=np.float64)
     status = np.zeros(len(xa), dtype=np.int32)
     if len(xa):
-        far_pair_mobility(xa, pa, xb, pb, counts, float(length), int(bool(near)), blocks, status)
+        far_pair_mobility(xa, pa, xb, pb, counts, float(length), int(bool(near)), int(first_column), blocks,
+                          status)
     return blocks, status
