@@ -236,3 +236,42 @@ def test_a_monolayer_recording_reads_back_in_its_plane_and_renders_face_on(tmp_p
         assert np.allclose(frame.segments[:, :, 1], plane, atol=1e-5)        # float32 in the file
     image = render_panels(frames, View(width=120, height=200, plane="xz"))
     assert image.shape == (200, 240, 3)
+
+
+def test_a_monolayer_recording_logs_the_mode_timeline_and_a_face_on_copy_of_the_plane(tmp_path):
+    from tfibre import api
+    from tfibre.observables import SPHERE_MODES
+    from tfibre.record.reader import _open, read_timeline
+    from tfibre.render import frame_label
+
+    path = str(tmp_path / "modes.rrd")
+    scene = _scene("fibres.concentration=1", "column.width=6", "column.height=16")
+    summary = api.run(scene, record=path)
+    timeline = read_timeline(path)
+    modes = timeline["metrics"]["sphere_mode"]
+    assert np.all(np.isin(modes, [0.0, 1.0, 2.0]))           # every frame has a mode
+    assert modes[0] == 0.0 and np.any(modes >= 1.0)           # falls freely first, then meets fibres
+    assert summary.monolayer["mode_fractions"]["free_fall"] < 1.0
+    # the 2-D copy of the sphere is the 3-D centre at (x, height - z), frame for frame
+    table = _open(path).store.reader("sim_time", contents=["/plane/sphere"]).to_arrow_table()
+    column = table.column("/plane/sphere:Points2D:positions").combine_chunks()
+    flat = np.asarray(column.flatten().flatten().to_numpy(zero_copy_only=False), np.float64).reshape(-1, 2)
+    centres = timeline["sphere_path"]
+    assert flat.shape == (len(centres), 2)
+    assert np.allclose(flat[:, 0], centres[:, 0], atol=1e-5)
+    assert np.allclose(flat[:, 1], scene.column.height - centres[:, 2], atol=1e-4)
+    # rendered panels name the mode
+    frames = __import__("tfibre.record", fromlist=["read_frames"]).read_frames(path, [timeline["times"][-1]])
+    assert frame_label(frames[0]).endswith(SPHERE_MODES[int(modes[-1])].replace("_", " "))
+
+
+def test_a_3d_recording_has_no_mode_timeline_and_no_plane_copy(tmp_path):
+    from tfibre import api
+    from tfibre.record.reader import _open, read_timeline
+
+    path = str(tmp_path / "free.rrd")
+    api.run(load_scene("default", {"column.height": 16.0, "fibres.concentration": 0.2}), record=path)
+    assert "sphere_mode" not in read_timeline(path)["metrics"]
+    table = _open(path).store.reader("sim_time", contents=["/**"]).to_arrow_table()
+    assert any(name.startswith("/sphere:") for name in table.column_names)
+    assert not any(name.startswith("/plane") for name in table.column_names)

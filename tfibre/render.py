@@ -233,6 +233,17 @@ def time_label(time: float) -> str:
     return f"t = {'0' if text in ('-0', '') else text}"
 
 
+def frame_label(frame: "Frame") -> str:
+    """The default panel label: the time, and in a monolayer the sphere's mode
+    ('t = 12.5  rolling'; observables.SPHERE_MODES, from the frame's sphere_mode metric)."""
+    from .observables import SPHERE_MODES
+
+    mode = (frame.metrics or {}).get("sphere_mode", math.nan)
+    if not math.isfinite(mode):
+        return time_label(frame.time)
+    return f"{time_label(frame.time)}  {SPHERE_MODES[int(mode)].replace('_', ' ')}"
+
+
 # ---------------------------------------------------------------- projection
 
 @dataclass
@@ -431,14 +442,15 @@ def render_panels(frames: list[Frame], view: View | None = None,
 
     Without `view.follow` every panel shares one window (the column and the
     sphere's path over all frames), so panels compare at the same scale.
-    Labels default to the frame times ("t = 12.5").
+    Labels default to the frame times ("t = 12.5"), with the sphere's mode in a
+    monolayer (frame_label).
     """
     view = view or View()
     frames = list(frames)
     if not frames:
         raise ValueError("render_panels needs at least one frame")
     if labels is None:
-        labels = [time_label(f.time) for f in frames]
+        labels = [frame_label(f) for f in frames]
     if len(labels) != len(frames):
         raise ValueError(f"{len(labels)} labels for {len(frames)} frames")
     projections = _projections(frames, view)
@@ -559,7 +571,11 @@ def frame_from_state(model, state, report=None, path: np.ndarray | None = None) 
         raise ValueError("frame_from_state: a state with contacts needs its step's report")
     segments = np.stack([state.centres - 0.5 * state.directions,
                          state.centres + 0.5 * state.directions], axis=1)
-    return Frame(time=state.time, segments=segments, fibre_radius=0.5 / model.aspect_ratio,
+    metrics = None
+    if model.scene.monolayer:          # the panel label names the sphere's mode (section 7.3)
+        from .observables import sphere_modes
+        metrics = {"sphere_mode": float(sphere_modes(int(np.count_nonzero(touching))))}
+    return Frame(time=state.time, metrics=metrics, segments=segments, fibre_radius=0.5 / model.aspect_ratio,
                  sphere_centre=state.sphere_position.copy(),
                  sphere_radius=0.5 * model.sphere_diameter, in_cluster=in_cluster,
                  touching=touching,

@@ -41,6 +41,12 @@ number of contact changes so far; every temporal row has both):
   /metrics/contacting_fibres fibres touching the sphere directly or through its cluster
   /metrics/events_per_time   contact changes per unit time since the previous frame
                              (at least half a frame interval back)
+  /metrics/sphere_mode       monolayer only: the sphere's mode at the frame's step, from
+                             the fibres touching it (0 free fall, 1 rolling, 2 blocked;
+                             observables.sphere_modes)
+  /plane/...                 monolayer only: a 2-D copy of /fibres, /sphere, /contacts and
+                             /column at (x, column height - z), for the default layout's
+                             face-on 2-D view (the reader uses the 3-D entities)
 
 Frames are logged every `output.frame_interval` of sim time (at the first
 step at or after each multiple, plus t = 0 and the end); static data once.

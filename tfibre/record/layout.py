@@ -29,7 +29,11 @@ METRICS = {  # entity name: (series name, colour)
     "running_cd": ("running C_d", (250, 200, 40)),
     "contacting_fibres": ("contacting fibres", (240, 130, 30)),
     "events_per_time": ("contact events per unit time", (120, 220, 120)),
+    "sphere_mode": ("sphere mode: 0 free fall, 1 rolling, 2 blocked", (230, 120, 230)),   # monolayer only
 }
+PLANE_ONLY_METRICS = ("sphere_mode",)   # logged (and shown) only in monolayer recordings
+PLANE = "/plane"                    # monolayer recordings: 2-D copies of the spatial entities here,
+PLANE_ENTITIES = ("/fibres", "/sphere", "/contacts", "/column")   # at (x, height - z): depth down
 
 _FIBRE_INDEX = "tfibre.Fibres"       # archetype name of the fibre-index component
 
@@ -74,7 +78,7 @@ def _segments(centres: np.ndarray, directions: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------- blueprint
 
 def default_blueprint(column=(6.0, 6.0, 24.0), sphere_start=None, *, ranges: dict | None = None,
-                      play: str = "playing"):
+                      play: str = "playing", monolayer: bool = False):
     """The default layout: a 3-D view following the sphere, time series of the metrics.
 
     The 3-D view (left; the summary and scene texts are tabs beside it) looks
@@ -84,6 +88,9 @@ def default_blueprint(column=(6.0, 6.0, 24.0), sphere_start=None, *, ranges: dic
     names to (low, high) y ranges (else auto). `play`: "playing" (from the
     start), "following" (the cursor at the end) or "paused". Side panels
     start collapsed.
+    A monolayer recording (`monolayer`) opens on a 2-D view of the plane face-on
+    (/plane: x across, depth below the column top down), with the 3-D view as a
+    tab beside it, and a time series of the sphere's mode (section 7.3).
     """
     import rerun.blueprint as rrb
     from rerun.blueprint.components import Eye3DKind, PanelState, PlayState
@@ -109,8 +116,14 @@ def default_blueprint(column=(6.0, 6.0, 24.0), sphere_start=None, *, ranges: dic
                                  plot_legend=rrb.PlotLegend(visible=False),
                                  axis_y=(rrb.ScalarAxis(range=ranges[name], zoom_lock=False)
                                          if name in ranges else None))
-              for name, (label, _) in METRICS.items()]
-    left = rrb.Tabs(view, rrb.TextDocumentView(name="summary", origin="/summary"),
+              for name, (label, _) in METRICS.items() if monolayer or name not in PLANE_ONLY_METRICS]
+    views = [view]
+    if monolayer:
+        views.insert(0, rrb.Spatial2DView(
+            name="plane (face-on; y is the depth below the column top)", origin=PLANE,
+            background=[20, 22, 28],
+            visual_bounds=rrb.VisualBounds2D(x_range=[-1.0, width + 1.0], y_range=[-2.0, height + 1.0])))
+    left = rrb.Tabs(*views, rrb.TextDocumentView(name="summary", origin="/summary"),
                     rrb.TextDocumentView(name="scene", origin="/scene"), active_tab=0)
     state = {"playing": PlayState.Playing, "following": PlayState.Following,
              "paused": PlayState.Paused}[play]

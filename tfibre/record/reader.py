@@ -10,7 +10,7 @@ import warnings
 import numpy as np
 
 
-from .layout import (_FIBRE_INDEX, APPLICATION_ID, FORMAT, METRICS, SLIDE_COLOUR, TOUCHING, RecordingError,
+from .layout import (_FIBRE_INDEX, APPLICATION_ID, FORMAT, METRICS, PLANE_ONLY_METRICS, SLIDE_COLOUR, TOUCHING, RecordingError,
                      speeds_from_colours)
 
 # ---------------------------------------------------------------- reading
@@ -239,6 +239,8 @@ def read_frames(path: str, times) -> list:
             sliding = (red == SLIDE_COLOUR[0]) if len(packed) == len(contacts) else np.zeros(len(contacts), bool)
         metrics = {}
         for name in METRICS:
+            if name in PLANE_ONLY_METRICS and f"/metrics/{name}:Scalars:scalars" not in table.column_names:
+                continue                       # not a monolayer recording
             value = _cell(table, f"/metrics/{name}:Scalars:scalars", i)
             values = _ints_or_floats(value)
             metrics[name] = float(values[0]) if len(values) else math.nan
@@ -272,6 +274,8 @@ def read_timeline(path: str) -> dict:
     metrics = {}
     for name in METRICS:
         column = f"/metrics/{name}:Scalars:scalars"
+        if name in PLANE_ONLY_METRICS and column not in table.column_names:
+            continue                           # not a monolayer recording
         values = np.full(recording.sphere_times.size, np.nan)
         if column in table.column_names:
             for k, t in enumerate(recording.sphere_times):

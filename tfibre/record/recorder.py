@@ -76,7 +76,8 @@ class Recorder:
             "frame_interval": self.frame_interval, "scene": model.scene.to_toml(),
             "sphere_start": [float(v) for v in state.sphere_position], "play": self.play,
             "friction": bool(model.scene.physics.frictional),
-            "hydrodynamics": bool(model.scene.physics.hydrodynamics)}
+            "hydrodynamics": bool(model.scene.physics.hydrodynamics),
+            "monolayer": bool(model.scene.monolayer)}
         self._extremes = {}                       # metric name -> (min, max) so far
         self._active = np.zeros(n, bool)         # in /fibres/moving at the last frame
         self._moved = np.ones(n, bool)           # moved since the last frame (all: first frame)
@@ -243,6 +244,9 @@ class Recorder:
                    "running_cd": self._drag.value(time, float(state.sphere_position[2])),
                    "contacting_fibres": float(cluster.size),
                    "events_per_time": rate}
+        if self._info["monolayer"]:         # the mode of the frame's step (section 7.3)
+            from ..observables import sphere_modes
+            metrics["sphere_mode"] = float(sphere_modes(len(touching)))
         for name, value in metrics.items():
             if math.isfinite(value):
                 rows.append((f"/metrics/{name}", 1, {"scalars": np.array([value])}))

@@ -12,8 +12,8 @@ import numpy as np
 
 from ..render import CLUSTER_COLOUR, PATH_COLOUR, SPHERE_COLOUR, TOUCHING_COLOUR  # one palette
 from .layout import (_FIBRE_INDEX, APPLICATION_ID, CHUNK, CLUSTER, COLUMN_COLOUR, CONTACT_COLOUR,
-                     FIBRE_COLOUR, FORCE_COLOUR, FORMAT, FRICTION_COLOUR, METRICS, STATIC, TOUCHING,
-                     default_blueprint, metric_ranges)
+                     FIBRE_COLOUR, FORCE_COLOUR, FORMAT, FRICTION_COLOUR, METRICS, PLANE, PLANE_ENTITIES,
+                     PLANE_ONLY_METRICS, STATIC, TOUCHING, default_blueprint, metric_ranges)
 
 FLUSH_FRAMES = 200                  # the writer sends buffered frames at least this often ...
 FLUSH_SECONDS = 2.0                 # ... or after this much wall time (a file) ...
@@ -65,6 +65,7 @@ class _Writer:
         self._live = bool(live)
         self._flush_seconds = LIVE_FLUSH_SECONDS if live else FLUSH_SECONDS
         self._info = None
+        self._plane_height = None        # the column height of a monolayer recording (its /plane copy)
         self._buffers: dict[str, _Columns] = {}
         self._frames = 0
         self._last_flush = wallclock.perf_counter()
@@ -104,9 +105,11 @@ class _Writer:
         if info.get("friction"):
             stream.log("/contacts/friction", rr.Arrows3D.from_fields(radii=[0.012], colors=[FRICTION_COLOUR]),
                        static=True)
+        monolayer = bool(info.get("monolayer", False))
         for name, (label, colour) in METRICS.items():
-            stream.log(f"/metrics/{name}", rr.SeriesLines(names=label, colors=colour, widths=2.0),
-                       static=True)
+            if monolayer or name not in PLANE_ONLY_METRICS:
+                stream.log(f"/metrics/{name}", rr.SeriesLines(names=label, colors=colour, widths=2.0),
+                           static=True)
         width, depth, height = info["column"]
         corners = np.array([[0, 0], [width, 0], [width, depth], [0, depth], [0, 0]], np.float32)
         stream.log("/column", rr.LineStrips3D(
@@ -114,14 +117,68 @@ class _Writer:
             + [[[x, y, 0.0], [x, y, height]] for x, y in corners[:4]],
             radii=0.01, colors=COLUMN_COLOUR), static=True)
         self._info = info
+        self._plane_height = float(height) if monolayer else None
+        if monolayer:
+            self._start_plane(info)
         if self._live:       # a live viewer needs the layout now; a file gets it at the end
             self._send_blueprint()
+
+    def _start_plane(self, info: dict) -> None:
+        """The static styles of the monolayer's 2-D copy (/plane), as of the 3-D entities."""
+        rr, stream = self._rr, self.stream
+        fibre_radius = info["fibre_radius"]
+        stream.log(f"{PLANE}/fibres", rr.AnnotationContext([
+            (STATIC, "static fibre", FIBRE_COLOUR),
+            (CLUSTER, "in the sphere's cluster", CLUSTER_COLOUR),
+            (TOUCHING, "touching the sphere", TOUCHING_COLOUR)]), static=True)
+        for chunk in range(info.get("chunks", max(1, -(-info["fibre_count"] // CHUNK)))):
+            stream.log(f"{PLANE}/fibres/static/{chunk}",
+                       rr.LineStrips2D.from_fields(radii=[fibre_radius], class_ids=[STATIC]), static=True)
+        stream.log(f"{PLANE}/fibres/moving", rr.LineStrips2D.from_fields(radii=[fibre_radius], show_labels=False),
+                   static=True)
+        stream.log(f"{PLANE}/sphere", rr.Points2D.from_fields(radii=[info["sphere_radius"]],
+                                                              colors=[SPHERE_COLOUR]), static=True)
+        stream.log(f"{PLANE}/sphere/path", rr.LineStrips2D.from_fields(radii=[0.015], colors=[PATH_COLOUR]),
+                   static=True)
+        stream.log(f"{PLANE}/contacts", rr.Points2D.from_fields(radii=[max(0.03, 1.5 * fibre_radius)],
+                                                                colors=[CONTACT_COLOUR]), static=True)
+        stream.log(f"{PLANE}/contacts/forces", rr.Arrows2D.from_fields(radii=[0.012], colors=[FORCE_COLOUR]),
+                   static=True)
+        width, _, height = info["column"]
+        stream.log(f"{PLANE}/column", rr.LineStrips2D(
+            [[[0.0, 0.0], [width, 0.0], [width, height], [0.0, height], [0.0, 0.0]]],
+            radii=0.01, colors=COLUMN_COLOUR), static=True)
+
+    def _plane_columns(self, entity: str, values: dict, lengths: np.ndarray):
+        """(entity, columns) of the 2-D copy of a spatial row set, or None: points (x, y, z)
+        go to (x, height - z), vectors (vx, vy, vz) to (vx, -vz)."""
+        if self._plane_height is None or not entity.startswith(PLANE_ENTITIES) or entity == "/column":
+            return None
+        rr, height = self._rr, self._plane_height
+
+        def flat(points):
+            points = np.asarray(points, np.float32)
+            return np.stack([points[..., 0], height - points[..., 2]], axis=-1)
+
+        if "strips" in values:
+            columns = rr.LineStrips2D.columns(strips=flat(values["strips"]), **{
+                key: values[key] for key in ("class_ids",) if key in values})
+        elif "vectors" in values:
+            vectors = np.asarray(values["vectors"], np.float32)
+            columns = rr.Arrows2D.columns(origins=flat(values["origins"]),
+                                          vectors=np.stack([vectors[:, 0], -vectors[:, 2]], axis=-1))
+        elif "positions" in values:
+            columns = rr.Points2D.columns(positions=flat(values["positions"]))
+        else:
+            return None
+        return PLANE + entity, list(columns.partition(lengths))
 
     def _send_blueprint(self, extremes: dict | None = None) -> None:
         info = self._info
         self.stream.send_blueprint(
             default_blueprint(info["column"], info["sphere_start"],
-                              ranges=metric_ranges(extremes or {}), play=info.get("play", "playing")),
+                              ranges=metric_ranges(extremes or {}), play=info.get("play", "playing"),
+                              monolayer=bool(info.get("monolayer", False))),
             make_active=False, make_default=True)   # as save(path, default_blueprint=...)
 
     def resume(self, info: dict, prefix: str, until: float, frames: int) -> None:
@@ -185,10 +242,12 @@ class _Writer:
             if index is not None:
                 columns += list(rr.DynamicArchetype.columns(
                     _FIBRE_INDEX, components={"fibre_index": index}).partition(lengths))
-            stream.send_columns(entity, indexes=[
-                rr.TimeColumn("sim_time", duration=np.asarray(buffer.times)),
-                rr.TimeColumn("event", sequence=np.asarray(buffer.events, np.int64))],
-                columns=columns)
+            indexes = [rr.TimeColumn("sim_time", duration=np.asarray(buffer.times)),
+                       rr.TimeColumn("event", sequence=np.asarray(buffer.events, np.int64))]
+            stream.send_columns(entity, indexes=indexes, columns=columns)
+            plane = self._plane_columns(entity, values, lengths)
+            if plane is not None:
+                stream.send_columns(plane[0], indexes=indexes, columns=plane[1])
         self._buffers = {}
         self._last_flush = wallclock.perf_counter()
 
