@@ -203,8 +203,9 @@ def test_a_short_monolayer_run_keeps_the_plane_invariants_and_reports_its_modes(
             gap = geo.sphere_fibre_geometry(state.sphere_position, model.sphere_diameter, state.centres,
                                             state.directions)[0]
             worst["gap"] = min(worst["gap"], float(gap.min()))
-            if len(report.forces):
-                worst["force"] = min(worst["force"], float(np.min(report.forces)))
+            contact_forces = report.forces if report.force_held is None else report.forces[~report.force_held]
+            if len(contact_forces):           # lubricated contacts (held) may pull; others only push
+                worst["force"] = min(worst["force"], float(np.min(contact_forces)))
             fibre_pairs = state.contacts.pairs[state.contacts.pairs[:, 0] != SPHERE]
             assert np.all(state.contacts.kind[state.contacts.pairs[:, 0] != SPHERE] == END_SIDE)
             assert len(fibre_pairs) == len(state.contacts) - len(state.contacts.touching_sphere())
@@ -275,3 +276,72 @@ def test_a_3d_recording_has_no_mode_timeline_and_no_plane_copy(tmp_path):
     table = _open(path).store.reader("sim_time", contents=["/**"]).to_arrow_table()
     assert any(name.startswith("/sphere:") for name in table.column_names)
     assert not any(name.startswith("/plane") for name in table.column_names)
+
+
+def test_a_lubricated_monolayer_keeps_its_invariants_and_its_links_hold_and_pull():
+    import copy
+
+    from tfibre.solver import solve_contacts
+
+    scene = _scene("fibres.concentration=2", "column.width=6", "column.height=20", "scene.seed=2")
+    simulation = Simulation(scene)
+    lubrication = simulation.lubrication
+    assert lubrication is not None and lubrication.gap == 2.0          # "auto" in a monolayer
+    seen = {"pull": 0, "push": 0, "steps": 0, "checked": 0}
+    flat = [0, 2]
+
+    class Check:
+        def start(self, model, state):
+            pass
+
+        def step(self, model, state, report):
+            assert len(intersecting_pairs(state.centres[:, flat], state.directions[:, flat])) == 0
+            gap = geo.sphere_fibre_geometry(state.sphere_position, model.sphere_diameter, state.centres,
+                                            state.directions)[0]
+            assert gap.min() >= -1e-9
+            free = report.forces if report.force_held is None else report.forces[~report.force_held]
+            assert np.all(free >= 0.0)                    # contacts push; only lubrication pulls
+            if report.link_forces is not None:
+                seen["pull"] += int(np.count_nonzero(report.link_forces < 0.0))
+                seen["push"] += int(np.count_nonzero(report.link_forces > 0.0))
+                seen["steps"] += 1
+            links = state.links
+            assert np.all(links.inverse_root_gap >= lubrication.threshold * (1 - 1e-12))   # eps <= eps_0
+            if len(links) and seen["checked"] < 20:     # the links' rows hold in the next solve
+                trial, spare = state.copy(), copy.deepcopy(lubrication)
+                solve = solve_contacts(model, trial, simulation.mobility, scene.numerics, type(simulation.counters)(),
+                                       lubrication=spare)
+                rows = np.flatnonzero(np.isin(np.arange(len(trial.contacts)), np.arange(len(trial.contacts))))
+                bodies = solve.velocities.moving
+                system = spare.system(model, trial, simulation.mobility, rows, bodies)
+                if system is not None and solve.link_forces is not None:
+                    v, w = solve.velocities.of(bodies)
+                    generalized = np.concatenate([solve.velocities.sphere, np.stack([v, w], 1).ravel()])
+                    rates = system.jacobian @ generalized
+                    count = len(system.links)
+                    assert np.max(np.abs(rates[:count])) < 1e-8          # no relative normal motion at lambda
+                    seen["checked"] += 1
+
+        def finish(self, model, state, summary):
+            pass
+
+    simulation.observers.append(Check())
+    summary = simulation.run()
+    assert summary["status"] == "completed", summary["message"]
+    report = summary["monolayer"]["lubrication"]
+    assert report["started"] > 0 and report["ended_opening"] > 0 and seen["checked"] > 0
+    assert seen["pull"] > 0 and seen["push"] > 0                      # F_lambda of either sign
+
+
+def test_lubrication_gap_zero_runs_the_unlubricated_monolayer_and_3d_refuses_a_gap():
+    simulation = Simulation(_scene("fibres.concentration=1", "column.width=6", "column.height=16",
+                                   "physics.lubrication_gap=0"))
+    assert simulation.lubrication is None and simulation.state.links is None
+    assert simulation.run()["monolayer"]["lubrication"] is None
+    assert Simulation(load_scene(None, ["column.height=16"])).state.links is None
+    with pytest.raises(SceneError) as error:
+        load_scene(None, ["physics.lubrication_gap=1.5"])
+    assert "monolayer only" in str(error.value) and "\n" not in str(error.value)
+    with pytest.raises(SceneError) as error:
+        _scene("physics.lubrication_gap=-1")
+    assert "physics.lubrication_gap" in str(error.value)

@@ -33,6 +33,7 @@ from typing import Protocol
 import numpy as np
 
 from . import confinement as confinements
+from . import lubrication as lubrications
 from . import mobility as mobilities
 from .broadphase import BroadPhase
 from .constraints import contact_geometry
@@ -133,6 +134,7 @@ class Simulation:
         self.model, self.state = initial_state(scene)
         self.mobility = mobilities.for_scene(scene, self.model.fibre_count)
         self.confinement = confinements.for_scene(scene)
+        self.lubrication = lubrications.for_scene(scene)     # None but in a lubricated monolayer
         self.broadphase = BroadPhase(self.state.centres, self.model.column_size)
         self.observers = list(observers)
         self.progress = progress
@@ -166,7 +168,11 @@ class Simulation:
         """One step of the loop (see the module docstring); returns its report."""
         model, state, numerics = self.model, self.state, self.scene.numerics
         before, version = state.contacts.pairs.copy(), state.contacts.version
-        solve = solve_contacts(model, state, self.mobility, numerics, self.counters, self._warm_start)
+        lubrication = self.lubrication
+        if lubrication is not None:
+            lubrication.before_step(model, state)
+        solve = solve_contacts(model, state, self.mobility, numerics, self.counters, self._warm_start,
+                               lubrication=lubrication)
         self._warm_start = solve.warm_start(model.fibre_count)
         self.pivots += solve.pivots
         if solve.sliding is not None:
@@ -174,6 +180,8 @@ class Simulation:
         velocities = solve.velocities
         horizon = min(numerics.max_step, sliding_step_limit(model, state, velocities, numerics.contact_turn),
                       self.confinement.step_limit(state, velocities))
+        if lubrication is not None:        # a pulled link reaching eps_0 ends the step (7.2)
+            horizon = min(horizon, lubrication.step_limit(state, solve))
         if velocities.sphere[2] < 0.0:
             horizon = min(horizon, state.sphere_position[2] / -velocities.sphere[2])
         if numerics.integrator == "midpoint" and len(state.contacts):
@@ -202,6 +210,8 @@ class Simulation:
                                                      velocities.moving), self._hold(solve))
             refresh_held(state)
             self.confinement.check(model, state, velocities.moving, self.broadphase, start, repair=False)
+        if lubrication is not None:
+            lubrication.after_step(model, state, solve, dt)
         made, broken = (contact_changes(before, state.contacts.pairs, model.fibre_count)
                         if state.contacts.version != version else (before[:0], before[:0]))
         self.broadphase.refresh(state.centres, velocities.moving)
@@ -217,6 +227,7 @@ class Simulation:
                           friction=solve.friction, sliding=solve.sliding, slip=solve.slip,
                           sphere_spin=solve.velocities.sphere_spin,
                           speeds=np.linalg.norm(velocities.fibre[moving], axis=1), force_signs=solve.force_signs,
+                          force_held=solve.force_held, link_forces=solve.link_forces,
                           _geometry=self._geometry, _state=state)
 
     def _count_stick_slip(self, solve) -> None:
@@ -288,7 +299,7 @@ class Simulation:
         # so the bodies that move and the contacts that hold are those of the start solve
         holding = dataclasses.replace(numerics, break_rate=math.inf)
         return solve_contacts(model, trial, self.mobility, holding, Counters(), self._warm_start,
-                              baumgarte=not self.scene.physics.frictional).velocities
+                              baumgarte=not self.scene.physics.frictional, lubrication=self.lubrication).velocities
 
     def _geometry(self, rows):
         return contact_geometry(self.model, self.state, rows)

@@ -99,6 +99,7 @@ class IsolatedBodies:
         self.sphere_rotational = sphere_rotational_mobility(sphere_diameter)   # omega per torque
         self.weight = sphere_weight(sphere_diameter)
         self.fibre_count = fibre_count
+        self.aspect_ratio = aspect_ratio
         self.pinned = pinned
         self.rule = rule
         self._all = np.arange(fibre_count, dtype=np.int64)
@@ -150,9 +151,30 @@ class IsolatedBodies:
             vx = self.translational * (jx + np.einsum("ij,ij->i", jx, p)[:, None] * p)
             vp = self.rotational * (jp - np.einsum("ij,ij->i", jp, p)[:, None] * p)
             first = 3 + 6 * slot[:, None] + np.arange(3)      # (P, 3) rows of dx/dt; dp/dt 3 below
+            bundled = self._bundle_factors(state, bodies)
+            if bundled is not None:            # lubricated bundles (section 7.1): compound mobilities
+                vx = vx * bundled[0][slot][:, None]
+                vp = vp * bundled[1][slot][:, None]
             out[first, column[:, None]] = vx
             out[first + 3, column[:, None]] = vp
         return out
+
+    def _bundle_factors(self, state, bodies: np.ndarray):
+        """(translational, rotational) (m,) mobility factors of `bodies` in lubricated bundles
+        (lubrication.mobility_factors; 1 for the others), or None where no fibre is bundled."""
+        if getattr(state, "links", None) is None or len(state.links) == 0:
+            return None
+        from .lubrication import mobility_factors
+
+        fibres, translational, rotational = mobility_factors(state, self.aspect_ratio)
+        where = np.searchsorted(fibres, bodies)
+        where = np.minimum(where, len(fibres) - 1)
+        held = fibres[where] == bodies
+        if not np.any(held):
+            return None
+        factor_t, factor_r = np.ones(len(bodies)), np.ones(len(bodies))
+        factor_t[held], factor_r[held] = translational[where[held]], rotational[where[held]]
+        return factor_t, factor_r
 
     def _dense_fibre_blocks(self, state, bodies: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """The fibre rows (6 m, k) of M F from rows = F^T (k, 3 + 6 m), every block alike."""
@@ -162,6 +184,9 @@ class IsolatedBodies:
         jx, jp = blocks[:, :, 0, :], blocks[:, :, 1, :]
         vx = self.translational * (jx + np.einsum("kmi,mi->km", jx, p)[..., None] * p)
         vp = self.rotational * (jp - np.einsum("kmi,mi->km", jp, p)[..., None] * p)
+        bundled = self._bundle_factors(state, bodies)
+        if bundled is not None:
+            vx, vp = vx * bundled[0][None, :, None], vp * bundled[1][None, :, None]
         return np.stack([vx, vp], axis=2).reshape(count, -1).T
 
 

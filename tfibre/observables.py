@@ -226,7 +226,9 @@ def summarize(simulation, wall_seconds: float) -> dict:
         **({"friction": counters.friction_dict()} if scene.physics.frictional else {}),
         **({"hydrodynamics": simulation.mobility.summary()} if scene.physics.hydrodynamics else {}),
         **({"monolayer": {"initial_nematic_order": simulation.initial_nematic_order,
-                          **(mode_statistics(times, depths, touching, model.column_size[2]) if complete else {})}}
+                          **(mode_statistics(times, depths, touching, model.column_size[2]) if complete else {}),
+                          "lubrication": (simulation.lubrication.summary(simulation.state.links)
+                                          if simulation.lubrication is not None else None)}}
            if scene.monolayer else {}),
         # [t, x, y, z] every output.sample_interval, and mean speed per depth bin (nan -> null)
         "path_samples": sample_path(times, positions, scene.output.sample_interval).tolist(),

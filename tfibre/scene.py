@@ -196,6 +196,17 @@ class Physics:
     hydrodynamics: bool = False
     friction: float = 0.0
     sphere_friction: float | str = "auto"   # chi at sphere-fibre contacts; "auto": physics.friction
+    lubrication_gap: float | str = "auto"   # eps_0 of section 7.1 (monolayer); "auto": 2 there, none in 3-D
+
+    @property
+    def lubrication_gap_value(self) -> float:
+        """eps_0 of the monolayer's lubrication (7.1)-(7.3): lubrication_gap, or for "auto"
+        lubrication.DEFAULT_GAP (= 2; the paper: "greater than unity"); 0 is none. 3-D scenes
+        (semi-dilute: section 2 neglects lubrication) never use it."""
+        if self.lubrication_gap == "auto":
+            from .lubrication import DEFAULT_GAP
+            return DEFAULT_GAP
+        return float(self.lubrication_gap)
 
     @property
     def sphere_contact_friction(self) -> float:
@@ -370,6 +381,8 @@ _RULES: dict[tuple[str, str], _Rule] = {
                                          "point multipoles need centres well beyond one fibre length apart",
                                          "0 (off) or >= 1.5"),
     ("physics", "friction"): (lambda v: v >= 0.0, "a friction coefficient cannot be negative", ">= 0"),
+    ("physics", "lubrication_gap"): (lambda v: v == "auto" or (v >= 0.0 and math.isfinite(v)),
+                                     "a gap ratio is finite and cannot be negative", '>= 0 (0: none) or "auto"'),
     ("physics", "sphere_friction"): (lambda v: v == "auto" or v >= 0.0, "a friction coefficient cannot be negative",
                                      '>= 0, or "auto" (physics.friction)'),
     ("numerics", "preset"): (lambda v: v in PRESETS, "unknown preset", '"fast", "default" or "accurate"'),
@@ -413,7 +426,7 @@ _RULES: dict[tuple[str, str], _Rule] = {
 }
 
 _TYPE_NAMES = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}
-_AUTO_KEYS = {("sphere", "start_height"), ("physics", "sphere_friction")}    # float keys that also take the string "auto"
+_AUTO_KEYS = {("sphere", "start_height"), ("physics", "sphere_friction"), ("physics", "lubrication_gap")}    # float keys that also take the string "auto"
 
 
 def _show(value: Any) -> str:
@@ -491,6 +504,10 @@ def scene_from_dict(data: dict, *, source: str = "<dict>") -> Scene:
                          f"{_show(scene.physics.sphere_friction)}; valid: both 0 with hydrodynamics)")
     if scene.monolayer:
         _check_monolayer(scene, source)
+    elif scene.physics.lubrication_gap != "auto" and scene.physics.lubrication_gap != 0.0:
+        raise SceneError(f"{source}: physics.lubrication_gap = {_show(scene.physics.lubrication_gap)}: lubrication "
+                         f"between fibres is modelled in a monolayer only (section 7.1; semi-dilute suspensions "
+                         f"neglect it, section 2) (valid: \"auto\" or 0 with scene.kind = \"{scene.scene.kind}\")")
     if numerics.touch_tolerance >= numerics.gap_tolerance:
         # the drift projection leaves held contacts at gap_tolerance; a pair that separates
         # from there must not count as touching again, or it is made and broken at one instant

@@ -244,6 +244,11 @@ class ContactSolve:
     slip: np.ndarray | None = None           # (K, 3) tangential velocity of a's contact point
                                              # relative to b's (friction only) [U0]
     force_signs: np.ndarray | None = None    # (K,) their contacts' signs (which end, for END_SIDE)
+    link_index: np.ndarray | None = None     # (J,) lubricating links in the solve (into state.links)
+    link_forces: np.ndarray | None = None    # (J,) their F_lambda at s = lambda (> 0: apart) [mu U0 L]
+    link_overlap: np.ndarray | None = None   # (J,) their overlaps lambda [L]
+    force_held: np.ndarray | None = None     # (K,) bool: contacts held bilateral by a link (their force
+                                             # can pull: lubrication), None without links
 
     def warm_start(self, fibre_count: int):
         """The next step's starting guess: pair keys of the contacts that carry force; with
@@ -257,7 +262,7 @@ class ContactSolve:
 
 
 def solve_contacts(model, state, mobility, numerics, counters, warm_start=None,
-                   baumgarte: bool = True) -> ContactSolve:
+                   baumgarte: bool = True, lubrication=None) -> ContactSolve:
     """Normal forces and velocities: the LCP on J M J^T with the mobility as an operator.
 
     Free velocities u0 from the mobility, separation rates q = J u0 plus a
@@ -275,6 +280,9 @@ def solve_contacts(model, state, mobility, numerics, counters, warm_start=None,
     cold start can end on different sets, equal to that threshold.
     With friction at any contact (physics.frictional) the frictional solve (friction.solve_frictional_contacts) runs;
     `baumgarte=False` leaves the gap term out there (the midpoint's half-step solve).
+    `lubrication` (a lubrication.Lubrication, monolayer only): the lubricating links of
+    state.links add their rows (the mixed LCP of _solve_with_links); a link at eps_0 whose
+    F_lambda pulls ends, and the system is solved again without it.
     """
     if model.scene.physics.frictional:
         from .friction import solve_frictional_contacts
@@ -291,17 +299,30 @@ def solve_contacts(model, state, mobility, numerics, counters, warm_start=None,
             initial = None
             if numerics.lcp_warm_start and warm_start is not None and len(rows):
                 initial = np.isin(pair_keys(contacts.pairs[rows], model.fibre_count), warm_start) | (q < 0)
-            result = solve_lcp(system.delassus, q, tolerance=numerics.lcp_tolerance,
-                               regularization=numerics.lcp_regularization, initial_active=initial)
+            links = None if lubrication is None else lubrication.system(model, state, mobility, rows, bodies)
+            if links is None:
+                result = solve_lcp(system.delassus, q, tolerance=numerics.lcp_tolerance,
+                                   regularization=numerics.lcp_regularization, initial_active=initial)
+                held = np.zeros(len(rows), bool)
+            else:                            # lubricating links (section 7.1): bilateral rows
+                result, held = _solve_with_links(system, links, free, q, initial, numerics)
+                link_force = result.force[len(rows):]
+                ended = lubrication.at_threshold(state, links, link_force[:len(links.links)])
+                if np.any(ended):            # at eps_0 and pulled: the link ends now
+                    lubrication.drop(state, links.links[ended])
+                    continue
+                result = LCPResult(result.force[:len(rows)], result.rate[:len(rows)], result.iterations,
+                                   result.residual)
             force = result.force
             pivots += result.iterations
-            broken = (force <= 0.0) & (result.rate > numerics.break_rate)
+            broken = (force <= 0.0) & (result.rate > numerics.break_rate) & ~held
             parallel = system.cross_norm < numerics.parallel_limit
             drop = broken | parallel
             if not np.any(drop):
                 active = rows
                 movers_after = movers
                 break
+            held = held[~drop]
             keep = drop_contacts(contacts, rows, broken, parallel, counters)
             if np.any(parallel & ~broken):    # a parallel contact carried force: solve again without it
                 continue
@@ -311,9 +332,33 @@ def solve_contacts(model, state, mobility, numerics, counters, warm_start=None,
             movers_after = mobility.movers(state, cluster)
             break
         generalized = free + system.mobility_jt @ result.force
+        extra = {}
+        if links is not None:
+            generalized = generalized + links.mobility_jt @ link_force
+            extra = {"link_index": links.links, "link_forces": link_force[:len(links.links)],
+                     "link_overlap": links.overlap, "force_held": held}
         velocities = step_velocities(state, mobility, movers, bodies, generalized, movers_after)
         return ContactSolve(velocities, cluster, force, contacts.pairs[active], pivots,
-                            force_signs=contacts.sign[active])
+                            force_signs=contacts.sign[active], **extra)
+
+
+def _solve_with_links(system, links, free, q, initial, numerics):
+    """The mixed LCP of the contacts and the lubricating links' rows (lubrication.LinkSystem):
+    the links' s = 0 contacts and normal rows are equalities, their sliding rows compliant
+    equalities (rate + force / c = 0: the compliance on the diagonal). Returns the LCPResult
+    over contacts then link rows, and which contact rows are held (bilateral)."""
+    count = len(q)
+    J = np.vstack([system.jacobian, links.jacobian])
+    MJt = np.hstack([system.mobility_jt, links.mobility_jt])
+    delassus = J @ MJt + np.diag(np.concatenate([np.zeros(count), links.compliance]))
+    rates = np.concatenate([q, links.jacobian @ free])
+    held = np.zeros(count, bool)
+    held[links.contact_position] = True
+    bilateral = np.concatenate([held, np.ones(len(links.compliance), bool)])
+    start = None if initial is None else np.concatenate([initial, np.ones(len(links.compliance), bool)])
+    result = solve_lcp(delassus, rates, tolerance=numerics.lcp_tolerance,
+                       regularization=numerics.lcp_regularization, initial_active=start, bilateral=bilateral)
+    return result, held
 
 
 def contact_bodies(state, mobility):

@@ -141,10 +141,12 @@ class State:
     centres: np.ndarray             # (N, 3) [L]
     directions: np.ndarray          # (N, 3) unit vectors
     contacts: Contacts
+    links: object = None            # lubrication.Links of a lubricated monolayer (section 7.1), else None
 
     def copy(self) -> "State":
         return State(self.time, self.sphere_position.copy(), self.centres.copy(),
-                     self.directions.copy(), self.contacts.copy())
+                     self.directions.copy(), self.contacts.copy(),
+                     None if self.links is None else self.links.copy())
 
 
 @dataclass
@@ -206,6 +208,9 @@ class StepReport:
     speeds: np.ndarray | None = None         # (len(moving),) their centre speeds [U0]
     force_signs: np.ndarray | None = None    # (K,) signs of the force_pairs' contacts (tell apart two
                                              # END_SIDE contacts of one pair, in a monolayer)
+    force_held: np.ndarray | None = None     # (K,) bool: of those, the ones a lubricating link holds
+                                             # (bilateral: their force may pull), None without links
+    link_forces: np.ndarray | None = None    # (J,) F_lambda of the step's lubricating links [mu U0 L]
     _geometry: object = None     # callable(rows) -> (gap, lam, normal, cross_norm) of the end state
     _state: object = None
     _cache: dict = field(default_factory=dict)
@@ -366,6 +371,10 @@ def initial_state(scene: Scene) -> tuple[Model, State]:
                 f"{np.round(sphere_position, 4).tolist()} {overlap}; raise sphere.start_height "
                 f"(or leave it \"auto\") or move the fibre"
             )
+    links = None
+    if scene.monolayer and scene.physics.lubrication_gap_value > 0.0:
+        from .lubrication import Links
+        links = Links()
     state = State(0.0, sphere_position, np.ascontiguousarray(centres, np.float64),
-                  np.ascontiguousarray(directions, np.float64), Contacts())
+                  np.ascontiguousarray(directions, np.float64), Contacts(), links)
     return model, state
