@@ -1,6 +1,6 @@
 """The paper's figures: tables (markdown + CSV) and PNG plots (all but fig5 without hydrodynamics).
 
-    python demos/figures.py fig5|fig6|fig9|fig10|fig11|fig13|fig14|all [--quick] [--realizations N] [--max-sigma S]
+    python demos/figures.py fig5|fig6|fig9|fig10|fig11|fig13|fig14|fig18|fig19|mono_small|all [--quick] [--realizations N] [--max-sigma S]
                             [--max-concentration C]
                             [--workers N] [--scheduler tcp://host:8786] [--out demos/results]
 
@@ -17,6 +17,11 @@ fig11  C_d - 1 against sigma/L at nL^3 = 0.6 for r = 20, 50, 500 (paper: the r =
 fig14  C_d against nL^3 from 0.25 to 120 with chi = 0 and chi = 0.4 (Coulomb friction, section 6;
        sigma = 0.5, r = 20, 8 x 8 x 64 for nL^3 <= 1, else 8 x 8 x 32); paper: dilute slopes 0.073
        (chi = 0) and 0.077 (chi = 0.4), and friction raises C_d by about 4/3 at nL^3 = 120.
+fig18  monolayer (section 7): C_d against nL^2 = 1-6 at sigma = 0.4 (8 x 32 plane, lubrication eps_0 = 2);
+       paper: C_d = 1 + 0.25 nL^2, standard errors.
+fig19  monolayer: C_d against sigma = 0.2-0.8 at nL^2 = 2; paper: independent of sigma.
+mono_small  the monolayer's small-sphere limit (7.5), C_d - 1 = (nL^2/pi) log(L/sigma) + O(1), nL^2 = 0.5,
+       sigma = 0.05-0.2, r = 100, free and pinned fibres.
 fig13  D_h and D_v of a sigma = 0.2 sphere against nL^3 (scaled by U_s sigma), against
        tfibre.theory.small_sphere_diffusivities (fixed fibres) and the paper's lines (which
        include hydrodynamics: D_v = 0.01 nL^3 U_s sigma, D_h = 0.002 nL^3 U_s sigma).
@@ -226,6 +231,46 @@ def fig5_uses() -> list:
     quick = lambda v: True
     dense = lambda v: v["fibres.concentration"] == 1.0
     return [Use(groups[0], None, quick, 3), Use(groups[1], None, dense, 1), Use(groups[2], None, dense, 1)]
+
+
+PAPER_FIG18 = 0.25                # monolayer: C_d = 1 + 0.25 nL^2 (Fig. 18, sigma = 0.4)
+MONOLAYER_COLUMN = (8.0, 32.0)    # [L] width x height of the monolayer figures' plane (README, "Monolayer")
+
+
+def monolayer_keys(sigma: float, **extra) -> dict:
+    """The monolayer figures' scene: the plane MONOLAYER_COLUMN, lubrication at its default, r = 20."""
+    keys = scene_keys(sigma, None, **{"scene.kind": "monolayer", "column.width": MONOLAYER_COLUMN[0],
+                                      "column.height": MONOLAYER_COLUMN[1]})
+    keys.update(extra)
+    return keys
+
+
+def fig18_uses() -> list:
+    group = Group("fig18-s0.4", monolayer_keys(0.4), {"fibres.concentration": [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]}, 10,
+                  "Fig. 18: monolayer, sigma = 0.4, r = 20, 8 x 32 plane, lubrication eps_0 = 2 (auto).")
+    quick = {1.0, 2.0, 4.0, 6.0}
+    return [Use(group, None, lambda v: v["fibres.concentration"] in quick, 2)]
+
+
+def fig19_uses() -> list:
+    quick = {0.2, 0.4, 0.8}
+    groups = [Group(f"fig19-n2-s{sigma:g}", monolayer_keys(sigma, **{"fibres.concentration": 2.0}), {}, 10,
+                    f"Fig. 19: monolayer, nL^2 = 2, sigma = {sigma:g}, r = 20, 8 x 32 plane, lubrication eps_0 = 2 (auto).")
+              for sigma in (0.2, 0.3, 0.4, 0.5, 0.6, 0.8)]
+    every = lambda v: True
+    return [Use(group, None, every if float(group.fixed["sphere.diameter"]) in quick else None, 2) for group in groups]
+
+
+def mono_small_uses() -> list:
+    """The small-sphere limit (7.4)-(7.5) in a dilute monolayer: free and pinned fibres."""
+    def keys(sigma):
+        fixed = monolayer_keys(sigma, **{"fibres.concentration": 0.5, "fibres.aspect_ratio": 100.0})
+        del fixed["fibres.pinned"]                              # a grid key here
+        return fixed
+    groups = [Group(f"mono-small-s{sigma:g}", keys(sigma), {"fibres.pinned": [False, True]}, 10,
+                    f"(7.5): monolayer, nL^2 = 0.5, sigma = {sigma:g}, r = 100, 8 x 32 plane, free and pinned fibres.")
+              for sigma in (0.05, 0.1, 0.2)]
+    return [Use(group, None, lambda v: True, 4) for group in groups]
 
 
 # ---------------------------------------------------------------- running and collecting
@@ -780,6 +825,97 @@ def fig5(args, run, rows):
     return md, ["orientation", "hydrodynamics", *DRAG_CSV], csv_rows, fig
 
 
+def _standard_error(x) -> float:
+    """The standard error of the mean from the 90 % Student-t half width (the paper's bars)."""
+    from scipy import stats
+
+    n = x["completed"]
+    return x["cd1_ci"] / stats.t.ppf(0.95, n - 1) if n > 1 and math.isfinite(x["cd1_ci"]) else math.nan
+
+
+MONOLAYER_NOTE = ("Monolayer (section 7), no long-range hydrodynamics, lubrication between nearly aligned fibres "
+                  "(physics.lubrication_gap = auto, eps_0 = 2). Means over the completed realizations with "
+                  "standard errors (the paper's bars) and 90 % Student-t intervals.")
+
+
+def monolayer_figure(args, run, rows, axis: str, name: str, title: str):
+    """C_d against nL^2 (Fig. 18) or sigma (Fig. 19) for the monolayer."""
+    plt = pyplot()
+    d = drag_rows(rows)
+    key = {"concentration": "nL3", "sigma": "sigma"}[axis]
+    d.sort(key=lambda x: x[key])
+    md = header(title, args, run, rows, cost_estimate(run.every, rows, lambda s: (
+        s["fibres"]["concentration"] if axis == "concentration" else s["sphere"]["diameter"])), name, MONOLAYER_NOTE)
+    md += ["| nL^2 | sigma | completed/total | C_d (standard error) | C_d (90 % CI) | paper | contacting fibres "
+           "| wall s / realization |", "|---|---|---|---|---|---|---|---|"]
+    for x in d:
+        se = _standard_error(x)
+        md.append(f"| {x['nL3']:g} | {x['sigma']:g} | {x['completed']}/{x['asked']} | {fmt(1 + x['cd1'], se, 3)} | "
+                  f"{fmt(1 + x['cd1'], x['cd1_ci'], 3)} | {1 + PAPER_FIG18 * x['nL3']:.3g} | "
+                  f"{fmt(x['contacting'], x['contacting_ci'], 3)} | {x['wall']:.0f} |")
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    xs = [x[key] for x in d]
+    errorbar(ax, xs, [1 + x["cd1"] for x in d], [_standard_error(x) for x in d], color="tab:blue",
+             label="tfibre (standard error)")
+    if axis == "concentration":
+        grid = np.linspace(0, 6.5, 20)
+        ax.plot(grid, 1 + PAPER_FIG18 * grid, ":", color="k", label=f"paper: 1 + {PAPER_FIG18} nL$^2$")
+        fit = _slope([(x["nL3"], x["cd1"], x["cd1_ci"]) for x in d])
+        md += ["", f"Slope of C_d - 1 against nL^2 (least squares through the origin, 90 % interval): "
+               f"{fmt(*fit, 3)} (paper: {PAPER_FIG18})."]
+        ax.set_xlabel("nL$^2$")
+        ax.set_xlim(0, 6.5)
+    else:
+        ax.axhline(1 + PAPER_FIG18 * 2.0, ls=":", color="k", label="paper's line at nL$^2$ = 2: 1.5")
+        ax.set_xlabel("σ / L")
+        ax.set_xlim(0, 0.9)
+    ax.set_ylabel("C$_d$")
+    ax.set_title(title + suffix(args, rows), fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    return md, DRAG_CSV, [drag_csv(x) for x in d], fig
+
+
+def mono_small(args, run, rows):
+    """The small-sphere limit (7.5): C_d - 1 against log(L / sigma), free and pinned fibres."""
+    plt = pyplot()
+    d = drag_rows(rows)
+    for x in d:
+        x["pinned"] = bool(value(x["row"], "fibres.pinned"))
+    d.sort(key=lambda x: (x["pinned"], x["sigma"]))
+    md = header("(7.5): C_d - 1 of a small sphere in a dilute monolayer (nL^2 = 0.5, r = 100)", args, run, rows,
+                cost_estimate(run.every, rows, lambda s: s["sphere"]["diameter"]), "mono_small", MONOLAYER_NOTE)
+    md += ["| fibres | sigma | completed/total | C_d - 1 (90 % CI) | (7.5): (nL^2/pi) log(L/sigma) "
+           "| wall s / realization |", "|---|---|---|---|---|---|"]
+    for x in d:
+        md.append(f"| {'pinned' if x['pinned'] else 'free'} | {x['sigma']:g} | {x['completed']}/{x['asked']} | "
+                  f"{fmt(x['cd1'], x['cd1_ci'], 3)} | {theory.monolayer_drag(x['nL3'], x['sigma']) - 1:.3g} | "
+                  f"{x['wall']:.0f} |")
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    for pinned, colour in ((False, "tab:blue"), (True, "tab:red")):
+        mine = [x for x in d if x["pinned"] == pinned and math.isfinite(x["cd1"])]
+        if not mine:
+            continue
+        logs = np.log([1 / x["sigma"] for x in mine])
+        errorbar(ax, logs, [x["cd1"] for x in mine], [x["cd1_ci"] for x in mine], color=colour,
+                 label=f"tfibre, {'pinned' if pinned else 'free'} fibres (90 % CI)")
+        if len(mine) >= 2:
+            slope, intercept = np.polyfit(logs, [x["cd1"] for x in mine], 1)
+            md += ["", f"{'Pinned' if pinned else 'Free'} fibres: C_d - 1 = {slope:.3g} log(L/sigma) "
+                   f"{intercept:+.3g} (least squares over the sigma points; (7.5): slope nL^2/pi = "
+                   f"{0.5 / math.pi:.3g})."]
+    grid = np.linspace(1.0, 3.5, 20)
+    ax.plot(grid, 0.5 / math.pi * grid, ":", color="k", label="(7.5): (nL$^2$/π) log(L/σ)")
+    ax.set_xlabel("log(L / σ)")
+    ax.set_ylabel("C$_d$ − 1")
+    ax.set_title("(7.5): dilute monolayer, nL$^2$ = 0.5" + suffix(args, rows), fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    return md, ["pinned", *DRAG_CSV], [[int(x["pinned"]), *drag_csv(x)] for x in d], fig
+
+
 FIGURES = {
     "fig5": (fig5_uses, fig5),
     "fig6": (fig6_uses, fig6),
@@ -788,6 +924,11 @@ FIGURES = {
     "fig11": (fig11_uses, fig11),
     "fig13": (fig13_uses, fig13),
     "fig14": (fig14_uses, fig14),
+    "fig18": (fig18_uses, lambda a, r, rows: monolayer_figure(
+        a, r, rows, "concentration", "fig18", "Fig. 18: monolayer C_d against nL^2 (sigma = 0.4 L, r = 20)")),
+    "fig19": (fig19_uses, lambda a, r, rows: monolayer_figure(
+        a, r, rows, "sigma", "fig19", "Fig. 19: monolayer C_d against sigma (nL^2 = 2, r = 20)")),
+    "mono_small": (mono_small_uses, mono_small),
 }
 
 

@@ -5,12 +5,13 @@
 For each recording (default: recordings/*.rrd) this
   1. reads it back (tfibre.record.inspect_recording: a complete tfibre recording);
   2. checks that its default blueprint is inside and holds the expected views
-     (the 3-D view tracking /sphere, one time series per metric, the text views);
+     (the 3-D view tracking /sphere, one time series per metric, the text views; for a
+     monolayer also the face-on 2-D view of its plane, shown first, and the mode series);
   3. opens it exactly as a user would, with the stock viewer, offscreen:
          rerun --headless --renderer vulkan --window-size 1280x800 \
                --bind 127.0.0.1 --port 0 --screenshot-to OUT.png FILE.rrd
      (a CPU Vulkan driver is enough: Debian's mesa-vulkan-drivers), and
-  4. checks the screenshot: the 3-D panel (left 3/5 of the window; the
+  4. checks the screenshot: the 3-D panel (a monolayer's 2-D panel) (left 3/5 of the window; the
      summary and scene are tabs beside it) is not empty (fibres: enough
      pixels off its background; the sphere: enough blue pixels), and each
      metric panel (right column, top to bottom) shows its series colour.
@@ -52,8 +53,15 @@ def _rerun() -> str:
     return shutil.which("rerun") or os.path.join(os.path.dirname(sys.executable), "rerun")
 
 
-def check_blueprint(path: str) -> list[str]:
-    """Problems with the recording's default blueprint (empty when it has every expected view)."""
+def series_of(monolayer: bool) -> list:
+    """(name, (label, colour)) of the metric panels the default blueprint shows, top to bottom."""
+    return [(name, spec) for name, spec in record.METRICS.items()
+            if monolayer or name not in record.PLANE_ONLY_METRICS]
+
+
+def check_blueprint(path: str, monolayer: bool = False) -> list[str]:
+    """Problems with the recording's default blueprint (empty when it has every expected view):
+    a monolayer's also has the face-on 2-D view of /plane and the sphere-mode series."""
     import rerun.chunk as rc
 
     reader = rc.RrdReader(path)
@@ -69,8 +77,8 @@ def check_blueprint(path: str) -> list[str]:
             views += [(kind[0], name[0]) for kind, name in zip(kinds, names) if kind and name]
         if "EyeControls3D:tracking_entity" in batch.schema.names:
             tracking += [v[0] for v in batch.column("EyeControls3D:tracking_entity").to_pylist() if v]
-    expected = [("3D", None)] + [("TimeSeries", label) for label, _ in record.METRICS.values()] \
-        + [("TextDocument", "summary"), ("TextDocument", "scene")]
+    expected = [("3D", None)] + [("TimeSeries", label) for _, (label, _) in series_of(monolayer)] \
+        + [("TextDocument", "summary"), ("TextDocument", "scene")] + ([("2D", None)] if monolayer else [])
     problems = [f"blueprint: no {kind} view" + (f" {name!r}" if name else "")
                 for kind, name in expected
                 if not any(k == kind and (name is None or n == name) for k, n in views)]
@@ -85,8 +93,9 @@ def _box(image: np.ndarray, box) -> np.ndarray:
     return image[int(y0 * height):int(y1 * height), int(x0 * width):int(x1 * width)].astype(int)
 
 
-def check_image(image: np.ndarray) -> tuple[list[str], dict]:
-    """Problems with a screenshot of the default blueprint, and the measured numbers."""
+def check_image(image: np.ndarray, monolayer: bool = False) -> tuple[list[str], dict]:
+    """Problems with a screenshot of the default blueprint, and the measured numbers (the left
+    panel is the 3-D view, or a monolayer's 2-D view of its plane)."""
     image = image[..., :3]
     problems, numbers = [], {}
     panel = _box(image, PANEL_3D)
@@ -99,8 +108,9 @@ def check_image(image: np.ndarray) -> tuple[list[str], dict]:
     if blue.mean() < MIN_SPHERE_FRACTION:
         problems.append(f"3-D view: no sphere ({100 * blue.mean():.3f} % blue pixels)")
     top, bottom = 0.05, 0.955                       # below the top bar, above the time panel
-    edges = np.linspace(top, bottom, len(record.METRICS) + 1)
-    for row, (name, (label, colour)) in enumerate(record.METRICS.items()):
+    series = series_of(monolayer)
+    edges = np.linspace(top, bottom, len(series) + 1)
+    for row, (name, (label, colour)) in enumerate(series):
         box = (*SERIES_X, edges[row], edges[row + 1])
         pixels = _box(image, box)
         near = np.abs(pixels - np.array(colour)).sum(axis=2) < 90
@@ -137,7 +147,8 @@ def check(path: str, folder: str, attempts: int) -> list[str]:
         return [f"not readable: {error}"]
     if info["size_bytes"] > 20e6:
         return [f"{info['size_bytes'] / 1e6:.1f} MB: over the 20 MB limit for committed recordings"]
-    problems = check_blueprint(path)
+    monolayer = 'kind = "monolayer"' in (info.get("scene") or "")
+    problems = check_blueprint(path, monolayer)
     if problems:
         return problems
     out = os.path.join(folder, os.path.splitext(os.path.basename(path))[0] + ".png")
@@ -146,7 +157,7 @@ def check(path: str, folder: str, attempts: int) -> list[str]:
         if error:
             problems = [error]
             continue
-        problems, numbers = check_image(iio.imread(out))
+        problems, numbers = check_image(iio.imread(out), monolayer)
         print(f"    attempt {attempt}: " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
                                                for k, v in numbers.items()))
         if not problems:

@@ -58,7 +58,7 @@ for a live viewer). The Rerun calls run in a child process by default (see
 """
 
 
-from .layout import (APPLICATION_ID, CHUNK, FORMAT, METRICS, RecordingError,  # noqa: F401
+from .layout import (APPLICATION_ID, CHUNK, FORMAT, METRICS, PLANE_ONLY_METRICS, RecordingError,  # noqa: F401
                      _segments, default_blueprint, metric_ranges)
 from .live import DEFAULT_LIVE_URL, check_live, live_url  # noqa: F401
 from .reader import format_inspection, inspect_recording, read_frames  # noqa: F401
