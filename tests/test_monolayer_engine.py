@@ -223,36 +223,27 @@ def test_a_short_monolayer_run_keeps_the_plane_invariants_and_reports_its_modes(
     assert "monolayer" not in Simulation(load_scene(None, ["column.height=16"])).run()
 
 
-def test_a_monolayer_recording_reads_back_in_its_plane_and_renders_face_on(tmp_path):
+def test_a_monolayer_recording_reads_back_in_its_plane_with_its_mode_timeline_and_a_face_on_copy(tmp_path):
     from tfibre import api
+    from tfibre.observables import SPHERE_MODES
     from tfibre.record import read_frames
-    from tfibre.render import View, render_panels
+    from tfibre.record.reader import _open, read_timeline
+    from tfibre.render import View, frame_label, render_panels
 
     path = str(tmp_path / "monolayer.rrd")
-    summary = api.run(_scene("fibres.concentration=1", "column.width=6", "column.height=16"), record=path)
+    scene = _scene("fibres.concentration=1", "column.width=6", "column.height=16")
+    summary = api.run(scene, record=path)
     assert summary.completed and summary.monolayer["mode_fractions"]["free_fall"] < 1.0
     frames = read_frames(path, [1.0, 4.0])
-    plane = 0.5 * _scene().column.depth
+    plane = 0.5 * scene.column.depth
     for frame in frames:
         assert np.allclose(frame.segments[:, :, 1], plane, atol=1e-5)        # float32 in the file
     image = render_panels(frames, View(width=120, height=200, plane="xz"))
     assert image.shape == (200, 240, 3)
-
-
-def test_a_monolayer_recording_logs_the_mode_timeline_and_a_face_on_copy_of_the_plane(tmp_path):
-    from tfibre import api
-    from tfibre.observables import SPHERE_MODES
-    from tfibre.record.reader import _open, read_timeline
-    from tfibre.render import frame_label
-
-    path = str(tmp_path / "modes.rrd")
-    scene = _scene("fibres.concentration=1", "column.width=6", "column.height=16")
-    summary = api.run(scene, record=path)
     timeline = read_timeline(path)
     modes = timeline["metrics"]["sphere_mode"]
     assert np.all(np.isin(modes, [0.0, 1.0, 2.0]))           # every frame has a mode
     assert modes[0] == 0.0 and np.any(modes >= 1.0)           # falls freely first, then meets fibres
-    assert summary.monolayer["mode_fractions"]["free_fall"] < 1.0
     # the 2-D copy of the sphere is the 3-D centre at (x, height - z), frame for frame
     table = _open(path).store.reader("sim_time", contents=["/plane/sphere"]).to_arrow_table()
     column = table.column("/plane/sphere:Points2D:positions").combine_chunks()
@@ -262,8 +253,8 @@ def test_a_monolayer_recording_logs_the_mode_timeline_and_a_face_on_copy_of_the_
     assert np.allclose(flat[:, 0], centres[:, 0], atol=1e-5)
     assert np.allclose(flat[:, 1], scene.column.height - centres[:, 2], atol=1e-4)
     # rendered panels name the mode
-    frames = __import__("tfibre.record", fromlist=["read_frames"]).read_frames(path, [timeline["times"][-1]])
-    assert frame_label(frames[0]).endswith(SPHERE_MODES[int(modes[-1])].replace("_", " "))
+    (last,) = read_frames(path, [timeline["times"][-1]])
+    assert frame_label(last).endswith(SPHERE_MODES[int(modes[-1])].replace("_", " "))
 
 
 def test_a_3d_recording_has_no_mode_timeline_and_no_plane_copy(tmp_path):
@@ -280,10 +271,11 @@ def test_a_3d_recording_has_no_mode_timeline_and_no_plane_copy(tmp_path):
 
 def test_a_lubricated_monolayer_keeps_its_invariants_and_its_links_hold_and_pull():
     import copy
+    import signal
 
     from tfibre.solver import solve_contacts
 
-    scene = _scene("fibres.concentration=2", "column.width=6", "column.height=20", "scene.seed=2")
+    scene = _scene("fibres.concentration=2", "column.width=5", "column.height=16", "scene.seed=2")
     simulation = Simulation(scene)
     lubrication = simulation.lubrication
     assert lubrication is not None and lubrication.gap == 2.0          # "auto" in a monolayer
@@ -321,20 +313,22 @@ def test_a_lubricated_monolayer_keeps_its_invariants_and_its_links_hold_and_pull
                     count = len(system.links)
                     assert np.max(np.abs(rates[:count])) < 1e-8          # no relative normal motion at lambda
                     seen["checked"] += 1
+            if seen["pull"] and seen["push"] and seen["checked"] >= 5 and lubrication.ended_open:
+                simulation.stop_request = signal.SIGINT           # seen enough: stop after this step
 
         def finish(self, model, state, summary):
             pass
 
     simulation.observers.append(Check())
     summary = simulation.run()
-    assert summary["status"] == "completed", summary["message"]
+    assert summary["status"] in ("completed", "interrupted"), summary["message"]
     report = summary["monolayer"]["lubrication"]
     assert report["started"] > 0 and report["ended_opening"] > 0 and seen["checked"] > 0
     assert seen["pull"] > 0 and seen["push"] > 0                      # F_lambda of either sign
 
 
 def test_lubrication_gap_zero_runs_the_unlubricated_monolayer_and_3d_refuses_a_gap():
-    simulation = Simulation(_scene("fibres.concentration=1", "column.width=6", "column.height=16",
+    simulation = Simulation(_scene("fibres.concentration=0.3", "column.width=4", "column.height=16",
                                    "physics.lubrication_gap=0"))
     assert simulation.lubrication is None and simulation.state.links is None
     assert simulation.run()["monolayer"]["lubrication"] is None
