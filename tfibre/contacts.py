@@ -434,11 +434,16 @@ def end_slide_off_times(xa, va, pa, wa, end, xb, vb, pb, wb, horizon, samples=DE
     return _first_exit_times(overshoot, len(xa), horizon, samples)
 
 
-PLANAR_CORNER = 1e-9
+PLANAR_CORNER = 1e-6
 """[L] In a plane, an end counts as on a side until it is this far beyond the side's end, both
 when an end-side contact forms and when it slides off: two ends meeting end to end (the
 first has just slid off the second) turn past each other exactly at the corner, where a
-test without this margin can miss the end entering the other's side by 1e-16 L."""
+test without this margin can miss the end entering the other's side by 1e-16 L. It is also
+the step two ends pressed tip to tip make each time their contact passes from one fibre's
+end on the other's side to the reverse: with 1e-9 L such a pair flipped every step at
+dt ~ 4e-8 (nL^2 = 6, 8 x 32, seed 1: 80,000 steps for 0.004 L/U0 at t = 4.28); with 1e-6 L
+it passes (measured: the same run reached t = 14.5 in 14,000 steps). 1e-6 L is 5e-5 fibre
+diameters at r = 20: a near miss by that much counts as a touch."""
 
 
 def planar_end_side_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, plane_normal,
