@@ -208,3 +208,23 @@ def test_cli_resume_of_a_foreign_file_and_run_over_a_checkpoint_get_one_line_and
     result = _cli("run", "--checkpoint", "c.ckpt", "--snapshots", "1", cwd=tmp_path)
     assert result.returncode == 2 and "--checkpoint" in result.stderr
 
+
+
+def test_a_lubricated_monolayer_resumed_from_a_checkpoint_gives_the_summary_of_one_never_stopped(tmp_path):
+    scene = api.load_scene("monolayer", {"fibres.concentration": 1.0, "column.width": 4.0, "column.height": 16.0,
+                                         "scene.seed": 1})
+    whole = api.run(scene)
+    held = {}
+    sim = api.simulation(scene, checkpoint=str(tmp_path / "run.ckpt"))
+
+    def stop(report, state):
+        if len(state.links) and sim.lubrication.started >= 2 and not held:
+            held["links"] = len(state.links)
+            sim.stop_request = signal.SIGTERM           # stopped while links hold
+
+    sim.observers.append(api.Callback(stop))
+    stopped = api.finish(sim)
+    assert stopped.status == "interrupted" and held["links"] > 0
+    resumed = api.resume(str(tmp_path / "run.ckpt"))
+    assert resumed.completed and resumed.monolayer["lubrication"]["started"] > 0
+    _same_summary(whole.to_dict(), resumed.to_dict())
