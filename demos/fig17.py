@@ -4,8 +4,8 @@ clearing a blockage (section 7.3), rendered headless from a committed recording.
     python demos/fig17.py [--seed 1] [--record recordings/monolayer-n4.rrd] [--out demos/results/fig17.png]
                           [--rerun]
 
-1. Runs `tfibre run monolayer --set fibres.concentration=4 ...` (a 12 x 20 L plane: the early
-   phase of the descent, as the paper's snapshots) and records it (unless the recording exists
+1. Runs `tfibre run monolayer --set fibres.concentration=4 ...` (a 12 x 16 L plane: the early
+   phase of the descent, as the paper's snapshots; a frame every 0.25 L/U0) and records it (unless the recording exists
    and --rerun is not given).
 2. Picks the four panel times from the recording's mode timeline (/metrics/sphere_mode; 0 free
    fall, 1 rolling, 2 blocked): (a) the last free-fall frame before the sphere first meets a
@@ -28,16 +28,16 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
-SCENE = ["fibres.concentration=4", "sphere.diameter=0.4", "column.width=12", "column.height=20"]
+SCENE = ["fibres.concentration=4", "sphere.diameter=0.4", "column.width=12", "column.height=16",
+         "output.frame_interval=0.25"]      # a frame every 0.25 L/U0: the recording stays a few MB
 FOLLOW = 4.0          # [L] height of the window that follows the sphere
 
 
 def spells(modes: np.ndarray, mode: int) -> list[tuple[int, int]]:
     """(first, last) frame indices of each run of consecutive frames in `mode`."""
-    inside = np.concatenate([[False], modes == mode, [False]])
-    starts = np.flatnonzero(inside[1:] & ~inside[:-1])
-    ends = np.flatnonzero(~inside[1:] & inside[:-1]) - 1
-    return list(zip(starts.tolist(), ends.tolist()))
+    from tfibre.observables import mode_spells
+
+    return list(zip(*(index.tolist() for index in mode_spells(modes, mode))))
 
 
 def panel_times(times: np.ndarray, modes: np.ndarray, depths: np.ndarray) -> list[float]:
@@ -78,7 +78,7 @@ def main(argv=None) -> int:
     height = float(SCENE[3].split("=")[1])
     depths = height - timeline["sphere_path"][:, 2]
     times = panel_times(timeline["times"], timeline["metrics"]["sphere_mode"], depths)
-    command = tfibre + ["render", args.record, "--time", ",".join(f"{t:.6g}" for t in times),
+    command = tfibre + ["render", args.record, "--time", ",".join(repr(t) for t in times),
                         "--follow", f"{FOLLOW:g}", "--size", "420x420", "--out", args.out]
     print("tfibre " + " ".join(command[3:]), file=sys.stderr)
     subprocess.run(command, check=True)

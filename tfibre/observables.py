@@ -90,6 +90,12 @@ def sphere_modes(touching) -> np.ndarray:
     return np.minimum(np.asarray(touching, np.int64), 2)
 
 
+def mode_spells(modes, mode: int) -> tuple[np.ndarray, np.ndarray]:
+    """(first, last) indices (S,), (S,) of each run of consecutive entries of `modes` equal to `mode`."""
+    inside = np.concatenate([[False], np.asarray(modes) == mode, [False]])
+    return np.flatnonzero(inside[1:] & ~inside[:-1]), np.flatnonzero(~inside[1:] & inside[:-1]) - 1
+
+
 def mode_statistics(times, depths, touching, column_height) -> dict:
     """Over the C_d window: the fraction of time in each of SPHERE_MODES, the blockages (blocked
     spells that begin inside the window) and their mean duration [L/U0] (the time to clear
@@ -103,9 +109,7 @@ def mode_statistics(times, depths, touching, column_height) -> dict:
     start, end = times[:-1], times[1:]
     weight = np.clip(end, t_top, t_bottom) - np.clip(start, t_top, t_bottom)
     fractions = {name: float(np.sum(weight[modes == k]) / (t_bottom - t_top)) for k, name in enumerate(SPHERE_MODES)}
-    blocked = np.concatenate([[False], modes == 2, [False]])
-    begins = np.flatnonzero(blocked[1:] & ~blocked[:-1])      # first step of each spell
-    ends = np.flatnonzero(~blocked[1:] & blocked[:-1]) - 1     # its last step
+    begins, ends = mode_spells(modes, 2)                      # first and last step of each blocked spell
     spell_start, spell_end = start[begins], end[ends]
     inside = (spell_start >= t_top) & (spell_start < t_bottom)
     durations = spell_end[inside] - spell_start[inside]
