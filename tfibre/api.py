@@ -52,7 +52,7 @@ class Summary:
     and for a completed run mode_fractions {free_fall, rolling, blocked}, blockages,
     mean_blockage_time [L/U0]} (observables.mode_statistics), and lubrication (None when
     physics.lubrication_gap is 0): {gap, started, ended_opening, ended_with_contact,
-    held_at_end, largest_bundle, steps_with_links} (lubrication.Lubrication.summary).
+    ended_by_solve, held_at_end, largest_bundle, steps_with_links} (lubrication.Lubrication.summary).
     Two summaries are equal when their JSON is.
     """
     version: str

@@ -74,7 +74,10 @@ Choices where the paper is silent, and why:
   * a link starts only while eps decreases (the pair closing) or on a new
     contact, so a link that has just ended by opening does not restart at once;
   * a link whose eps is at eps_0 and whose N_lam pulls ends within the solve
-    (as a contact with zero force separating does), and the solve runs again.
+    (as a contact with zero force separating does), and the solve runs again;
+  * where the mixed LCP with the links does not converge (a locked bundle
+    jammed against the sphere's push: near-singular forces), that solve's
+    links end and it runs again without them (`ended_by_solve`).
 """
 
 from __future__ import annotations
@@ -262,6 +265,7 @@ class Lubrication:
         self.started = 0
         self.ended_open = 0                               # ended by eps > eps_0
         self.ended_contact = 0                            # ended with their s = 0 contact
+        self.ended_solve = 0                              # ended because the solve could not hold them
         self.largest_bundle = 0
         self.link_steps = 0                               # steps with at least one link
 
@@ -301,13 +305,17 @@ class Lubrication:
         inverse = state.links.inverse_root_gap[system.links]
         return (inverse <= self.threshold * (1.0 + 1e-12)) & (normal_force < 0.0)
 
-    def drop(self, state, links: np.ndarray) -> None:
-        """End the links `links` (indices into state.links) by opening."""
+    def drop(self, state, links: np.ndarray, by_solve: bool = False) -> None:
+        """End the links `links` (indices into state.links): by opening, or (`by_solve`) because
+        the mixed LCP with them did not converge."""
         if len(links):
             keep = np.ones(len(state.links), bool)
             keep[links] = False
             state.links.keep(keep)
-            self.ended_open += len(links)
+            if by_solve:
+                self.ended_solve += len(links)
+            else:
+                self.ended_open += len(links)
 
     # -- the step
     def step_limit(self, state, solve) -> float:
@@ -394,7 +402,7 @@ class Lubrication:
 
     def summary(self, links) -> dict:
         return {"gap": self.gap, "started": self.started, "ended_opening": self.ended_open,
-                "ended_with_contact": self.ended_contact, "held_at_end": len(links) if links is not None else 0,
+                "ended_with_contact": self.ended_contact, "ended_by_solve": self.ended_solve, "held_at_end": len(links) if links is not None else 0,
                 "largest_bundle": self.largest_bundle, "steps_with_links": self.link_steps}
 
 

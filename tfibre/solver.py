@@ -282,7 +282,9 @@ def solve_contacts(model, state, mobility, numerics, counters, warm_start=None,
     `baumgarte=False` leaves the gap term out there (the midpoint's half-step solve).
     `lubrication` (a lubrication.Lubrication, monolayer only): the lubricating links of
     state.links add their rows (the mixed LCP of _solve_with_links); a link at eps_0 whose
-    F_lambda pulls ends, and the system is solved again without it.
+    F_lambda pulls ends, and the system is solved again without it; where the mixed LCP does
+    not converge (links that cannot all hold: a locked bundle jammed against the sphere's
+    push, near-singular forces) the solve's links end and it is solved again without them.
     """
     if model.scene.physics.frictional:
         from .friction import solve_frictional_contacts
@@ -305,7 +307,11 @@ def solve_contacts(model, state, mobility, numerics, counters, warm_start=None,
                                    regularization=numerics.lcp_regularization, initial_active=initial)
                 held = np.zeros(len(rows), bool)
             else:                            # lubricating links (section 7.1): bilateral rows
-                result, held = _solve_with_links(system, links, free, q, initial, numerics)
+                try:
+                    result, held = _solve_with_links(system, links, free, q, initial, numerics)
+                except LCPError:             # the links cannot all hold (a bundle jammed): they end
+                    lubrication.drop(state, links.links, by_solve=True)
+                    continue
                 link_force = result.force[len(rows):]
                 ended = lubrication.at_threshold(state, links, link_force[:len(links.links)])
                 if np.any(ended):            # at eps_0 and pulled: the link ends now
