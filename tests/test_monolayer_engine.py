@@ -339,3 +339,23 @@ def test_lubrication_gap_zero_runs_the_unlubricated_monolayer_and_3d_refuses_a_g
     with pytest.raises(SceneError) as error:
         _scene("physics.lubrication_gap=-1")
     assert "physics.lubrication_gap" in str(error.value)
+
+
+def test_links_the_mixed_solve_cannot_hold_end_and_the_step_is_solved_without_them(monkeypatch):
+    from tfibre import solver
+    from tfibre.solver import LCPError, solve_contacts
+
+    scene = _scene("fibres.concentration=1", "column.width=4", "column.height=16")
+    simulation = Simulation(scene)
+    while not len(simulation.state.links):                 # run until a link holds
+        simulation.step()
+    links = len(simulation.state.links)
+
+    def fails(*args, **kwargs):
+        raise LCPError("mixed contact LCP did not converge (stand-in)")
+
+    monkeypatch.setattr(solver, "_solve_with_links", fails)
+    solve = solve_contacts(simulation.model, simulation.state, simulation.mobility, scene.numerics,
+                           simulation.counters, lubrication=simulation.lubrication)
+    assert simulation.lubrication.ended_solve >= 1 and len(simulation.state.links) < links
+    assert solve.link_forces is None and np.all(solve.forces >= 0.0)     # contacts only: they push
