@@ -18,6 +18,8 @@ number of contact changes so far; every temporal row has both):
                          the cluster (line strips with the fibre's radius, class 0,
                          `tfibre.Fibres:fibre_index`); a chunk is re-logged at a
                          frame only when one of its fibres moved or joined/left the cluster
+                         (with hydrodynamics one slab of all fibres, in a monolayer slabs
+                         of 96 fibres sorted by initial height: the indices say which)
   /fibres/moving         the sphere's cluster (the fibres that move; in a pinned
                          bed the touched ones), class 1 or 2, with fibre indices
   /sphere                sphere centre (a point with the sphere's radius)

@@ -18,6 +18,8 @@ HYDRO_RECORD_TOLERANCE = 0.0     # a fibre that moved or turned more than this [
 # 3-D view and empty plots in its first seconds, on an idle machine too, although the files read
 # back correctly; the cause is not found yet, so slabs and skipping are off by default.)
 
+PLANE_CHUNK = 96                 # fibres per static slab of a monolayer recording (sorted by height)
+
 HANDOFF_FRAMES = 64                 # the Recorder hands frames to the writer in batches ...
 HANDOFF_SECONDS = 0.2               # ... at least this often
 FINAL_FRAME_GAP = 2e-9              # the final state gets its own frame this long after the last [L/U0]
@@ -88,6 +90,12 @@ class Recorder:
             order = np.argsort(state.centres[:, 2], kind="stable")
             self._chunks = [np.sort(order[i:i + HYDRO_CHUNK]) for i in range(0, n, HYDRO_CHUNK)]
             self._logged = (state.centres.copy(), state.directions.copy())
+        elif model.scene.monolayer:
+            # the fibres the sphere pushes aside lie near it: slabs of PLANE_CHUNK fibres in height,
+            # so that a frame logs again the one or two slabs they are in, not half the plane
+            order = np.argsort(state.centres[:, 2], kind="stable")
+            self._chunks = [np.sort(order[i:i + PLANE_CHUNK]) for i in range(0, n, PLANE_CHUNK)]
+            self._logged = None
         else:
             self._chunks = [np.arange(i, min(i + CHUNK, n)) for i in range(0, n, CHUNK)]
             self._logged = None
