@@ -1,7 +1,7 @@
 """Fig. 17: snapshots of a sigma = 0.4 L sphere in a monolayer at nL^2 = 4, in free fall, rolling and
 clearing a blockage (section 7.3), rendered headless from a committed recording.
 
-    python demos/fig17.py [--seed 1] [--record recordings/monolayer-n4.rrd] [--out demos/results/fig17.png]
+    python demos/fig17.py [--seed 1] [--record demos/results/fig17.rrd] [--out demos/results/fig17.png]
                           [--rerun]
 
 1. Runs `tfibre run monolayer --set fibres.concentration=4 ...` (a 12 x 16 L plane: the early
@@ -61,7 +61,7 @@ def panel_times(times: np.ndarray, modes: np.ndarray, depths: np.ndarray) -> lis
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--record", default=os.path.join(ROOT, "recordings", "monolayer-n4.rrd"))
+    parser.add_argument("--record", default=os.path.join(HERE, "results", "fig17.rrd"))
     parser.add_argument("--out", default=os.path.join(HERE, "results", "fig17.png"))
     parser.add_argument("--rerun", action="store_true", help="run and record again even if the recording exists")
     args = parser.parse_args(argv)

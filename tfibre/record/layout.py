@@ -89,7 +89,8 @@ def default_blueprint(column=(6.0, 6.0, 24.0), sphere_start=None, *, ranges: dic
     start), "following" (the cursor at the end) or "paused". Side panels
     start collapsed.
     A monolayer recording (`monolayer`) opens on a 2-D view of the plane face-on
-    (/plane: x across, depth below the column top down), with the 3-D view as a
+    (/plane: x across, depth below the column top down; at first its top, 1.5 times
+    as high as wide, where the sphere enters), with the 3-D view as a
     tab beside it, and a time series of the sphere's mode (section 7.3).
     """
     import rerun.blueprint as rrb
@@ -122,7 +123,8 @@ def default_blueprint(column=(6.0, 6.0, 24.0), sphere_start=None, *, ranges: dic
         views.insert(0, rrb.Spatial2DView(
             name="plane (face-on; y is the depth below the column top)", origin=PLANE,
             background=[20, 22, 28],
-            visual_bounds=rrb.VisualBounds2D(x_range=[-1.0, width + 1.0], y_range=[-2.0, height + 1.0])))
+            visual_bounds=rrb.VisualBounds2D(x_range=[-1.0, width + 1.0],
+                                             y_range=[-2.0, min(height + 1.0, 1.5 * (width + 2.0))])))
     left = rrb.Tabs(*views, rrb.TextDocumentView(name="summary", origin="/summary"),
                     rrb.TextDocumentView(name="scene", origin="/scene"), active_tab=0)
     state = {"playing": PlayState.Playing, "following": PlayState.Following,
