@@ -291,6 +291,10 @@ def test_numerics_keys_added_later_keep_stored_digests_at_their_defaults():
 
     assert scene_digest(load_scene("default").to_dict()) == "152370effbef"   # as stored before
     assert scene_digest(load_scene("default", ["numerics.break_rate=1e-8"]).to_dict()) != "152370effbef"
+    # physics.lubrication_gap = "auto" is no lubrication in 3-D (as before it existed), eps_0 = 2 in a monolayer
+    monolayer = [scene_digest(load_scene("monolayer", [f"physics.lubrication_gap={gap}"]).to_dict())
+                 for gap in ("\"auto\"", "0", "2")]
+    assert len(set(monolayer)) == 3
 
 
 def test_default_auto_start_height_keeps_the_digest_of_a_start_height_of_1():

@@ -202,6 +202,9 @@ def scene_digest(scene: dict) -> str:
                         if not (k in LATER_NUMERICS and v == getattr(defaults, k))}
     if data.get("physics", {}).get("sphere_friction") == "auto":
         del data["physics"]["sphere_friction"]     # added with friction; "auto" keeps older results
+    if data.get("physics", {}).get("lubrication_gap") == "auto" and data.get("scene", {}).get("kind") != "monolayer":
+        del data["physics"]["lubrication_gap"]     # added with lubrication: "auto" is none in 3-D, as before
+    # (in a monolayer "auto" is eps_0 = 2, new physics: it stays in the digest)
     if data.get("sphere", {}).get("start_height") == "auto":
         # the default since "auto" arrived: every sphere stored before it started (and "auto"
         # still starts it) START_HEIGHT_DEFAULT above the top, so it keeps that digest
