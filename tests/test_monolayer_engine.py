@@ -303,7 +303,7 @@ def test_a_lubricated_monolayer_keeps_its_invariants_and_its_links_hold_and_pull
                 trial, spare = state.copy(), copy.deepcopy(lubrication)
                 solve = solve_contacts(model, trial, simulation.mobility, scene.numerics, type(simulation.counters)(),
                                        lubrication=spare)
-                rows = np.flatnonzero(np.isin(np.arange(len(trial.contacts)), np.arange(len(trial.contacts))))
+                rows = np.arange(len(trial.contacts))
                 bodies = solve.velocities.moving
                 system = spare.system(model, trial, simulation.mobility, rows, bodies)
                 if system is not None and solve.link_forces is not None:
