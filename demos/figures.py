@@ -353,8 +353,9 @@ def cost_estimate(uses: list, rows: list, axis) -> tuple[float, bool]:
     return total, outside
 
 
-def ledger_path(name: str, quick: bool) -> str:
-    return os.path.join(RUN_DIR, f"wall_log-{name}{'-quick' if quick else ''}.json")
+def ledger_path(output: str) -> str:
+    """The wall-time ledger of the outputs named `output` (FIG, FIG-quick or --name)."""
+    return os.path.join(RUN_DIR, f"wall_log-{output}.json")
 
 
 def hours(seconds: float) -> str:
@@ -370,6 +371,8 @@ def header(title: str, args, run: Run, rows: list, estimate: tuple, name: str, n
     done = sum(int(r["point"]["completed"]) for r in rows)
     total = sum(int(r["point"]["realizations"]) for r in rows)
     command = f"python demos/figures.py {name}{' --quick' if args.quick else ''}"
+    if getattr(args, "groups", None):
+        command += f" --groups {args.groups} --name {args.name}"
     lines = [f"# {title}", ""]
     if args.quick:
         lines += [f"**QUICK RUN** (`{command}`): a subset of the points, {'/'.join(map(str, asked))} "
@@ -390,7 +393,7 @@ def header(title: str, args, run: Run, rows: list, estimate: tuple, name: str, n
             lines += [f"**Not run here:** sigma/L = {left} (--max-sigma {args.max_sigma:g}); these points need the "
                       "cluster (see the estimate below and the README).", ""]
     sim = sum(sum(r["walls"]) for r in rows)
-    total, ran, calls = ledger_total(ledger_path(name, args.quick))
+    total, ran, calls = ledger_total(ledger_path(args.output))
     lines += [f"Wall time here: {total:.0f} s in all over {calls} invocation(s) of this command that ran {ran} "
               f"realization(s) (this invocation: {run.wall:.0f} s), on {args.workers or os.cpu_count()} local "
               f"worker(s) of a shared 2-core machine; {sim:.0f} s of simulation summed over the realizations in the "
@@ -942,21 +945,38 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default=os.path.join(HERE, "results"), help="folder of the tables and plots")
     parser.add_argument("--max-sigma", type=float, help="leave out the points with sigma/L above this")
     parser.add_argument("--max-concentration", type=float, help="leave out the grid points with nL^3 above this")
+    parser.add_argument("--groups", help="only these sweep groups of the figure (comma-separated sweep file names, "
+                        "e.g. fig5-s1,fig8-vertical); the outputs are then named by --name")
+    parser.add_argument("--name", help="base name of the outputs (default FIG or FIG-quick); needed with --groups, "
+                        "so that a partial run does not overwrite the figure's table")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
+    if args.groups and not args.name:
+        parser.error("--groups needs --name (the partial table's output name)")
+    if args.name and args.figure == "all":
+        parser.error("--name names one figure's outputs: not with 'all'")
     pyplot()     # fail early, before any simulation, if matplotlib is missing
     names = list(FIGURES) if args.figure == "all" else [args.figure]
     for name in names:
         uses_of, draw = FIGURES[name]
-        run = prepare(uses_of(), args.quick, args.realizations, args.max_sigma, args.max_concentration)
+        uses = uses_of()
+        if args.groups:
+            wanted = args.groups.split(",")
+            unknown = sorted(set(wanted) - {use.group.name for use in uses})
+            if unknown:
+                parser.error(f"--groups: {', '.join(unknown)} not a group of {name} "
+                             f"(its groups: {', '.join(use.group.name for use in uses)})")
+            uses = [use for use in uses if use.group.name in wanted]
+        output = args.output = args.name or name + ("-quick" if args.quick else "")
+        run = prepare(uses, args.quick, args.realizations, args.max_sigma, args.max_concentration)
         if not args.quiet:
             print(f"{name}: {sum(len(s.jobs) for s in run.sweeps)} realization(s) in {len(run.sweeps)} sweep(s)",
                   file=sys.stderr)
         run.wall = run_groups(run.sweeps, scheduler=args.scheduler, workers=args.workers, progress=not args.quiet,
-                              ledger=ledger_path(name, args.quick))
+                              ledger=ledger_path(output))
         rows = collect(run)
         md, csv_header, csv_rows, fig = draw(args, run, rows)
-        base = os.path.join(args.out, name + ("-quick" if args.quick else ""))
+        base = os.path.join(args.out, output)
         save(base, md, csv_header, csv_rows, fig)
         if not args.quiet:
             print("\n".join(md))
