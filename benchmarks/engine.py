@@ -7,7 +7,8 @@
 1. Realizations of the `--scenes` (default paper-n1: nL^3 = 1, 8 x 8 x 64, 4,096
    fibres, and paper-n12: nL^3 = 12, 8 x 8 x 32, 24,576 fibres; also the large-sphere
    points of Figs. 9-11, named sigmaS-nC, e.g. sigma10-n0.6, sigma5-n0.6, sigma2-n11.4:
-   the scene of demos/sweeps/figures/drag-nC-sS.toml with r = 20), no hydrodynamics,
+   the scene of demos/sweeps/figures/drag-nC-sS.toml with r = 20; and hydro-nC, the
+   Fig. 5 column with hydrodynamics at nL^3 = C; the others without hydrodynamics),
    run by this tree and by the commit `--against` (checked out in a temporary git
    worktree), interleaved one realization at a time in fresh processes on the
    same machine. The time is the summary's `wall_seconds` (the event loop,
@@ -53,14 +54,22 @@ def _toml_value(value) -> str:
 
 
 def scene_of(name: str) -> tuple[str, list]:
-    """(base scene, overrides) of a benchmark scene: a built-in name, or sigmaS-nC, the
-    Figs. 9-11 point of demos/sweeps/figures/drag-nC-sS.toml (its keys, r = 20)."""
-    if not name.startswith("sigma"):
-        return name, []
-    sigma, concentration = name[len("sigma"):].split("-n")
+    """(base scene, overrides) of a benchmark scene: a built-in name; sigmaS-nC, the
+    Figs. 9-11 point of demos/sweeps/figures/drag-nC-sS.toml (its keys, r = 20); or hydro-nC,
+    the Fig. 5 scene of demos/sweeps/figures/fig5-s0.5.toml (6 x 6 x 64, sigma = 0.5, r = 20,
+    numerics.hydro_refresh = 0.03) with hydrodynamics at nL^3 = C."""
     import tomllib
-    with open(os.path.join(FIGURE_SCENES, f"drag-n{concentration}-s{sigma}.toml"), "rb") as handle:
-        table = tomllib.load(handle)
+    if name.startswith("hydro-n"):
+        with open(os.path.join(FIGURE_SCENES, "fig5-s0.5.toml"), "rb") as handle:
+            table = tomllib.load(handle)
+        table["sweep"]["set"].update({"physics.hydrodynamics": True,
+                                      "fibres.concentration": float(name[len("hydro-n"):])})
+    elif name.startswith("sigma"):
+        sigma, concentration = name[len("sigma"):].split("-n")
+        with open(os.path.join(FIGURE_SCENES, f"drag-n{concentration}-s{sigma}.toml"), "rb") as handle:
+            table = tomllib.load(handle)
+    else:
+        return name, []
     keys = dict(table["sweep"]["set"])
     keys.setdefault("fibres.aspect_ratio", 20.0)
     keys["scene.name"] = name

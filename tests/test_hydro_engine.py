@@ -136,6 +136,27 @@ def test_stresslet_elimination_equals_the_dense_saddle_point_solve(kernel):
     assert np.allclose(out, reference, rtol=0, atol=1e-12 * np.max(np.abs(reference)))
 
 
+def test_free_velocity_kept_from_the_first_apply_equals_its_own_solve_and_follows_the_configuration():
+    """The weight's column rides along with a configuration's first apply; free_velocity then
+    returns it without a solve, equal to the free velocity computed alone, and a moved fibre
+    makes both new."""
+    state = _cluster(7, seed=8, box=3.0)
+    forces = np.random.default_rng(9).standard_normal((3 + 6 * 7, 2))
+    mobility = hydro.Hydrodynamic(ASPECT, SIGMA, 7, kernel=False)
+    applied = mobility.apply(state, np.arange(7), forces)
+    kept = mobility.free_velocity(state, np.arange(7))
+    alone = hydro.Hydrodynamic(ASPECT, SIGMA, 7, kernel=False)
+    assert np.allclose(kept, alone.free_velocity(state, np.arange(7)), rtol=0, atol=1e-14 * np.max(np.abs(kept)))
+    assert np.allclose(applied, alone.apply(state, np.arange(7), forces), rtol=0,
+                       atol=1e-14 * np.max(np.abs(applied)))
+    assert np.allclose(kept, mobility.apply(state, np.arange(7), _weight_column(7))[:, 0], rtol=0,
+                       atol=1e-14 * np.max(np.abs(kept)))
+    state.centres[3] += [0.2, 0.0, 0.0]
+    moved = mobility.free_velocity(state, np.arange(7))
+    fresh = hydro.Hydrodynamic(ASPECT, SIGMA, 7, kernel=False).free_velocity(state, np.arange(7))
+    assert not np.allclose(moved, kept) and np.allclose(moved, fresh, rtol=0, atol=1e-14 * np.max(np.abs(fresh)))
+
+
 def test_refresh_recomputes_the_pairs_of_fibres_that_moved_past_it_and_keeps_the_rest():
     """With refresh 1e-3 L: a fibre moved 2e-3 gets its row and column of pair integrals again,
     so the result equals a fresh computation (the refinement on the old LU converges to
@@ -156,6 +177,39 @@ def test_refresh_recomputes_the_pairs_of_fibres_that_moved_past_it_and_keeps_the
     assert mobility.pair_computations == 2
     difference = np.max(np.abs(stale - fresh)) / np.max(np.abs(fresh))
     assert 1e-9 < difference < 5e-3
+
+
+@pytest.mark.parametrize("far_distance", [0.0, 2.0])
+def test_in_place_kernel_writes_the_stresslet_arrays_the_numpy_reference_computes(far_distance):
+    """kernels.stresslet_pair_columns (the kernel route: rows and columns of the refreshed
+    fibres written in place) against the batched NumPy reference, for all pairs and for a
+    refresh of some fibres, with nearly touching pairs (the graded rule), a Simpson node
+    lying on the other fibre (left to NumPy), near and far interval counts and, with
+    far_distance, point multipoles: equal to rounding."""
+    rng = np.random.default_rng(11)
+    n = 60
+    x = rng.uniform(0.0, 1.0, (n, 3)) * [2.5, 2.5, 6.0]
+    p = _unit(rng.standard_normal((n, 3)))
+    x[1] = x[0] + [0.0, 0.03, 0.0]                       # nearly touching: graded
+    p[2], p[3] = _unit([0.0, 0.0, 1.0]), _unit([1.0, 0.0, 0.0])
+    x[3] = x[2] - 0.5 * p[2] + [0.3, 0.0, 0.0]           # fibre 2's end node lies on fibre 3
+    arrays = []
+    for kernel in (False, True):
+        mobility = hydro.Hydrodynamic(ASPECT, SIGMA, n, kernel=kernel, far_distance=far_distance)
+        mobility._pair_integrals(x, p, np.arange(n))
+        moved = np.sort(rng.choice(n, 9, replace=False)) if not kernel else moved
+        x2 = x.copy()
+        x2[moved] += 0.05
+        mobility._pair_integrals(x2, p, np.concatenate([[0, 2], moved[(moved != 0) & (moved != 2)]]))
+        arrays.append((mobility._stresslet_rates, mobility._stresslet_matrix))
+    (rates_numpy, matrix_numpy), (rates_kernel, matrix_kernel) = arrays
+    from tfibre import kernels
+    left = kernels.stresslet_pair_columns_into(x, p, np.arange(n), hydro.PAPER_INTERVALS, 1.0, far_distance,
+                                               np.zeros((n, 6, n)), np.zeros((n, n)))
+    assert (2, 3) in set(zip(*(v.tolist() for v in left)))   # the node on fibre 3: left to the host
+    assert np.all(np.isfinite(rates_kernel)) and np.all(np.isfinite(matrix_kernel))
+    assert np.max(np.abs(rates_kernel - rates_numpy)) <= 1e-13 * np.max(np.abs(rates_numpy))
+    assert np.max(np.abs(matrix_kernel - matrix_numpy)) <= 1e-13 * np.max(np.abs(matrix_numpy))
 
 
 def test_effective_mobility_is_symmetric_to_the_quadrature_error_and_positive_definite():

@@ -1021,6 +1021,7 @@ class Hydrodynamic:
         self._pairs_at = None              # (centres, directions) each fibre's pair integrals are at
         self._stresslet_factor = None
         self._force_cache = {}
+        self._free = None                  # the free velocity at the cached configuration
         self.pair_computations = 0         # how often pair integrals were computed (all or some fibres)
         self.pair_blocks = 0               # pair blocks computed in all
         self.factorizations = 0            # LU factorizations of the stresslet block
@@ -1038,17 +1039,36 @@ class Hydrodynamic:
 
     def free_velocity(self, state, bodies: np.ndarray) -> np.ndarray:
         """(3 + 6 N,) the motion under the sphere's weight alone: the sphere falls, the fibres
-        move in its disturbance and their stresslets' flows."""
-        forces = np.zeros((3 + 6 * len(bodies), 1))
-        forces[2, 0] = -self.weight
-        return self.apply(state, bodies, forces)[:, 0]
-
-    def apply(self, state, bodies: np.ndarray, forces: np.ndarray) -> np.ndarray:
-        """M F for generalized forces F (3 + 6 N, k) = (F_sph; per fibre sum N, sum lambda N),
-        with the stresslets eliminated; returns (3 + 6 N, k) = (U_sph; per fibre xdot, pdot)."""
+        move in its disturbance and their stresslets' flows (computed with the configuration's
+        first `apply`, see there)."""
         if len(bodies) != self.fibre_count:
             raise ValueError("the hydrodynamic mobility acts on all fibres at once")
         self._update(state)
+        if self._free is None:
+            self.apply(state, bodies, np.zeros((3 + 6 * len(bodies), 0)))
+        return self._free.copy()
+
+    def apply(self, state, bodies: np.ndarray, forces: np.ndarray) -> np.ndarray:
+        """M F for generalized forces F (3 + 6 N, k) = (F_sph; per fibre sum N, sum lambda N),
+        with the stresslets eliminated; returns (3 + 6 N, k) = (U_sph; per fibre xdot, pdot).
+
+        The first call at a configuration also computes the free velocity (the weight's column)
+        and keeps it: the stresslet product and solve cost nearly the same for k + 1 columns as
+        for k (they read the N x N and 6 N x N arrays once), and the contact solve asks for
+        both at every step."""
+        if len(bodies) != self.fibre_count:
+            raise ValueError("the hydrodynamic mobility acts on all fibres at once")
+        self._update(state)
+        if self._free is None:
+            weight = np.zeros((3 + 6 * self.fibre_count, 1))
+            weight[2, 0] = -self.weight
+            out = self._apply(state, np.concatenate([forces, weight], axis=1))
+            self._free = out[:, -1].copy()
+            self.last_stresslets = self.last_stresslets[:, :-1]
+            return out[:, :-1]
+        return self._apply(state, forces)
+
+    def _apply(self, state, forces: np.ndarray) -> np.ndarray:
         n, k = self.fibre_count, forces.shape[1]
         p = state.directions
         blocks = forces[3:].reshape(n, 2, 3, k)
@@ -1085,7 +1105,7 @@ class Hydrodynamic:
         refined on stay, since later steps depend on them), so a resumed run is the same bit for
         bit and its checkpoint small."""
         state = dict(self.__dict__)
-        state.update(_configuration=None, _force_cache={})
+        state.update(_configuration=None, _force_cache={}, _free=None)
         for name in ("_sphere_to_fibre", "_fibre_to_sphere"):
             state.pop(name, None)
         if self.refresh == 0.0:
@@ -1108,6 +1128,7 @@ class Hydrodynamic:
         if self._configuration is not None and all(np.array_equal(a, b) for a, b in zip(current, self._configuration)):
             return
         self._configuration = tuple(np.array(v, dtype=np.float64) for v in current)
+        self._free = None
         x, p = self._configuration[1], self._configuration[2]
         self._sphere_blocks(self._configuration[0], x, p)
         self._force_cache = {}
@@ -1146,6 +1167,17 @@ class Hydrodynamic:
             self._pairs_at[0][fibres] = x[fibres]
             self._pairs_at[1][fibres] = p[fibres]
         self.pair_computations += 1
+        if self.kernel:
+            self._pair_columns_in_place(x, p, fibres)
+        else:
+            self._pair_columns_by_batch(x, p, fibres)
+        if everyone or self._stresslet_factor is None:
+            self._factor()
+
+    def _pair_columns_by_batch(self, x, p, fibres: np.ndarray) -> None:
+        """The stresslet columns of the pairs with a fibre of `fibres`, by _blocks_for_pairs in
+        batches (the NumPy reference, kernel=False)."""
+        n = len(x)
         others = np.ones(n, bool)
         others[fibres] = False
         rest = np.flatnonzero(others)
@@ -1164,8 +1196,54 @@ class Hydrodynamic:
             self.pair_blocks += len(a)
             self._stresslet_rates[a, :, b] = blocks[:, :6, 0]
             self._stresslet_matrix[a, b] = blocks[:, 6, 0]   # in place: alpha != beta here
-        if everyone or self._stresslet_factor is None:
-            self._factor()
+
+    def _pair_columns_in_place(self, x, p, fibres: np.ndarray) -> None:
+        """The same by the Taichi kernel kernels.stresslet_pair_columns, which writes the stresslet
+        arrays in place; then the pairs it leaves to NumPy: nearly touching segments (the
+        graded rule of outer="auto") and pairs with a Simpson node on the other fibre."""
+        from tfibre import kernels                               # lazy: Taichi only on first use
+        n = len(x)
+        started = time.perf_counter()
+        left_alpha, left_beta = kernels.stresslet_pair_columns_into(
+            x, p, fibres, self.intervals, self.near_distance, self.far_distance,
+            self._stresslet_rates, self._stresslet_matrix)
+        graded_alpha = graded_beta = np.zeros(0, np.int64)
+        if self.outer == "auto" and len(fibres):
+            # pairs whose centres are within 1 + GRADED_GAP: (f, j) for every j, (j, f) for j not in `fibres`
+            found = []
+            chunk = max(1, 2_000_000 // max(n, 1))
+            for start in range(0, len(fibres), chunk):
+                offset = x[fibres[start:start + chunk]][:, None, :] - x[None, :, :]
+                rows, others = np.nonzero(np.einsum("rjk,rjk->rj", offset, offset) < (1.0 + GRADED_GAP) ** 2)
+                found.append((fibres[start + rows], others))
+            mine = np.concatenate([f for f, _ in found])
+            others = np.concatenate([o for _, o in found])
+            keep = mine != others
+            mine, others = mine[keep], others[keep]
+            outside = ~np.isin(others, fibres)
+            alpha = np.concatenate([mine, others[outside]])
+            beta = np.concatenate([others, mine[outside]])
+            close = segment_closest_points(x[alpha], p[alpha], x[beta], p[beta], 0.5)[2] < GRADED_GAP
+            graded_alpha, graded_beta = alpha[close], beta[close]
+            if len(graded_alpha):
+                blocks = pair_mobility(x[graded_alpha], p[graded_alpha], x[graded_beta], p[graded_beta],
+                                       self.intervals, near_distance=self.near_distance, outer="graded")[:, :, 6]
+                self._stresslet_rates[graded_alpha, :, graded_beta] = blocks[:, :6]
+                self._stresslet_matrix[graded_alpha, graded_beta] = blocks[:, 6]
+        if len(left_alpha):
+            graded = set(zip(graded_alpha.tolist(), graded_beta.tolist()))
+            keep = np.array([(a, b) not in graded for a, b in zip(left_alpha.tolist(), left_beta.tolist())], bool)
+            left_alpha, left_beta = left_alpha[keep], left_beta[keep]
+            counts = _interval_counts(x[left_alpha], x[left_beta], self.intervals, self.near_distance)
+            for count in np.unique(counts):
+                pick = counts == count
+                a, b = left_alpha[pick], left_beta[pick]
+                blocks = pair_mobility(x[a], p[a], x[b], p[b], int(count), near_distance=self.near_distance,
+                                       outer="simpson")[:, :, 6]
+                self._stresslet_rates[a, :, b] = blocks[:, :6]
+                self._stresslet_matrix[a, b] = blocks[:, 6]
+        self.pair_seconds += time.perf_counter() - started
+        self.pair_blocks += len(fibres) * (n - 1) + (n - len(fibres)) * len(fibres)
 
     def _factor(self) -> None:
         n = len(self._stresslet_matrix)

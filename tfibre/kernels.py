@@ -257,6 +257,106 @@ def _near_oseen_moments(t: ti.f64, q: ti.f64, half: ti.f64):
     return ti.Vector([i10, i11, x300, x301, x302, x310, x311, x312])
 
 
+@ti.func
+def _simpson_pair_sums(xa, pa, xb, pb, n_int: ti.i32, half: ti.f64, near_pairs: ti.i32):
+    """The double integrals (A00, A01, A10, A11) of one pair by Simpson's rule on alpha (n_int
+    intervals) and the inner integral on beta, and the pair's status (as far_pair_mobility)."""
+    inv8pi = 1.0 / (8.0 * 3.141592653589793)
+    step = 2.0 * half / n_int
+    eye = ti.Matrix.identity(ti.f64, 3)
+    pp = pb.outer_product(pb)
+    u0 = ti.Matrix.zero(ti.f64, 3, 3)
+    u1 = ti.Matrix.zero(ti.f64, 3, 3)
+    w0 = ti.Matrix.zero(ti.f64, 3, 3)
+    w1 = ti.Matrix.zero(ti.f64, 3, 3)
+    status = 0
+    for node in range(n_int + 1):
+        s = node * step - half
+        if node == n_int:
+            s = half
+        weight = 2.0
+        if node % 2 == 1:
+            weight = 4.0
+        if node == 0 or node == n_int:
+            weight = 1.0
+        weight *= step / 3.0
+        y = xa + s * pa - xb
+        radius = ti.sqrt(y.dot(y))
+        t = y.dot(pb)
+        i10, i11 = 0.0, 0.0
+        x300, x301, x302, x310, x311, x312 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        if radius < FAR_PAIR_RATIO * half:
+            cross = y.cross(pb)
+            q = cross.dot(cross)
+            if near_pairs == 0 or (q == 0.0 and ti.abs(t) <= half):
+                status = 1                   # not asked, or on the segment: the host decides
+            else:
+                near = _near_oseen_moments(t, q, half)
+                i10, i11 = near[0], near[1]
+                x300, x301, x302, x310, x311, x312 = near[2], near[3], near[4], near[5], near[6], near[7]
+        else:
+            x_cos = t / radius
+            z = half / radius
+            # Gegenbauer C_n^(1/2) (c1) and C_n^(3/2) (c3); sums e* (k = 0..3)
+            c1_prev, c1 = 0.0, 1.0
+            c3_prev, c3 = 0.0, 1.0
+            e10, e11 = 0.0, 0.0
+            e30, e31, e32, e33 = 0.0, 0.0, 0.0, 0.0
+            z_pow = 1.0
+            active = 1
+            for chunk in ti.static(range(FAR_PAIR_CHUNKS)):          # unrolled in chunks:
+                if active == 1:                                      # constant coefficients
+                    for slot in ti.static(range(FAR_PAIR_CHUNK)):
+                        n = ti.static(chunk * FAR_PAIR_CHUNK + slot)
+                        if ti.static(n == 1):
+                            c1_prev, c1 = c1, x_cos
+                            c3_prev, c3 = c3, 3.0 * x_cos
+                        elif ti.static(n > 1):
+                            c1_next = ti.static((2.0 * n - 1.0) / n) * x_cos * c1 - ti.static((n - 1.0) / n) * c1_prev
+                            c3_next = ti.static((2.0 * n + 1.0) / n) * x_cos * c3 - ti.static((n + 1.0) / n) * c3_prev
+                            c1_prev, c1 = c1, c1_next
+                            c3_prev, c3 = c3, c3_next
+                        r1 = c1 * z_pow
+                        r3 = c3 * z_pow
+                        if ti.static(n % 2 == 0):
+                            e10 += r1 * ti.static(1.0 / (n + 1))
+                            e30 += r3 * ti.static(1.0 / (n + 1))
+                            e32 += r3 * ti.static(1.0 / (n + 3))
+                        else:
+                            e11 += r1 * ti.static(1.0 / (n + 2))
+                            e31 += r3 * ti.static(1.0 / (n + 2))
+                            e33 += r3 * ti.static(1.0 / (n + 4))
+                        z_pow *= z
+                    # |C_m^(3/2)| <= (m + 1)(m + 2)/2: stop once every later term is below
+                    # FAR_PAIR_CUTOFF of the leading O(1) ones (tail < 2 FAR_PAIR_CUTOFF at z <= 1/4)
+                    last = ti.static((chunk + 1) * FAR_PAIR_CHUNK - 1)
+                    if ti.static(0.5 * (last + 2.0) * (last + 3.0)) * z_pow < FAR_PAIR_CUTOFF:
+                        active = 0
+            inv_r = 1.0 / radius
+            inv_r3 = inv_r * inv_r * inv_r
+            h2 = half * half
+            i10 = 2.0 * half * inv_r * e10
+            i11 = 2.0 * h2 * inv_r * e11
+            i30 = 2.0 * half * inv_r3 * e30
+            i31 = 2.0 * h2 * inv_r3 * e31
+            i32 = 2.0 * h2 * half * inv_r3 * e32
+            i33 = 2.0 * h2 * h2 * inv_r3 * e33
+            # X3[k][j] from I3 by the binomial theorem (s = u + t)
+            x300, x301, x302 = i30, i31 - t * i30, i32 - 2.0 * t * i31 + t * t * i30
+            x310, x311, x312 = i31, i32 - t * i31, i33 - 2.0 * t * i32 + t * t * i31
+        if status == 0:
+            nv = y - t * pb
+            nn = nv.outer_product(nv)
+            npn = nv.outer_product(pb) + pb.outer_product(nv)
+            a0 = (eye * i10 + nn * x300 - npn * x301 + pp * x302) * inv8pi
+            a1 = (eye * i11 + nn * x310 - npn * x311 + pp * x312) * inv8pi
+            u0 += weight * a0
+            u1 += weight * a1
+            w0 += (weight * s) * a0
+            w1 += (weight * s) * a1
+    return u0, u1, w0, w1, status
+
+
 @ti.kernel
 def far_pair_mobility(
     x_alpha: f64_2d,             # (M, 3) centres of the receiving fibres [L]
@@ -284,106 +384,13 @@ def far_pair_mobility(
     it is 0, or the node lies on beta itself (the integrals diverge), the pair
     gets out_status 1 and is left for the host to route.
     """
-    inv8pi = 1.0 / (8.0 * 3.141592653589793)
     half = 0.5 * length
     for m in range(x_alpha.shape[0]):
         xa = ti.Vector([x_alpha[m, 0], x_alpha[m, 1], x_alpha[m, 2]])
         pa = ti.Vector([p_alpha[m, 0], p_alpha[m, 1], p_alpha[m, 2]])
         xb = ti.Vector([x_beta[m, 0], x_beta[m, 1], x_beta[m, 2]])
         pb = ti.Vector([p_beta[m, 0], p_beta[m, 1], p_beta[m, 2]])
-        n_int = intervals[m]
-        step = 2.0 * half / n_int
-        eye = ti.Matrix.identity(ti.f64, 3)
-        pp = pb.outer_product(pb)
-        u0 = ti.Matrix.zero(ti.f64, 3, 3)
-        u1 = ti.Matrix.zero(ti.f64, 3, 3)
-        w0 = ti.Matrix.zero(ti.f64, 3, 3)
-        w1 = ti.Matrix.zero(ti.f64, 3, 3)
-        status = 0
-        for node in range(n_int + 1):
-            s = node * step - half
-            if node == n_int:
-                s = half
-            weight = 2.0
-            if node % 2 == 1:
-                weight = 4.0
-            if node == 0 or node == n_int:
-                weight = 1.0
-            weight *= step / 3.0
-            y = xa + s * pa - xb
-            radius = ti.sqrt(y.dot(y))
-            t = y.dot(pb)
-            i10, i11 = 0.0, 0.0
-            x300, x301, x302, x310, x311, x312 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-            if radius < FAR_PAIR_RATIO * half:
-                cross = y.cross(pb)
-                q = cross.dot(cross)
-                if near_pairs == 0 or (q == 0.0 and ti.abs(t) <= half):
-                    status = 1                   # not asked, or on the segment: the host decides
-                else:
-                    near = _near_oseen_moments(t, q, half)
-                    i10, i11 = near[0], near[1]
-                    x300, x301, x302, x310, x311, x312 = near[2], near[3], near[4], near[5], near[6], near[7]
-            else:
-                x_cos = t / radius
-                z = half / radius
-                # Gegenbauer C_n^(1/2) (c1) and C_n^(3/2) (c3); sums e* (k = 0..3)
-                c1_prev, c1 = 0.0, 1.0
-                c3_prev, c3 = 0.0, 1.0
-                e10, e11 = 0.0, 0.0
-                e30, e31, e32, e33 = 0.0, 0.0, 0.0, 0.0
-                z_pow = 1.0
-                active = 1
-                for chunk in ti.static(range(FAR_PAIR_CHUNKS)):          # unrolled in chunks:
-                    if active == 1:                                      # constant coefficients
-                        for slot in ti.static(range(FAR_PAIR_CHUNK)):
-                            n = ti.static(chunk * FAR_PAIR_CHUNK + slot)
-                            if ti.static(n == 1):
-                                c1_prev, c1 = c1, x_cos
-                                c3_prev, c3 = c3, 3.0 * x_cos
-                            elif ti.static(n > 1):
-                                c1_next = ti.static((2.0 * n - 1.0) / n) * x_cos * c1 - ti.static((n - 1.0) / n) * c1_prev
-                                c3_next = ti.static((2.0 * n + 1.0) / n) * x_cos * c3 - ti.static((n + 1.0) / n) * c3_prev
-                                c1_prev, c1 = c1, c1_next
-                                c3_prev, c3 = c3, c3_next
-                            r1 = c1 * z_pow
-                            r3 = c3 * z_pow
-                            if ti.static(n % 2 == 0):
-                                e10 += r1 * ti.static(1.0 / (n + 1))
-                                e30 += r3 * ti.static(1.0 / (n + 1))
-                                e32 += r3 * ti.static(1.0 / (n + 3))
-                            else:
-                                e11 += r1 * ti.static(1.0 / (n + 2))
-                                e31 += r3 * ti.static(1.0 / (n + 2))
-                                e33 += r3 * ti.static(1.0 / (n + 4))
-                            z_pow *= z
-                        # |C_m^(3/2)| <= (m + 1)(m + 2)/2: stop once every later term is below
-                        # FAR_PAIR_CUTOFF of the leading O(1) ones (tail < 2 FAR_PAIR_CUTOFF at z <= 1/4)
-                        last = ti.static((chunk + 1) * FAR_PAIR_CHUNK - 1)
-                        if ti.static(0.5 * (last + 2.0) * (last + 3.0)) * z_pow < FAR_PAIR_CUTOFF:
-                            active = 0
-                inv_r = 1.0 / radius
-                inv_r3 = inv_r * inv_r * inv_r
-                h2 = half * half
-                i10 = 2.0 * half * inv_r * e10
-                i11 = 2.0 * h2 * inv_r * e11
-                i30 = 2.0 * half * inv_r3 * e30
-                i31 = 2.0 * h2 * inv_r3 * e31
-                i32 = 2.0 * h2 * half * inv_r3 * e32
-                i33 = 2.0 * h2 * h2 * inv_r3 * e33
-                # X3[k][j] from I3 by the binomial theorem (s = u + t)
-                x300, x301, x302 = i30, i31 - t * i30, i32 - 2.0 * t * i31 + t * t * i30
-                x310, x311, x312 = i31, i32 - t * i31, i33 - 2.0 * t * i32 + t * t * i31
-            if status == 0:
-                nv = y - t * pb
-                nn = nv.outer_product(nv)
-                npn = nv.outer_product(pb) + pb.outer_product(nv)
-                a0 = (eye * i10 + nn * x300 - npn * x301 + pp * x302) * inv8pi
-                a1 = (eye * i11 + nn * x310 - npn * x311 + pp * x312) * inv8pi
-                u0 += weight * a0
-                u1 += weight * a1
-                w0 += (weight * s) * a0
-                w1 += (weight * s) * a1
+        u0, u1, w0, w1, status = _simpson_pair_sums(xa, pa, xb, pb, intervals[m], half, near_pairs)
         out_status[m] = status
         if status == 0:
             block = _mobility_block(pa, pb, u0, u1, w0, w1, length)
@@ -435,6 +442,31 @@ def _mobility_block(pa, pb, a00, a01, a10, a11, length: ti.f64):
     return block
 
 
+@ti.func
+def _multipole_sums(xa, pa, xb, pb, length: ti.f64):
+    """The double integrals (A00, A01, A10, A11) of one pair to leading order in L/|R| (as
+    point_multipole_mobility)."""
+    inv8pi = 1.0 / (8.0 * 3.141592653589793)
+    second = length * length * length / 12.0
+    y = xa - xb
+    inv_r = 1.0 / ti.sqrt(y.dot(y))
+    inv_r3 = inv_r * inv_r * inv_r
+    inv_r5 = inv_r3 * inv_r * inv_r
+    inv_r7 = inv_r5 * inv_r * inv_r
+    eye = ti.Matrix.identity(ti.f64, 3)
+    yy = y.outer_product(y)
+    ya, yb, ab = y.dot(pa), y.dot(pb), pa.dot(pb)
+    sym_by = pb.outer_product(y) + y.outer_product(pb)
+    sym_ay = pa.outer_product(y) + y.outer_product(pa)
+    oseen = (eye * inv_r + yy * inv_r3) * inv8pi
+    grad_b = ((sym_by - eye * yb) * inv_r3 - 3.0 * yy * yb * inv_r5) * inv8pi
+    grad_a = ((sym_ay - eye * ya) * inv_r3 - 3.0 * yy * ya * inv_r5) * inv8pi
+    second_ab = (-eye * (ab * inv_r3 - 3.0 * ya * yb * inv_r5)
+                 + (pb.outer_product(pa) + pa.outer_product(pb)) * inv_r3 - 3.0 * sym_by * ya * inv_r5
+                 - 3.0 * (sym_ay * yb + yy * ab) * inv_r5 + 15.0 * yy * ya * yb * inv_r7) * inv8pi
+    return length * length * oseen, -length * second * grad_b, length * second * grad_a, -second * second * second_ab
+
+
 @ti.kernel
 def point_multipole_mobility(
     x_alpha: f64_2d,             # (M, 3) centres of the receiving fibres [L]
@@ -448,29 +480,13 @@ def point_multipole_mobility(
     """hydro.point_multipole_mobility: the pair blocks to leading order in L/|R|, from the
     Oseen tensor J and its derivatives (p . nabla) J, (q . nabla)(p . nabla) J at R = x_alpha -
     x_beta (hydro.oseen_gradient, hydro.oseen_second_gradient)."""
-    inv8pi = 1.0 / (8.0 * 3.141592653589793)
-    second = length * length * length / 12.0
     for m in range(x_alpha.shape[0]):
+        xa = ti.Vector([x_alpha[m, 0], x_alpha[m, 1], x_alpha[m, 2]])
         pa = ti.Vector([p_alpha[m, 0], p_alpha[m, 1], p_alpha[m, 2]])
+        xb = ti.Vector([x_beta[m, 0], x_beta[m, 1], x_beta[m, 2]])
         pb = ti.Vector([p_beta[m, 0], p_beta[m, 1], p_beta[m, 2]])
-        y = ti.Vector([x_alpha[m, 0] - x_beta[m, 0], x_alpha[m, 1] - x_beta[m, 1], x_alpha[m, 2] - x_beta[m, 2]])
-        inv_r = 1.0 / ti.sqrt(y.dot(y))
-        inv_r3 = inv_r * inv_r * inv_r
-        inv_r5 = inv_r3 * inv_r * inv_r
-        inv_r7 = inv_r5 * inv_r * inv_r
-        eye = ti.Matrix.identity(ti.f64, 3)
-        yy = y.outer_product(y)
-        ya, yb, ab = y.dot(pa), y.dot(pb), pa.dot(pb)
-        sym_by = pb.outer_product(y) + y.outer_product(pb)
-        sym_ay = pa.outer_product(y) + y.outer_product(pa)
-        oseen = (eye * inv_r + yy * inv_r3) * inv8pi
-        grad_b = ((sym_by - eye * yb) * inv_r3 - 3.0 * yy * yb * inv_r5) * inv8pi
-        grad_a = ((sym_ay - eye * ya) * inv_r3 - 3.0 * yy * ya * inv_r5) * inv8pi
-        second_ab = (-eye * (ab * inv_r3 - 3.0 * ya * yb * inv_r5)
-                     + (pb.outer_product(pa) + pa.outer_product(pb)) * inv_r3 - 3.0 * sym_by * ya * inv_r5
-                     - 3.0 * (sym_ay * yb + yy * ab) * inv_r5 + 15.0 * yy * ya * yb * inv_r7) * inv8pi
-        block = _mobility_block(pa, pb, length * length * oseen, -length * second * grad_b,
-                                length * second * grad_a, -second * second * second_ab, length)
+        a00, a01, a10, a11 = _multipole_sums(xa, pa, xb, pb, length)
+        block = _mobility_block(pa, pb, a00, a01, a10, a11, length)
         _store_block(out_mobility, m, block, first_column)
 
 
@@ -512,3 +528,95 @@ def far_pair_mobility_blocks(x_alpha, p_alpha, x_beta, p_beta, intervals, length
         far_pair_mobility(xa, pa, xb, pb, counts, float(length), int(bool(near)), int(first_column), blocks,
                           status)
     return blocks, status
+
+
+@ti.kernel
+def stresslet_pair_columns(
+    centres: f64_2d,             # (N, 3) fibre centres [L]
+    directions: f64_2d,          # (N, 3) unit directions
+    rows: i32_1d,                # (R,) the fibres whose row and column are computed
+    in_rows: i32_1d,             # (N,) 1 for a fibre of `rows`, else 0
+    intervals_near: ti.i32,      # Simpson intervals for centres at most near_distance apart
+    intervals_far: ti.i32,       # and beyond
+    near_distance: ti.f64,       # [L]
+    far_distance: ti.f64,        # [L] centres further apart are point multipoles (0: none)
+    length: ti.f64,              # fibre length L [L]
+    out_rates: f64_3d,           # (N, 6, N) (U, omega) of alpha per unit stresslet of beta, written in place
+    out_matrix: f64_2d,          # (N, N) the stretching rate E of alpha per unit stresslet of beta, in place
+    out_status: i32_2d,          # (2 R, N) per pair: 0 written, 1 left for the host (as far_pair_mobility), -1 not a pair
+):
+    """The stresslet columns (column 6 of hydro.pair_mobility, outer="simpson") of every
+    ordered pair with a fibre of `rows` in either place, written straight into the stresslet
+    arrays of hydro.Hydrodynamic: the row pass (r, j) takes alpha = rows[r] and every beta = j
+    != alpha, the column pass (R + r, j) alpha = j for every j not in `rows` and beta =
+    rows[r], so no entry is written twice. The interval count follows hydro._interval_counts
+    (near when |x_alpha - x_beta| <= near_distance), the far-field multipoles
+    hydro._blocks_for_pairs; the graded pairs of outer="auto" are the host's (it overwrites
+    them). The same arithmetic as far_pair_mobility and point_multipole_mobility (shared
+    ti.funcs); compiled in another kernel, the sums round differently in the last digit
+    (1e-16 relative, tests/test_hydro_engine.py)."""
+    half = 0.5 * length
+    count = rows.shape[0]
+    for slot, j in ti.ndrange(2 * count, centres.shape[0]):
+        r = slot % count
+        alpha, beta = rows[r], j
+        if slot >= count:
+            alpha, beta = j, rows[r]
+        status = -1
+        if alpha != beta and (slot < count or in_rows[j] == 0):
+            xa = ti.Vector([centres[alpha, 0], centres[alpha, 1], centres[alpha, 2]])
+            pa = ti.Vector([directions[alpha, 0], directions[alpha, 1], directions[alpha, 2]])
+            xb = ti.Vector([centres[beta, 0], centres[beta, 1], centres[beta, 2]])
+            pb = ti.Vector([directions[beta, 0], directions[beta, 1], directions[beta, 2]])
+            d = xa - xb
+            squared = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+            a00 = ti.Matrix.zero(ti.f64, 3, 3)
+            a01 = ti.Matrix.zero(ti.f64, 3, 3)
+            a10 = ti.Matrix.zero(ti.f64, 3, 3)
+            a11 = ti.Matrix.zero(ti.f64, 3, 3)
+            if far_distance > 0.0 and squared > far_distance * far_distance:
+                a00, a01, a10, a11 = _multipole_sums(xa, pa, xb, pb, length)
+                status = 0
+            else:
+                n_int = intervals_near
+                if ti.sqrt(squared) > near_distance:
+                    n_int = intervals_far
+                a00, a01, a10, a11, status = _simpson_pair_sums(xa, pa, xb, pb, n_int, half, 1)
+            if status == 0:
+                block = _mobility_block(pa, pb, a00, a01, a10, a11, length)
+                for c in ti.static(range(6)):
+                    out_rates[alpha, c, beta] = block[c, 6]
+                out_matrix[alpha, beta] = block[6, 6]
+        out_status[slot, j] = status
+
+
+def stresslet_pair_columns_into(centres, directions, rows, intervals, near_distance: float, far_distance: float,
+                                out_rates, out_matrix, length: float = 1.0):
+    """Host wrapper of ``stresslet_pair_columns``: writes into `out_rates` (N, 6, N) and
+    `out_matrix` (N, N) (C-contiguous float64, passed to the kernel without a copy) and returns
+    the pairs the kernel left, as (alpha, beta) index arrays: those with a Simpson node on the
+    other fibre (hydro routes them to NumPy)."""
+    import numpy as np
+
+    ensure_taichi()
+    for name, array in (("out_rates", out_rates), ("out_matrix", out_matrix)):
+        if array.dtype != np.float64 or not array.flags.c_contiguous:
+            raise ValueError(f"{name} must be C-contiguous float64 (written in place)")
+    x = np.ascontiguousarray(centres, dtype=np.float64)
+    p = np.ascontiguousarray(directions, dtype=np.float64)
+    rows = np.ascontiguousarray(rows, dtype=np.int32)
+    n = len(x)
+    in_rows = np.zeros(n, dtype=np.int32)
+    in_rows[rows] = 1
+    status = np.empty((2 * len(rows), n), dtype=np.int32)
+    near, far = (int(v) for v in intervals)
+    if len(rows) and n > 1:
+        stresslet_pair_columns(x, p, rows, in_rows, near, far, float(near_distance), float(far_distance),
+                               float(length), out_rates, out_matrix, status)
+    else:
+        status.fill(-1)
+    slot, j = np.nonzero(status == 1)
+    first = slot < len(rows)
+    alpha = np.where(first, rows[slot % max(len(rows), 1)], j)
+    beta = np.where(first, j, rows[slot % max(len(rows), 1)])
+    return alpha.astype(np.int64), beta.astype(np.int64)
