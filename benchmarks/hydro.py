@@ -51,6 +51,9 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, nargs="+", default=[10_000, 100_000])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--suspensions", type=int, nargs="*", default=[500, 2000, 10000])
+    parser.add_argument("--peak", type=float, default=2 * 2.6 * 32,
+                        help="the CPU's double-precision peak [GFLOP/s] (default: 2 cores x 2.6 GHz x 32 flop/cycle, "
+                        "AVX-512 with two FMA units)")
     args = parser.parse_args()
 
     start = time.perf_counter()
@@ -75,7 +78,7 @@ def main() -> None:
         print(f"| {count:,} | {t_numpy:.3f} | {t_taichi:.4f} | {count / t_numpy:.3g} | {count / t_taichi:.3g} "
               f"| {t_numpy / t_taichi:.1f}x | {int(status.sum())} | {diff:.1e} |")
     if args.suspensions:
-        suspension_table(args.suspensions)
+        suspension_table(args.suspensions, peak=args.peak)
 
 
 def suspension(count: int, seed: int = 0):
@@ -87,36 +90,74 @@ def suspension(count: int, seed: int = 0):
     return centres, directions
 
 
-def suspension_table(sizes, sample: int = 20_000) -> None:
+def series_terms(radius: np.ndarray) -> np.ndarray:
+    """Gegenbauer terms the kernel sums at Simpson nodes `radius` [L] from the other centre
+    (kernels.far_pair_mobility's cutoff, tested per chunk of FAR_PAIR_CHUNK terms)."""
+    z = 0.5 / radius
+    terms = np.full(radius.shape, kernels.FAR_PAIR_CHUNK * kernels.FAR_PAIR_CHUNKS)
+    for chunk in range(kernels.FAR_PAIR_CHUNKS - 1, -1, -1):
+        last = (chunk + 1) * kernels.FAR_PAIR_CHUNK - 1
+        bound = 0.5 * (last + 2.0) * (last + 3.0) * z ** (last + 1)
+        terms = np.where(bound < kernels.FAR_PAIR_CUTOFF, (chunk + 1) * kernels.FAR_PAIR_CHUNK, terms)
+    return terms
+
+
+FLOPS_PER_TERM = 17      # one unrolled series term: two recurrences (4 each), two scalings, three sums, z^n
+FLOPS_FAR_NODE = 130     # a far node besides its terms: the point, its radius and projections, I and X
+                         # from the sums, and the inner integrals' n n, n p + p n, p p combinations it needs
+FLOPS_NEAR_NODE = 180    # a near node: the closed form (_near_oseen_moments: 2 roots, a log, ~90 flops) and
+                         # the same combinations
+FLOPS_STRESSLET_PAIR = 60  # the stresslet column of the 7 x 7 assembly (A01 p_b, A11 p_b and their products)
+
+
+def stresslet_flops(x: np.ndarray, p: np.ndarray, sample: int = 200_000, seed: int = 2) -> float:
+    """Estimated floating-point operations per ordered pair of the stresslet-column kernel
+    (kernels.stresslet_pair_columns), from a count of its loop body (the constants above:
+    adds and multiplies, a division, root or log as one) over a random sample of the pairs:
+    the terms each Simpson node's series needs and whether it is near (closed form)."""
+    rng = np.random.default_rng(seed)
+    a = rng.integers(0, len(x), sample)
+    b = (a + rng.integers(1, len(x), sample)) % len(x)
+    counts = hydro._interval_counts(x[a], x[b], hydro.PAPER_INTERVALS, 1.0)
+    total = 0.0
+    for count in np.unique(counts):
+        pick = counts == count
+        s = np.linspace(-0.5, 0.5, count + 1)
+        radius = np.linalg.norm(x[a[pick], None, :] + s[None, :, None] * p[a[pick], None, :] - x[b[pick], None, :],
+                                axis=2)
+        near = radius < kernels.FAR_PAIR_RATIO * 0.5
+        far_terms = np.where(near, 0, series_terms(np.maximum(radius, 1e-300)))
+        total += np.sum(np.where(near, FLOPS_NEAR_NODE, FLOPS_FAR_NODE + FLOPS_PER_TERM * far_terms))
+        total += FLOPS_STRESSLET_PAIR * np.count_nonzero(pick)
+    return total / sample
+
+
+def suspension_table(sizes, sample: int = 20_000, peak: float = 0.0) -> None:
+    """What the engine computes per configuration at the paper's accuracy: the stresslet columns
+    of every ordered pair of N fibres (Hydrodynamic._pair_integrals for all fibres: the in-place
+    kernel, then the graded pairs in NumPy), against the NumPy reference on a sample."""
     print()
-    print("| fibres N | ordered pairs | graded (NumPy) | Taichi route [s] | Taichi route [pairs/s] | "
-          "NumPy reference [pairs/s] (sample) | ratio |")
-    print("|---:|---:|---:|---:|---:|---:|---:|")
+    print("| fibres N | ordered pairs | kernel route, all pairs [s] | [pairs/s] | est. flop / pair | est. GFLOP/s "
+          f"| of peak ({peak:.0f} GFLOP/s) | NumPy reference [pairs/s] (sample) | ratio |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for count in sizes:
         x, p = suspension(count, seed=count)
-        chunk = max(1, 200_000 // count)
+        mobility = hydro.Hydrodynamic(20.0, 0.5, count)
         start = time.perf_counter()
-        graded = 0
-        for first in range(0, count, chunk):
-            beta = np.arange(first, min(count, first + chunk))
-            a = np.repeat(np.arange(count), len(beta))
-            b = np.tile(beta, count)
-            off = a != b
-            a, b = a[off], b[off]
-            hydro._blocks_for_pairs(x[a], p[a], x[b], p[b], hydro.PAPER_INTERVALS, 1.0, "auto", True)
-            close = np.einsum("ij,ij->i", x[a] - x[b], x[a] - x[b]) < 1.1 ** 2
-            graded += int(np.count_nonzero(hydro.segment_closest_points(x[a][close], p[a][close], x[b][close],
-                                                                        p[b][close], 0.5)[2] < hydro.GRADED_GAP))
+        mobility._pair_integrals(x, p, np.arange(count), factor=False)
         taichi = time.perf_counter() - start
+        del mobility
         pairs = count * (count - 1)
+        flops = stresslet_flops(x, p)
+        rate = pairs / taichi
         rng = np.random.default_rng(1)
         a = rng.integers(0, count, sample)
         b = (a + rng.integers(1, count, sample)) % count
         start = time.perf_counter()
-        hydro.pair_mobility(x[a], p[a], x[b], p[b], hydro.PAPER_INTERVALS, outer="auto")
+        hydro._blocks_for_pairs(x[a], p[a], x[b], p[b], hydro.PAPER_INTERVALS, 1.0, "auto", False, first_column=6)
         numpy_rate = sample / (time.perf_counter() - start)
-        print(f"| {count:,} | {pairs:,} | {graded:,} | {taichi:.2f} | {pairs / taichi:.3g} | {numpy_rate:.3g} | "
-              f"{pairs / taichi / numpy_rate:.1f}x |")
+        print(f"| {count:,} | {pairs:,} | {taichi:.2f} | {rate:.3g} | {flops:.0f} | {rate * flops / 1e9:.1f} | "
+              f"{100 * rate * flops / 1e9 / peak:.0f} % | {numpy_rate:.3g} | {rate / numpy_rate:.1f}x |")
 
 
 if __name__ == "__main__":

@@ -1,9 +1,11 @@
 """The paper's figures: tables (markdown + CSV) and PNG plots (all but fig5 without hydrodynamics).
 
-    python demos/figures.py fig5|fig6|fig9|fig10|fig11|fig13|fig14|fig18|fig19|mono_small|all [--quick] [--realizations N] [--max-sigma S]
+    python demos/figures.py fig3|fig5|fig6|fig9|fig10|fig11|fig13|fig14|fig18|fig19|mono_small|all [--quick] [--realizations N] [--max-sigma S]
                             [--max-concentration C]
                             [--workers N] [--scheduler tcp://host:8786] [--out demos/results]
 
+fig3   the entrance transient: the sphere's mean speed over the first 16 L at nL^3 = 1.2, with and
+       without hydrodynamics (6 x 6 x 24); paper: e-folding distance 3.8 L without, a dip and a rise with.
 fig5   with hydrodynamics: C_d - 1 (Fig. 5) and contacting fibres (Fig. 7) against nL^3 = 0.25-1 at
        sigma = 0.5 and 1.0 (6 x 6 x 64), with and without hydrodynamics, and vertical fibres (Fig. 8);
        paper: 0.044 nL^3, 0.5 nL^3 contacting, 0.013 nL^3 vertical.
@@ -43,6 +45,7 @@ Outputs (--out, default demos/results): FIG.md, FIG.csv, FIG.png, or FIG-quick.*
 from __future__ import annotations
 
 import argparse
+import csv
 import math
 import os
 import sys
@@ -211,6 +214,87 @@ def fig14_uses() -> list:
     return [Use(low, None, pick, 8), Use(high, None, pick, 4), Use(split, None, lambda v: True, 8)]
 
 
+FIG3_COLUMN = (6.0, 24.0)         # [L] width (= depth) and height of Fig. 3's column: the first 16 L of the fall
+PAPER_FIG3 = 3.8                  # entrance length without hydrodynamics at nL^3 = 1.2 [L] (Fig. 3)
+
+
+def fig3_uses() -> list:
+    """Fig. 3: the sphere's mean speed over the first 16 L of its fall at nL^3 = 1.2, with and
+    without hydrodynamics (sigma = 0.5, r = 20, the Fig. 5 column's 6 x 6 cross-section, 24 L
+    high: only the first 16 L are plotted, so the 64 L column's other 40 L would only cost time
+    in the hydrodynamic runs)."""
+    keys = scene_keys(0.5, 1.2, **{"column.width": FIG3_COLUMN[0], "column.depth": FIG3_COLUMN[0],
+                                   "column.height": FIG3_COLUMN[1], "numerics.hydro_refresh": FIG5_REFRESH})
+    del keys["physics.hydrodynamics"]                          # a grid key here
+    group = Group("fig3", keys, {"physics.hydrodynamics": [False, True]}, 25,
+                  f"Fig. 3: the entrance transient, nL^3 = 1.2, sigma = 0.5, r = 20, 6 x 6 x {FIG3_COLUMN[1]:g}, "
+                  f"with and without hydrodynamics (numerics.hydro_refresh = {FIG5_REFRESH:g}).")
+    return [Use(group, None, lambda v: True, 8)]
+
+
+def fig3(args, run, rows):
+    """Mean speed against depth over the first 16 L, with the entrance-length fit (Fig. 3)."""
+    from tfibre.observables import ENTRANCE_FIT_DEPTH, entrance_speed
+
+    plt = pyplot()
+    (sweep,) = run.sweeps
+    profiles = {}
+    with open(os.path.join(sweep.output, "profiles.csv"), newline="", encoding="utf-8") as stream:
+        for line in csv.DictReader(stream):
+            key = line["physics.hydrodynamics"] in ("True", "true", "1")
+            profiles.setdefault(key, []).append([float(line[k]) if line[k] else math.nan
+                                                 for k in ("depth", "mean_speed", "mean_speed_ci90")])
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    md = header("Fig. 3: the sphere's mean speed over the first 16 L (nL^3 = 1.2, sigma = 0.5, r = 20)", args, run,
+                rows, cost_estimate(run.every, rows, lambda sc: sc["fibres"]["concentration"]), "fig3",
+                f"Column 6 x 6 x {FIG3_COLUMN[1]:g} (the paper's cross-section; only the first 16 L are used). "
+                f"Hydrodynamic runs with numerics.hydro_refresh = {FIG5_REFRESH:g}. Mean speed per 0.5 L depth bin "
+                "over the completed realizations (90 % Student-t intervals); entrance length l from the fit "
+                f"U = U_inf + (1 - U_inf) exp(-z/l) over z <= {ENTRANCE_FIT_DEPTH:g} L, its 90 % interval by "
+                "the jackknife over realizations.")
+    md += ["| hydrodynamics | completed/total | entrance length l [L] | U_inf [U0] | speed at 2 L | at 6 L | at 10 L "
+           "| at 15.75 L | minimum speed (depth) | C_d (window 10-19 L) | wall s / realization |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
+    csv_rows = []
+    for r in sorted(rows, key=lambda r: bool(value(r, "physics.hydrodynamics"))):
+        hi = bool(value(r, "physics.hydrodynamics"))
+        p = r["point"]
+        table = np.array(sorted(profiles.get(hi, [])))
+        table = table[table[:, 0] <= ENTRANCE_FIT_DEPTH] if len(table) else np.zeros((0, 3))
+        at = lambda z: fmt(*table[np.argmin(np.abs(table[:, 0] - z)), 1:], 3) if len(table) else "-"
+        low = int(np.nanargmin(table[:, 1])) if len(table) else None
+        label = "with hydrodynamics" if hi else "without hydrodynamics"
+        if len(table):
+            ax.errorbar(table[:, 0], table[:, 1], yerr=table[:, 2], fmt="+" if hi else "D", ms=4, capsize=2,
+                        color="tab:red" if hi else "tab:blue", label=f"tfibre, {label} (90 % CI)")
+        if math.isfinite(p["entrance_length"]):
+            z = np.linspace(0.0, ENTRANCE_FIT_DEPTH, 100)
+            ax.plot(z, entrance_speed(z, p["entrance_speed_far"], p["entrance_length"]), "-", lw=0.8,
+                    color="tab:red" if hi else "tab:blue", label=f"fit, l = {p['entrance_length']:.2f} L")
+        minimum = f"{table[low, 1]:.3f} ({table[low, 0]:g} L)" if low is not None else "-"
+        wall = np.mean(r["walls"]) if r["walls"] else math.nan
+        md.append(f"| {'yes' if hi else 'no'} | {int(p['completed'])}/{int(p['realizations'])} | "
+                  f"{fmt(p['entrance_length'], p['entrance_length_ci90'], 3)} | {p['entrance_speed_far']:.3f} | "
+                  f"{at(2.0)} | {at(6.0)} | {at(10.0)} | {at(15.75)} | {minimum} | "
+                  f"{fmt(p['drag_coefficient'], p['drag_coefficient_ci90'], 4)} | {wall:.0f} |")
+        csv_rows += [[int(hi), *row] for row in table]
+    paper_z = np.linspace(0.0, ENTRANCE_FIT_DEPTH, 100)
+    ax.plot(paper_z, np.exp(-paper_z / PAPER_FIG3), "--", color="0.4", lw=0.8,
+            label=f"paper: e-folding {PAPER_FIG3} L (decay shape only)")
+    md += ["", f"Paper (Fig. 3, 25 realizations): without hydrodynamics an exponential decay from U0 with an "
+           f"e-folding distance of {PAPER_FIG3} L; with them the speed first decreases, then rises again as the "
+           "sphere's disturbance clears fibres from below it. (The paper's dashed curve is drawn here as "
+           "exp(-z/3.8) only to show the decay rate: its level is the paper's, whose speeds are lower.)"]
+    ax.set_xlabel("depth below the column top z / L")
+    ax.set_ylabel("mean speed U / U$_0$")
+    ax.set_xlim(0.0, ENTRANCE_FIT_DEPTH)
+    ax.set_title("Fig. 3: nL$^3$ = 1.2, σ = 0.5 L, r = 20" + suffix(args, rows), fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return md, ["hydrodynamics", "depth", "mean_speed", "mean_speed_ci90"], csv_rows, fig
+
+
 def fig5_uses() -> list:
     """Figs. 5, 7 and 8 with hydrodynamics (6 x 6 x 64, the paper's column), against the same
     without; sigma = 1.0 L too (the hypothesis that the paper's contact geometry took sigma as
@@ -334,10 +418,10 @@ def cost_estimate(uses: list, rows: list, axis) -> tuple[float, bool]:
     """Rough core-seconds of the full figure: each full point costs the mean wall time per
     realization of the measured point nearest in log(axis) (same group kind); True when some
     points lie outside the measured range (then the estimate is a lower bound)."""
-    measured = [(axis(r["scene"]), np.mean(r["walls"])) for r in rows if r["walls"]]
+    hydrodynamic = lambda scene: bool(scene["physics"]["hydrodynamics"])
+    measured = [(axis(r["scene"]), np.mean(r["walls"]), hydrodynamic(r["scene"])) for r in rows if r["walls"]]
     if not measured:
         return math.nan, True
-    xs = np.log([m[0] for m in measured])
     total, outside = 0.0, False
     for use in uses:
         (sweep,) = load_groups([use.group.path])
@@ -347,9 +431,11 @@ def cost_estimate(uses: list, rows: list, axis) -> tuple[float, bool]:
                 continue
             job = next(j for j in sweep.jobs if j.point == index)
             x = axis(job.scene)
-            nearest = int(np.argmin(np.abs(xs - math.log(x))))
-            outside |= x > 1.01 * max(m[0] for m in measured)
-            total += measured[nearest][1] * use.group.realizations
+            # the nearest measured point with the same physics (hydrodynamic runs cost 100 times more)
+            alike = [m for m in measured if m[2] == hydrodynamic(job.scene)] or measured
+            nearest = min(alike, key=lambda m: abs(math.log(m[0]) - math.log(x)))
+            outside |= x > 1.01 * max(m[0] for m in alike)
+            total += nearest[1] * use.group.realizations
     return total, outside
 
 
@@ -920,6 +1006,7 @@ def mono_small(args, run, rows):
 
 
 FIGURES = {
+    "fig3": (fig3_uses, fig3),
     "fig5": (fig5_uses, fig5),
     "fig6": (fig6_uses, fig6),
     "fig9": (fig9_uses, lambda a, r, rows: sigma_figure(a, r, rows, 0.6, "fig9", 9)),

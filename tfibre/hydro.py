@@ -1152,10 +1152,11 @@ class Hydrodynamic:
         self._sphere_to_fibre = np.concatenate([h0, omega, stretch], axis=1)
         self._fibre_to_sphere = np.transpose(self._sphere_to_fibre, (0, 2, 1)).copy()
 
-    def _pair_integrals(self, x, p, fibres: np.ndarray) -> None:
+    def _pair_integrals(self, x, p, fibres: np.ndarray, factor: bool = True) -> None:
         """Stresslet columns of the ordered pairs with a fibre of `fibres` (sorted)
         in either place, at the current configuration; all pairs when `fibres` is everyone,
-        and then the stresslet block is factored again."""
+        and then the stresslet block is factored again (unless `factor` is False: a benchmark
+        of the pair integrals alone)."""
         n = len(x)
         everyone = len(fibres) == n
         if everyone:
@@ -1171,7 +1172,7 @@ class Hydrodynamic:
             self._pair_columns_in_place(x, p, fibres)
         else:
             self._pair_columns_by_batch(x, p, fibres)
-        if everyone or self._stresslet_factor is None:
+        if factor and (everyone or self._stresslet_factor is None):
             self._factor()
 
     def _pair_columns_by_batch(self, x, p, fibres: np.ndarray) -> None:
