@@ -1,6 +1,6 @@
 """The paper's figures: tables (markdown + CSV) and PNG plots (all but fig5 without hydrodynamics).
 
-    python demos/figures.py fig3|fig5|fig6|fig9|fig10|fig11|fig13|fig14|fig18|fig19|mono_small|all [--quick] [--realizations N] [--max-sigma S]
+    python demos/figures.py fig3|fig5|fig6|fig9|fig10|fig11|fig13|fig13_hi|fig14|fig18|fig19|mono_small|all [--quick] [--realizations N] [--max-sigma S]
                             [--max-concentration C]
                             [--workers N] [--scheduler tcp://host:8786] [--out demos/results]
 
@@ -24,6 +24,7 @@ fig18  monolayer (section 7): C_d against nL^2 = 1-6 at sigma = 0.4 (8 x 32 plan
 fig19  monolayer: C_d against sigma = 0.2-0.8 at nL^2 = 2; paper: independent of sigma.
 mono_small  the monolayer's small-sphere limit (7.5), C_d - 1 = (nL^2/pi) log(L/sigma) + O(1), nL^2 = 0.5,
        sigma = 0.05-0.2, r = 100, free and pinned fibres.
+fig13_hi  the same with and without hydrodynamics at nL^3 = 0.5 and 1 (6 x 6 x 32).
 fig13  D_h and D_v of a sigma = 0.2 sphere against nL^3 (scaled by U_s sigma), against
        tfibre.theory.small_sphere_diffusivities (fixed fibres) and the paper's lines (which
        include hydrodynamics: D_v = 0.01 nL^3 U_s sigma, D_h = 0.002 nL^3 U_s sigma).
@@ -195,6 +196,73 @@ def fig13_uses() -> list:
                   "Fig. 13: sigma = 0.2, r = 20, 8 x 8 x 64, no hydrodynamics; D_h, D_v.")
     quick = {0.5, 1.0, 2.0, 5.0}
     return [Use(group, None, lambda v: v["fibres.concentration"] in quick, 8)]
+
+
+FIG13_HI_COLUMN = (6.0, 32.0)     # [L] Fig. 13 with hydrodynamics: 6 x 6 cross-section (Fig. 5's), 32 L high
+
+
+def fig13_hi_uses() -> list:
+    """Fig. 13 with hydrodynamics: D_h, D_v of a sigma = 0.2 sphere at nL^3 = 0.5 and 1, with and
+    without hydrodynamics in the same 6 x 6 x 32 column (the 8 x 8 x 64 column of the
+    contact-only Fig. 13 has 4,096 fibres at nL^3 = 1 and 6,400 steps of 0.01: about an hour
+    per hydrodynamic realization here)."""
+    keys = scene_keys(0.2, None, **{"column.width": FIG13_HI_COLUMN[0], "column.depth": FIG13_HI_COLUMN[0],
+                                    "column.height": FIG13_HI_COLUMN[1], "numerics.hydro_refresh": FIG5_REFRESH})
+    del keys["physics.hydrodynamics"]
+    group = Group("fig13-hi-s0.2", keys, {"fibres.concentration": [0.5, 1.0], "physics.hydrodynamics": [False, True]},
+                  25, f"Fig. 13 with hydrodynamics: sigma = 0.2, r = 20, 6 x 6 x {FIG13_HI_COLUMN[1]:g}, "
+                  f"numerics.hydro_refresh = {FIG5_REFRESH:g}; D_h, D_v.")
+    return [Use(group, None, lambda v: v["fibres.concentration"] == 1.0, 4)]
+
+
+def fig13_hi(args, run, rows):
+    """D_h and D_v scaled by U_s sigma with and without hydrodynamics, against the paper's lines."""
+    plt = pyplot()
+    d = []
+    for r in rows:
+        p = r["point"]
+        sigma, n = value(r, "sphere.diameter"), value(r, "fibres.concentration")
+        scale = sigma / p["drag_coefficient"] if math.isfinite(p["drag_coefficient"]) else math.nan
+        d.append({"n": n, "hi": bool(value(r, "physics.hydrodynamics")), "scale": scale,
+                  "cd1": (p["drag_coefficient"] - 1.0, p["drag_coefficient_ci90"]),
+                  "dh": (p["D_h"] / scale, p["D_h_ci90"] / scale), "dv": (p["D_v"] / scale, p["D_v_ci90"] / scale),
+                  "asked": int(p["realizations"]), "completed": int(p["completed"]),
+                  "wall": float(np.mean(r["walls"])) if r["walls"] else math.nan})
+    d.sort(key=lambda x: (x["hi"], x["n"]))
+    md = header("Fig. 13 with hydrodynamics: diffusivities of a sigma = 0.2 sphere (r = 20, 6 x 6 x 32)", args, run,
+                rows, cost_estimate(run.every, rows, lambda sc: sc["fibres"]["concentration"]), "fig13_hi",
+                f"Hydrodynamic runs with numerics.hydro_refresh = {FIG5_REFRESH:g}. D_h, D_v from the spread of the "
+                "sphere's displacements over the C_d window (10-27 L), scaled by U_s sigma (U_s = U0 / C_d), 90 % "
+                "jackknife intervals over realizations.")
+    md += ["| hydrodynamics | nL^3 | completed/total | C_d - 1 | D_h/(U_s sigma) | paper D_h (HI) | D_v/(U_s sigma) "
+           "| paper D_v (HI) | wall s / realization |", "|---|---|---|---|---|---|---|---|---|"]
+    for x in d:
+        md.append(f"| {'yes' if x['hi'] else 'no'} | {x['n']:g} | {x['completed']}/{x['asked']} | {fmt(*x['cd1'], 3)} "
+                  f"| {fmt(*x['dh'], 3)} | {PAPER_DH * x['n']:.3g} | {fmt(*x['dv'], 3)} | {PAPER_DV * x['n']:.3g} | "
+                  f"{x['wall']:.0f} |")
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for hi, marker in ((False, "o"), (True, "s")):
+        mine = [x for x in d if x["hi"] == hi]
+        if not mine:
+            continue
+        n = np.array([x["n"] for x in mine]) * (1.03 if hi else 1.0)
+        tag = "with HI" if hi else "no HI"
+        ax.errorbar(n, [x["dv"][0] for x in mine], yerr=[np.nan_to_num(x["dv"][1]) for x in mine], fmt=marker,
+                    color="tab:red", mfc="none" if not hi else "tab:red", capsize=2, label=f"D$_v$ tfibre, {tag}")
+        ax.errorbar(n, [x["dh"][0] for x in mine], yerr=[np.nan_to_num(x["dh"][1]) for x in mine], fmt=marker,
+                    color="tab:blue", mfc="none" if not hi else "tab:blue", capsize=2, label=f"D$_h$ tfibre, {tag}")
+    grid = np.linspace(0.0, 1.2, 20)
+    ax.plot(grid, PAPER_DV * grid, ":", color="tab:red", label=f"paper (HI): D$_v$ = {PAPER_DV} nL$^3$ U$_s$σ")
+    ax.plot(grid, PAPER_DH * grid, ":", color="tab:blue", label=f"paper (HI): D$_h$ = {PAPER_DH} nL$^3$ U$_s$σ")
+    ax.set_xlabel("nL$^3$")
+    ax.set_ylabel("D / (U$_s$ σ)")
+    ax.set_title("Fig. 13 with hydrodynamics: σ = 0.2 L, r = 20, 6 x 6 x 32" + suffix(args, rows), fontsize=10)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    csv_rows = [[int(x["hi"]), x["n"], x["asked"], x["completed"], *x["cd1"], *x["dh"], *x["dv"], x["wall"]] for x in d]
+    return md, ["hydrodynamics", "nL3", "realizations", "completed", "cd_minus_1", "cd_minus_1_ci90", "D_h_scaled",
+                "D_h_scaled_ci90", "D_v_scaled", "D_v_scaled_ci90", "wall_seconds_per_realization"], csv_rows, fig
 
 
 def fig14_uses() -> list:
@@ -1013,6 +1081,7 @@ FIGURES = {
     "fig10": (fig10_uses, lambda a, r, rows: sigma_figure(a, r, rows, 11.4, "fig10", 10)),
     "fig11": (fig11_uses, fig11),
     "fig13": (fig13_uses, fig13),
+    "fig13_hi": (fig13_hi_uses, fig13_hi),
     "fig14": (fig14_uses, fig14),
     "fig18": (fig18_uses, lambda a, r, rows: monolayer_figure(
         a, r, rows, "concentration", "fig18", "Fig. 18: monolayer C_d against nL^2 (sigma = 0.4 L, r = 20)")),

@@ -349,6 +349,20 @@ def test_scenes_that_cannot_fit_in_memory_are_refused_naming_the_key(override, k
     assert getattr(getattr(load_scene(None, [f"{key}={bound * 1.01}"]), section), name) > bound
 
 
+def test_hydrodynamic_scene_too_large_for_its_dense_arrays_is_refused_with_the_largest_concentration(monkeypatch):
+    """physics.hydrodynamics keeps N x N arrays (80 bytes a pair): nL^3 = 12 in 6 x 6 x 32 (13,824
+    fibres, 14 GiB) is refused naming the key and the largest concentration that fits; that
+    concentration loads, and without hydrodynamics the same scene needs no such memory."""
+    monkeypatch.delenv("TFIBRE_MEMORY_GIB", raising=False)
+    column = ["column.width=6", "column.depth=6", "column.height=32"]
+    message = error_of(load_scene, None, column + ["physics.hydrodynamics=true", "fibres.concentration=12"])
+    assert "physics.hydrodynamics = true" in message and "13,824 fibres" in message and "8 GiB limit" in message
+    largest = float(re.search(r"fibres.concentration at most ([0-9.e+-]+)", message).group(1))
+    assert 8.0 < largest < 12.0
+    load_scene(None, column + ["physics.hydrodynamics=true", f"fibres.concentration={0.99 * largest}"])
+    load_scene(None, column + ["fibres.concentration=12"])
+
+
 def test_very_wide_empty_column_is_refused_by_its_grid(monkeypatch):
     monkeypatch.delenv("TFIBRE_MEMORY_GIB", raising=False)
     sets = ["fibres.concentration=0", "column.width=100000", "column.depth=100000"]

@@ -45,6 +45,8 @@ BYTES_PER_GRID_CELL = 12      # broad-phase grid of 1 L cells over the column an
 BYTES_PER_STEP = 250          # the sphere's trajectory, one row per step
 BYTES_PER_PATH_SAMPLE = 800   # a path_samples row, as arrays, lists and JSON text
 BYTES_PER_DEPTH_BIN = 200     # a speed_profile bin, likewise
+BYTES_PER_HYDRO_PAIR = 80     # physics.hydrodynamics: the dense stresslet arrays, per fibre pair N^2
+                              # (6 + 1 + 1 doubles: rates, A_SS, its LU; measured 76 at N = 1,152-2,304)
 MAX_GRID_CELLS = 2**31 - 1    # the grid kernel indexes cells with 32-bit integers
 
 
@@ -67,7 +69,8 @@ def estimate_memory(scene: "Scene", fibre_count: int | None = None,
     BYTES_PER_GRID_CELL; numerics.max_step: fall / max_step steps (the sphere never outruns
     U0, so a fall of `fall` L (default height + start height) takes at least fall / U0 and
     that many steps) x BYTES_PER_STEP; output.sample_interval: fall / interval samples;
-    output.depth_bin: height / depth_bin bins."""
+    output.depth_bin: height / depth_bin bins; physics.hydrodynamics: fibre_count^2 pairs x
+    BYTES_PER_HYDRO_PAIR (the dense stresslet arrays of tfibre.hydro)."""
     c, sphere = scene.column, scene.sphere
     if fibre_count is None:
         fibre_count = 0 if scene.fibres.configuration else scene.fibre_count
@@ -76,7 +79,9 @@ def estimate_memory(scene: "Scene", fibre_count: int | None = None,
                  if sphere.start_height == "auto" else sphere.start_height)
         fall = c.height + start
     cells = math.ceil(c.width + 2) * math.ceil(c.depth + 2) * math.ceil(c.height + 2)
+    hydro = float(fibre_count) ** 2 * BYTES_PER_HYDRO_PAIR if scene.physics.hydrodynamics else 0.0
     return {"fibres.concentration": fibre_count * BYTES_PER_FIBRE,
+            "physics.hydrodynamics": hydro,
             "column": cells * BYTES_PER_GRID_CELL,
             "numerics.max_step": (fall / scene.numerics.max_step + 1) * BYTES_PER_STEP,
             "output.sample_interval": (fall / scene.output.sample_interval + 1) * BYTES_PER_PATH_SAMPLE,
@@ -105,6 +110,14 @@ def check_memory(scene: "Scene", source: str, fibre_count: int | None = None,
             f"{c.height:g} column has a broad-phase grid of {cells:.4g} cells of 1 L^3, which "
             + ("is more than its kernel can index" if cells > MAX_GRID_CELLS else need)
             + f" (valid: (width + 2)(depth + 2)(height + 2) at most {most:.4g} cells)")
+    if largest == "physics.hydrodynamics":
+        fibres = parts[largest] / BYTES_PER_HYDRO_PAIR
+        most = math.sqrt(max(room, 0.0) / BYTES_PER_HYDRO_PAIR)
+        raise SceneError(
+            f"{source}: physics.hydrodynamics = true: {round(math.sqrt(fibres)):,} fibres need dense N x N mobility "
+            f"arrays of {parts[largest] / 2**30:.3g} GiB; the run {need} (valid: at most {math.floor(most):,} fibres "
+            f"here, fibres.concentration at most {most / scene.filled_measure:.4g}, or a smaller column; "
+            f"TFIBRE_MEMORY_GIB sets the limit)")
     value = {"fibres.concentration": scene.fibres.concentration, "numerics.max_step": scene.numerics.max_step,
              "output.sample_interval": scene.output.sample_interval,
              "output.depth_bin": scene.output.depth_bin}[largest]
