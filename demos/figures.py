@@ -347,15 +347,17 @@ def fig3(args, run, rows):
                   f"{fmt(p['drag_coefficient'], p['drag_coefficient_ci90'], 4)} | {wall:.0f} |")
         csv_rows += [[int(hi), *row] for row in table]
     paper_z = np.linspace(0.0, ENTRANCE_FIT_DEPTH, 100)
-    ax.plot(paper_z, np.exp(-paper_z / PAPER_FIG3), "--", color="0.4", lw=0.8,
-            label=f"paper: e-folding {PAPER_FIG3} L (decay shape only)")
+    paper_far = 1.0 / (1.0 + PAPER_SLOPE_FIG6 * 1.2)
+    ax.plot(paper_z, entrance_speed(paper_z, paper_far, PAPER_FIG3), "--", color="0.4", lw=0.8,
+            label=f"paper, no HI: e-folding {PAPER_FIG3} L to 1/C$_d$ = {paper_far:.3f}")
     md += ["", f"Paper (Fig. 3, 25 realizations): without hydrodynamics an exponential decay from U0 with an "
-           f"e-folding distance of {PAPER_FIG3} L; with them the speed first decreases, then rises again as the "
-           "sphere's disturbance clears fibres from below it. (The paper's dashed curve is drawn here as "
-           "exp(-z/3.8) only to show the decay rate: its level is the paper's, whose speeds are lower.)"]
+           f"e-folding distance of {PAPER_FIG3} L (drawn in the plot as a decay to the paper's own steady speed "
+           f"1/C_d = 1/(1 + {PAPER_SLOPE_FIG6} x 1.2) = {paper_far:.3f}); with them the speed first decreases, then "
+           "rises again as the sphere's disturbance clears fibres from below it."]
     ax.set_xlabel("depth below the column top z / L")
     ax.set_ylabel("mean speed U / U$_0$")
     ax.set_xlim(0.0, ENTRANCE_FIT_DEPTH)
+    ax.set_ylim(0.85, 1.02)
     ax.set_title("Fig. 3: nL$^3$ = 1.2, σ = 0.5 L, r = 20" + suffix(args, rows), fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
