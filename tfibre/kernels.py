@@ -258,9 +258,13 @@ def _near_oseen_moments(t: ti.f64, q: ti.f64, half: ti.f64):
 
 
 @ti.func
-def _simpson_pair_sums(xa, pa, xb, pb, n_int: ti.i32, half: ti.f64, near_pairs: ti.i32):
+def _simpson_pair_sums(xa, pa, xb, pb, n_int: ti.i32, half: ti.f64, near_pairs: ti.i32,
+                       stresslet_only: ti.template()):
     """The double integrals (A00, A01, A10, A11) of one pair by Simpson's rule on alpha (n_int
-    intervals) and the inner integral on beta, and the pair's status (as far_pair_mobility)."""
+    intervals) and the inner integral on beta, and the pair's status (as far_pair_mobility).
+    `stresslet_only` (static): only A01 p_b and A11 p_b, the stresslet's columns, returned as
+    the first columns of A01 and A11 (the rest zero); per node the inner integral times p_b
+    is p_b (I1[1] + X3[1][2]) - n X3[1][1] (n . p_b = 0, |p_b| = 1), a sixth of the work."""
     inv8pi = 1.0 / (8.0 * 3.141592653589793)
     step = 2.0 * half / n_int
     eye = ti.Matrix.identity(ti.f64, 3)
@@ -346,14 +350,20 @@ def _simpson_pair_sums(xa, pa, xb, pb, n_int: ti.i32, half: ti.f64, near_pairs: 
             x310, x311, x312 = i31, i32 - t * i31, i33 - 2.0 * t * i32 + t * t * i31
         if status == 0:
             nv = y - t * pb
-            nn = nv.outer_product(nv)
-            npn = nv.outer_product(pb) + pb.outer_product(nv)
-            a0 = (eye * i10 + nn * x300 - npn * x301 + pp * x302) * inv8pi
-            a1 = (eye * i11 + nn * x310 - npn * x311 + pp * x312) * inv8pi
-            u0 += weight * a0
-            u1 += weight * a1
-            w0 += (weight * s) * a0
-            w1 += (weight * s) * a1
+            if ti.static(stresslet_only):
+                column = (pb * (i11 + x312) - nv * x311) * inv8pi
+                for c in ti.static(range(3)):
+                    u1[c, 0] += weight * column[c]
+                    w1[c, 0] += (weight * s) * column[c]
+            else:
+                nn = nv.outer_product(nv)
+                npn = nv.outer_product(pb) + pb.outer_product(nv)
+                a0 = (eye * i10 + nn * x300 - npn * x301 + pp * x302) * inv8pi
+                a1 = (eye * i11 + nn * x310 - npn * x311 + pp * x312) * inv8pi
+                u0 += weight * a0
+                u1 += weight * a1
+                w0 += (weight * s) * a0
+                w1 += (weight * s) * a1
     return u0, u1, w0, w1, status
 
 
@@ -390,7 +400,7 @@ def far_pair_mobility(
         pa = ti.Vector([p_alpha[m, 0], p_alpha[m, 1], p_alpha[m, 2]])
         xb = ti.Vector([x_beta[m, 0], x_beta[m, 1], x_beta[m, 2]])
         pb = ti.Vector([p_beta[m, 0], p_beta[m, 1], p_beta[m, 2]])
-        u0, u1, w0, w1, status = _simpson_pair_sums(xa, pa, xb, pb, intervals[m], half, near_pairs)
+        u0, u1, w0, w1, status = _simpson_pair_sums(xa, pa, xb, pb, intervals[m], half, near_pairs, False)
         out_status[m] = status
         if status == 0:
             block = _mobility_block(pa, pb, u0, u1, w0, w1, length)
@@ -552,9 +562,10 @@ def stresslet_pair_columns(
     rows[r], so no entry is written twice. The interval count follows hydro._interval_counts
     (near when |x_alpha - x_beta| <= near_distance), the far-field multipoles
     hydro._blocks_for_pairs; the graded pairs of outer="auto" are the host's (it overwrites
-    them). The same arithmetic as far_pair_mobility and point_multipole_mobility (shared
-    ti.funcs); compiled in another kernel, the sums round differently in the last digit
-    (1e-16 relative, tests/test_hydro_engine.py)."""
+    them). The series and closed forms of far_pair_mobility and point_multipole_mobility
+    (shared ti.funcs), with only the stresslet's column of each node's inner integral and of
+    the 7 x 7 assembly formed (_simpson_pair_sums with stresslet_only): the same numbers to
+    rounding (1e-15 relative, tests/test_hydro_engine.py)."""
     half = 0.5 * length
     count = rows.shape[0]
     for slot, j in ti.ndrange(2 * count, centres.shape[0]):
@@ -570,23 +581,31 @@ def stresslet_pair_columns(
             pb = ti.Vector([directions[beta, 0], directions[beta, 1], directions[beta, 2]])
             d = xa - xb
             squared = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
-            a00 = ti.Matrix.zero(ti.f64, 3, 3)
-            a01 = ti.Matrix.zero(ti.f64, 3, 3)
-            a10 = ti.Matrix.zero(ti.f64, 3, 3)
-            a11 = ti.Matrix.zero(ti.f64, 3, 3)
+            first = ti.Vector.zero(ti.f64, 3)          # A01 p_b
+            second = ti.Vector.zero(ti.f64, 3)         # A11 p_b
             if far_distance > 0.0 and squared > far_distance * far_distance:
                 a00, a01, a10, a11 = _multipole_sums(xa, pa, xb, pb, length)
+                first, second = a01 @ pb, a11 @ pb
                 status = 0
             else:
                 n_int = intervals_near
                 if ti.sqrt(squared) > near_distance:
                     n_int = intervals_far
-                a00, a01, a10, a11, status = _simpson_pair_sums(xa, pa, xb, pb, n_int, half, 1)
+                u0, u1, w0, w1, flag = _simpson_pair_sums(xa, pa, xb, pb, n_int, half, 1, True)
+                first = ti.Vector([u1[0, 0], u1[1, 0], u1[2, 0]])
+                second = ti.Vector([w1[0, 0], w1[1, 0], w1[2, 0]])
+                status = flag
             if status == 0:
-                block = _mobility_block(pa, pb, a00, a01, a10, a11, length)
-                for c in ti.static(range(6)):
-                    out_rates[alpha, c, beta] = block[c, 6]
-                out_matrix[alpha, beta] = block[6, 6]
+                # the stresslet column of _mobility_block: U = g/L A01 p_b, omega = p_a ^ (g^2 A11 p_b),
+                # E = p_a . (g^2 A11 p_b), g = 12/L^3
+                g = 12.0 / (length * length * length)
+                velocity = (g / length) * first
+                turning = (g * g) * second
+                spin = pa.cross(turning)
+                for c in ti.static(range(3)):
+                    out_rates[alpha, c, beta] = velocity[c]
+                    out_rates[alpha, 3 + c, beta] = spin[c]
+                out_matrix[alpha, beta] = pa.dot(turning)
         out_status[slot, j] = status
 
 
