@@ -1,6 +1,7 @@
 """Far fibre-pair mobility blocks: NumPy reference vs the Taichi kernel, side by side.
 
     python benchmarks/hydro.py [--pairs 10000 100000] [--repeats 3] [--suspensions 500 2000 10000]
+                               [--steps 20] [--step-settings refresh=0.03 ...]
 
 Random pairs with centres 2.5 to 50 L apart (every Simpson node is far, so
 the kernel does all of them and nothing is routed to NumPy), paper Simpson
@@ -15,6 +16,12 @@ routing (hydro._blocks_for_pairs: the Taichi kernel for every Simpson pair, far 
 series and near ones in closed form, the graded rule in NumPy for segments closer than
 0.1 L), against the NumPy reference pair_mobility(outer="auto") timed on a random sample of
 the same pairs (its rate is per pair; all N^2 would take hours at N = 10,000).
+
+The third table (--steps K, 0: none) is the engine's wall time per step on the Fig. 5 scene
+at nL^3 = 1 (6 x 6 x 64, 2,304 fibres, sigma = 0.5, r = 20, seed 1) under each of
+--step-settings (comma-separated numerics.hydro_* overrides, e.g. "refresh=0.03,far_distance=4"):
+the first step (every pair, the first LU) and the mean of the next K, with the time in the pair
+integrals and the LU factorizations the summary counts.
 """
 
 from __future__ import annotations
@@ -51,6 +58,10 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, nargs="+", default=[10_000, 100_000])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--suspensions", type=int, nargs="*", default=[500, 2000, 10000])
+    parser.add_argument("--steps", type=int, default=20, help="steps timed per setting (0: no step table)")
+    parser.add_argument("--step-settings", nargs="*",
+                        default=["refresh=0", "refresh=0.001", "refresh=0.01", "refresh=0.03",
+                                 "refresh=0.03,far_distance=4", "refresh=0.03,far_distance=2"])
     parser.add_argument("--peak", type=float, default=2 * 2.6 * 32,
                         help="the CPU's double-precision peak [GFLOP/s] (default: 2 cores x 2.6 GHz x 32 flop/cycle, "
                         "AVX-512 with two FMA units)")
@@ -79,6 +90,8 @@ def main() -> None:
               f"| {t_numpy / t_taichi:.1f}x | {int(status.sum())} | {diff:.1e} |")
     if args.suspensions:
         suspension_table(args.suspensions, peak=args.peak)
+    if args.steps:
+        step_table(args.steps, args.step_settings)
 
 
 def suspension(count: int, seed: int = 0):
@@ -102,12 +115,13 @@ def series_terms(radius: np.ndarray) -> np.ndarray:
     return terms
 
 
-FLOPS_PER_TERM = 17      # one unrolled series term: two recurrences (4 each), two scalings, three sums, z^n
-FLOPS_FAR_NODE = 130     # a far node besides its terms: the point, its radius and projections, I and X
-                         # from the sums, and the inner integrals' n n, n p + p n, p p combinations it needs
-FLOPS_NEAR_NODE = 180    # a near node: the closed form (_near_oseen_moments: 2 roots, a log, ~90 flops) and
-                         # the same combinations
-FLOPS_STRESSLET_PAIR = 60  # the stresslet column of the 7 x 7 assembly (A01 p_b, A11 p_b and their products)
+FLOPS_PER_TERM = 15      # one unrolled series term: two recurrences (4 each), two scalings, the sums
+                         # e11, e31, e33 (odd n) or e32 (even n) the stresslet needs, z^n
+FLOPS_FAR_NODE = 75      # a far node besides its terms: the point, its radius and projections, I and X
+                         # from the sums, p_b (I1[1] + X3[1][2]) - n X3[1][1] and the weighted sums
+FLOPS_NEAR_NODE = 120    # a near node: the closed form (_near_oseen_moments: roots, a log, ~80 flops)
+                         # and the same combination
+FLOPS_STRESSLET_PAIR = 25  # the stresslet column of the assembly: g/L A01 p_b, p_a ^ (g^2 A11 p_b), the dot
 
 
 def stresslet_flops(x: np.ndarray, p: np.ndarray, sample: int = 200_000, seed: int = 2) -> float:
@@ -140,6 +154,8 @@ def suspension_table(sizes, sample: int = 20_000, peak: float = 0.0) -> None:
     print("| fibres N | ordered pairs | kernel route, all pairs [s] | [pairs/s] | est. flop / pair | est. GFLOP/s "
           f"| of peak ({peak:.0f} GFLOP/s) | NumPy reference [pairs/s] (sample) | ratio |")
     print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    warm = suspension(40, seed=0)                         # compile the kernel outside the timing
+    hydro.Hydrodynamic(20.0, 0.5, 40)._pair_integrals(*warm, np.arange(40), factor=False)
     for count in sizes:
         x, p = suspension(count, seed=count)
         mobility = hydro.Hydrodynamic(20.0, 0.5, count)
@@ -158,6 +174,37 @@ def suspension_table(sizes, sample: int = 20_000, peak: float = 0.0) -> None:
         numpy_rate = sample / (time.perf_counter() - start)
         print(f"| {count:,} | {pairs:,} | {taichi:.2f} | {rate:.3g} | {flops:.0f} | {rate * flops / 1e9:.1f} | "
               f"{100 * rate * flops / 1e9 / peak:.0f} % | {numpy_rate:.3g} | {rate / numpy_rate:.1f}x |")
+
+
+def step_table(steps: int, settings) -> None:
+    from tfibre.engine import Simulation
+    from tfibre.scene import load_scene
+
+    base = {"column.width": 6.0, "column.depth": 6.0, "column.height": 64.0, "fibres.concentration": 1.0,
+            "sphere.diameter": 0.5, "fibres.aspect_ratio": 20.0, "physics.hydrodynamics": True, "scene.seed": 1}
+    warm = dict(base, **{"column.height": 16.0, "fibres.concentration": 0.2})   # compile the kernels first
+    Simulation(load_scene("default", warm)).step()
+    print()
+    print(f"| setting | first step [s] | mean of the next {steps} steps [s] | pair blocks / step | pair integrals "
+          "[s / step] | LU factorizations |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for setting in settings:
+        keys = dict(base)
+        for item in setting.split(","):
+            name, value = item.split("=")
+            keys[f"numerics.hydro_{name}"] = float(value)
+        simulation = Simulation(load_scene("default", keys))
+        start = time.perf_counter()
+        simulation.step()
+        first = time.perf_counter() - start
+        mobility = simulation.mobility
+        blocks, seconds = mobility.pair_blocks, mobility.pair_seconds
+        start = time.perf_counter()
+        for _ in range(steps):
+            simulation.step()
+        rest = (time.perf_counter() - start) / steps
+        print(f"| {setting} | {first:.2f} | {rest:.3f} | {(mobility.pair_blocks - blocks) / steps:,.0f} | "
+              f"{(mobility.pair_seconds - seconds) / steps:.3f} | {mobility.factorizations} |")
 
 
 if __name__ == "__main__":
