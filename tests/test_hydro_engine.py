@@ -179,13 +179,14 @@ def test_refresh_recomputes_the_pairs_of_fibres_that_moved_past_it_and_keeps_the
     assert 1e-9 < difference < 5e-3
 
 
-@pytest.mark.parametrize("far_distance", [0.0, 2.0])
-def test_in_place_kernel_writes_the_stresslet_arrays_the_numpy_reference_computes(far_distance):
+@pytest.mark.parametrize("far_distance, bands", [(0.0, 0), (2.0, 0), (0.0, 2)])
+def test_in_place_kernel_writes_the_stresslet_arrays_the_numpy_reference_computes(far_distance, bands):
     """kernels.stresslet_pair_columns (the kernel route: rows and columns of the refreshed
     fibres written in place) against the batched NumPy reference, for all pairs and for a
     refresh of some fibres, with nearly touching pairs (the graded rule), a Simpson node
     lying on the other fibre (left to NumPy), near and far interval counts and, with
-    far_distance, point multipoles: equal to rounding."""
+    far_distance, point multipoles, and with distance bands (each refreshed fibre computing
+    some of its bands): equal to rounding."""
     rng = np.random.default_rng(11)
     n = 60
     x = rng.uniform(0.0, 1.0, (n, 3)) * [2.5, 2.5, 6.0]
@@ -195,21 +196,55 @@ def test_in_place_kernel_writes_the_stresslet_arrays_the_numpy_reference_compute
     x[3] = x[2] - 0.5 * p[2] + [0.3, 0.0, 0.0]           # fibre 2's end node lies on fibre 3
     arrays = []
     for kernel in (False, True):
-        mobility = hydro.Hydrodynamic(ASPECT, SIGMA, n, kernel=kernel, far_distance=far_distance)
+        mobility = hydro.Hydrodynamic(ASPECT, SIGMA, n, kernel=kernel, far_distance=far_distance,
+                                      refresh=0.01, refresh_bands=bands)
         mobility._pair_integrals(x, p, np.arange(n))
         moved = np.sort(rng.choice(n, 9, replace=False)) if not kernel else moved
         x2 = x.copy()
         x2[moved] += 0.05
-        mobility._pair_integrals(x2, p, np.concatenate([[0, 2], moved[(moved != 0) & (moved != 2)]]))
-        arrays.append((mobility._stresslet_rates, mobility._stresslet_matrix))
-    (rates_numpy, matrix_numpy), (rates_kernel, matrix_kernel) = arrays
+        fibres = np.unique(np.concatenate([[0, 2], moved]))
+        masks = np.arange(len(fibres)) % (2 ** (bands + 1) - 1) + 1 if bands else None   # every mix of bands
+        mobility._pair_integrals(x2, p, fibres, masks)
+        arrays.append((mobility._stresslet_rates, mobility._stresslet_matrix, mobility.pair_blocks))
+    (rates_numpy, matrix_numpy, blocks_numpy), (rates_kernel, matrix_kernel, blocks_kernel) = arrays
+    assert blocks_numpy == blocks_kernel
     from tfibre import kernels
-    left = kernels.stresslet_pair_columns_into(x, p, np.arange(n), hydro.PAPER_INTERVALS, 1.0, far_distance,
-                                               np.zeros((n, 6, n)), np.zeros((n, n)))
-    assert (2, 3) in set(zip(*(v.tolist() for v in left)))   # the node on fibre 3: left to the host
+    left_alpha, left_beta, computed = kernels.stresslet_pair_columns_into(
+        x, p, np.arange(n), hydro.PAPER_INTERVALS, 1.0, far_distance, np.zeros((n, 6, n)), np.zeros((n, n)))
+    assert (2, 3) in set(zip(left_alpha.tolist(), left_beta.tolist()))   # the node on fibre 3: left to the host
+    assert computed == n * (n - 1)
     assert np.all(np.isfinite(rates_kernel)) and np.all(np.isfinite(matrix_kernel))
     assert np.max(np.abs(rates_kernel - rates_numpy)) <= 1e-13 * np.max(np.abs(rates_numpy))
     assert np.max(np.abs(matrix_kernel - matrix_numpy)) <= 1e-13 * np.max(np.abs(matrix_numpy))
+
+
+def test_refresh_bands_recompute_a_moved_fibres_near_pairs_and_keep_its_far_ones_until_the_move_doubles():
+    """refresh_bands = 2 (bands: under 2 L, 2-4 L, beyond 4 L): a fibre moved 1.5 refresh gets its
+    pairs within 2 L again and keeps the others; moved on to 2.5 refresh from the start, its 2-4 L
+    pairs too; a turn past refresh recomputes every band."""
+    x = np.array([[0.0, 0.0, 0.0], [1.2, 0.0, 0.0], [3.0, 0.0, 0.0], [6.0, 0.0, 0.0]])
+    p = _unit([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 1.0]])
+    refresh = 0.01
+    state = _state([0.0, 0.0, 20.0], x, p)
+    mobility = hydro.Hydrodynamic(ASPECT, SIGMA, 4, kernel=False, refresh=refresh, refresh_bands=2)
+    forces = _weight_column(4)
+    mobility.apply(state, np.arange(4), forces)
+    def reference():
+        other = hydro.Hydrodynamic(ASPECT, SIGMA, 4, kernel=False)
+        other.apply(state, np.arange(4), forces)
+        return other._stresslet_matrix
+    def stale():                          # the entries (alpha, beta) that differ from a fresh computation
+        return {(a, b) for a in range(4) for b in range(4)
+                if abs(mobility._stresslet_matrix[a, b] - reference()[a, b]) > 1e-13}
+    state.centres[0] += [0.0, 1.5 * refresh, 0.0]
+    mobility.apply(state, np.arange(4), forces)
+    assert stale() == {(0, 2), (2, 0), (0, 3), (3, 0)}          # 3 and 6 L away: kept
+    state.centres[0] += [0.0, 1.0 * refresh, 0.0]               # 2.5 refresh from the start
+    mobility.apply(state, np.arange(4), forces)
+    assert stale() == {(0, 3), (3, 0)}                          # 6 L away: kept until 4 refresh
+    state.directions[0] = _unit(state.directions[0] + [1.5 * refresh, 0.0, 0.0])
+    mobility.apply(state, np.arange(4), forces)
+    assert stale() == set()
 
 
 def test_effective_mobility_is_symmetric_to_the_quadrature_error_and_positive_definite():

@@ -984,7 +984,11 @@ class Hydrodynamic:
     integrals (its row and column) are computed again only once its centre or direction
     has changed by more than that (max norm) since they last were, and the stresslets are
     solved by refinement on the last LU (0: every pair at every configuration, the paper's
-    method). The sphere-fibre integrals are always current.
+    method). The sphere-fibre integrals are always current. `refresh_bands` B > 0 scales the
+    centre threshold with distance: a fibre's pairs with centres 2^k to 2^(k+1) L apart (k < B;
+    the first band from 0, the last beyond 2^B) are recomputed once it moved refresh 2^k (or
+    turned refresh) since they were, so a pair's block changes by about refresh relative to
+    itself at every distance (0: one band, the threshold refresh at every distance).
     `intervals` (near, far) and `near_distance` [L]: Simpson's rule of section 2.4; `outer`:
     "auto" (graded rule for nearly touching pairs) or "simpson" (the paper's everywhere).
     `far_distance` > 0 [L]: pairs with centres further apart are point multipoles (a force,
@@ -996,7 +1000,7 @@ class Hydrodynamic:
     def __init__(self, aspect_ratio: float, sphere_diameter: float, fibre_count: int,
                  intervals: Sequence[int] = PAPER_INTERVALS, near_distance: float = 1.0,
                  outer: str = "auto", refresh: float = 0.0, kernel: bool = True,
-                 tolerance: float = None, far_distance: float = 0.0):
+                 tolerance: float = None, far_distance: float = 0.0, refresh_bands: int = 0):
         from .mobility import IsolatedBodies, fibre_rotational_mobility, fibre_translational_mobility, \
             sphere_mobility, sphere_weight
         if outer not in OUTER_RULES:
@@ -1013,12 +1017,14 @@ class Hydrodynamic:
         self.outer = outer
         self.refresh = float(refresh)
         self.far_distance = float(far_distance)
+        self.refresh_bands = int(refresh_bands)
         self.kernel = kernel
         self.tolerance = STRESSLET_TOLERANCE if tolerance is None else float(tolerance)
         self.projection = IsolatedBodies(aspect_ratio, sphere_diameter, fibre_count, rule="all")
         self._all = np.arange(fibre_count, dtype=np.int64)
         self._configuration = None         # (sphere, centres, directions) of the cached arrays
-        self._pairs_at = None              # (centres, directions) each fibre's pair integrals are at
+        self._pairs_at = None              # (B + 1, N, 3) centres, directions at which each fibre's pairs of each
+                                           # distance band were computed
         self._stresslet_factor = None
         self._force_cache = {}
         self._free = None                  # the free velocity at the cached configuration
@@ -1135,10 +1141,15 @@ class Hydrodynamic:
         if self._pairs_at is None or self.refresh == 0.0:
             self._pair_integrals(x, p, np.arange(len(x)))
             return
-        moved = np.flatnonzero((np.max(np.abs(x - self._pairs_at[0]), axis=1) > self.refresh)
-                               | (np.max(np.abs(p - self._pairs_at[1]), axis=1) > self.refresh))
+        # band k is due once the fibre's centre moved refresh 2^k, or it turned refresh, since
+        # that band's pairs were computed (a far pair changes as move / distance, but as the turn)
+        shift = self.refresh * 2.0 ** np.arange(self.refresh_bands + 1)[:, None]
+        due = ((np.max(np.abs(x[None] - self._pairs_at[0]), axis=2) > shift)
+               | (np.max(np.abs(p[None] - self._pairs_at[1]), axis=2) > self.refresh))
+        masks = np.sum(due * (1 << np.arange(self.refresh_bands + 1))[:, None], axis=0)
+        moved = np.flatnonzero(masks)
         if moved.size:
-            self._pair_integrals(x, p, moved)
+            self._pair_integrals(x, p, moved, masks[moved])
 
     def _sphere_blocks(self, sphere, x, p) -> None:
         """K, L of (2.13) as (N, 7, 3) rows (U, omega, E) per unit sphere force, and their
@@ -1152,76 +1163,100 @@ class Hydrodynamic:
         self._sphere_to_fibre = np.concatenate([h0, omega, stretch], axis=1)
         self._fibre_to_sphere = np.transpose(self._sphere_to_fibre, (0, 2, 1)).copy()
 
-    def _pair_integrals(self, x, p, fibres: np.ndarray, factor: bool = True) -> None:
-        """Stresslet columns of the ordered pairs with a fibre of `fibres` (sorted)
-        in either place, at the current configuration; all pairs when `fibres` is everyone,
-        and then the stresslet block is factored again (unless `factor` is False: a benchmark
-        of the pair integrals alone)."""
+    def _pair_integrals(self, x, p, fibres: np.ndarray, bands: np.ndarray = None, factor: bool = True) -> None:
+        """Stresslet columns of the ordered pairs with a fibre of `fibres` (sorted) in either
+        place, at the current configuration, restricted to the distance bands of that fibre's
+        bit mask in `bands` (None: all; see refresh_bands); all pairs when `fibres` is
+        everyone, and then the stresslet block is factored again (unless `factor` is False: a
+        benchmark of the pair integrals alone)."""
         n = len(x)
-        everyone = len(fibres) == n
+        everyone = len(fibres) == n and bands is None
         if everyone:
-            self._pairs_at = (x.copy(), p.copy())
+            self._pairs_at = (np.repeat(x[None], self.refresh_bands + 1, axis=0),
+                              np.repeat(p[None], self.refresh_bands + 1, axis=0))
             self._stresslet_rates = np.zeros((n, 6, n))       # (U, omega) of alpha per S of beta
             self._stresslet_matrix = np.zeros((n, n))         # A_SS: E of alpha per S of beta
             self._stresslet_matrix[np.arange(n), np.arange(n)] = self.stretching   # the self term
         else:
-            self._pairs_at[0][fibres] = x[fibres]
-            self._pairs_at[1][fibres] = p[fibres]
+            masks = np.full(len(fibres), (1 << (self.refresh_bands + 1)) - 1) if bands is None else bands
+            for band in range(self.refresh_bands + 1):
+                due = fibres[(masks >> band) & 1 == 1]
+                self._pairs_at[0][band, due] = x[due]
+                self._pairs_at[1][band, due] = p[due]
         self.pair_computations += 1
+        masks = np.zeros(n, np.int64)
+        masks[fibres] = (1 << (self.refresh_bands + 1)) - 1 if bands is None else bands
+        started = time.perf_counter()
         if self.kernel:
-            self._pair_columns_in_place(x, p, fibres)
+            self._pair_columns_in_place(x, p, fibres, masks)
         else:
-            self._pair_columns_by_batch(x, p, fibres)
+            self._pair_columns_by_batch(x, p, fibres, masks)
+        self.pair_seconds += time.perf_counter() - started
         if factor and (everyone or self._stresslet_factor is None):
             self._factor()
 
-    def _pair_columns_by_batch(self, x, p, fibres: np.ndarray) -> None:
-        """The stresslet columns of the pairs with a fibre of `fibres`, by _blocks_for_pairs in
-        batches (the NumPy reference, kernel=False)."""
+    def _bands_of(self, squared: np.ndarray) -> np.ndarray:
+        """Distance band of centre separations sqrt(`squared`) [L]: k for [2^k, 2^(k+1)) (0 below
+        2 L), refresh_bands beyond 2^refresh_bands L (as kernels.stresslet_pair_columns)."""
+        band = np.zeros(np.shape(squared), np.int64)
+        edge = 4.0
+        for _ in range(self.refresh_bands):
+            band += squared >= edge
+            edge *= 4.0
+        return band
+
+    def _wanted(self, x, a, b, masks, row_pass: np.ndarray) -> np.ndarray:
+        """Which ordered pairs (a, b) this refresh computes: a row pair (a refreshed) when its band
+        is one of a's; a column pair (b refreshed) when its band is one of b's and not one of a's
+        (a's own row pass has it)."""
+        d = x[a] - x[b]
+        bit = 1 << self._bands_of(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
+        return (a != b) & np.where(row_pass, (masks[a] & bit) != 0,
+                                   ((masks[b] & bit) != 0) & ((masks[a] & bit) == 0))
+
+    def _pair_columns_by_batch(self, x, p, fibres: np.ndarray, masks: np.ndarray) -> None:
+        """The stresslet columns of the pairs a refresh computes (_wanted), by _blocks_for_pairs
+        in batches (the NumPy reference, kernel=False)."""
         n = len(x)
-        others = np.ones(n, bool)
-        others[fibres] = False
-        rest = np.flatnonzero(others)
-        chunk = max(1, 200_000 // max(n, 1))                              # fibres per batch
+        chunk = max(1, 100_000 // max(n, 1))                              # fibres per batch
         for start in range(0, len(fibres), chunk):
             batch = fibres[start:start + chunk]
-            # rows: alpha in the batch, every beta; columns: beta in the batch, alpha not refreshed
-            a = np.concatenate([np.repeat(batch, n), np.tile(rest, len(batch))])
-            b = np.concatenate([np.tile(np.arange(n), len(batch)), np.repeat(batch, len(rest))])
-            off = a != b
-            a, b = a[off], b[off]
-            started = time.perf_counter()
+            # rows: alpha in the batch, every beta; columns: beta in the batch, every alpha
+            a = np.concatenate([np.repeat(batch, n), np.tile(np.arange(n), len(batch))])
+            b = np.concatenate([np.tile(np.arange(n), len(batch)), np.repeat(batch, n)])
+            row_pass = np.arange(len(a)) < len(batch) * n
+            keep = self._wanted(x, a, b, masks, row_pass)
+            a, b = a[keep], b[keep]
             blocks = _blocks_for_pairs(x[a], p[a], x[b], p[b], self.intervals, self.near_distance,
                                        self.outer, self.kernel, self.far_distance, first_column=6)
-            self.pair_seconds += time.perf_counter() - started
             self.pair_blocks += len(a)
             self._stresslet_rates[a, :, b] = blocks[:, :6, 0]
             self._stresslet_matrix[a, b] = blocks[:, 6, 0]   # in place: alpha != beta here
 
-    def _pair_columns_in_place(self, x, p, fibres: np.ndarray) -> None:
+    def _pair_columns_in_place(self, x, p, fibres: np.ndarray, masks: np.ndarray) -> None:
         """The same by the Taichi kernel kernels.stresslet_pair_columns, which writes the stresslet
         arrays in place; then the pairs it leaves to NumPy: nearly touching segments (the
         graded rule of outer="auto") and pairs with a Simpson node on the other fibre."""
         from tfibre import kernels                               # lazy: Taichi only on first use
         n = len(x)
-        started = time.perf_counter()
-        left_alpha, left_beta = kernels.stresslet_pair_columns_into(
+        left_alpha, left_beta, computed = kernels.stresslet_pair_columns_into(
             x, p, fibres, self.intervals, self.near_distance, self.far_distance,
-            self._stresslet_rates, self._stresslet_matrix)
+            self._stresslet_rates, self._stresslet_matrix, bands=masks[fibres], band_count=self.refresh_bands)
+        self.pair_blocks += computed
         graded_alpha = graded_beta = np.zeros(0, np.int64)
-        if self.outer == "auto" and len(fibres):
-            # pairs whose centres are within 1 + GRADED_GAP: (f, j) for every j, (j, f) for j not in `fibres`
+        near = fibres[(masks[fibres] & 1) == 1]        # pairs within 1 + GRADED_GAP L lie in band 0
+        if self.outer == "auto" and len(near):
             found = []
             chunk = max(1, 2_000_000 // max(n, 1))
-            for start in range(0, len(fibres), chunk):
-                offset = x[fibres[start:start + chunk]][:, None, :] - x[None, :, :]
+            for start in range(0, len(near), chunk):
+                offset = x[near[start:start + chunk]][:, None, :] - x[None, :, :]
                 rows, others = np.nonzero(np.einsum("rjk,rjk->rj", offset, offset) < (1.0 + GRADED_GAP) ** 2)
-                found.append((fibres[start + rows], others))
+                found.append((near[start + rows], others))
             mine = np.concatenate([f for f, _ in found])
             others = np.concatenate([o for _, o in found])
             keep = mine != others
             mine, others = mine[keep], others[keep]
-            outside = ~np.isin(others, fibres)
+            outside = (masks[others] & 1) == 0           # (j, f) is f's column unless j's row pass has it
             alpha = np.concatenate([mine, others[outside]])
             beta = np.concatenate([others, mine[outside]])
             close = segment_closest_points(x[alpha], p[alpha], x[beta], p[beta], 0.5)[2] < GRADED_GAP
@@ -1243,8 +1278,6 @@ class Hydrodynamic:
                                        outer="simpson")[:, :, 6]
                 self._stresslet_rates[a, :, b] = blocks[:, :6]
                 self._stresslet_matrix[a, b] = blocks[:, 6]
-        self.pair_seconds += time.perf_counter() - started
-        self.pair_blocks += len(fibres) * (n - 1) + (n - len(fibres)) * len(fibres)
 
     def _factor(self) -> None:
         n = len(self._stresslet_matrix)

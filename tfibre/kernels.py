@@ -545,7 +545,9 @@ def stresslet_pair_columns(
     centres: f64_2d,             # (N, 3) fibre centres [L]
     directions: f64_2d,          # (N, 3) unit directions
     rows: i32_1d,                # (R,) the fibres whose row and column are computed
-    in_rows: i32_1d,             # (N,) 1 for a fibre of `rows`, else 0
+    bands: i32_1d,               # (N,) bit k set: the fibre's pairs in distance band k are computed (0: none)
+    band_count: ti.i32,          # B: bands k < B are centre distances in [2^k, 2^(k+1)) L (band 0 from 0),
+                                 # band B everything beyond 2^B L (B = 0: one band, every distance)
     intervals_near: ti.i32,      # Simpson intervals for centres at most near_distance apart
     intervals_far: ti.i32,       # and beyond
     near_distance: ti.f64,       # [L]
@@ -555,11 +557,12 @@ def stresslet_pair_columns(
     out_matrix: f64_2d,          # (N, N) the stretching rate E of alpha per unit stresslet of beta, in place
     out_status: i32_2d,          # (2 R, N) per pair: 0 written, 1 left for the host (as far_pair_mobility), -1 not a pair
 ):
-    """The stresslet columns (column 6 of hydro.pair_mobility, outer="simpson") of every
-    ordered pair with a fibre of `rows` in either place, written straight into the stresslet
-    arrays of hydro.Hydrodynamic: the row pass (r, j) takes alpha = rows[r] and every beta = j
-    != alpha, the column pass (R + r, j) alpha = j for every j not in `rows` and beta =
-    rows[r], so no entry is written twice. The interval count follows hydro._interval_counts
+    """The stresslet columns (column 6 of hydro.pair_mobility, outer="simpson") of the
+    ordered pairs with a fibre f of `rows` in either place whose centre distance lies in a
+    band of f's `bands`, written straight into the stresslet arrays of hydro.Hydrodynamic:
+    the row pass (r, j) takes alpha = rows[r] and beta = j != alpha, the column pass (R + r, j)
+    alpha = j and beta = rows[r] unless j's own row pass writes that pair (its band is in j's
+    bands too), so no entry is written twice. The interval count follows hydro._interval_counts
     (near when |x_alpha - x_beta| <= near_distance), the far-field multipoles
     hydro._blocks_for_pairs; the graded pairs of outer="auto" are the host's (it overwrites
     them). The series and closed forms of far_pair_mobility and point_multipole_mobility
@@ -574,13 +577,24 @@ def stresslet_pair_columns(
         if slot >= count:
             alpha, beta = j, rows[r]
         status = -1
-        if alpha != beta and (slot < count or in_rows[j] == 0):
+        d = ti.Vector([centres[alpha, 0] - centres[beta, 0], centres[alpha, 1] - centres[beta, 1],
+                       centres[alpha, 2] - centres[beta, 2]])
+        squared = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+        band = 0
+        edge = 4.0                                   # (2^(k+1))^2
+        for k in range(band_count):
+            if squared >= edge:
+                band = k + 1
+            edge *= 4.0
+        bit = 1 << band
+        wanted = (bands[rows[r]] & bit) != 0
+        if slot >= count and (bands[j] & bit) != 0:
+            wanted = False                           # j's row pass writes (j, rows[r])
+        if alpha != beta and wanted:
             xa = ti.Vector([centres[alpha, 0], centres[alpha, 1], centres[alpha, 2]])
             pa = ti.Vector([directions[alpha, 0], directions[alpha, 1], directions[alpha, 2]])
             xb = ti.Vector([centres[beta, 0], centres[beta, 1], centres[beta, 2]])
             pb = ti.Vector([directions[beta, 0], directions[beta, 1], directions[beta, 2]])
-            d = xa - xb
-            squared = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
             first = ti.Vector.zero(ti.f64, 3)          # A01 p_b
             second = ti.Vector.zero(ti.f64, 3)         # A11 p_b
             if far_distance > 0.0 and squared > far_distance * far_distance:
@@ -610,11 +624,12 @@ def stresslet_pair_columns(
 
 
 def stresslet_pair_columns_into(centres, directions, rows, intervals, near_distance: float, far_distance: float,
-                                out_rates, out_matrix, length: float = 1.0):
+                                out_rates, out_matrix, length: float = 1.0, bands=None, band_count: int = 0):
     """Host wrapper of ``stresslet_pair_columns``: writes into `out_rates` (N, 6, N) and
     `out_matrix` (N, N) (C-contiguous float64, passed to the kernel without a copy) and returns
     the pairs the kernel left, as (alpha, beta) index arrays: those with a Simpson node on the
-    other fibre (hydro routes them to NumPy)."""
+    other fibre (hydro routes them to NumPy), and the number of pairs computed. `bands` (R,) per row: the bit mask of distance
+    bands (see the kernel) whose pairs are computed; None: all."""
     import numpy as np
 
     ensure_taichi()
@@ -625,17 +640,17 @@ def stresslet_pair_columns_into(centres, directions, rows, intervals, near_dista
     p = np.ascontiguousarray(directions, dtype=np.float64)
     rows = np.ascontiguousarray(rows, dtype=np.int32)
     n = len(x)
-    in_rows = np.zeros(n, dtype=np.int32)
-    in_rows[rows] = 1
+    masks = np.zeros(n, dtype=np.int32)
+    masks[rows] = (1 << (band_count + 1)) - 1 if bands is None else np.asarray(bands, dtype=np.int32)
     status = np.empty((2 * len(rows), n), dtype=np.int32)
     near, far = (int(v) for v in intervals)
     if len(rows) and n > 1:
-        stresslet_pair_columns(x, p, rows, in_rows, near, far, float(near_distance), float(far_distance),
-                               float(length), out_rates, out_matrix, status)
+        stresslet_pair_columns(x, p, rows, masks, int(band_count), near, far, float(near_distance),
+                               float(far_distance), float(length), out_rates, out_matrix, status)
     else:
         status.fill(-1)
     slot, j = np.nonzero(status == 1)
     first = slot < len(rows)
     alpha = np.where(first, rows[slot % max(len(rows), 1)], j)
     beta = np.where(first, j, rows[slot % max(len(rows), 1)])
-    return alpha.astype(np.int64), beta.astype(np.int64)
+    return alpha.astype(np.int64), beta.astype(np.int64), int(np.count_nonzero(status >= 0))

@@ -274,6 +274,7 @@ class Numerics:
     hydro_near_distance: float = 1.0  # centre distance that separates near from far pairs [L]
     hydro_outer: str = "auto"         # "auto": graded rule for pairs closer than 0.1 L; "simpson": the paper's
     hydro_refresh: float = 0.0        # keep pair integrals until a fibre moved or turned this much [L] (0: always)
+    hydro_refresh_bands: int = 0      # > 0: the move threshold doubles per distance band 2^k-2^(k+1) L (0: one band)
     hydro_tolerance: float = 1e-12    # stresslet residual accepted, relative to the right-hand side
     hydro_far_distance: float = 0.0   # pairs with centres further apart are point multipoles [L] (0: none)
 
@@ -389,6 +390,7 @@ _RULES: dict[tuple[str, str], _Rule] = {
     ("numerics", "hydro_near_distance"): (lambda v: v >= 0, "a distance cannot be negative", ">= 0"),
     ("numerics", "hydro_outer"): (lambda v: v in ("auto", "simpson"), "unknown outer rule", '"auto" or "simpson"'),
     ("numerics", "hydro_refresh"): (lambda v: 0 <= v <= 1, "refresh threshold out of range", ">= 0 and <= 1"),
+    ("numerics", "hydro_refresh_bands"): (lambda v: 0 <= v <= 8, "refresh bands out of range", "an integer in [0, 8]"),
     ("numerics", "hydro_tolerance"): (lambda v: 0 < v <= 1e-3, "tolerance out of range", "> 0 and <= 1e-3"),
     ("numerics", "hydro_far_distance"): (lambda v: v == 0 or v >= 1.5,
                                          "point multipoles need centres well beyond one fibre length apart",
