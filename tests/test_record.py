@@ -233,8 +233,9 @@ def test_live_without_a_viewer_is_one_line_and_exit_2(capsys):
 def test_live_streams_to_a_local_grpc_server(tmp_path):
     port = _free_port()
     saved = tmp_path / "live.rrd"
+    # its own process group: the `rerun` script starts the viewer binary as a child, and both must stop
     server = subprocess.Popen([RERUN, "--bind", "127.0.0.1", "--port", str(port), "--save", str(saved)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     try:
         deadline = time.monotonic() + 30
         while True:
@@ -258,11 +259,16 @@ def test_live_streams_to_a_local_grpc_server(tmp_path):
                 assert time.monotonic() < deadline, "the live stream did not arrive"
                 time.sleep(0.2)
     finally:
-        server.send_signal(signal.SIGINT)
+        os.killpg(server.pid, signal.SIGINT)
         try:
             server.wait(timeout=10)
         except subprocess.TimeoutExpired:
-            server.kill()
+            pass
+        try:
+            os.killpg(server.pid, signal.SIGKILL)     # whatever of the group is left
+        except ProcessLookupError:
+            pass
+        server.wait()
     assert info["summary"]["drag_coefficient"] == pytest.approx(summary["drag_coefficient"])
     assert info["duration"] == pytest.approx(summary["sim_time"], abs=1e-9)
     last, = read_frames(str(saved), [summary["sim_time"]])
