@@ -527,6 +527,8 @@ def header(title: str, args, run: Run, rows: list, estimate: tuple, name: str, n
     done = sum(int(r["point"]["completed"]) for r in rows)
     total = sum(int(r["point"]["realizations"]) for r in rows)
     command = f"python demos/figures.py {name}{' --quick' if args.quick else ''}"
+    if args.realizations:
+        command += f" --realizations {args.realizations}"
     if getattr(args, "groups", None):
         command += f" --groups {args.groups} --name {args.name}"
     lines = [f"# {title}", ""]
