@@ -1,4 +1,4 @@
-"""The paper's figures: tables (markdown + CSV) and PNG plots (all but fig5 without hydrodynamics).
+"""The paper's figures: tables (markdown + CSV) and PNG plots (fig3, fig5, fig13_hi with and without hydrodynamics, the rest without).
 
     python demos/figures.py fig3|fig5|fig6|fig9|fig10|fig11|fig13|fig13_hi|fig14|fig18|fig19|mono_small|all [--quick] [--realizations N] [--max-sigma S]
                             [--max-concentration C]
