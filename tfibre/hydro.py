@@ -1171,6 +1171,7 @@ class Hydrodynamic:
         benchmark of the pair integrals alone)."""
         n = len(x)
         everyone = len(fibres) == n and bands is None
+        mine = np.full(len(fibres), (1 << (self.refresh_bands + 1)) - 1) if bands is None else bands
         if everyone:
             self._pairs_at = (np.repeat(x[None], self.refresh_bands + 1, axis=0),
                               np.repeat(p[None], self.refresh_bands + 1, axis=0))
@@ -1178,14 +1179,13 @@ class Hydrodynamic:
             self._stresslet_matrix = np.zeros((n, n))         # A_SS: E of alpha per S of beta
             self._stresslet_matrix[np.arange(n), np.arange(n)] = self.stretching   # the self term
         else:
-            masks = np.full(len(fibres), (1 << (self.refresh_bands + 1)) - 1) if bands is None else bands
             for band in range(self.refresh_bands + 1):
-                due = fibres[(masks >> band) & 1 == 1]
+                due = fibres[(mine >> band) & 1 == 1]
                 self._pairs_at[0][band, due] = x[due]
                 self._pairs_at[1][band, due] = p[due]
         self.pair_computations += 1
-        masks = np.zeros(n, np.int64)
-        masks[fibres] = (1 << (self.refresh_bands + 1)) - 1 if bands is None else bands
+        masks = np.zeros(n, np.int64)                  # per fibre: the bands this refresh computes
+        masks[fibres] = mine
         started = time.perf_counter()
         if self.kernel:
             self._pair_columns_in_place(x, p, fibres, masks)
