@@ -131,3 +131,41 @@ def test_operator_on_sparse_jacobians_is_the_dense_formula_bit_for_bit(contacts,
         fast, slow = operator.apply(state, bodies, forces), _dense_apply(operator, state, bodies, forces)
         assert fast.flags.c_contiguous and slow.flags.c_contiguous
         assert np.array_equal(fast.view(np.int64), slow.view(np.int64))      # signs of zeros too
+
+
+@pytest.mark.parametrize("contacts, fibres", [(40, 30), (250, 220)])
+def test_sparse_contact_system_is_the_dense_one(contacts, fibres):
+    """The large-system route (constraints.assemble from SPARSE_FROM contacts): J built from
+    its entries equals the dense J, M J^T from the sparse J^T equals the dense scan bit for
+    bit, and the Delassus matrix summed over J's non-zeros equals the dense product to
+    rounding."""
+    from tfibre.constraints import ContactSystem, jacobian
+    from tfibre.state import SPHERE
+
+    rng = np.random.default_rng(contacts)
+    operator = mobility.IsolatedBodies(20.0, 2.0, fibres + 5)
+    directions = rng.standard_normal((fibres + 5, 3))
+    state = type("S", (), {"directions": directions / np.linalg.norm(directions, axis=1, keepdims=True)})()
+    bodies = np.sort(rng.choice(fibres + 5, fibres, replace=False))
+    a = rng.choice(np.concatenate([[SPHERE], bodies]), contacts)
+    b = rng.choice(bodies, contacts)
+    b = np.where(a == b, bodies[(np.searchsorted(bodies, b) + 1) % fibres], b)   # two bodies a contact
+    pairs = np.column_stack([a, b])
+    normal = rng.standard_normal((contacts, 3))
+    normal[0, 1] = 0.0
+    lam = rng.uniform(-0.5, 0.5, (contacts, 2))
+    J = jacobian(pairs, lam, normal, bodies, fibres + 5)
+    sparse_J = jacobian(pairs, lam, normal, bodies, fibres + 5, sparse=True)
+    fast = operator.apply(state, bodies, sparse_J.T)
+    slow = operator.apply(state, bodies, J.T)
+    for sparse, full in ((sparse_J, J), (fast, slow)):     # stored entries bit for bit, zeros elsewhere
+        entries = sparse.tocoo()
+        assert np.array_equal(entries.data.view(np.int64), full[entries.row, entries.col].view(np.int64))
+        assert np.array_equal(sparse.toarray(), full)
+    rows = np.arange(contacts)
+    dense_system = ContactSystem(rows, bodies, None, lam, normal, J, slow, None)
+    sparse_system = ContactSystem(rows, bodies, None, lam, normal, sparse_J, fast, None)
+    scale = np.abs(dense_system.delassus).max()
+    np.testing.assert_allclose(sparse_system.delassus, dense_system.delassus, rtol=0, atol=1e-14 * scale)
+    force = rng.uniform(0, 1, contacts)
+    np.testing.assert_allclose(sparse_system.mobility_jt @ force, slow @ force, rtol=0, atol=1e-14 * np.abs(slow).max())

@@ -10,9 +10,10 @@ velocities over a step of length h:
 * fibre-fibre (a moving, b static or moving): centre distance <= L + (|v_a| + |v_b|) h
   (two segments of length L meet only if their centres are within L).
 
-Moving-static and moving-moving pairs both come from grid queries about the
-moving fibres, so the cost grows with the number of movers, not its square
-(a few movers, m^2 <= BRUTE_FORCE_PAIRS, are paired among themselves directly).
+Moving-static pairs come from grid queries about the moving fibres, and
+moving-moving pairs from a k-d tree of the movers (scipy.spatial.cKDTree), so
+the cost grows with the number of movers, not its square (a few movers,
+m^2 <= BRUTE_FORCE_PAIRS, are paired among themselves directly).
 The cell size and skin change only the cost, never the candidates.
 `brute_force_neighbours` is the NumPy reference of the grid query.
 """
@@ -229,18 +230,19 @@ class BroadPhase:
         """Moving pairs a < b with |x_a - x_b| <= L + (|v_a| + |v_b|) h, ordered by (a, b).
 
         Each mover queries L + 2 |v| h (slightly widened): of a pair within
-        L + (|v_a| + |v_b|) h, the faster fibre's query finds the other; the exact
-        test then keeps the pairs within the bound, each once."""
+        L + (|v_a| + |v_b|) h, the faster fibre's query finds the other (many movers:
+        every pair within the largest such radius, a superset); the exact test then
+        keeps the pairs within the bound, each once."""
         m = len(moving)
         radii = (2 * HALF_LENGTH + 2 * speeds * horizon) * (1 + QUERY_SLACK) + QUERY_SLACK
         if m * m <= BRUTE_FORCE_PAIRS:                 # few movers: among themselves directly
             found = brute_force_neighbours(centres[moving], radii, centres[moving], np.ones(m))
             one, other = found[:, 0].astype(np.int64), found[:, 1].astype(np.int64)
-        else:                                          # many: through the grid, linear in m
-            found = self.grid.query(centres[moving], radii, centres, 1 - self._static, method="grid")
-            slot = np.full(self.fibre_count, -1, np.int64)
-            slot[moving] = np.arange(m)
-            one, other = found[:, 0].astype(np.int64), slot[found[:, 1]]
+        else:    # many: a k-d tree of the movers, every pair within the largest radius (sigma = 10 L,
+            # 220 movers: 0.2 ms, against 0.9 ms for grid queries about each mover)
+            from scipy.spatial import cKDTree
+            found = cKDTree(centres[moving]).query_pairs(float(np.max(radii)), output_type="ndarray")
+            one, other = found[:, 0].astype(np.int64), found[:, 1].astype(np.int64)
         keys = np.unique(np.minimum(one, other) * m + np.maximum(one, other))
         first, second = keys // m, keys % m
         later = second > first

@@ -71,16 +71,27 @@ def normal_point_rows(matrix, index, pairs, lam, normal, slot) -> None:
     place among the moving bodies (-1: it does not move). The sphere (body a =
     SPHERE) has columns 0:3 and no lam; fibre s has 3 + 6 s (dx/dt) and 6 + 6 s (dp/dt).
     """
+    row, column, value = normal_point_entries(index, pairs, lam, normal, slot)
+    matrix[row, column] = value
+
+
+def normal_point_entries(index, pairs, lam, normal, slot) -> tuple:
+    """The non-zeros of normal_point_rows' rows as (row, column, value) arrays: the
+    sphere's 3 columns, then 6 per moving fibre of the pair (those J may hold)."""
+    row, column, value = [], [], []
     with_sphere = pairs[:, 0] == SPHERE
-    matrix[index[with_sphere], 0:3] = normal[with_sphere]
-    for column, side in ((0, 1.0), (1, -1.0)):
-        body = pairs[:, column]
+    row.append(np.repeat(index[with_sphere], 3))
+    column.append(np.tile(np.arange(3), int(np.count_nonzero(with_sphere))))
+    value.append(normal[with_sphere].ravel())
+    for end, side in ((0, 1.0), (1, -1.0)):
+        body = pairs[:, end]
         s = np.where(body >= 0, slot[np.maximum(body, 0)], -1)
         use = s >= 0
-        base = 3 + 6 * s[use]
-        for axis in range(3):
-            matrix[index[use], base + axis] = side * normal[use, axis]
-            matrix[index[use], base + 3 + axis] = side * lam[use, column] * normal[use, axis]
+        row.append(np.repeat(index[use], 6))
+        column.append((3 + 6 * s[use][:, None] + np.arange(6)).ravel())
+        n = side * normal[use]
+        value.append(np.concatenate([n, lam[use, end][:, None] * n], axis=1).ravel())
+    return np.concatenate(row), np.concatenate(column), np.concatenate(value)
 
 
 class ConstraintType(ABC):
@@ -331,19 +342,26 @@ def contact_geometry(model, state, rows: np.ndarray):
 
 
 def jacobian(pairs: np.ndarray, lam: np.ndarray, normal: np.ndarray, bodies: np.ndarray,
-             fibre_count: int, kinds: np.ndarray | None = None) -> np.ndarray:
+             fibre_count: int, kinds: np.ndarray | None = None, sparse: bool = False):
     """Contact Jacobian J (K, 3 + 6 m): gap rates = J v, each row from its contact's type.
 
     Degrees of freedom: the sphere (3), then for each fibre of `bodies`
     (sorted) its centre velocity (3) and dp/dt (3); bodies not in `bodies`
     do not move. kinds (K,): the contacts' kinds (default: all normal point
-    contacts, whose rows every type of today shares).
+    contacts, whose rows every type of today shares). `sparse`: J as a
+    scipy.sparse CSR matrix of its entries (normal point rows only, as every
+    type of today has), the same numbers.
     """
     count = len(pairs)
     slot = np.full(fibre_count, -1, np.int64)
     slot[bodies] = np.arange(len(bodies))
-    matrix = np.zeros((count, 3 + 6 * len(bodies)))
+    shape = (count, 3 + 6 * len(bodies))
     index = np.arange(count)
+    if sparse:
+        if not (kinds is None or _ALL_NORMAL_POINT):
+            raise ValueError("a sparse Jacobian needs normal point rows")
+        return csr(*normal_point_entries(index, pairs, lam, normal, slot), shape)
+    matrix = np.zeros(shape)
     if kinds is None or _ALL_NORMAL_POINT:      # one pass where every type has normal point rows
         normal_point_rows(matrix, index, pairs, lam, normal, slot)
         return matrix
@@ -354,31 +372,62 @@ def jacobian(pairs: np.ndarray, lam: np.ndarray, normal: np.ndarray, bodies: np.
     return matrix
 
 
+def csr(row, column, value, shape):
+    """scipy.sparse CSR matrix of the entries (row, column, value) (no two at one place)."""
+    import scipy.sparse
+
+    order = np.lexsort((column, row))
+    pointer = np.zeros(shape[0] + 1, np.int64)
+    np.cumsum(np.bincount(row, minlength=shape[0]), out=pointer[1:])
+    return scipy.sparse.csr_matrix((value[order], column[order], pointer), shape=shape)
+
+
+def dense(matrix) -> np.ndarray:
+    """A ContactSystem matrix as an ndarray (a sparse one expanded)."""
+    return matrix.toarray() if hasattr(matrix, "toarray") else matrix
+
+
+SPARSE_FROM = 32    # contacts from which assemble keeps J (and M J^T) sparse
+
+
 @dataclass
 class ContactSystem:
-    """Geometry and Jacobian of the contacts `rows` acting on the bodies (sphere + `bodies`)."""
+    """Geometry and Jacobian of the contacts `rows` acting on the bodies (sphere + `bodies`).
+
+    From SPARSE_FROM contacts on, `jacobian` is a scipy.sparse CSR matrix (each row
+    holds at most 15 non-zeros: the sphere's 3, 6 per fibre), and so is `mobility_jt`
+    where the mobility keeps it sparse (the block-diagonal one); both take `@` with
+    vectors alike, and `dense` expands them."""
     rows: np.ndarray         # indices into state.contacts
     bodies: np.ndarray       # fibres whose velocities enter (sorted)
     gap: np.ndarray          # (K,) [L]
     lam: np.ndarray          # (K, 2) contact parameters on body a and b
     normal: np.ndarray       # (K, 3) unit, pushes body a away from b
-    jacobian: np.ndarray     # (K, 3 + 6 m)
-    mobility_jt: np.ndarray  # (3 + 6 m, K) M J^T
+    jacobian: object         # (K, 3 + 6 m), ndarray or CSR
+    mobility_jt: object      # (3 + 6 m, K) M J^T, ndarray or sparse
     cross_norm: np.ndarray   # (K,) |p_a ^ p_b| (1 for sphere contacts)
 
     @property
     def delassus(self) -> np.ndarray:
-        """J M J^T (K, K) [1/L]."""
-        return self.jacobian @ self.mobility_jt
+        """J M J^T (K, K) [1/L], an ndarray. Sparse, the product is summed over the
+        non-zeros only: 15 K^2 multiply-adds at most instead of (3 + 6 m) K^2 (sigma = 10 L:
+        200 contacts on 165 fibres, 1.2 ms dense), the same sum up to the order of its terms."""
+        return dense(self.jacobian @ self.mobility_jt)
 
 
 def assemble(model, state, rows: np.ndarray, bodies: np.ndarray, mobility) -> ContactSystem:
-    """The contact system of `rows` over the sphere and `bodies`, with M J^T from `mobility`."""
+    """The contact system of `rows` over the sphere and `bodies`, with M J^T from `mobility`
+    (sparse from SPARSE_FROM contacts where every type has normal point rows, and M J^T
+    sparse too where the mobility takes sparse forces: `takes_sparse`)."""
     gap, lam, normal, cross_norm = contact_geometry(model, state, rows)
-    matrix = jacobian(state.contacts.pairs[rows], lam, normal, bodies, model.fibre_count,
-                      state.contacts.kind[rows])
-    mobility_jt = mobility.apply(state, bodies, matrix.T)
-    return ContactSystem(rows, bodies, gap, lam, normal, matrix, mobility_jt, cross_norm)
+    pairs = state.contacts.pairs[rows]
+    if len(rows) >= SPARSE_FROM and _ALL_NORMAL_POINT:
+        matrix = jacobian(pairs, lam, normal, bodies, model.fibre_count, sparse=True)
+        forces = matrix.T if getattr(mobility, "takes_sparse", False) else matrix.toarray().T
+    else:
+        matrix = jacobian(pairs, lam, normal, bodies, model.fibre_count, state.contacts.kind[rows])
+        forces = matrix.T
+    return ContactSystem(rows, bodies, gap, lam, normal, matrix, mobility.apply(state, bodies, forces), cross_norm)
 
 
 def rows_on(state, movers: np.ndarray) -> np.ndarray:

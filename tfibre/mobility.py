@@ -103,6 +103,7 @@ class IsolatedBodies:
         self.pinned = pinned
         self.rule = rule
         self._all = np.arange(fibre_count, dtype=np.int64)
+        self.takes_sparse = True        # apply reads a scipy.sparse J^T's blocks from its entries
 
     @property
     def projection(self) -> "IsolatedBodies":
@@ -134,7 +135,11 @@ class IsolatedBodies:
         (column, fibre) blocks that hold a bit other than +0 are computed (a contact's
         column touches at most two fibres: with 220 fibres in the cluster, 1/100 of the
         blocks); the others give +0 exactly, as the formula does, and the rest bit for
-        bit the same as the dense evaluation (_dense_fibre_blocks), which other F take."""
+        bit the same as the dense evaluation (_dense_fibre_blocks), which other F take.
+        A scipy.sparse F (J^T of a large contact system, constraints.assemble) gives the
+        same numbers, its blocks read from its stored entries instead of a scan of F."""
+        if hasattr(forces, "tocsr"):
+            return self._apply_sparse(state, bodies, forces.T.tocsr())
         rows = forces.T                                       # (k, 3 + 6 m)
         count = rows.shape[0]
         out = np.zeros(forces.shape)
@@ -146,18 +151,50 @@ class IsolatedBodies:
             present = np.any(fibre_part.view(np.int64).reshape(count, len(bodies), 6) != 0, axis=2)
             column, slot = np.nonzero(present)                # (P,): force column k, fibre slot s
             blocks = fibre_part.reshape(count, len(bodies), 2, 3)[column, slot]   # (P, 2, 3)
-            p = state.directions[bodies[slot]]                # (P, 3)
-            jx, jp = blocks[:, 0], blocks[:, 1]
-            vx = self.translational * (jx + np.einsum("ij,ij->i", jx, p)[:, None] * p)
-            vp = self.rotational * (jp - np.einsum("ij,ij->i", jp, p)[:, None] * p)
+            vx, vp = self._block_velocities(state, bodies, slot, blocks.reshape(-1, 6))
             first = 3 + 6 * slot[:, None] + np.arange(3)      # (P, 3) rows of dx/dt; dp/dt 3 below
-            bundled = self._bundle_factors(state, bodies)
-            if bundled is not None:            # lubricated bundles (section 7.1): compound mobilities
-                vx = vx * bundled[0][slot][:, None]
-                vp = vp * bundled[1][slot][:, None]
             out[first, column[:, None]] = vx
             out[first + 3, column[:, None]] = vp
         return out
+
+    def _block_velocities(self, state, bodies, slot, blocks) -> tuple:
+        """(dx/dt, dp/dt) (P, 3) each of fibres `slot` (into bodies) under the generalized
+        forces `blocks` (P, 6): (sum N, sum lambda N), by (2.2), (2.3)."""
+        p = state.directions[bodies[slot]]                    # (P, 3)
+        jx, jp = blocks[:, 0:3], blocks[:, 3:6]
+        vx = self.translational * (jx + np.einsum("ij,ij->i", jx, p)[:, None] * p)
+        vp = self.rotational * (jp - np.einsum("ij,ij->i", jp, p)[:, None] * p)
+        bundled = self._bundle_factors(state, bodies)
+        if bundled is not None:            # lubricated bundles (section 7.1): compound mobilities
+            vx = vx * bundled[0][slot][:, None]
+            vp = vp * bundled[1][slot][:, None]
+        return vx, vp
+
+    def _apply_sparse(self, state, bodies: np.ndarray, rows):
+        """apply for F^T = `rows` (k, 3 + 6 m), a scipy.sparse CSR matrix: M F as a CSR
+        matrix of the (column, fibre) blocks with a stored entry other than +0 (those the
+        dense scan finds: the same numbers)."""
+        from .constraints import csr
+
+        count, size = rows.shape
+        column = np.repeat(np.arange(count), np.diff(rows.indptr))
+        place, value = rows.indices.astype(np.int64), rows.data
+        held = value.view(np.int64) != 0
+        column, place, value = column[held], place[held], value[held]
+        on_sphere = place < 3
+        out_row, out_column = [place[on_sphere]], [column[on_sphere]]
+        out_value = [self.sphere * value[on_sphere]]
+        column, place, value = column[~on_sphere], place[~on_sphere] - 3, value[~on_sphere]
+        if len(bodies) and place.size:
+            keys, block = np.unique(column * len(bodies) + place // 6, return_inverse=True)
+            blocks = np.zeros((keys.size, 6))
+            blocks[block, place % 6] = value
+            column, slot = keys // len(bodies), keys % len(bodies)
+            vx, vp = self._block_velocities(state, bodies, slot, blocks)
+            out_row.append((3 + 6 * slot[:, None] + np.arange(6)).ravel())
+            out_column.append(np.repeat(column, 6))
+            out_value.append(np.concatenate([vx, vp], axis=1).ravel())
+        return csr(np.concatenate(out_row), np.concatenate(out_column), np.concatenate(out_value), (size, count))
 
     def _bundle_factors(self, state, bodies: np.ndarray):
         """(translational, rotational) (m,) mobility factors of `bodies` in lubricated bundles

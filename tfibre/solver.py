@@ -32,7 +32,7 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
-from .constraints import assemble, rows_on
+from .constraints import assemble, dense, rows_on
 from .scene import Numerics
 from .state import Velocities, pair_keys
 
@@ -354,8 +354,8 @@ def _solve_with_links(system, links, free, q, initial, numerics):
     equalities (rate + force / c = 0: the compliance on the diagonal). Returns the LCPResult
     over contacts then link rows, and which contact rows are held (bilateral)."""
     count = len(q)
-    J = np.vstack([system.jacobian, links.jacobian])
-    MJt = np.hstack([system.mobility_jt, links.mobility_jt])
+    J = np.vstack([dense(system.jacobian), links.jacobian])
+    MJt = np.hstack([dense(system.mobility_jt), links.mobility_jt])
     delassus = J @ MJt + np.diag(np.concatenate([np.zeros(count), links.compliance]))
     rates = np.concatenate([q, links.jacobian @ free])
     held = np.zeros(count, bool)
