@@ -2,7 +2,7 @@
 
     python benchmarks/engine.py [--seeds 3] [--against 44b5cb9] [--out benchmarks/results.md]
         [--scenes paper-n1,paper-n12] [--sections realizations,candidates,all-movers,broad-phase]
-        [--old-budget 0] [--new-budget 0]
+        [--old-budget 0] [--new-budget 0] [--old-without KEY,...]
 
 1. Realizations of the `--scenes` (default paper-n1: nL^3 = 1, 8 x 8 x 64, 4,096
    fibres, and paper-n12: nL^3 = 12, 8 x 8 x 32, 24,576 fibres; also the large-sphere
@@ -83,7 +83,10 @@ def run_in(tree, name, sets):
     return json.loads(out.strip().splitlines()[-1])
 
 
-def old_against_new(against, seeds, scenes=("paper-n1", "paper-n12"), old_budget=0.0, new_budget=0.0):
+def old_against_new(against, seeds, scenes=("paper-n1", "paper-n12"), old_budget=0.0, new_budget=0.0,
+                    old_without=()):
+    """Rows (scene, fibres, old summaries, new summaries); `old_without`: scene keys left out of
+    the old commit's runs (keys it does not know, e.g. numerics.touch_curvature before it existed)."""
     rows = []
     with tempfile.TemporaryDirectory() as folder:
         tree = os.path.join(folder, "old")
@@ -95,7 +98,8 @@ def old_against_new(against, seeds, scenes=("paper-n1", "paper-n12"), old_budget
                 for seed in range(1, seeds + 1):
                     sets = keys + [f"scene.seed={seed}"]
                     budget = [f"numerics.max_wall_seconds={old_budget:g}"] if old_budget else []
-                    old.append(run_in(tree, base, sets + budget))
+                    old_sets = [k for k in sets if k.split("=", 1)[0] not in old_without]
+                    old.append(run_in(tree, base, old_sets + budget))
                     budget = [f"numerics.max_wall_seconds={new_budget:g}"] if new_budget else []
                     new.append(run_in(ROOT, base, sets + budget))
                     print(name, seed, old[-1]["wall_seconds"], old[-1]["status"], new[-1]["wall_seconds"],
@@ -182,6 +186,8 @@ def main():
                         help="stop the old commit's realizations after this many seconds (0: none)")
     parser.add_argument("--new-budget", type=float, default=0.0,
                         help="stop this tree's realizations after this many seconds (0: none)")
+    parser.add_argument("--old-without", default="",
+                        help="comma-separated scene keys left out of the old commit's runs (keys it does not know)")
     args = parser.parse_args()
     sections = set(args.sections.split(","))
     load = os.getloadavg()[0]
@@ -198,8 +204,11 @@ def main():
                   "same C_d and steps |",
                   "|---|---|---|---|---|---|---|---|---|---|---|"]
         scenes = [name for name in args.scenes.split(",") if name]
+        if args.old_without:
+            lines.insert(-2, f"The old commit's runs leave out {args.old_without} (a key it does not know).")
+            lines.insert(-2, "")
         for name, fibres, old, new in old_against_new(args.against, args.seeds, scenes, args.old_budget,
-                                                      args.new_budget):
+                                                      args.new_budget, tuple(filter(None, args.old_without.split(",")))):
             t_old = np.array([r["wall_seconds"] for r in old])
             t_new = np.array([r["wall_seconds"] for r in new])
             rate_old = sum(r["fall_distance"] for r in old) / t_old.sum()

@@ -131,6 +131,10 @@ def scene_keys(sigma: float, concentration: float | None, aspect_ratio: float | 
             "numerics.max_step": max_step(sigma)}
     if aspect_ratio is not None:
         keys["fibres.aspect_ratio"] = float(aspect_ratio)
+    if concentration is not None and sigma > (1.0 if concentration > 1.0 else 5.0):
+        # the large spheres of Figs. 9-11 not run before the key existed (the points run earlier
+        # keep their scenes and results): grazing fibres no longer cut their steps short
+        keys["numerics.touch_curvature"] = True
     if concentration is not None:
         keys["fibres.concentration"] = float(concentration)
         keys["column.height"] = height(sigma, concentration)

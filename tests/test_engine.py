@@ -319,3 +319,42 @@ def test_projection_never_pushes_fibres_through_each_other():
     summary = Simulation(scene, observers=(checker,)).run()
     assert summary["status"] == "completed"
     assert checker.crossings == 0 and checker.min_gap >= 0.0
+
+
+def test_touch_curvature_in_3d_keeps_the_invariants_and_stops_cutting_steps_at_grazing_fibres():
+    """numerics.touch_curvature in 3-D: a large sphere (sigma = 4 L, over 32 contacts: the
+    sparse contact system too) takes fewer steps, none of them cut short with no event
+    (an approach left unresolved), and every invariant holds."""
+    from tfibre import engine as engine_module
+
+    def run(curvature):
+        scene = _scene("sphere.diameter=4", "sphere.start_height=3", "column.width=10", "column.depth=10",
+                       "column.height=16", "fibres.concentration=0.8", "numerics.max_step=0.025",
+                       "scene.seed=3", f"numerics.touch_curvature={'true' if curvature else 'false'}")
+        checker = InvariantChecker()
+        simulation = Simulation(scene, observers=(checker,))
+        cut, contacts = [], []
+        original = engine_module.find_events
+
+        def find_events(model, state, velocities, horizon, *args):
+            dt, events = original(model, state, velocities, horizon, *args)
+            cut.append(dt < horizon and not events.made and not events.transitions)
+            contacts.append(len(state.contacts))
+            return dt, events
+
+        engine_module.find_events = find_events
+        try:
+            summary = simulation.run()
+        finally:
+            engine_module.find_events = original
+        assert summary["status"] == "completed"
+        assert checker.crossings == 0 and checker.negative_forces == 0 and not checker.nan
+        assert checker.min_gap >= 0.0 and checker.max_upward_speed <= 1e-12 and checker.max_rise <= 1e-6
+        assert max(contacts) >= 32
+        return summary, int(np.sum(cut))
+
+    linear, linear_cut = run(False)
+    curved, curved_cut = run(True)
+    assert linear_cut > 100 and curved_cut < linear_cut / 10
+    assert curved["steps"] < linear["steps"]
+    assert abs(curved["drag_coefficient"] - linear["drag_coefficient"]) < 0.1 * (linear["drag_coefficient"] - 1)

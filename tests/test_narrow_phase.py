@@ -544,7 +544,7 @@ def test_crossing_bisection_in_python_floats_is_the_vector_bisection_bit_for_bit
     import tfibre.contacts as contacts
     rng = np.random.default_rng(12)
     for trial in range(200):
-        count = int(rng.integers(1, 12))
+        count = int(rng.integers(1, 12 if trial % 4 else 80))     # a few, and past SCALAR_BISECTIONS
         xa = rng.uniform(-0.3, 0.3, (count, 3))
         xb = rng.uniform(-0.3, 0.3, (count, 3))
         pa, pb = unit(rng.standard_normal((count, 3))), unit(rng.standard_normal((count, 3)))
@@ -561,3 +561,31 @@ def test_crossing_bisection_in_python_floats_is_the_vector_bisection_bit_for_bit
     expected = contacts._bisect(lambda t: ((coeff[:, 3] * t + coeff[:, 2]) * t + coeff[:, 1]) * t + coeff[:, 0],
                                 low, high)[0]
     assert np.array_equal(contacts._bisect_cubic(coeff, low, high), expected, equal_nan=True)
+
+
+def test_curvature_advancement_in_3d_never_steps_over_a_touch():
+    """The second-order gap bound (numerics.touch_curvature) on general 3-D approaches: sphere
+    and fibre moving and the fibre turning in any direction, the gap starting tiny (grazing or
+    just separated), a few linear iterations first; never beyond the first touch found by fine
+    sampling."""
+    import tfibre.contacts as geo
+
+    rng = np.random.default_rng(17)
+    horizon = 0.05
+    for trial in range(60):
+        radius = float(rng.choice([0.25, 2.0, 5.0]))
+        direction = unit(rng.standard_normal(3))
+        normal = unit(np.cross(direction, rng.standard_normal(3)))
+        sphere = np.zeros(3)
+        centre = sphere - normal * (radius + 10.0 ** rng.uniform(-10, -3)) - direction * rng.uniform(-0.45, 0.45)
+        velocity = rng.normal(size=3)
+        fibre_velocity = rng.normal(size=3) * 0.3
+        spin = np.cross(rng.normal(size=3), direction)
+        args = (sphere, velocity, 2 * radius, centre[None], fibre_velocity[None], direction[None], spin[None], horizon)
+        t = np.linspace(0.0, horizon, 50_001)
+        gap = geo.sphere_fibre_geometry(sphere + velocity * t[:, None], 2 * radius,
+                                        centre + fibre_velocity * t[:, None], unit(direction + spin * t[:, None]))[0]
+        closes = np.flatnonzero(gap <= 0.0)
+        truth = t[closes[0]] if closes.size else np.inf
+        got, _ = geo.sphere_touch_times(*args, touch_tolerance=1e-11, max_iterations=5, curvature=True)
+        assert got[0] <= truth + horizon / 50_000, trial

@@ -83,14 +83,15 @@ class Free3D:
                 rows = rows_on(state, movers)
                 if rows.size == 0:
                     break
-                gap, _, _, _ = contact_geometry(model, state, rows)
+                geometry = contact_geometry(model, state, rows)
+                gap = geometry[0]
                 held = None if hold is None else np.isin(pair_keys(state.contacts.pairs[rows],
                                                                    model.fibre_count), hold)
                 if np.min(gap) >= 0.5 * eps and (held is None or not np.any(gap[held] > 1.5 * eps)):
                     break
                 touched = state.contacts.pairs[rows].ravel()
                 bodies = mobility.coupled(movers, touched[touched >= 0])
-                system = assemble(model, state, rows, bodies, mobility)
+                system = assemble(model, state, rows, bodies, mobility, geometry)
                 result = solve_lcp(system.delassus, system.gap - eps, tolerance=numerics.lcp_tolerance,
                                    regularization=numerics.lcp_regularization, bilateral=held)
                 shift = system.mobility_jt @ result.force

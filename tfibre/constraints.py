@@ -155,7 +155,8 @@ class SphereFibre(ConstraintType):
                                             state.centres[fibres], v, state.directions[fibres], w, horizon,
                                             touch_tolerance=numerics.touch_tolerance,
                                             max_iterations=numerics.touch_iterations,
-                                            curvature=confinement.plane_normal is not None)
+                                            curvature=numerics.touch_curvature
+                                            or confinement.plane_normal is not None)
         finite = np.isfinite(t)
         if not np.any(finite):
             return [], np.inf
@@ -415,11 +416,12 @@ class ContactSystem:
         return dense(self.jacobian @ self.mobility_jt)
 
 
-def assemble(model, state, rows: np.ndarray, bodies: np.ndarray, mobility) -> ContactSystem:
+def assemble(model, state, rows: np.ndarray, bodies: np.ndarray, mobility, geometry=None) -> ContactSystem:
     """The contact system of `rows` over the sphere and `bodies`, with M J^T from `mobility`
     (sparse from SPARSE_FROM contacts where every type has normal point rows, and M J^T
-    sparse too where the mobility takes sparse forces: `takes_sparse`)."""
-    gap, lam, normal, cross_norm = contact_geometry(model, state, rows)
+    sparse too where the mobility takes sparse forces: `takes_sparse`). `geometry`: the
+    contact_geometry of `rows` in this state, where the caller has it."""
+    gap, lam, normal, cross_norm = contact_geometry(model, state, rows) if geometry is None else geometry
     pairs = state.contacts.pairs[rows]
     if len(rows) >= SPARSE_FROM and _ALL_NORMAL_POINT:
         matrix = jacobian(pairs, lam, normal, bodies, model.fibre_count, sparse=True)

@@ -260,6 +260,7 @@ class Numerics:
     slide_samples: int = 16           # samples per step of the slide-off search
     touch_tolerance: float = 1e-11    # sphere-fibre gap counted as touching [L]
     touch_iterations: int = 200       # conservative-advancement iterations per step
+    touch_curvature: bool = False     # unresolved approaches go on by a second-order gap bound (3-D; a plane: always)
     lcp_regularization: float = 1e-10 # contact compliance, relative to the mean Delassus diagonal
     lcp_warm_start: bool = True       # start the pivoting from the last step's active contacts
     projection_sweeps: int = 8        # drift projection: linearized LCP sweeps per step
