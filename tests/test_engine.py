@@ -355,6 +355,7 @@ def test_touch_curvature_in_3d_keeps_the_invariants_and_stops_cutting_steps_at_g
 
     linear, linear_cut = run(False)
     curved, curved_cut = run(True)
-    assert linear_cut > 100 and curved_cut < linear_cut / 10
+    assert linear_cut > 100 and curved_cut <= 2         # measured: 216 and 0
     assert curved["steps"] < linear["steps"]
-    assert abs(curved["drag_coefficient"] - linear["drag_coefficient"]) < 0.1 * (linear["drag_coefficient"] - 1)
+    # only where steps end changes: C_d 1.39859 against 1.39871
+    assert abs(curved["drag_coefficient"] - linear["drag_coefficient"]) < 0.01 * (linear["drag_coefficient"] - 1)

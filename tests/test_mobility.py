@@ -107,11 +107,10 @@ def _dense_apply(operator, state, bodies, forces):
     return out
 
 
-@pytest.mark.parametrize("contacts, fibres", [(1, 1), (4, 3), (40, 30), (250, 220)])
-def test_operator_on_sparse_jacobians_is_the_dense_formula_bit_for_bit(contacts, fibres):
-    """M J^T computed block by block where J^T has a bit set equals the dense formula, zeros
-    (and a block of -0 entries) included; also on a dense random F."""
-    from tfibre.constraints import jacobian
+def _random_contacts(contacts, fibres, distinct=False):
+    """(rng, operator, state, bodies, pairs, normal, lam): `contacts` random contacts (the sphere
+    or a moving fibre against a moving fibre) on `fibres` moving fibres of fibres + 5;
+    `distinct`: never a fibre against itself. normal[0, 1] = 0 (-0 entries where side * 0)."""
     from tfibre.state import SPHERE
 
     rng = np.random.default_rng(contacts)
@@ -121,10 +120,22 @@ def test_operator_on_sparse_jacobians_is_the_dense_formula_bit_for_bit(contacts,
     bodies = np.sort(rng.choice(fibres + 5, fibres, replace=False))
     a = rng.choice(np.concatenate([[SPHERE], bodies]), contacts)
     b = rng.choice(bodies, contacts)
-    pairs = np.column_stack([a, b])
+    if distinct:
+        b = np.where(a == b, bodies[(np.searchsorted(bodies, b) + 1) % fibres], b)
     normal = rng.standard_normal((contacts, 3))
-    normal[0, 1] = 0.0                                    # -0 entries where side * 0
-    J = jacobian(pairs, rng.uniform(-0.5, 0.5, (contacts, 2)), normal, bodies, fibres + 5)
+    normal[0, 1] = 0.0
+    lam = rng.uniform(-0.5, 0.5, (contacts, 2))
+    return rng, operator, state, bodies, np.column_stack([a, b]), normal, lam
+
+
+@pytest.mark.parametrize("contacts, fibres", [(1, 1), (4, 3), (40, 30), (250, 220)])
+def test_operator_on_sparse_jacobians_is_the_dense_formula_bit_for_bit(contacts, fibres):
+    """M J^T computed block by block where J^T has a bit set equals the dense formula, zeros
+    (and a block of -0 entries) included; also on a dense random F."""
+    from tfibre.constraints import jacobian
+
+    rng, operator, state, bodies, pairs, normal, lam = _random_contacts(contacts, fibres)
+    J = jacobian(pairs, lam, normal, bodies, fibres + 5)
     J[0, 3:9] = -0.0                                      # a block of negative zeros only
     dense = rng.standard_normal(J.shape)
     for forces in (J.T, dense.T, np.ascontiguousarray(dense.T)):        # the last: the dense path
@@ -140,20 +151,8 @@ def test_sparse_contact_system_is_the_dense_one(contacts, fibres):
     bit, and the Delassus matrix summed over J's non-zeros equals the dense product to
     rounding."""
     from tfibre.constraints import ContactSystem, jacobian
-    from tfibre.state import SPHERE
 
-    rng = np.random.default_rng(contacts)
-    operator = mobility.IsolatedBodies(20.0, 2.0, fibres + 5)
-    directions = rng.standard_normal((fibres + 5, 3))
-    state = type("S", (), {"directions": directions / np.linalg.norm(directions, axis=1, keepdims=True)})()
-    bodies = np.sort(rng.choice(fibres + 5, fibres, replace=False))
-    a = rng.choice(np.concatenate([[SPHERE], bodies]), contacts)
-    b = rng.choice(bodies, contacts)
-    b = np.where(a == b, bodies[(np.searchsorted(bodies, b) + 1) % fibres], b)   # two bodies a contact
-    pairs = np.column_stack([a, b])
-    normal = rng.standard_normal((contacts, 3))
-    normal[0, 1] = 0.0
-    lam = rng.uniform(-0.5, 0.5, (contacts, 2))
+    rng, operator, state, bodies, pairs, normal, lam = _random_contacts(contacts, fibres, distinct=True)
     J = jacobian(pairs, lam, normal, bodies, fibres + 5)
     sparse_J = jacobian(pairs, lam, normal, bodies, fibres + 5, sparse=True)
     fast = operator.apply(state, bodies, sparse_J.T)
