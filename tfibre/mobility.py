@@ -76,7 +76,9 @@ def fibre_velocity(
 #   free_velocity(state, bodies)  the generalized velocity (3 + 6 m,) with no contact force
 #                                 (the sphere's weight; later the disturbance flow);
 #   apply(state, bodies, F)       M F for generalized forces F (3 + 6 m, k), as a linear
-#                                 operator (matrix-free: M is never formed).
+#                                 operator (matrix-free: M is never formed);
+#   takes_sparse (optional)       True: apply also takes F as scipy.sparse (J^T of a large
+#                                 contact system) and returns M F sparse.
 # Generalized coordinates: the sphere's velocity (3), then per fibre of `bodies` its centre
 # velocity dx/dt (3) and dp/dt (3); a generalized force is then (F_sphere, sum N, sum lambda N).
 # The contact solve (solver.solve_contacts) sees only this interface and the Jacobians.
@@ -91,6 +93,8 @@ class IsolatedBodies:
     and do not move). A pinned bed (`pinned`) lets no fibre move.
     """
 
+    takes_sparse = True     # apply takes a scipy.sparse J^T (constraints.assemble) and reads its entries
+
     def __init__(self, aspect_ratio: float, sphere_diameter: float, fibre_count: int,
                  pinned: bool = False, rule: str = "cluster"):
         self.translational = fibre_translational_mobility(aspect_ratio)
@@ -103,7 +107,6 @@ class IsolatedBodies:
         self.pinned = pinned
         self.rule = rule
         self._all = np.arange(fibre_count, dtype=np.int64)
-        self.takes_sparse = True        # apply reads a scipy.sparse J^T's blocks from its entries
 
     @property
     def projection(self) -> "IsolatedBodies":
