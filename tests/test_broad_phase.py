@@ -250,6 +250,51 @@ def test_candidate_pairs_equal_the_all_pairs_oracle(seed, movers):
     assert set(zip(again.pair_a.tolist(), again.pair_b.tolist())) == pairs
 
 
+@pytest.mark.parametrize("seed,movers", [(0, 1), (1, 40), (2, 400)])
+def test_neighbours_after_a_step_equal_the_grid_query(seed, movers):
+    """BroadPhase.neighbours after a step of the last candidates (movers advanced by v dt,
+    then a projection's small moves): the same (a, b) pairs as a grid query, whether they
+    come from the step's candidate pairs (movers with slack) or the grid (the others, and
+    every fibre once the projection moved centres by more than the slack allows)."""
+    from tfibre.broadphase import BroadPhase
+    from tfibre.state import Contacts, State
+
+    rng = np.random.default_rng(seed)
+    count, horizon = 1500, 0.3
+    centres = rng.uniform(LOWER, UPPER, (count, 3))
+    moving = np.sort(rng.choice(count, movers, replace=False)).astype(np.int64)
+    velocity = rng.normal(size=(movers, 3)) * rng.uniform(0.0, 2.0, (movers, 1))
+    velocity[0] = 0.0                                  # a mover at rest has no slack
+    state = State(0.0, np.array([4.0, 4.0, 4.0]), centres.copy(), np.tile([1.0, 0, 0], (count, 1)), Contacts())
+    broad = BroadPhase(centres, UPPER)
+    broad.candidates(state, 0.5, np.zeros(3), moving, np.linalg.norm(velocity, axis=1), horizon)
+    dt = 0.4 * horizon
+    broad.step_taken(dt)
+    state.centres[moving] += velocity * dt
+    pushed = rng.choice(count, 30, replace=False)          # a projection's moves, some off movers
+    shift = rng.normal(size=(30, 3)) * 1e-7
+    state.centres[pushed] += shift
+    broad.projected(float(np.max(np.linalg.norm(shift, axis=1))))
+    fibres = np.unique(np.concatenate([moving, rng.choice(count, 20, replace=False)]))
+    radius = 1.0 + 1e-9
+
+    def as_set(a, b):
+        assert len(set(zip(a.tolist(), b.tolist()))) == len(a)      # each pair once
+        return set(zip(a.tolist(), b.tolist()))
+
+    def from_grid():
+        found = broad.grid.query(state.centres[fibres], np.full(len(fibres), radius), state.centres,
+                                 np.ones(count, np.int32))
+        return as_set(fibres[found[:, 0]], found[:, 1].astype(np.int64))
+
+    covered = broad._step.covers(fibres, radius)
+    assert covered.sum() == (movers - 1 if movers > 1 else 0)   # every mover but the one at rest
+    assert as_set(*broad.neighbours(state.centres, fibres, radius)) == from_grid()
+    broad.projected(1.0)                                    # beyond any slack: the grid answers
+    assert not np.any(broad._step.covers(fibres, radius))
+    assert as_set(*broad.neighbours(state.centres, fibres, radius)) == from_grid()
+
+
 def test_auto_query_uses_the_brute_force_only_where_it_is_cheaper_and_agrees():
     from tfibre.broadphase import BRUTE_FORCE_PAIRS
 

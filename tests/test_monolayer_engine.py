@@ -76,6 +76,13 @@ class _Grid:
 class _BroadPhase:
     grid = _Grid()
 
+    def projected(self, distance):
+        pass
+
+    def neighbours(self, centres, fibres, radius):
+        found = self.grid.query(centres[fibres], None, centres, None)
+        return np.asarray(fibres)[found[:, 0]], found[:, 1]
+
 
 def _two_fibres(offset):
     """Fibre 0 along x at the origin; fibre 1 along z with its lower end `offset` above 0's axis."""

@@ -268,6 +268,28 @@ def test_crossing_times_vectorized_batch_matches_oracle_row_by_row():
     assert hits > 20                        # the batch exercises real crossings
 
 
+def test_crossing_prefilter_changes_no_result_bit_for_bit():
+    """The prefilter answers inf at once for pairs whose triple product cannot reach zero in
+    the step; over pairs from far off to within the bound of a crossing (the normal offset
+    spread over the prefilter's threshold), the times and signs are those of the full search."""
+    rng = np.random.default_rng(7)
+    count, h = 3000, 0.05
+    xa = rng.uniform(-1, 1, (count, 3))
+    pa, pb = unit(rng.normal(size=(count, 3))), unit(rng.normal(size=(count, 3)))
+    normal = unit(np.cross(pa, pb))
+    in_plane = rng.uniform(-0.5, 0.5, (count, 1)) * pa + rng.uniform(-0.5, 0.5, (count, 1)) * pb
+    xb = xa + in_plane + 10.0 ** rng.uniform(-6, 0, (count, 1)) * rng.choice([-1, 1], (count, 1)) * normal
+    va, vb = rng.uniform(-1, 1, (2, count, 3)) * velocity_scale
+    wa = np.array([spin_about(p, r) for p, r in zip(pa, rng.uniform(-1, 1, (count, 3)))])
+    wb = np.array([spin_about(p, r) for p, r in zip(pb, rng.uniform(-1, 1, (count, 3)))])
+    args = (xa, va, pa, wa, xb, vb, pb, wb, h)
+    time, sign = fibre_crossing_times(*args)
+    full_time, full_sign = fibre_crossing_times(*args, prefilter=False)
+    assert np.array_equal(time, full_time) and np.array_equal(sign, full_sign)
+    crossings = np.isfinite(time).sum()
+    assert 50 < crossings < count - 500          # both kinds, and many pairs answered at once
+
+
 def test_perpendicular_fibres_approaching_head_on_cross_at_gap_over_speed():
     # a along x at the origin; b along y, 0.03 above, falling at speed 1.5
     args = rows([0, 0, 0], [0, 0, 0], [1, 0, 0], [0, 0, 0],

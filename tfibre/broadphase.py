@@ -109,9 +109,7 @@ class Grid:
             if found <= capacity:
                 break
             capacity = found
-        pairs = pairs[:found]
-        order = np.lexsort((pairs[:, 1], pairs[:, 0]))
-        return pairs[order]
+        return _sorted_pairs(pairs[:found], len(centres))
 
 
     def _cell_slots(self, points: np.ndarray, radii: np.ndarray, limit: int | None = None):
@@ -152,7 +150,13 @@ def cell_neighbours(points, radii, centres, include, query, fibres):
     radius = radii[query]
     near = (squared <= radius * radius) & (np.asarray(include)[fibres] != 0)
     pairs = np.column_stack([query[near], fibres[near]]).astype(np.int32)
-    return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+    return _sorted_pairs(pairs, len(centres))
+
+
+def _sorted_pairs(pairs: np.ndarray, fibre_count: int) -> np.ndarray:
+    """Distinct (query, fibre) pairs sorted by query, then fibre (one integer key each: 4 times
+    faster than a two-key lexsort at a few thousand pairs)."""
+    return pairs[np.argsort(pairs[:, 0].astype(np.int64) * max(fibre_count, 1) + pairs[:, 1])]
 
 
 def brute_force_neighbours(points, radii, centres, include):
@@ -163,6 +167,34 @@ def brute_force_neighbours(points, radii, centres, include):
     squared = offset[..., 0] * offset[..., 0] + offset[..., 1] * offset[..., 1] + offset[..., 2] * offset[..., 2]
     q, f = np.nonzero((squared <= (radii * radii)[:, None]) & np.asarray(include, bool)[None, :])
     return np.column_stack([q, f]).astype(np.int32)
+
+
+@dataclass
+class StepPairs:
+    """The fibre pairs of a step's candidates, kept for the crossing tests after it.
+
+    With frozen velocities, fibres `moving` at `speeds` (m,) [U0] and the others static,
+    pair_a, pair_b hold every pair (a moving) whose centres were within
+    L + (|v_a| + |v_b|) horizon. After a step dt, and projections that moved centres by
+    at most `displacement` in all, a pair of a mover a within r <= L + |v_a| (horizon - dt)
+    - 2 displacement then was within L + |v_a| horizon at the start: it is among them."""
+    moving: np.ndarray
+    speeds: np.ndarray
+    horizon: float
+    pair_a: np.ndarray
+    pair_b: np.ndarray
+    dt: float | None = None            # the step taken (None: not yet)
+    displacement: float = 0.0          # [L], summed over the projections since
+
+    def covers(self, fibres: np.ndarray, radius: float) -> np.ndarray:
+        """(len(fibres),) bool: the fibres whose neighbours within `radius` are all in the pairs
+        (the slack doubled, plus 1e-12 L for rounding)."""
+        if self.dt is None or len(self.moving) == 0:
+            return np.zeros(len(fibres), bool)
+        slot = np.minimum(np.searchsorted(self.moving, fibres), len(self.moving) - 1)
+        slack = self.speeds[slot] * (self.horizon - self.dt)
+        need = radius - 2 * HALF_LENGTH + 4.0 * self.displacement + 1e-12
+        return (self.moving[slot] == fibres) & (slack >= 2.0 * need)
 
 
 @dataclass
@@ -183,6 +215,7 @@ class BroadPhase:
         self.rebins = 0                                   # rebinnings after fibres moved beyond the skin
         self._static = np.ones(self.fibre_count, np.int32)
         self._was_moving = np.zeros(0, np.int64)
+        self._step = None                                 # the last candidates' StepPairs
 
     def _build(self, centres: np.ndarray) -> Grid:
         lower = np.array([-1.0, -1.0, -1.0])
@@ -224,7 +257,47 @@ class BroadPhase:
         if len(moving) > 1:
             a, b = self._moving_pairs(centres, moving, speeds, horizon)
             pair_a, pair_b = np.concatenate([pair_a, a]), np.concatenate([pair_b, b])
+        self._step = StepPairs(moving, speeds, horizon, pair_a, pair_b)
         return Candidates(sphere_fibres, pair_a, pair_b)
+
+    def step_taken(self, dt: float) -> None:
+        """The step of the last candidates was taken, `dt` [L/U0] of their horizon."""
+        if self._step is not None:
+            self._step.dt, self._step.displacement = float(dt), 0.0
+
+    def projected(self, distance: float) -> None:
+        """A projection after that step moved fibre centres by at most `distance` [L]."""
+        if self._step is not None:
+            self._step.displacement += float(distance)
+
+    def neighbours(self, centres: np.ndarray, fibres: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """(a, b): every fibre b whose centre is within `radius` [L] of a fibre a of `fibres`
+        (b = a included), the pairs of grid.query(centres[fibres], radius) in another order.
+
+        After a step, a mover f whose step left it slack for the radius (StepPairs.covers)
+        has every such neighbour among the step's candidate pairs of f: those are kept by
+        the grid's own test; the other fibres query the grid."""
+        fibres = np.asarray(fibres, np.int64)
+        record = self._step
+        reused = record.covers(fibres, radius) if record is not None else np.zeros(len(fibres), bool)
+        a, b = [], []
+        if np.any(reused):
+            chosen = fibres[reused]
+            from_a, from_b = np.isin(record.pair_a, chosen), np.isin(record.pair_b, chosen)
+            one = np.concatenate([chosen, record.pair_a[from_a], record.pair_b[from_b]])
+            other = np.concatenate([chosen, record.pair_b[from_a], record.pair_a[from_b]])
+            offset = centres[other] - centres[one]
+            squared = offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1] + offset[:, 2] * offset[:, 2]
+            near = squared <= radius * radius
+            a.append(one[near])
+            b.append(other[near])
+        if not np.all(reused):
+            rest = fibres[~reused]
+            found = self.grid.query(centres[rest], np.full(len(rest), radius), centres,
+                                    np.ones(self.fibre_count, np.int32))
+            a.append(rest[found[:, 0]])
+            b.append(found[:, 1].astype(np.int64))
+        return np.concatenate(a), np.concatenate(b)
 
     def _moving_pairs(self, centres, moving, speeds, horizon):
         """Moving pairs a < b with |x_a - x_b| <= L + (|v_a| + |v_b|) h, ordered by (a, b).

@@ -377,7 +377,7 @@ def csr(row, column, value, shape):
     """scipy.sparse CSR matrix of the entries (row, column, value) (no two at one place)."""
     import scipy.sparse
 
-    order = np.lexsort((column, row))
+    order = np.argsort(np.asarray(row, np.int64) * shape[1] + column)   # one key: faster than lexsort
     pointer = np.zeros(shape[0] + 1, np.int64)
     np.cumsum(np.bincount(row, minlength=shape[0]), out=pointer[1:])
     return scipy.sparse.csr_matrix((value[order], column[order], pointer), shape=shape)

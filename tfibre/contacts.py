@@ -159,7 +159,7 @@ def _bisect_cubic(coeff: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.nd
     return out
 
 
-def fibre_crossing_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, end_margin=0.0):
+def fibre_crossing_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, end_margin=0.0, prefilter=True):
     """Earliest time in (0, horizon] at which fibres a and b pass through each other.
 
     A crossing counts when both contact points lie within 1/2 - end_margin of
@@ -169,6 +169,14 @@ def fibre_crossing_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, end_margin=0.0
     Inputs (P, 3): centres x, velocities v, unit directions p, spins w = dp/dt.
     Returns (time (P,), sign (P,)): time = inf where no crossing inside both
     fibres occurs; sign is the sign of the triple product just before it.
+
+    `prefilter`: pairs whose triple product cannot reach zero in the step, |c0| > 2 (|c1| h
+    + |c2| h^2 + |c3| h^3), are answered inf at once. Its value at every time the search
+    evaluates then keeps the sign of c0: it stays more than |c0|/2 from zero, and the
+    rounding of its Horner evaluation is some 1e-15 of |c0| + that sum. Every row is
+    computed on its own, so the others' results are the same, bit for bit (tested against
+    prefilter=False); most candidate pairs of a short step are answered so (sigma = 2 L,
+    nL^3 = 11.4: 4,000 pairs a step).
     """
     count = len(xa)
     time = np.full(count, np.inf)
@@ -183,6 +191,24 @@ def fibre_crossing_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, end_margin=0.0
     coeff = np.stack(
         [_dot(d0, c0_vec), _dot(d0, c1_vec) + _dot(dv, c0_vec),
          _dot(d0, c2_vec) + _dot(dv, c1_vec), _dot(dv, c2_vec)], axis=1)
+    if prefilter:
+        with np.errstate(over="ignore", invalid="ignore"):
+            bound = (np.abs(coeff[:, 1]) + (np.abs(coeff[:, 2]) + np.abs(coeff[:, 3]) * horizon) * horizon) * horizon
+            rows = np.flatnonzero(~(np.abs(coeff[:, 0]) > 2.0 * bound))
+        if rows.size < count:
+            if rows.size:
+                time[rows], sign[rows] = _crossing_times_of(
+                    coeff[rows], xa[rows], va[rows], pa[rows], wa[rows], xb[rows], vb[rows], pb[rows], wb[rows],
+                    horizon, end_margin)
+            return time, sign
+    return _crossing_times_of(coeff, xa, va, pa, wa, xb, vb, pb, wb, horizon, end_margin)
+
+
+def _crossing_times_of(coeff, xa, va, pa, wa, xb, vb, pb, wb, horizon, end_margin):
+    """fibre_crossing_times from the triple product's cubic coefficients (P, 4)."""
+    count = len(xa)
+    time = np.full(count, np.inf)
+    sign = np.zeros(count)
 
     def triple(t, rows=slice(None)):
         c = coeff[rows]

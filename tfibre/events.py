@@ -86,6 +86,7 @@ def find_events(model, state, velocities, horizon: float, broadphase, confinemen
             due.append(Transition(transition.kind, transition.name, transition.rows[now],
                                   transition.times[now],
                                   None if transition.data is None else transition.data[now]))
+    broadphase.step_taken(step)
     return step, ContactEvents(made, due)
 
 
@@ -128,15 +129,15 @@ def touched_by_projection(model, state, broadphase, numerics) -> list:
     return [NewContact((SPHERE, int(f)), SPHERE_FIBRE, 1.0) for f in fibres[gap < numerics.touch_tolerance]]
 
 
-def _neighbour_pairs(model, state, fibres, broadphase, fresh: bool) -> tuple[np.ndarray, np.ndarray]:
-    """(lo, hi) sorted unique fibre pairs, lo < hi, of a fibre of `fibres` and a neighbour whose
-    centre is within L (the broad phase's grid); `fresh`: only pairs not in contact."""
+def _neighbour_pairs(model, state, fibres, centres_before, broadphase, fresh: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) sorted unique fibre pairs, lo < hi, of a fibre of `fibres` (moved by a
+    projection from `centres_before`) and a neighbour whose centre is within L (the broad
+    phase's neighbours); `fresh`: only pairs not in contact."""
     empty = np.zeros(0, np.int64)
     if len(fibres) == 0:
         return empty, empty
-    found = broadphase.grid.query(state.centres[fibres], np.full(len(fibres), 1.0 + 1e-9), state.centres,
-                                  np.ones(model.fibre_count, np.int32))
-    a, b = fibres[found[:, 0]], found[:, 1].astype(np.int64)
+    broadphase.projected(float(np.max(np.linalg.norm(state.centres[fibres] - centres_before, axis=1))))
+    a, b = broadphase.neighbours(state.centres, fibres, 1.0 + 1e-9)
     keep = a != b
     a, b = a[keep], b[keep]
     lo, hi = np.minimum(a, b), np.maximum(a, b)
@@ -162,7 +163,7 @@ def crossed_by_projection(model, state, fibres, centres_before, directions_befor
     pushed through each other (the triple product changed sign while the lines meet inside
     both fibres, at more than numerics' degeneracy angle). Each becomes a contact with the
     sign it had before, so that the next projection puts the pair back on its own sides."""
-    lo, hi = _neighbour_pairs(model, state, fibres, broadphase, fresh=True)
+    lo, hi = _neighbour_pairs(model, state, fibres, centres_before, broadphase, fresh=True)
     if lo.size == 0:
         return []
     before = lambda rows: _before_projection(state, rows, fibres, centres_before, directions_before)
@@ -202,7 +203,7 @@ def planar_crossed_by_projection(model, state, fibres, centres_before, direction
     centres_before, directions_before). Ends already resting on the other fibre are left
     out. Each becomes an END_SIDE contact whose normal is the side the end was on before,
     so that the next projection puts it back there."""
-    lo, hi = _neighbour_pairs(model, state, fibres, broadphase, fresh=False)
+    lo, hi = _neighbour_pairs(model, state, fibres, centres_before, broadphase, fresh=False)
     if lo.size == 0:
         return []
     skip = _resting_ends(state.contacts, lo, hi, model.fibre_count)
