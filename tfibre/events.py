@@ -129,18 +129,26 @@ def touched_by_projection(model, state, broadphase, numerics) -> list:
     return [NewContact((SPHERE, int(f)), SPHERE_FIBRE, 1.0) for f in fibres[gap < numerics.touch_tolerance]]
 
 
-def _neighbour_pairs(model, state, fibres, centres_before, broadphase, fresh: bool) -> tuple[np.ndarray, np.ndarray]:
+NEIGHBOUR_RADIUS = 1.0 + 1e-9     # [L] centre distance within which the projection's crossings are sought
+
+
+def _neighbour_pairs(model, state, fibres, centres_before, broadphase, fresh: bool,
+                     near=None) -> tuple[np.ndarray, np.ndarray]:
     """(lo, hi) sorted unique fibre pairs, lo < hi, of a fibre of `fibres` (moved by a
     projection from `centres_before`) and a neighbour whose centre is within L (the broad
-    phase's neighbours); `fresh`: only pairs not in contact."""
+    phase's neighbours); `fresh`: only pairs not in contact; `near(lo, hi)`: a mask of the
+    pairs to keep, applied before the rest."""
     empty = np.zeros(0, np.int64)
     if len(fibres) == 0:
         return empty, empty
     broadphase.projected(float(np.max(np.linalg.norm(state.centres[fibres] - centres_before, axis=1))))
-    a, b = broadphase.neighbours(state.centres, fibres, 1.0 + 1e-9)
+    a, b = broadphase.neighbours(state.centres, fibres, NEIGHBOUR_RADIUS)
     keep = a != b
     a, b = a[keep], b[keep]
     lo, hi = np.minimum(a, b), np.maximum(a, b)
+    if near is not None:
+        keep = near(lo, hi)
+        lo, hi = lo[keep], hi[keep]
     keys = np.unique(pair_keys(np.column_stack([lo, hi]), model.fibre_count))
     if fresh:
         keys = keys[~np.isin(keys, pair_keys(state.contacts.pairs, model.fibre_count))]
@@ -162,8 +170,26 @@ def crossed_by_projection(model, state, fibres, centres_before, directions_befor
     projection from centres_before, directions_before) and a neighbour that the projection
     pushed through each other (the triple product changed sign while the lines meet inside
     both fibres, at more than numerics' degeneracy angle). Each becomes a contact with the
-    sign it had before, so that the next projection puts the pair back on its own sides."""
-    lo, hi = _neighbour_pairs(model, state, fibres, centres_before, broadphase, fresh=True)
+    sign it had before, so that the next projection puts the pair back on its own sides.
+
+    The pairs are first cut to those nearly coplanar now: one the projection pushed through
+    has triple products of opposite signs (or zero) before and after, so |after| is at most
+    their difference, which the test below bounds by each pair's `reach`; with the largest
+    moves of any fibre in place of the pair's own, that bound holds for every pair (and the
+    cut keeps every pair the test would find, each computed alike: the same contacts)."""
+    if len(fibres) == 0:
+        return []
+    moved_x = np.linalg.norm(state.centres[fibres] - centres_before, axis=1)
+    moved_p = np.linalg.norm(state.directions[fibres] - directions_before, axis=1)
+    largest_x, largest_p = 2.0 * float(np.max(moved_x)), 2.0 * float(np.max(moved_p))
+    bound = (2.0 * (largest_x + (NEIGHBOUR_RADIUS + 2.0 * largest_x) * largest_p) + 1e-12) * (1.0 + 1e-9)
+
+    def nearly_coplanar(lo, hi):
+        after = np.einsum("ij,ij->i", state.centres[lo] - state.centres[hi],
+                          np.cross(state.directions[lo], state.directions[hi]))
+        return np.abs(after) <= bound
+
+    lo, hi = _neighbour_pairs(model, state, fibres, centres_before, broadphase, fresh=True, near=nearly_coplanar)
     if lo.size == 0:
         return []
     before = lambda rows: _before_projection(state, rows, fibres, centres_before, directions_before)
