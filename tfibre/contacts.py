@@ -183,18 +183,9 @@ def fibre_crossing_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, end_margin=0.0
     sign = np.zeros(count)
     if count == 0:
         return time, sign
-    d0, dv = xa - xb, va - vb
-    c0_vec = np.cross(pa, pb)
-    c1_vec = np.cross(pa, wb) + np.cross(wa, pb)
-    c2_vec = np.cross(wa, wb)
-    # triple(t) = sum_k coeff_k t^k, exact for unnormalized p(t)
-    coeff = np.stack(
-        [_dot(d0, c0_vec), _dot(d0, c1_vec) + _dot(dv, c0_vec),
-         _dot(d0, c2_vec) + _dot(dv, c1_vec), _dot(dv, c2_vec)], axis=1)
+    coeff = _triple_coefficients(xa, va, pa, wa, xb, vb, pb, wb)   # triple(t) = sum_k coeff_k t^k
     if prefilter:
-        with np.errstate(over="ignore", invalid="ignore"):
-            bound = (np.abs(coeff[:, 1]) + (np.abs(coeff[:, 2]) + np.abs(coeff[:, 3]) * horizon) * horizon) * horizon
-            rows = np.flatnonzero(~(np.abs(coeff[:, 0]) > 2.0 * bound))
+        rows = np.flatnonzero(_may_cross(coeff, horizon))
         if rows.size < count:
             if rows.size:
                 time[rows], sign[rows] = _crossing_times_of(
@@ -202,6 +193,26 @@ def fibre_crossing_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, end_margin=0.0
                     horizon, end_margin)
             return time, sign
     return _crossing_times_of(coeff, xa, va, pa, wa, xb, vb, pb, wb, horizon, end_margin)
+
+
+def _may_cross(coeff: np.ndarray, horizon: float) -> np.ndarray:
+    """(P,) bool: False where the triple product's cubic, coeff (P, 4), cannot reach zero in
+    [0, horizon]: |c0| > 2 (|c1| h + |c2| h^2 + |c3| h^3) (fibre_crossing_times' prefilter)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        bound = (np.abs(coeff[:, 1]) + (np.abs(coeff[:, 2]) + np.abs(coeff[:, 3]) * horizon) * horizon) * horizon
+        return ~(np.abs(coeff[:, 0]) > 2.0 * bound)
+
+
+def _triple_coefficients(xa, va, pa, wa, xb, vb, pb, wb) -> np.ndarray:
+    """(P, 4) c0..c3 of the triple product (x_a - x_b).(p_a ^ p_b) over a step with frozen
+    velocities, exact for the unnormalized p(t) = p + w t (fibre_crossing_times)."""
+    d0, dv = xa - xb, va - vb
+    c0_vec = np.cross(pa, pb)
+    c1_vec = np.cross(pa, wb) + np.cross(wa, pb)
+    c2_vec = np.cross(wa, wb)
+    return np.stack(
+        [_dot(d0, c0_vec), _dot(d0, c1_vec) + _dot(dv, c0_vec),
+         _dot(d0, c2_vec) + _dot(dv, c1_vec), _dot(dv, c2_vec)], axis=1)
 
 
 def _crossing_times_of(coeff, xa, va, pa, wa, xb, vb, pb, wb, horizon, end_margin):
