@@ -8,12 +8,15 @@
    fibres, and paper-n12: nL^3 = 12, 8 x 8 x 32, 24,576 fibres; also the large-sphere
    points of Figs. 9-11, named sigmaS-nC, e.g. sigma10-n0.6, sigma5-n0.6, sigma2-n11.4:
    the scene of demos/sweeps/figures/drag-nC-sS.toml with r = 20; and hydro-nC, the
-   Fig. 5 column with hydrodynamics at nL^3 = C; the others without hydrodynamics),
+   Fig. 5 column with hydrodynamics at nL^3 = C; and dense-nC, the default scene at
+   nL^3 = C in Fig. 14's 8 x 8 x 32 column, e.g. dense-n120 (245,760 fibres); the others
+   without hydrodynamics),
    run by this tree and by the commit `--against` (checked out in a temporary git
    worktree), interleaved one realization at a time in fresh processes on the
    same machine. The time is the summary's `wall_seconds` (the event loop,
    without start-up). The table says on how many seeds C_d and steps are the same
-   (README, "Performance"). `--old-budget S` stops the old commit's realizations
+   (README, "Performance") and each scene's largest peak resident memory (ru_maxrss of
+   the realization's process). `--old-budget S` stops the old commit's realizations
    after S seconds (numerics.max_wall_seconds; 0: none), `--new-budget S` this tree's;
    the table then compares the fall per wall second (L/s) instead, for realizations too
    long to run whole (a run stopped early has not yet met the slower deep column, so its
@@ -25,7 +28,8 @@
    (numerics.moving_fibres = "all"): the whole loop with 4,096 movers.
 4. The broad-phase query, Taichi grid against NumPy brute force, side by side.
 Targets on the 2-core machine: < 15 s per realization at nL^3 = 1, < 90 s at 12;
-< 5 min for sigma10-n0.6 and sigma2-n11.4 (issue 13).
+< 5 min for sigma10-n0.6 and sigma2-n11.4 (issue 13); dense-n120 < 5 min without friction,
+< 10 with, peak memory < 4 GB (issue 10).
 """
 
 import argparse
@@ -40,10 +44,11 @@ import time
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-RUN = ("import json, sys; from tfibre.engine import Simulation; from tfibre.scene import load_scene; "
+RUN = ("import json, resource, sys; from tfibre.engine import Simulation; from tfibre.scene import load_scene; "
        "s = Simulation(load_scene(sys.argv[1], sys.argv[2:])).run(); "
-       "print(json.dumps({k: s[k] for k in ('wall_seconds', 'drag_coefficient', 'steps', 'events', "
-       "'status', 'fall_distance', 'fibre_count')}))")
+       "r = {k: s[k] for k in ('wall_seconds', 'drag_coefficient', 'steps', 'events', "
+       "'status', 'fall_distance', 'fibre_count')}; "
+       "r['peak_mb'] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024; print(json.dumps(r))")
 FIGURE_SCENES = os.path.join(ROOT, "demos", "sweeps", "figures")
 
 
@@ -55,10 +60,14 @@ def _toml_value(value) -> str:
 
 def scene_of(name: str) -> tuple[str, list]:
     """(base scene, overrides) of a benchmark scene: a built-in name; sigmaS-nC, the
-    Figs. 9-11 point of demos/sweeps/figures/drag-nC-sS.toml (its keys, r = 20); or hydro-nC,
+    Figs. 9-11 point of demos/sweeps/figures/drag-nC-sS.toml (its keys, r = 20); hydro-nC,
     the Fig. 5 scene of demos/sweeps/figures/fig5-s0.5.toml (6 x 6 x 64, sigma = 0.5, r = 20,
-    numerics.hydro_refresh = 0.03) with hydrodynamics at nL^3 = C."""
+    numerics.hydro_refresh = 0.03) with hydrodynamics at nL^3 = C; or dense-nC, the default
+    scene at nL^3 = C in Fig. 14's dense column, 8 x 8 x 32 (nL^3 = 120: 245,760 fibres)."""
     import tomllib
+    if name.startswith("dense-n"):
+        return "default", [f"scene.name={name}", "column.width=8.0", "column.depth=8.0", "column.height=32.0",
+                           f"fibres.concentration={float(name[len('dense-n'):])!r}"]
     if name.startswith("hydro-n"):
         with open(os.path.join(FIGURE_SCENES, "fig5-s0.5.toml"), "rb") as handle:
             table = tomllib.load(handle)
@@ -74,6 +83,12 @@ def scene_of(name: str) -> tuple[str, list]:
     keys.setdefault("fibres.aspect_ratio", 20.0)
     keys["scene.name"] = name
     return table["sweep"]["base"], [f"{k}={_toml_value(v)}" for k, v in keys.items()]
+
+
+def _peak(runs) -> str:
+    """The largest peak resident memory [MB] of a scene's runs (each its own process)."""
+    peaks = [r["peak_mb"] for r in runs if "peak_mb" in r]
+    return f"{max(peaks):.0f}" if peaks else "-"
 
 
 def run_in(tree, name, sets):
@@ -201,8 +216,8 @@ def main():
                      "second (L/s) compares them" if args.old_budget else "") + ":", "",
                   "| scene | fibres | realizations | old s (mean, max) | new s (mean, max) | new / old | "
                   "old, new L fallen per wall s | new status | events / realization | steps / realization | "
-                  "same C_d and steps |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "same C_d and steps | old, new peak memory MB |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         scenes = [name for name in args.scenes.split(",") if name]
         if args.old_without:
             lines.insert(-2, f"The old commit's runs leave out {args.old_without} (a key it does not know).")
@@ -223,7 +238,8 @@ def main():
             ratio = f"{t_new.sum() / t_old.sum():.2f}" if not stopped else f"{rate_old / rate_new:.2f} (by L/s)"
             lines.append(f"| {name} | {fibres} | {args.seeds} | {t_old.mean():.2f}, {t_old.max():.2f} | "
                          f"{t_new.mean():.2f}, {t_new.max():.2f} | {ratio} | {rate_old:.3f}, {rate_new:.3f} | "
-                         f"{status} | {events:.0f} | {steps:.0f} | {same_text} |")
+                         f"{status} | {events:.0f} | {steps:.0f} | {same_text} | "
+                         f"{_peak(old)}, {_peak(new)} |")
     if "candidates" not in sections:
         return finish(args, lines, sections)
     lines += ["", "Candidate search of one step on paper-n12 (24,576 fibres) with m movers at random "
