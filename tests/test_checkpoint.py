@@ -17,7 +17,7 @@ from tfibre.checkpoint import CheckpointError
 from tfibre.invariants import InvariantChecker
 
 SCENE = {"column.height": 20, "output.checkpoint_interval": 3.0}
-CLI_SET = ["--set", "column.height=80", "--set", "output.checkpoint_interval=1.0"]   # long enough to be stopped mid-run on a loaded machine
+CLI_SET = ["--set", "column.height=240", "--set", "output.checkpoint_interval=1.0"]   # long enough to be stopped mid-run on a loaded machine
 
 
 def _same_summary(a: dict, b: dict) -> None:
