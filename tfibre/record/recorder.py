@@ -15,7 +15,7 @@ HYDRO_CHUNK = 64                 # fibres per static slab with hydrodynamics (so
 HYDRO_RECORD_TOLERANCE = 0.01    # a fibre that moved or turned more than this [L] is logged again
 # (with its speed colour of then: a fibre re-logged less often than every frame moves under
 # 0.1 U0 at the default frame interval, so its colour is at most a few frames stale there).
-# Fig. 5's column (2,304 fibres): 48 kB a frame instead of 96 with every fibre every frame.
+# Fig. 5's column (2,304 fibres): 48 kB a frame instead of 96; 36.7 MB for a whole run.
 # An earlier viewer check (its `--screenshot-to` picture taken before the file had loaded)
 # showed such files empty; the check now waits for the load and they pass.
 
