@@ -133,15 +133,18 @@ NEIGHBOUR_RADIUS = 1.0 + 1e-9     # [L] centre distance within which the project
 
 
 def _neighbour_pairs(model, state, fibres, centres_before, broadphase, fresh: bool,
-                     near=None) -> tuple[np.ndarray, np.ndarray]:
+                     near=None, moved=None) -> tuple[np.ndarray, np.ndarray]:
     """(lo, hi) sorted unique fibre pairs, lo < hi, of a fibre of `fibres` (moved by a
     projection from `centres_before`) and a neighbour whose centre is within L (the broad
     phase's neighbours); `fresh`: only pairs not in contact; `near(lo, hi)`: a mask of the
-    pairs to keep, applied before the rest."""
+    pairs to keep, applied before the rest; `moved`: |centres - centres_before| of `fibres`,
+    where the caller has it."""
     empty = np.zeros(0, np.int64)
     if len(fibres) == 0:
         return empty, empty
-    broadphase.projected(float(np.max(np.linalg.norm(state.centres[fibres] - centres_before, axis=1))))
+    if moved is None:
+        moved = np.linalg.norm(state.centres[fibres] - centres_before, axis=1)
+    broadphase.projected(float(np.max(moved)))
     a, b = broadphase.neighbours(state.centres, fibres, NEIGHBOUR_RADIUS)
     keep = a != b
     a, b = a[keep], b[keep]
@@ -189,7 +192,8 @@ def crossed_by_projection(model, state, fibres, centres_before, directions_befor
                           np.cross(state.directions[lo], state.directions[hi]))
         return np.abs(after) <= bound
 
-    lo, hi = _neighbour_pairs(model, state, fibres, centres_before, broadphase, fresh=True, near=nearly_coplanar)
+    lo, hi = _neighbour_pairs(model, state, fibres, centres_before, broadphase, fresh=True, near=nearly_coplanar,
+                              moved=moved_x)
     if lo.size == 0:
         return []
     before = lambda rows: _before_projection(state, rows, fibres, centres_before, directions_before)
