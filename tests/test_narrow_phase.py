@@ -585,6 +585,63 @@ def test_crossing_bisection_in_python_floats_is_the_vector_bisection_bit_for_bit
     assert np.array_equal(contacts._bisect_cubic(coeff, low, high), expected, equal_nan=True)
 
 
+def test_slide_off_bisection_in_python_floats_is_the_vector_bisection_bit_for_bit(monkeypatch):
+    """A few slide-off brackets are bisected in Python floats (contacts._side_overshoot_one,
+    _bisect_one): the same exit times, bit for bit, as the NumPy bisection (SCALAR_EXITS = 0),
+    for contacts near the ends, turning fibres and nearly parallel ones."""
+    import tfibre.contacts as contacts
+    rng = np.random.default_rng(23)
+    exits = 0
+    for trial in range(300):
+        count = int(rng.integers(1, 6 if trial % 5 else 20))    # a few, and past SCALAR_EXITS
+        pa = unit(rng.standard_normal((count, 3)))
+        pb = unit(pa + rng.choice([1e-6, 1e-3, 1.0], (count, 1)) * rng.standard_normal((count, 3)))
+        la, lb = rng.uniform(-0.5, 0.5, (2, count))
+        xa = rng.uniform(-1, 1, (count, 3))
+        xb = xa + la[:, None] * pa - lb[:, None] * pb
+        va, vb = rng.normal(0, 1, (count, 3)), np.where(rng.random((count, 1)) < 0.5, 0.0, rng.normal(0, 1, (count, 3)))
+        wa, wb = np.cross(rng.normal(0, 3, (count, 3)), pa), np.cross(rng.normal(0, 3, (count, 3)), pb)
+        args = (xa, va, pa, wa, xb, vb, pb, wb, float(rng.choice([0.025, 0.1, 0.5])))
+        fast = slide_off_times(*args)
+        monkeypatch.setattr(contacts, "SCALAR_EXITS", 0)
+        slow = slide_off_times(*args)
+        monkeypatch.undo()
+        assert np.array_equal(fast, slow), trial
+        exits += int(np.count_nonzero(np.isfinite(fast) & (fast > 0.0)))
+    assert exits > 100          # many brackets were bisected
+
+
+def _bisect_every_halving(function, low, high, iterations=64):
+    """The bisection without the early stop: all `iterations` halvings (the oracle)."""
+    f_low = function(low)
+    for _ in range(iterations):
+        middle = 0.5 * (low + high)
+        f_mid = function(middle)
+        same = np.sign(f_mid) == np.sign(f_low)
+        low, f_low, high = np.where(same, middle, low), np.where(same, f_mid, f_low), np.where(same, high, middle)
+    return low, high
+
+
+def test_bisections_stopping_once_the_bracket_stays_equal_every_halving_done():
+    """contacts._bisect and _bisect_cubic stop once no bracket changes (each later halving
+    would repeat the last): the same brackets, bit for bit, as all BISECTIONS halvings, for
+    sign changes, brackets without one, zero-width brackets, zeros and NaN at the ends."""
+    import tfibre.contacts as contacts
+    rng = np.random.default_rng(31)
+    for trial in range(300):
+        count = int(rng.integers(1, 70))
+        coeff = rng.normal(size=(count, 4)) * np.exp(rng.normal(0.0, 3.0, (count, 4)))
+        coeff[rng.random(count) < 0.1, 0] = 0.0                 # a root at the low end
+        coeff[rng.random(count) < 0.05] = np.nan
+        low = rng.uniform(0.0, 0.02, count) * (rng.random(count) < 0.7)
+        high = low + rng.uniform(0.0, 0.05, count) * (rng.random(count) < 0.95)   # some zero-width
+        cubic = lambda t: ((coeff[:, 3] * t + coeff[:, 2]) * t + coeff[:, 1]) * t + coeff[:, 0]
+        expected = _bisect_every_halving(cubic, low, high)
+        got = contacts._bisect(cubic, low, high)
+        assert all(np.array_equal(g, e, equal_nan=True) for g, e in zip(got, expected)), trial
+        assert np.array_equal(contacts._bisect_cubic(coeff, low, high), expected[0], equal_nan=True), trial
+
+
 def test_curvature_advancement_in_3d_never_steps_over_a_touch():
     """The second-order gap bound (numerics.touch_curvature) on general 3-D approaches: sphere
     and fibre moving and the fibre turning in any direction, the gap starting tiny (grazing or

@@ -24,7 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .contacts import HALF_LENGTH
+from .contacts import HALF_LENGTH, lengths
+from .state import members
 
 CELL_SIZE = 1.0   # [L]
 SKIN = 0.5        # [L]
@@ -69,7 +70,7 @@ class Grid:
         """True if any of `fibres` has moved more than the skin since binning."""
         if fibres.size == 0:
             return False
-        moved = np.linalg.norm(centres[fibres] - self.binned_centres[fibres], axis=1)
+        moved = lengths(centres[fibres] - self.binned_centres[fibres])
         return bool(np.any(moved > self.skin))
 
     def query(self, points: np.ndarray, radii: np.ndarray, centres: np.ndarray,
@@ -245,7 +246,7 @@ class BroadPhase:
 
         sphere_fibres = found[found[:, 0] == 0, 1].astype(np.int64)
         if len(moving):
-            distance = np.linalg.norm(centres[moving] - centre, axis=1)
+            distance = lengths(centres[moving] - centre)
             near = distance <= reach + speeds * horizon
             sphere_fibres = np.concatenate([sphere_fibres, moving[near]])
 
@@ -283,7 +284,7 @@ class BroadPhase:
         a, b = [], []
         if np.any(reused):
             chosen = fibres[reused]
-            from_a, from_b = np.isin(record.pair_a, chosen), np.isin(record.pair_b, chosen)
+            from_a, from_b = members(record.pair_a, chosen), members(record.pair_b, chosen)
             one = np.concatenate([chosen, record.pair_a[from_a], record.pair_b[from_b]])
             other = np.concatenate([chosen, record.pair_b[from_a], record.pair_a[from_b]])
             offset = centres[other] - centres[one]
@@ -320,7 +321,7 @@ class BroadPhase:
         first, second = keys // m, keys % m
         later = second > first
         first, second = first[later], second[later]
-        distance = np.linalg.norm(centres[moving[first]] - centres[moving[second]], axis=1)
+        distance = lengths(centres[moving[first]] - centres[moving[second]])
         close = distance <= 2 * HALF_LENGTH + (speeds[first] + speeds[second]) * horizon
         return moving[first[close]], moving[second[close]]
 

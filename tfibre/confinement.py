@@ -14,8 +14,9 @@ import numpy as np
 
 from . import events
 from .constraints import assemble, contact_geometry, rows_on
+from .contacts import cross_product, lengths
 from .solver import LCPError, single_threaded_blas, solve_lcp
-from .state import END_SIDE, SIDE_SIDE, SPHERE, SPHERE_FIBRE, pair_keys
+from .state import END_SIDE, SIDE_SIDE, SPHERE, SPHERE_FIBRE, members, pair_keys
 
 
 class Free3D:
@@ -34,7 +35,7 @@ class Free3D:
         if len(fibres):
             state.centres[fibres] += centres
             p = state.directions[fibres] + directions
-            state.directions[fibres] = p / np.linalg.norm(p, axis=1, keepdims=True)
+            state.directions[fibres] = p / lengths(p)[..., None]
 
     def crossed_by_projection(self, model, state, fibres, centres_before, directions_before, broadphase) -> list:
         """Contacts the drift projection made by pushing fibres through each other
@@ -85,7 +86,7 @@ class Free3D:
                     break
                 geometry = contact_geometry(model, state, rows)
                 gap = geometry[0]
-                held = None if hold is None else np.isin(pair_keys(state.contacts.pairs[rows],
+                held = None if hold is None else members(pair_keys(state.contacts.pairs[rows],
                                                                    model.fibre_count), hold)
                 if np.min(gap) >= 0.5 * eps and (held is None or not np.any(gap[held] > 1.5 * eps)):
                     break
@@ -143,8 +144,8 @@ class Plane(Free3D):
         if rows.size == 0:
             return np.inf
         (va, wa), (vb, wb) = velocities.of(state.contacts.pairs[rows, 0]), velocities.of(state.contacts.pairs[rows, 1])
-        turn_a, turn_b = np.linalg.norm(wa, axis=1), np.linalg.norm(wb, axis=1)
-        bend = (0.5 * (turn_a ** 2 + turn_b ** 2) + 2.0 * turn_b * np.linalg.norm(va - vb, axis=1)
+        turn_a, turn_b = lengths(wa), lengths(wb)
+        bend = (0.5 * (turn_a ** 2 + turn_b ** 2) + 2.0 * turn_b * lengths(va - vb)
                 + turn_a * turn_b)
         largest = float(np.max(bend))
         return math.sqrt(2.0 * PLANAR_DRIFT / largest) if largest > 0.0 else np.inf
@@ -187,7 +188,7 @@ class Plane(Free3D):
 
         e = self.plane_normal
         then = lambda f: ((start[0][np.searchsorted(moved, f)], start[1][np.searchsorted(moved, f)])
-                          if np.isin(f, moved) else (state.centres[f], state.directions[f]))
+                          if members(f, moved) else (state.centres[f], state.directions[f]))
         contacts = state.contacts
         resting = {(int(p[0]), int(p[1]), float(sg)) for p, k, sg in zip(contacts.pairs, contacts.kind, contacts.sign)
                    if k == END_SIDE}
@@ -204,9 +205,9 @@ class Plane(Free3D):
                     if np.linalg.norm(tip - x - along * p) > REPAIR_DISTANCE:
                         continue
                     (x0, p0), (xs0, ps0) = then(end_fibre), then(side_fibre)
-                    side_normal = np.cross(ps0, e)
+                    side_normal = cross_product(ps0, e)
                     before = (x0 + 0.5 * sign * p0 - xs0) @ side_normal
-                    now = (tip - x) @ np.cross(p, e)
+                    now = (tip - x) @ cross_product(p, e)
                     if before != 0.0 and np.sign(now) != np.sign(before):
                         found = NewContact((end_fibre, side_fibre), END_SIDE, sign,
                                            np.sign(before) * side_normal / np.linalg.norm(side_normal))
@@ -222,7 +223,7 @@ class Plane(Free3D):
             state.centres[fibres, 1] = self.plane_y
             p = state.directions[fibres]
             p[:, 1] = 0.0
-            state.directions[fibres] = p / np.linalg.norm(p, axis=1, keepdims=True)
+            state.directions[fibres] = p / lengths(p)[..., None]
 
 
 PLANAR_DRIFT = 1e-7

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import contacts as geo
-from .state import END_SIDE, SIDE_SIDE, SPHERE, SPHERE_FIBRE
+from .state import END_SIDE, SIDE_SIDE, SPHERE, SPHERE_FIBRE, members
 
 
 @dataclass
@@ -298,7 +298,7 @@ class EndSide(ConstraintType):
         tips = state.centres[a] + 0.5 * contacts.sign[rows, None] * state.directions[a]
         lam_b = np.clip(np.einsum("ij,ij->i", tips - state.centres[b], state.directions[b]), -0.5, 0.5)
         separation = tips - state.centres[b] - lam_b[:, None] * state.directions[b]
-        length = np.linalg.norm(separation, axis=1)
+        length = geo.lengths(separation)
         fine = length > 0.0
         contacts.reference[rows[fine]] = separation[fine] / length[fine, None]
 
@@ -318,7 +318,7 @@ def _resting_ends(contacts, a: np.ndarray, b: np.ndarray, fibre_count: int) -> n
             (int(end_fibre), float(sign)))
     skip = np.zeros((len(a), 4), bool)
     pair = np.minimum(a, b) * n + np.maximum(a, b)
-    for k in np.flatnonzero(np.isin(pair, list(keys))):
+    for k in np.flatnonzero(members(pair, list(keys))):
         for end_fibre, sign in keys[int(pair[k])]:
             skip[k, (0 if end_fibre == a[k] else 2) + (0 if sign > 0 else 1)] = True
     return skip

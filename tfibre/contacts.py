@@ -44,8 +44,26 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum("...i,...i->...", a, b)
 
 
+def lengths(v: np.ndarray) -> np.ndarray:
+    """|v| over the last axis: np.linalg.norm(v, axis=-1) bit for bit (the same square root of
+    the same sum), without its argument handling, which dominated for the few rows of a step."""
+    return np.sqrt(np.add.reduce(v * v, axis=-1))
+
+
+def cross_product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a ^ b over the last axis (length 3): np.cross bit for bit (each component one rounded
+    difference of two rounded products, as np.cross forms it), a third of its cost."""
+    shape = np.broadcast_shapes(np.shape(a), np.shape(b))
+    a, b = np.broadcast_to(a, shape), np.broadcast_to(b, shape)
+    product = np.empty(shape)
+    np.subtract(a[..., 1] * b[..., 2], a[..., 2] * b[..., 1], out=product[..., 0])
+    np.subtract(a[..., 2] * b[..., 0], a[..., 0] * b[..., 2], out=product[..., 1])
+    np.subtract(a[..., 0] * b[..., 1], a[..., 1] * b[..., 0], out=product[..., 2])
+    return product
+
+
 def _normalize(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / lengths(v)[..., None]
 
 
 def sphere_fibre_geometry(sphere_position, sphere_diameter, centres, directions):
@@ -57,7 +75,7 @@ def sphere_fibre_geometry(sphere_position, sphere_diameter, centres, directions)
     offset = sphere_position - centres
     lam = np.clip(_dot(offset, directions), -HALF_LENGTH, HALF_LENGTH)
     separation = offset - lam[..., None] * directions
-    distance = np.linalg.norm(separation, axis=-1)
+    distance = lengths(separation)
     normal = separation / np.maximum(distance, 1e-300)[..., None]
     return distance - 0.5 * sphere_diameter, lam, normal
 
@@ -68,8 +86,8 @@ def line_parameters(xa, pa, xb, pb):
     pa, pb need not be unit: lam is returned in units of length (scaled by |p|).
     Parallel lines give the parameters of the projection of xb's centre.
     """
-    na = np.linalg.norm(pa, axis=-1)
-    nb = np.linalg.norm(pb, axis=-1)
+    na = lengths(pa)
+    nb = lengths(pb)
     ua = pa / na[..., None]
     ub = pb / nb[..., None]
     w = xa - xb
@@ -91,8 +109,8 @@ def fibre_fibre_geometry(xa, pa, xb, pb, sign):
     positive while the fibres are on the side recorded when the contact formed.
     Returns gap (P,), lam_a (P,), lam_b (P,), normal (P, 3), cross_norm (P,).
     """
-    cross = np.cross(pa, pb)
-    cross_norm = np.linalg.norm(cross, axis=-1)
+    cross = cross_product(pa, pb)
+    cross_norm = lengths(cross)
     normal = sign[..., None] * cross / np.maximum(cross_norm, 1e-300)[..., None]
     gap = _dot(xa - xb, normal)
     lam_a, lam_b = line_parameters(xa, pa, xb, pb)
@@ -121,6 +139,8 @@ def _bisect(function, low, high, iterations=BISECTIONS):
         middle = 0.5 * (low + high)
         f_mid = function(middle)
         same = np.sign(f_mid) == np.sign(f_low)
+        if np.all(np.where(same, middle == low, middle == high)):
+            break     # no bracket changes: each later halving would repeat this one exactly
         low = np.where(same, middle, low)
         f_low = np.where(same, f_mid, f_low)
         high = np.where(same, high, middle)
@@ -152,8 +172,12 @@ def _bisect_cubic(coeff: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.nd
         for _ in range(BISECTIONS):
             middle = 0.5 * (lo + hi)
             if _sign(((c3 * middle + c2) * middle + c1) * middle + c0) == sign_low:
+                if middle == lo:
+                    break     # as in _bisect: the bracket stays, and so would every later one
                 lo = middle
             else:
+                if middle == hi:
+                    break
                 hi = middle
         out[row] = lo
     return out
@@ -207,9 +231,9 @@ def _triple_coefficients(xa, va, pa, wa, xb, vb, pb, wb) -> np.ndarray:
     """(P, 4) c0..c3 of the triple product (x_a - x_b).(p_a ^ p_b) over a step with frozen
     velocities, exact for the unnormalized p(t) = p + w t (fibre_crossing_times)."""
     d0, dv = xa - xb, va - vb
-    c0_vec = np.cross(pa, pb)
-    c1_vec = np.cross(pa, wb) + np.cross(wa, pb)
-    c2_vec = np.cross(wa, wb)
+    c0_vec = cross_product(pa, pb)
+    c1_vec = cross_product(pa, wb) + cross_product(wa, pb)
+    c2_vec = cross_product(wa, wb)
     return np.stack(
         [_dot(d0, c0_vec), _dot(d0, c1_vec) + _dot(dv, c0_vec),
          _dot(d0, c2_vec) + _dot(dv, c1_vec), _dot(dv, c2_vec)], axis=1)
@@ -262,7 +286,7 @@ def _crossing_times_of(coeff, xa, va, pa, wa, xb, vb, pb, wb, horizon, end_margi
         lam_a, lam_b = line_parameters(xa_t, pa_t, xb_t, pb_t)
         reach = HALF_LENGTH - end_margin
         inside = (np.abs(lam_a) <= reach) & (np.abs(lam_b) <= reach)
-        inside &= np.linalg.norm(np.cross(pa_t, pb_t), axis=1) > PARALLEL_LIMIT
+        inside &= lengths(cross_product(pa_t, pb_t)) > PARALLEL_LIMIT
         hit = rows[inside]
         time[hit] = t_root[inside]
         sign[hit] = np.sign(f_lo[change][inside])
@@ -285,8 +309,8 @@ def sphere_touch_times(sphere_position, sphere_velocity, sphere_diameter,
     """
     count = len(centres)
     time = np.zeros(count)
-    bound = (np.linalg.norm(sphere_velocity - velocities, axis=1)
-             + HALF_LENGTH * np.linalg.norm(spins, axis=1) + 1e-300)
+    bound = (lengths(sphere_velocity - velocities)
+             + HALF_LENGTH * lengths(spins) + 1e-300)
     active = np.arange(count)
     touched = np.zeros(count, bool)
     iteration = 0
@@ -343,8 +367,8 @@ def _curvature_advancement(sphere_position, sphere_velocity, radius, centres, ve
     time = np.array(start, np.float64)
     touched = np.zeros(count, bool)
     relative = sphere_velocity - velocities
-    speed = np.linalg.norm(relative, axis=1)
-    turn = np.linalg.norm(spins, axis=1)
+    speed = lengths(relative)
+    turn = lengths(spins)
     linear = speed + HALF_LENGTH * turn + 1e-300
     active = np.arange(count)
     for _ in range(iterations):
@@ -352,7 +376,7 @@ def _curvature_advancement(sphere_position, sphere_velocity, radius, centres, ve
             break
         t = time[active][:, None]
         raw = directions[active] + spins[active] * t
-        size = np.linalg.norm(raw, axis=1, keepdims=True)
+        size = lengths(raw)[..., None]
         p = raw / size
         centre = centres[active] + velocities[active] * t
         gap, lam, normal = sphere_fibre_geometry(sphere_position + sphere_velocity * t, 2.0 * radius, centre, p)
@@ -360,7 +384,7 @@ def _curvature_advancement(sphere_position, sphere_velocity, radius, centres, ve
         touched[active[done]] = True
         p_rate = (spins[active] - _dot(p, spins[active])[:, None] * p) / size
         rate = _dot(normal, relative[active] - lam[:, None] * p_rate)
-        reach = (np.linalg.norm(sphere_position + sphere_velocity * t - centre, axis=1)
+        reach = (lengths(sphere_position + sphere_velocity * t - centre)
                  + speed[active] * (horizon - time[active]))
         bend = 2.0 * turn[active] * speed[active] + 2.0 * turn[active] ** 2 * reach
         g = np.maximum(gap, 0.0)
@@ -415,11 +439,63 @@ def _advance_one(sphere, centre, velocity, direction, spin, start, bound, horizo
     return t, False
 
 
-def _first_exit_times(overshoot, count, horizon, samples):
+SCALAR_EXITS = 8   # slide_off_times: this many exit brackets or fewer are bisected in Python floats
+# (one NumPy halving costs ~80 us whatever the rows, one in Python floats ~6 us a row)
+
+
+def _side_overshoot_one(t, row):
+    """max(|lam_a|, |lam_b|) - 1/2 of one held side contact at time t [L/U0] in Python floats;
+    row: (xa, va, pa, wa, xb, vb, pb, wb), 3-lists. The operations of slide_off_times'
+    overshoot and line_parameters in their order (norms (x^2 + y^2) + z^2, einsum dot
+    products (x + z) + y, as _advance_one), so the value is theirs bit for bit."""
+    xa, va, pa, wa, xb, vb, pb, wb = row
+    ax, ay, az = xa[0] + va[0] * t, xa[1] + va[1] * t, xa[2] + va[2] * t
+    bx, by, bz = xb[0] + vb[0] * t, xb[1] + vb[1] * t, xb[2] + vb[2] * t
+    units = []
+    for p, w in ((pa, wa), (pb, wb)):
+        px, py, pz = p[0] + w[0] * t, p[1] + w[1] * t, p[2] + w[2] * t
+        norm = math.sqrt((px * px + py * py) + pz * pz)              # _normalize
+        px, py, pz = px / norm, py / norm, pz / norm
+        norm = math.sqrt((px * px + py * py) + pz * pz)              # line_parameters' own norm
+        units.append((px / norm, py / norm, pz / norm))
+    (uax, uay, uaz), (ubx, uby, ubz) = units
+    wx, wy, wz = ax - bx, ay - by, az - bz
+    b = (uax * ubx + uaz * ubz) + uay * uby
+    d = (uax * wx + uaz * wz) + uay * wy
+    e = (ubx * wx + ubz * wz) + uby * wy
+    denominator = 1.0 - b * b
+    if denominator > PARALLEL_LIMIT**2:
+        lam_a, lam_b = abs((b * e - d) / denominator), abs((e - b * d) / denominator)
+    else:
+        lam_a, lam_b = abs(-d), 0.0
+    return (lam_a if (lam_a >= lam_b or lam_a != lam_a) else lam_b) - HALF_LENGTH   # np.maximum keeps NaN
+
+
+def _bisect_one(function, low: float, high: float) -> float:
+    """The high end of _bisect's bracket for one scalar function, bit for bit: the same halvings
+    and the same stop (a halving that changes nothing is repeated by every later one)."""
+    f_low = function(low)
+    for _ in range(BISECTIONS):
+        middle = 0.5 * (low + high)
+        f_mid = function(middle)
+        if _sign(f_mid) == _sign(f_low):
+            if middle == low:
+                break
+            low, f_low = middle, f_mid
+        else:
+            if middle == high:
+                break
+            high = middle
+    return high
+
+
+def _first_exit_times(overshoot, count, horizon, samples, overshoot_of_row=None):
     """Earliest t in [0, horizon] with overshoot(t, rows) > 0, by sampling then bisection.
 
     An excursion shorter than horizon/samples can go unseen (its depth is then
     second order in that interval). inf where the overshoot stays <= 0.
+    `overshoot_of_row(row)`: the function t -> overshoot of that row in Python floats, the
+    same bit for bit; with it, up to SCALAR_EXITS brackets are bisected row by row.
     """
     time = np.full(count, np.inf)
     if count == 0:
@@ -435,8 +511,12 @@ def _first_exit_times(overshoot, count, horizon, samples):
     time[leaving[already]] = 0.0
     rows = leaving[~already]
     if rows.size:
-        _, after = _bisect(lambda t: overshoot(t, rows), grid[first[~already] - 1], grid[first[~already]])
-        time[rows] = after
+        low, high = grid[first[~already] - 1], grid[first[~already]]
+        if overshoot_of_row is not None and rows.size <= SCALAR_EXITS:
+            time[rows] = [_bisect_one(overshoot_of_row(row), lo, hi)
+                          for row, lo, hi in zip(rows.tolist(), low.tolist(), high.tolist())]
+        else:
+            time[rows] = _bisect(lambda t: overshoot(t, rows), low, high)[1]
     return time
 
 
@@ -453,7 +533,11 @@ def slide_off_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, samples=DEFAULTS.sl
                                        xb[rows] + vb[rows] * tt, _normalize(pb[rows] + wb[rows] * tt))
         return np.maximum(np.abs(lam_a), np.abs(lam_b)) - HALF_LENGTH
 
-    return _first_exit_times(overshoot, len(xa), horizon, samples)
+    def overshoot_of_row(row):
+        values = [v[row].tolist() for v in (xa, va, pa, wa, xb, vb, pb, wb)]
+        return lambda t: _side_overshoot_one(t, values)
+
+    return _first_exit_times(overshoot, len(xa), horizon, samples, overshoot_of_row)
 
 
 def end_slide_off_times(xa, va, pa, wa, end, xb, vb, pb, wb, horizon, samples=DEFAULTS.slide_samples,
@@ -521,7 +605,7 @@ def planar_end_side_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, plane_normal,
                 tip = x1[rows] + v1[rows] * tt + 0.5 * s * _normalize(p1[rows] + w1[rows] * tt)
                 offset = tip - x2[rows] - v2[rows] * tt
                 axis = _normalize(p2[rows] + w2[rows] * tt)
-                return _dot(offset, np.cross(axis, e)), _dot(offset, axis)
+                return _dot(offset, cross_product(axis, e)), _dot(offset, axis)
 
             f, _ = distance(np.broadcast_to(grid[:, None], (samples + 1, count)), np.arange(count))
             start = np.sign(f[0])
@@ -538,5 +622,5 @@ def planar_end_side_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, plane_normal,
             time[hit], swap[hit], end[hit] = low[better], swapped, s
             t_hit = low[better][:, None]
             axis = _normalize(p2[hit] + w2[hit] * t_hit)
-            reference[hit] = start[hit, None] * np.cross(axis, e)
+            reference[hit] = start[hit, None] * cross_product(axis, e)
     return time, swap, end, reference

@@ -37,12 +37,13 @@ from . import lubrication as lubrications
 from . import mobility as mobilities
 from .broadphase import BroadPhase
 from .constraints import contact_geometry
+from .contacts import lengths
 from .events import (ContactEvents, apply_events, find_events, refresh_held,
                      sliding_step_limit, touched_by_projection)
 from .observables import summarize
 from .scene import Scene
 from .solver import LCPError, solve_contacts
-from .state import SPHERE, Model, State, StepReport, contact_changes, initial_state, pair_keys
+from .state import SPHERE, Model, State, StepReport, contact_changes, initial_state, members, pair_keys
 
 class Observer(Protocol):
     def start(self, model: Model, state: State) -> None: ...
@@ -117,7 +118,7 @@ def _remakes_broken(events, before: np.ndarray, after_solve: np.ndarray, fibre_c
     if broken.size == 0:
         return False
     made = pair_keys(np.array([contact.pair for contact in events.made]), fibre_count)
-    return bool(np.isin(made, broken).any())
+    return bool(members(made, broken).any())
 
 
 class Simulation:
@@ -226,7 +227,7 @@ class Simulation:
                           transitions={t.name: len(t.rows) for t in events.transitions},
                           friction=solve.friction, sliding=solve.sliding, slip=solve.slip,
                           sphere_spin=solve.velocities.sphere_spin,
-                          speeds=np.linalg.norm(velocities.fibre[moving], axis=1), force_signs=solve.force_signs,
+                          speeds=lengths(velocities.fibre[moving]), force_signs=solve.force_signs,
                           force_held=solve.force_held, link_forces=solve.link_forces,
                           _geometry=self._geometry, _state=state)
 

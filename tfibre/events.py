@@ -17,8 +17,9 @@ import numpy as np
 
 from .broadphase import Candidates
 from .constraints import SPHERE_FIBRE_TYPE, TYPES, NewContact, Transition, _resting_ends, body_mask
-from .contacts import PARALLEL_LIMIT, PLANAR_CORNER, line_parameters, sphere_fibre_geometry
-from .state import END_SIDE, SIDE_SIDE, SPHERE, SPHERE_FIBRE, pair_keys
+from .contacts import (PARALLEL_LIMIT, PLANAR_CORNER, cross_product, lengths, line_parameters,
+                       sphere_fibre_geometry)
+from .state import END_SIDE, SIDE_SIDE, SPHERE, SPHERE_FIBRE, members, pair_keys
 
 
 @dataclass
@@ -34,7 +35,7 @@ def find_events(model, state, velocities, horizon: float, broadphase, confinemen
     velocity_of = velocities.of
     step = horizon
     found = []           # (NewContact, time)
-    speeds = np.linalg.norm(velocities.fibre, axis=1) if len(moving) else np.zeros(0)
+    speeds = lengths(velocities.fibre) if len(moving) else np.zeros(0)
     candidates = broadphase.candidates(state, model.sphere_diameter, velocities.sphere, moving,
                                        speeds, horizon)
     existing = pair_keys(state.contacts.pairs, model.fibre_count)
@@ -43,12 +44,12 @@ def find_events(model, state, velocities, horizon: float, broadphase, confinemen
     # candidate pairs not yet in contact
     fibres = candidates.sphere_fibres
     if fibres.size:
-        fibres = fibres[~np.isin(pair_keys(np.column_stack([np.full(fibres.size, SPHERE), fibres]),
+        fibres = fibres[~members(pair_keys(np.column_stack([np.full(fibres.size, SPHERE), fibres]),
                                            model.fibre_count), existing)]
     lo, hi = np.minimum(candidates.pair_a, candidates.pair_b), np.maximum(candidates.pair_a, candidates.pair_b)
     every_pair = Candidates(fibres, lo, hi)
     if lo.size:
-        fresh = ~np.isin(pair_keys(np.column_stack([lo, hi]), model.fibre_count), existing)
+        fresh = ~members(pair_keys(np.column_stack([lo, hi]), model.fibre_count), existing)
         lo, hi = lo[fresh], hi[fresh]
     fresh_candidates = Candidates(fibres, lo, hi)
     for constraint in TYPES:
@@ -121,7 +122,7 @@ def touched_by_projection(model, state, broadphase, numerics) -> list:
     fibres = broadphase.grid.query(state.sphere_position[None], np.array([reach]), state.centres,
                                    np.ones(model.fibre_count, np.int32))[:, 1].astype(np.int64)
     held = state.contacts.touching_sphere()
-    fibres = fibres[~np.isin(fibres, held)]
+    fibres = fibres[~members(fibres, held)]
     if fibres.size == 0:
         return []
     gap, _, _ = sphere_fibre_geometry(state.sphere_position, model.sphere_diameter,
@@ -143,7 +144,7 @@ def _neighbour_pairs(model, state, fibres, centres_before, broadphase, fresh: bo
     if len(fibres) == 0:
         return empty, empty
     if moved is None:
-        moved = np.linalg.norm(state.centres[fibres] - centres_before, axis=1)
+        moved = lengths(state.centres[fibres] - centres_before)
     broadphase.projected(float(np.max(moved)))
     a, b = broadphase.neighbours(state.centres, fibres, NEIGHBOUR_RADIUS)
     keep = a != b
@@ -154,7 +155,7 @@ def _neighbour_pairs(model, state, fibres, centres_before, broadphase, fresh: bo
         lo, hi = lo[keep], hi[keep]
     keys = np.unique(pair_keys(np.column_stack([lo, hi]), model.fibre_count))
     if fresh:
-        keys = keys[~np.isin(keys, pair_keys(state.contacts.pairs, model.fibre_count))]
+        keys = keys[~members(keys, pair_keys(state.contacts.pairs, model.fibre_count))]
     n = model.fibre_count + 1
     return keys // n - 1, keys % n - 1
 
@@ -182,14 +183,14 @@ def crossed_by_projection(model, state, fibres, centres_before, directions_befor
     cut keeps every pair the test would find, each computed alike: the same contacts)."""
     if len(fibres) == 0:
         return []
-    moved_x = np.linalg.norm(state.centres[fibres] - centres_before, axis=1)
-    moved_p = np.linalg.norm(state.directions[fibres] - directions_before, axis=1)
+    moved_x = lengths(state.centres[fibres] - centres_before)
+    moved_p = lengths(state.directions[fibres] - directions_before)
     largest_x, largest_p = 2.0 * float(np.max(moved_x)), 2.0 * float(np.max(moved_p))
     bound = (2.0 * (largest_x + (NEIGHBOUR_RADIUS + 2.0 * largest_x) * largest_p) + 1e-12) * (1.0 + 1e-9)
 
     def nearly_coplanar(lo, hi):
         after = np.einsum("ij,ij->i", state.centres[lo] - state.centres[hi],
-                          np.cross(state.directions[lo], state.directions[hi]))
+                          cross_product(state.directions[lo], state.directions[hi]))
         return np.abs(after) <= bound
 
     lo, hi = _neighbour_pairs(model, state, fibres, centres_before, broadphase, fresh=True, near=nearly_coplanar,
@@ -199,21 +200,21 @@ def crossed_by_projection(model, state, fibres, centres_before, directions_befor
     before = lambda rows: _before_projection(state, rows, fibres, centres_before, directions_before)
 
     def sign_inside(xa, pa, xb, pb, cross=None):
-        cross = np.cross(pa, pb) if cross is None else cross
+        cross = cross_product(pa, pb) if cross is None else cross
         la, lb = line_parameters(xa, pa, xb, pb)
-        inside = (np.abs(la) <= 0.5) & (np.abs(lb) <= 0.5) & (np.linalg.norm(cross, axis=1) > PARALLEL_LIMIT)
+        inside = (np.abs(la) <= 0.5) & (np.abs(lb) <= 0.5) & (lengths(cross) > PARALLEL_LIMIT)
         return np.sign(np.einsum("ij,ij->i", xa - xb, cross)), inside
 
     (xa, pa), (xb, pb) = before(lo), before(hi)
-    cross = np.cross(pa, pb)
+    cross = cross_product(pa, pb)
     triple = np.einsum("ij,ij->i", xa - xb, cross)
     # Only a pair whose triple product the projection's moves can bring to zero is tested
     # further: with d = x_a - x_b and c = p_a ^ p_b, |c| <= 1, the change of d.c is at most
     # |dd| + |d'| (|dp_a| + |dp_b|) (doubled, plus 1e-12, for rounding). Each row is
     # computed on its own, so the pairs kept are tested as they were among all.
-    dx = np.linalg.norm(state.centres[lo] - xa, axis=1) + np.linalg.norm(state.centres[hi] - xb, axis=1)
-    dp = np.linalg.norm(state.directions[lo] - pa, axis=1) + np.linalg.norm(state.directions[hi] - pb, axis=1)
-    reach = 2.0 * (dx + (np.linalg.norm(xa - xb, axis=1) + dx) * dp) + 1e-12
+    dx = lengths(state.centres[lo] - xa) + lengths(state.centres[hi] - xb)
+    dp = lengths(state.directions[lo] - pa) + lengths(state.directions[hi] - pb)
+    reach = 2.0 * (dx + (lengths(xa - xb) + dx) * dp) + 1e-12
     maybe = (triple != 0.0) & (np.abs(triple) <= reach)
     lo, hi = lo[maybe], hi[maybe]
     sign_before, inside_before = sign_inside(xa[maybe], pa[maybe], xb[maybe], pb[maybe], cross[maybe])
@@ -247,7 +248,7 @@ def planar_crossed_by_projection(model, state, fibres, centres_before, direction
         def offsets(frame):
             (xe, pe), (xs, ps) = frame[end_body], frame[side_body]
             tip = xe + 0.5 * sign * pe
-            side_normal = np.cross(ps, e)
+            side_normal = cross_product(ps, e)
             return np.einsum("ij,ij->i", tip - xs, side_normal), np.einsum("ij,ij->i", tip - xs, ps), side_normal
         f_then, _, normal_then = offsets(then)
         f_now, along_now, _ = offsets(now)
@@ -286,5 +287,5 @@ def sliding_step_limit(model, state, velocities, turn: float) -> float:
     velocity = fibre_velocity + lam[:, 1:2] * fibre_spin
     relative = velocities.sphere - velocity
     tangential = relative - np.einsum("ij,ij->i", relative, normal)[:, None] * normal
-    rate = np.linalg.norm(tangential, axis=1).max() / (0.5 * model.sphere_diameter)
+    rate = lengths(tangential).max() / (0.5 * model.sphere_diameter)
     return turn / rate if rate > 0.0 else np.inf

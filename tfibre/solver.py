@@ -34,7 +34,7 @@ import scipy.optimize
 
 from .constraints import assemble, dense, rows_on
 from .scene import Numerics
-from .state import Velocities, pair_keys
+from .state import Velocities, members, pair_keys
 
 
 class LCPError(RuntimeError):
@@ -300,7 +300,7 @@ def solve_contacts(model, state, mobility, numerics, counters, warm_start=None,
             q = system.jacobian @ free + baumgarte
             initial = None
             if numerics.lcp_warm_start and warm_start is not None and len(rows):
-                initial = np.isin(pair_keys(contacts.pairs[rows], model.fibre_count), warm_start) | (q < 0)
+                initial = members(pair_keys(contacts.pairs[rows], model.fibre_count), warm_start) | (q < 0)
             links = None if lubrication is None else lubrication.system(model, state, mobility, rows, bodies)
             if links is None:
                 result = solve_lcp(system.delassus, q, tolerance=numerics.lcp_tolerance,
@@ -399,5 +399,5 @@ def step_velocities(state, mobility, movers, bodies, generalized, movers_after, 
         everyone = mobility.free_velocity(state, movers)[3:].reshape(len(movers), 2, 3).copy()
         everyone[np.searchsorted(movers, bodies)] = blocks
         blocks = everyone
-    kept = np.isin(movers, movers_after)
+    kept = members(movers, movers_after)
     return Velocities(sphere_velocity, movers[kept], blocks[kept, 0], blocks[kept, 1], sphere_spin=sphere_spin)

@@ -13,8 +13,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from . import mobility
 from .contacts import sphere_fibre_geometry
@@ -58,6 +56,16 @@ def pair_keys(pairs: np.ndarray, fibre_count: int) -> np.ndarray:
     pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
     low, high = np.minimum(pairs[:, 0], pairs[:, 1]), np.maximum(pairs[:, 0], pairs[:, 1])
     return (low + 1) * (fibre_count + 1) + (high + 1)
+
+
+def members(values, pool) -> np.ndarray:
+    """np.isin(values, pool) for integers (indices, pair keys): True where a value is in `pool`.
+    A binary search in the sorted pool; np.isin's argument handling and sorts dominated the
+    few-element calls of a step."""
+    values, pool = np.asarray(values, np.int64), np.sort(np.asarray(pool, np.int64).ravel())
+    if pool.size == 0:
+        return np.zeros(values.shape, bool)
+    return pool[np.minimum(np.searchsorted(pool, values), pool.size - 1)] == values
 
 
 @dataclass
@@ -118,6 +126,10 @@ class Contacts:
 
 
 def _connected_to_sphere(pairs: np.ndarray) -> np.ndarray:
+    """Sorted fibres joined to the sphere by a chain of contacts `pairs` (K, 2): a breadth-first
+    search over the contact list, one sweep per link of the longest chain (a few hundred
+    microseconds less than a sparse graph's connected components for the ~100 contacts of a
+    cluster)."""
     empty = np.zeros(0, np.int64)
     if len(pairs) == 0:
         return empty
@@ -126,11 +138,16 @@ def _connected_to_sphere(pairs: np.ndarray) -> np.ndarray:
     nodes, inverse = np.unique(pairs, return_inverse=True)   # SPHERE (-1) sorts first
     if nodes[0] != SPHERE:
         return empty
-    inverse = inverse.reshape(pairs.shape)
-    graph = coo_matrix((np.ones(len(pairs)), (inverse[:, 0], inverse[:, 1])),
-                       shape=(len(nodes), len(nodes)))
-    _, labels = connected_components(graph, directed=False)
-    return nodes[(labels == labels[0]) & (nodes != SPHERE)]
+    a, b = inverse.reshape(pairs.shape).T
+    reached = np.zeros(len(nodes), bool)
+    reached[0] = True
+    while True:
+        growing = reached[a] != reached[b]          # contacts with one body reached
+        if not growing.any():
+            break
+        reached[a[growing]] = True
+        reached[b[growing]] = True
+    return nodes[1:][reached[1:]]
 
 
 @dataclass
@@ -157,17 +174,29 @@ class Velocities:
     fibre: np.ndarray                  # (m, 3) dx/dt [U0]
     spin: np.ndarray                   # (m, 3) dp/dt [U0/L]
     sphere_spin: np.ndarray | None = None   # (3,) the sphere's angular velocity [U0/L] (with friction)
+    _lookup: dict = field(default_factory=dict, repr=False, compare=False)   # of()'s tables
 
     def of(self, fibres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(dx/dt, dp/dt) of the given fibres, zero for those not moving."""
+        """(dx/dt, dp/dt) of the given fibres, zero for those not moving.
+
+        By a table from fibre index to row of (fibre; 0) and (spin; 0), built at the first call
+        over the largest index asked for: two gathers a call (the thousands of candidate pairs
+        of a dense step were a binary search and masked copies each)."""
         fibres = np.asarray(fibres, np.int64)
-        velocity = np.zeros((len(fibres), 3))
-        spin = np.zeros((len(fibres), 3))
-        if len(self.moving):
-            slot = np.minimum(np.searchsorted(self.moving, fibres), len(self.moving) - 1)  # sorted
-            moves = self.moving[slot] == fibres
-            velocity[moves], spin[moves] = self.fibre[slot[moves]], self.spin[slot[moves]]
-        return velocity, spin
+        if len(self.moving) == 0 or len(fibres) == 0:
+            return np.zeros((len(fibres), 3)), np.zeros((len(fibres), 3))
+        table = self._lookup.get("slot")
+        size = int(max(fibres.max(), self.moving[-1])) + 1
+        if table is None or len(table) < size:
+            table = np.full(size, len(self.moving), np.int64)   # the zero row
+            table[self.moving] = np.arange(len(self.moving))
+            self._lookup["slot"] = table
+            if "rows" not in self._lookup:
+                self._lookup["rows"] = (np.vstack([self.fibre, np.zeros((1, 3))]),
+                                        np.vstack([self.spin, np.zeros((1, 3))]))
+        slot = table[fibres]
+        velocity_rows, spin_rows = self._lookup["rows"]
+        return velocity_rows[slot], spin_rows[slot]
 
 
 @dataclass
@@ -247,7 +276,7 @@ class StepReport:
 def contact_changes(before: np.ndarray, after: np.ndarray, fibre_count: int):
     """(made, broken): the pairs of `after` not in `before`, and of `before` not in `after`."""
     keys_before, keys_after = pair_keys(before, fibre_count), pair_keys(after, fibre_count)
-    return after[~np.isin(keys_after, keys_before)], before[~np.isin(keys_before, keys_after)]
+    return after[~members(keys_after, keys_before)], before[~members(keys_before, keys_after)]
 
 
 def contact_view(state: "State", geometry, forces=None, force_pairs=None, friction=None,

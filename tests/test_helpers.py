@@ -1,0 +1,87 @@
+"""The small array helpers that replace NumPy and SciPy calls on the step's hot path
+(contacts.lengths, contacts.cross_product, state.members, the sphere cluster's search):
+each must give exactly what the call it replaces gives, or contact-only results change."""
+
+import numpy as np
+import pytest
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from tfibre.contacts import cross_product, lengths
+from tfibre.state import SPHERE, Contacts, members
+
+
+def _vectors(rng, shape):
+    """Random vectors over many decades, so rounding differences would show."""
+    return rng.normal(size=shape) * np.exp(3.0 * rng.normal(size=shape))
+
+
+@pytest.mark.parametrize("shape", [(0, 3), (1, 3), (5, 3), (4000, 3), (7, 11, 3)])
+def test_lengths_and_cross_products_are_numpys_bit_for_bit(shape):
+    rng = np.random.default_rng(len(shape) * 100 + shape[0])
+    a, b = _vectors(rng, shape), _vectors(rng, shape)
+    assert np.array_equal(lengths(a), np.linalg.norm(a, axis=-1))
+    assert np.array_equal(cross_product(a, b), np.cross(a, b))
+    if shape[0]:
+        assert np.array_equal(cross_product(a[0], b), np.cross(a[0], b))     # broadcast one vector
+        assert np.array_equal(cross_product(a.reshape(-1, 3)[0], b.reshape(-1, 3)[-1]),
+                              np.cross(a.reshape(-1, 3)[0], b.reshape(-1, 3)[-1]))
+
+
+def test_members_is_isin():
+    rng = np.random.default_rng(3)
+    for trial in range(500):
+        pool = rng.integers(-1, 60, rng.integers(0, 30))
+        values = rng.integers(-3, 70, rng.integers(0, 50))
+        assert np.array_equal(members(values, pool), np.isin(values, pool))
+    assert members(np.int64(4), [1, 4]) and not members(np.int64(5), [1, 4])
+    assert members(np.zeros(0, np.int64), []).shape == (0,)
+
+
+def _cluster_by_connected_components(pairs):
+    """The sphere's cluster by SciPy's connected components of the contact graph (the oracle)."""
+    nodes, inverse = np.unique(pairs, return_inverse=True)
+    if nodes[0] != SPHERE:
+        return np.zeros(0, np.int64)
+    inverse = inverse.reshape(pairs.shape)
+    graph = coo_matrix((np.ones(len(pairs)), (inverse[:, 0], inverse[:, 1])), shape=(len(nodes),) * 2)
+    _, labels = connected_components(graph, directed=False)
+    return nodes[(labels == labels[0]) & (nodes != SPHERE)]
+
+
+def test_sphere_cluster_is_the_connected_component_of_the_sphere():
+    rng = np.random.default_rng(11)
+    sizes = []
+    for trial in range(1500):
+        fibres, count = int(rng.integers(2, 200)), int(rng.integers(1, 150))
+        pairs = np.column_stack([rng.integers(-1, fibres, count), rng.integers(0, fibres, count)])
+        contacts = Contacts()
+        contacts.add(pairs, np.ones(count), 1)
+        cluster = contacts.sphere_cluster()
+        expected = _cluster_by_connected_components(pairs)
+        assert cluster.dtype == np.int64 and np.array_equal(cluster, expected)
+        sizes.append(len(cluster))
+    assert min(sizes) == 0 and max(sizes) > 100      # empty, small and large clusters were tried
+    chain = np.array([[SPHERE, 0]] + [[k + 1, k] for k in range(40)])   # a chain 41 contacts long
+    contacts = Contacts()
+    contacts.add(chain, np.ones(len(chain)), 1)
+    assert np.array_equal(contacts.sphere_cluster(), np.arange(41))
+
+
+def test_velocities_of_gives_each_moving_fibres_rows_and_zero_for_the_others():
+    from tfibre.state import Velocities
+
+    rng = np.random.default_rng(5)
+    moving = np.sort(rng.choice(500, 40, replace=False))
+    fibre, spin = rng.normal(size=(40, 3)), rng.normal(size=(40, 3))
+    velocities = Velocities(np.zeros(3), moving, fibre, spin)
+    row = {int(f): k for k, f in enumerate(moving)}
+    for top in (50, 20, 500, 300):          # later calls reach past the table built first
+        fibres = rng.integers(0, top, 200)
+        velocity, turning = velocities.of(fibres)
+        for f, v, w in zip(fibres.tolist(), velocity, turning):
+            expected = (fibre[row[f]], spin[row[f]]) if f in row else (np.zeros(3), np.zeros(3))
+            assert np.array_equal(v, expected[0]) and np.array_equal(w, expected[1])
+    assert velocities.of(np.zeros(0, np.int64))[0].shape == (0, 3)
+    still = Velocities(np.zeros(3), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
+    assert not still.of(np.array([3, 4]))[0].any()
