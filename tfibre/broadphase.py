@@ -162,12 +162,17 @@ def _sorted_pairs(pairs: np.ndarray, fibre_count: int) -> np.ndarray:
 
 def brute_force_neighbours(points, radii, centres, include):
     """NumPy reference for Grid.query: every included fibre within each radius, sorted."""
+    q, f = np.nonzero(_within(points, radii, centres) & np.asarray(include, bool)[None, :])
+    return np.column_stack([q, f]).astype(np.int32)
+
+
+def _within(points, radii, centres) -> np.ndarray:
+    """(Q, N) bool: |centre - point|^2 <= radius^2, summed x, y, z (the grid kernel's test)."""
     points = np.asarray(points, np.float64).reshape(-1, 3)
     radii = np.asarray(radii, np.float64)
     offset = np.asarray(centres, np.float64)[None, :, :] - points[:, None, :]
     squared = offset[..., 0] * offset[..., 0] + offset[..., 1] * offset[..., 1] + offset[..., 2] * offset[..., 2]
-    q, f = np.nonzero((squared <= (radii * radii)[:, None]) & np.asarray(include, bool)[None, :])
-    return np.column_stack([q, f]).astype(np.int32)
+    return squared <= (radii * radii)[:, None]
 
 
 @dataclass
@@ -310,17 +315,19 @@ class BroadPhase:
         m = len(moving)
         radii = (2 * HALF_LENGTH + 2 * speeds * horizon) * (1 + QUERY_SLACK) + QUERY_SLACK
         if m * m <= BRUTE_FORCE_PAIRS:                 # few movers: among themselves directly
-            found = brute_force_neighbours(centres[moving], radii, centres[moving], np.ones(m))
-            one, other = found[:, 0].astype(np.int64), found[:, 1].astype(np.int64)
+            within = _within(centres[moving], radii, centres[moving])
+            # a pair either query found, each once, in (a, b) order: the sorted distinct
+            # keys that the k-d tree's branch forms
+            first, second = np.nonzero(np.triu(within | within.T, 1))
         else:    # many: a k-d tree of the movers, every pair within the largest radius (sigma = 10 L,
             # 220 movers: 0.2 ms, against 0.9 ms for grid queries about each mover)
             from scipy.spatial import cKDTree
             found = cKDTree(centres[moving]).query_pairs(float(np.max(radii)), output_type="ndarray")
             one, other = found[:, 0].astype(np.int64), found[:, 1].astype(np.int64)
-        keys = np.unique(np.minimum(one, other) * m + np.maximum(one, other))
-        first, second = keys // m, keys % m
-        later = second > first
-        first, second = first[later], second[later]
+            keys = np.unique(np.minimum(one, other) * m + np.maximum(one, other))
+            first, second = keys // m, keys % m
+            later = second > first
+            first, second = first[later], second[later]
         distance = lengths(centres[moving[first]] - centres[moving[second]])
         close = distance <= 2 * HALF_LENGTH + (speeds[first] + speeds[second]) * horizon
         return moving[first[close]], moving[second[close]]
