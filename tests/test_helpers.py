@@ -83,5 +83,6 @@ def test_velocities_of_gives_each_moving_fibres_rows_and_zero_for_the_others():
             expected = (fibre[row[f]], spin[row[f]]) if f in row else (np.zeros(3), np.zeros(3))
             assert np.array_equal(v, expected[0]) and np.array_equal(w, expected[1])
     assert velocities.of(np.zeros(0, np.int64))[0].shape == (0, 3)
+    assert not velocities.of(np.array([SPHERE]))[0].any()     # the sphere is no moving fibre
     still = Velocities(np.zeros(3), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
     assert not still.of(np.array([3, 4]))[0].any()

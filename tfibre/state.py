@@ -194,7 +194,8 @@ class Velocities:
             if "rows" not in self._lookup:
                 self._lookup["rows"] = (np.vstack([self.fibre, np.zeros((1, 3))]),
                                         np.vstack([self.spin, np.zeros((1, 3))]))
-        slot = table[fibres]
+        slot = table[fibres] if fibres.min() >= 0 else np.where(fibres >= 0, table[np.maximum(fibres, 0)],
+                                                                  len(self.moving))   # the sphere: 0
         velocity_rows, spin_rows = self._lookup["rows"]
         return velocity_rows[slot], spin_rows[slot]
 
