@@ -156,6 +156,24 @@ def _sign(x: float) -> float:
     return 1.0 if x > 0.0 else -1.0 if x < 0.0 else x * 0.0
 
 
+def _bisect_one(function, low: float, high: float) -> tuple[float, float]:
+    """_bisect's bracket (low, high) for one function of a Python float, bit for bit: the same
+    halvings, signs compared as np.sign's, and the same stop."""
+    f_low = function(low)
+    for _ in range(BISECTIONS):
+        middle = 0.5 * (low + high)
+        f_mid = function(middle)
+        if _sign(f_mid) == _sign(f_low):
+            if middle == low:
+                break     # as in _bisect: the bracket stays, and so would every later one
+            low, f_low = middle, f_mid
+        else:
+            if middle == high:
+                break
+            high = middle
+    return low, high
+
+
 def _bisect_cubic(coeff: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
     """The low ends after BISECTIONS halvings of brackets [low, high] (r,) [L/U0] of sign
     changes of the cubics ((c3 t + c2) t + c1) t + c0, coeff (r, 4) = (c0, c1, c2, c3).
@@ -166,21 +184,9 @@ def _bisect_cubic(coeff: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.nd
     if len(low) > SCALAR_BISECTIONS:
         return _bisect(lambda t: ((coeff[:, 3] * t + coeff[:, 2]) * t + coeff[:, 1]) * t + coeff[:, 0],
                        low, high)[0]
-    out = np.empty(len(low))
-    for row, ((c0, c1, c2, c3), lo, hi) in enumerate(zip(coeff.tolist(), low.tolist(), high.tolist())):
-        sign_low = _sign(((c3 * lo + c2) * lo + c1) * lo + c0)
-        for _ in range(BISECTIONS):
-            middle = 0.5 * (lo + hi)
-            if _sign(((c3 * middle + c2) * middle + c1) * middle + c0) == sign_low:
-                if middle == lo:
-                    break     # as in _bisect: the bracket stays, and so would every later one
-                lo = middle
-            else:
-                if middle == hi:
-                    break
-                hi = middle
-        out[row] = lo
-    return out
+    return np.array([_bisect_one(lambda t: ((c3 * t + c2) * t + c1) * t + c0, lo, hi)[0]
+                     for (c0, c1, c2, c3), lo, hi in zip(coeff.tolist(), low.tolist(), high.tolist())],
+                    dtype=np.float64).reshape(len(low))
 
 
 def fibre_crossing_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, end_margin=0.0, prefilter=True):
@@ -471,24 +477,6 @@ def _side_overshoot_one(t, row):
     return (lam_a if (lam_a >= lam_b or lam_a != lam_a) else lam_b) - HALF_LENGTH   # np.maximum keeps NaN
 
 
-def _bisect_one(function, low: float, high: float) -> float:
-    """The high end of _bisect's bracket for one scalar function, bit for bit: the same halvings
-    and the same stop (a halving that changes nothing is repeated by every later one)."""
-    f_low = function(low)
-    for _ in range(BISECTIONS):
-        middle = 0.5 * (low + high)
-        f_mid = function(middle)
-        if _sign(f_mid) == _sign(f_low):
-            if middle == low:
-                break
-            low, f_low = middle, f_mid
-        else:
-            if middle == high:
-                break
-            high = middle
-    return high
-
-
 def _first_exit_times(overshoot, count, horizon, samples, overshoot_of_row=None):
     """Earliest t in [0, horizon] with overshoot(t, rows) > 0, by sampling then bisection.
 
@@ -513,7 +501,7 @@ def _first_exit_times(overshoot, count, horizon, samples, overshoot_of_row=None)
     if rows.size:
         low, high = grid[first[~already] - 1], grid[first[~already]]
         if overshoot_of_row is not None and rows.size <= SCALAR_EXITS:
-            time[rows] = [_bisect_one(overshoot_of_row(row), lo, hi)
+            time[rows] = [_bisect_one(overshoot_of_row(row), lo, hi)[1]
                           for row, lo, hi in zip(rows.tolist(), low.tolist(), high.tolist())]
         else:
             time[rows] = _bisect(lambda t: overshoot(t, rows), low, high)[1]
