@@ -1136,8 +1136,13 @@ def main(argv=None) -> int:
         if not args.quiet:
             print(f"{name}: {sum(len(s.jobs) for s in run.sweeps)} realization(s) in {len(run.sweeps)} sweep(s)",
                   file=sys.stderr)
-        run.wall = run_groups(run.sweeps, scheduler=args.scheduler, workers=args.workers, progress=not args.quiet,
-                              ledger=ledger_path(output))
+        try:
+            run.wall = run_groups(run.sweeps, scheduler=args.scheduler, workers=args.workers,
+                                  progress=not args.quiet, ledger=ledger_path(output))
+        except KeyboardInterrupt:        # SIGINT, or SIGTERM (the sweeps stop their workers)
+            print(f"{name}: interrupted; the finished realizations are kept in demos/runs/figures/ "
+                  "and the same command goes on from them", file=sys.stderr)
+            return 130
         rows = collect(run)
         md, csv_header, csv_rows, fig = draw(args, run, rows)
         base = os.path.join(args.out, output)
