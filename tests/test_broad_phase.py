@@ -274,6 +274,7 @@ def test_neighbours_after_a_step_equal_the_grid_query(seed, movers):
     pushed = rng.choice(count, 30, replace=False)          # a projection's moves, some off movers
     shift = rng.normal(size=(30, 3)) * 1e-7
     state.centres[pushed] += shift
+    broad.moved(state.centres, np.union1d(moving, pushed))          # every move is told
     broad.projected(float(np.max(np.linalg.norm(shift, axis=1))))
     fibres = np.unique(np.concatenate([moving, rng.choice(count, 20, replace=False)]))
     radius = 1.0 + 1e-9
@@ -330,3 +331,79 @@ def test_auto_query_searches_the_cells_in_numpy_where_they_hold_few_fibres():
     radii = np.minimum(np.sqrt(offset[:, 0] ** 2 + offset[:, 1] ** 2 + offset[:, 2] ** 2), 2.0)
     radii *= 1 + rng.integers(-3, 4, 40) * 2.2e-16
     assert_same_pairs(grid, points, radii, centres, include)
+
+
+@pytest.mark.parametrize("seed,recent_limit", [(0, 4096), (1, 4096), (2, 40)])
+def test_neighbour_lists_answer_as_the_brute_force_through_random_moves(seed, recent_limit, monkeypatch):
+    """NeighbourLists.query against brute_force_neighbours over 80 rounds of moves (each
+    reported), with bodies that move, bodies that stay, the sphere (index N) and masks that
+    change: the same pairs in the same order; lists are reused (far fewer made than asked),
+    moved fibres are found outside the lists, and a small RECENT_LIMIT starts the lists again."""
+    from tfibre import broadphase
+    from tfibre.broadphase import NeighbourLists
+
+    monkeypatch.setattr(broadphase, "RECENT_LIMIT", recent_limit)
+    rng = np.random.default_rng(seed)
+    count = 1500
+    centres = rng.uniform(LOWER, UPPER, (count, 3))
+    grid = Grid.build(centres, LOWER - 2, UPPER + 2, cell_size=1.0, skin=10.0)   # never stale here
+    lists = NeighbourLists(count, skin=0.2)
+    sphere = np.array([4.0, 4.0, 4.0])
+    cluster = rng.choice(count, 40, replace=False)
+    asked = found_outside = 0
+    for round_ in range(80):
+        if round_ % 10 == 9:                                    # some leave the cluster, others join
+            cluster = np.concatenate([cluster[10:], rng.choice(count, 10, replace=False)])
+        moving = np.unique(cluster)
+        step = rng.normal(size=(len(moving), 3)) * rng.uniform(0.0, 0.04, (len(moving), 1))
+        centres[moving] += step
+        sphere = sphere + rng.normal(size=3) * 0.02
+        lists.moved(moving)
+        bodies = np.unique(np.concatenate([moving[: 25], rng.choice(count, 10, replace=False)]))
+        points = centres[bodies]
+        radii = rng.uniform(0.9, 1.1, len(bodies))
+        include = (rng.random(count) < 0.8).astype(np.int32)
+        include[moving] = 0 if round_ % 2 else include[moving]
+        bodies = np.concatenate([[count], bodies])
+        points = np.vstack([sphere[None], points])
+        radii = np.concatenate([[1.6], radii])
+        got = lists.query(grid, bodies, points, radii, centres, include)
+        expected = brute_force_neighbours(points, radii, centres, include)
+        assert got.dtype == np.int32
+        np.testing.assert_array_equal(got, expected)
+        asked += len(bodies)
+        stamp = lists.stamp[got[:, 1]]
+        found_outside += int(np.count_nonzero(stamp >= lists.made_stamp[bodies[got[:, 0]]]))
+    assert found_outside > 100
+    if recent_limit < 100:                  # restarted: every list made again after each restart
+        assert len(lists.recent) <= recent_limit and lists.made > asked / 3
+    else:
+        assert lists.made < asked / 3
+
+
+def test_near_sphere_and_the_candidates_agree_with_the_grid_after_moves():
+    """BroadPhase.near_sphere and candidates (through the neighbour lists) after reported moves
+    of fibres near the sphere: the grid query's fibres, and the all-pairs oracle's pairs."""
+    from tfibre.broadphase import BroadPhase
+    from tfibre.state import Contacts, State
+
+    rng = np.random.default_rng(8)
+    count = 1500
+    centres = rng.uniform(LOWER, UPPER, (count, 3))
+    state = State(0.0, np.array([4.0, 4.0, 4.0]), centres, np.tile([1.0, 0, 0], (count, 1)), Contacts())
+    broad = BroadPhase(centres, UPPER)
+    for round_ in range(12):
+        near = np.flatnonzero(np.linalg.norm(state.centres - state.sphere_position, axis=1) < 2.0)
+        moving = np.sort(rng.choice(near, min(len(near), 20), replace=False)).astype(np.int64)
+        speeds = rng.uniform(0.0, 2.0, len(moving))
+        found = broad.candidates(state, 1.0, np.array([0.0, 0.0, -1.0]), moving, speeds, 0.05)
+        sphere_fibres, pairs = _brute_candidates(state.centres, state.sphere_position, 1.0,
+                                                 np.array([0.0, 0.0, -1.0]), moving, speeds, 0.05)
+        assert set(found.sphere_fibres.tolist()) == sphere_fibres
+        assert set(zip(found.pair_a.tolist(), found.pair_b.tolist())) == pairs
+        state.centres[moving] += rng.normal(size=(len(moving), 3)) * 0.03
+        state.sphere_position = state.sphere_position + np.array([0.0, 0.0, -0.03])
+        broad.refresh(state.centres, moving)
+        expected = broad.grid.query(state.sphere_position[None], np.array([1.0 + 1e-9]), state.centres,
+                                    np.ones(count, np.int32))[:, 1]
+        np.testing.assert_array_equal(broad.near_sphere(state.centres, state.sphere_position, 1.0 + 1e-9), expected)

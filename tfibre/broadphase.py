@@ -14,7 +14,12 @@ Moving-static pairs come from grid queries about the moving fibres, and
 moving-moving pairs from a k-d tree of the movers (scipy.spatial.cKDTree), so
 the cost grows with the number of movers, not its square (a few movers,
 m^2 <= BRUTE_FORCE_PAIRS, are paired among themselves directly).
-The cell size and skin change only the cost, never the candidates.
+The step's queries about the sphere and the movers reuse neighbour lists
+(`NeighbourLists`, Verlet lists): each body's list holds every fibre within
+its query radius plus LIST_SKIN of where it was when the list was made, and
+serves while the moves since then cannot have brought another fibre within
+the radius; the grid makes a list only when that fails.
+The cell size, skins and lists change only the cost, never the candidates.
 `brute_force_neighbours` is the NumPy reference of the grid query.
 """
 
@@ -24,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .contacts import HALF_LENGTH, lengths
+from .contacts import HALF_LENGTH, lengths, take_rows
 from .state import members
 
 CELL_SIZE = 1.0   # [L]
@@ -32,6 +37,9 @@ SKIN = 0.5        # [L]
 QUERY_SLACK = 1e-9         # relative widening of the moving-moving query radius before the exact test
 BRUTE_FORCE_PAIRS = 8192   # grid queries of at most this many (query, fibre) pairs use the brute force
 NUMPY_GRID_FIBRES = 4096   # other "auto" queries whose cells hold at most this many fibres: NumPy, not Taichi
+LIST_SKIN = 0.25           # [L] the candidate queries' neighbour lists reach this much beyond the query radius
+LIST_ROUNDING = 1e-9       # [L] added to the lists' reuse bound for the rounding of the distances it sums
+RECENT_LIMIT = 4096        # fibres reported as moved after which the neighbour lists start again
 
 
 @dataclass
@@ -146,7 +154,7 @@ def cell_neighbours(points, radii, centres, include, query, fibres):
     """Grid.query from a superset of candidates: the (query, fibre) pairs of `query`, `fibres`
     (F,) with |centre - point|^2 <= radius^2 and include[fibre], sorted; the test is
     brute_force_neighbours' (and the kernel's), so any superset gives the same pairs."""
-    offset = np.asarray(centres, np.float64)[fibres] - points[query]
+    offset = take_rows(np.asarray(centres, np.float64), fibres) - take_rows(points, query)
     squared = offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1] + offset[:, 2] * offset[:, 2]
     radius = radii[query]
     near = (squared <= radius * radius) & (np.asarray(include)[fibres] != 0)
@@ -157,7 +165,19 @@ def cell_neighbours(points, radii, centres, include, query, fibres):
 def _sorted_pairs(pairs: np.ndarray, fibre_count: int) -> np.ndarray:
     """Distinct (query, fibre) pairs sorted by query, then fibre (one integer key each: 4 times
     faster than a two-key lexsort at a few thousand pairs)."""
-    return pairs[np.argsort(pairs[:, 0].astype(np.int64) * max(fibre_count, 1) + pairs[:, 1])]
+    return take_rows(pairs, np.argsort(pairs[:, 0].astype(np.int64) * max(fibre_count, 1) + pairs[:, 1]))
+
+
+def _near_pairs(points, radii, centres, include, query, fibres) -> np.ndarray:
+    """(query, fibre) int32 pairs of the given ones with |centre - point|^2 <= radius^2 (the
+    grid's test) and include[fibre], in the order given."""
+    offset = take_rows(centres, fibres) - take_rows(points, query)
+    squared = offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1] + offset[:, 2] * offset[:, 2]
+    radius = radii.take(query)
+    near = (squared <= radius * radius) & (include.take(fibres) != 0)
+    pairs = np.empty((int(np.count_nonzero(near)), 2), np.int32)
+    pairs[:, 0], pairs[:, 1] = query[near], fibres[near]
+    return pairs
 
 
 def brute_force_neighbours(points, radii, centres, include):
@@ -203,6 +223,92 @@ class StepPairs:
         return (self.moving[slot] == fibres) & (slack >= 2.0 * need)
 
 
+class NeighbourLists:
+    """Neighbour lists (Verlet lists) of the bodies the steps query about: body k (fibre k,
+    or the sphere as index `fibre_count`) holds every fibre whose centre was within
+    radius[k] [L] of made_at[k], where the body was when its list was made.
+
+    moved() is told of every fibre whose centre changed (a fibre it is not told of has not
+    moved) and stamps it with the report's number. A fibre g within r of body k now either
+    has moved since list k was made (stamp >= made_stamp[k]: among `recent`, tested
+    directly) or has not, and then it was within r + |x_k - made_at[k]| of made_at[k]: in
+    the list while r + |x_k - made_at[k]| <= radius[k] (with LIST_ROUNDING for rounding).
+    Lists failing that, and those with less than half the skin left when one fails, are
+    made again by a grid query of their radius plus `skin`. Answers equal grid.query's:
+    the same test on a superset, in the same order."""
+
+    def __init__(self, fibre_count: int, skin: float = LIST_SKIN):
+        self.skin = float(skin)
+        self.fibre_count = int(fibre_count)
+        count = self.fibre_count + 1
+        self.radius = np.full(count, -np.inf)                  # -inf: no list
+        self.made_at = np.zeros((count, 3))
+        self.made_stamp = np.zeros(count, np.int64)
+        self.sizes = np.zeros(count, np.int64)
+        self.lists = [None] * count
+        self.stamp = np.full(self.fibre_count, -1, np.int64)   # the last report naming each fibre
+        self.reports = 0
+        self.recent = np.zeros(0, np.int64)                    # every fibre reported since the lists were cleared
+        self.made = 0                                          # lists made (for the benchmark's counters)
+
+    def moved(self, fibres: np.ndarray) -> None:
+        """Fibres `fibres` may have moved since the last report."""
+        if len(fibres) == 0:
+            return
+        fibres = np.asarray(fibres, np.int64)
+        new = fibres[self.stamp[fibres] < 0]
+        if new.size:
+            if len(self.recent) + new.size > RECENT_LIMIT:    # start again: no list, nothing recent
+                self.radius[:] = -np.inf
+                self.stamp[self.recent] = -1
+                self.recent = np.zeros(0, np.int64)
+                new = fibres
+            self.recent = np.concatenate([self.recent, new])
+        self.stamp[fibres] = self.reports
+        self.reports += 1
+
+    def query(self, grid: Grid, bodies: np.ndarray, points: np.ndarray, radii: np.ndarray,
+              centres: np.ndarray, include: np.ndarray) -> np.ndarray:
+        """grid.query(points, radii, centres, include) for the bodies `bodies` (Q,) at `points`
+        (Q, 3): (query, fibre) int32 pairs, sorted by query, then fibre."""
+        bodies = np.asarray(bodies, np.int64)
+        need = radii + lengths(points - self.made_at[bodies]) + LIST_ROUNDING
+        left = self.radius[bodies] - need
+        if np.any(left < 0.0):
+            remake = left < 0.5 * self.skin
+            self._make(grid, bodies[remake], points[remake], radii[remake], centres)
+        made = self.made_stamp[bodies]
+        fibres = np.concatenate([self.lists[k] for k in bodies.tolist()])
+        query = np.repeat(np.arange(len(bodies)), self.sizes[bodies])
+        unmoved = self.stamp[fibres] < made[query]             # not moved since the list was made
+        pairs = _near_pairs(points, radii, centres, include, query[unmoved], fibres[unmoved])
+        recent = self.recent[include[self.recent] != 0]
+        recent = recent[self.stamp[recent] >= np.min(made)] if recent.size else recent
+        if recent.size == 0:
+            return pairs
+        query = np.repeat(np.arange(len(bodies)), recent.size)     # moved since (some lists)
+        fibres = np.tile(recent, len(bodies))
+        later = self.stamp[fibres] >= made[query]
+        extra = _near_pairs(points, radii, centres, include, query[later], fibres[later])
+        if len(extra) == 0:
+            return pairs
+        extra = _sorted_pairs(extra, self.fibre_count)
+        key = lambda found: found[:, 0].astype(np.int64) * self.fibre_count + found[:, 1]
+        return np.insert(pairs, np.searchsorted(key(pairs), key(extra)), extra, axis=0)
+
+    def _make(self, grid: Grid, bodies, points, radii, centres) -> None:
+        wide = radii + self.skin
+        found = grid.query(points, wide, centres, np.ones(self.fibre_count, np.int32))
+        ends = np.searchsorted(found[:, 0], np.arange(1, len(bodies)))
+        for k, fibres in zip(bodies.tolist(), np.split(found[:, 1].astype(np.int64), ends)):
+            self.lists[k] = fibres
+        self.sizes[bodies] = np.diff(np.concatenate([[0], ends, [len(found)]]))
+        self.radius[bodies] = wide
+        self.made_at[bodies] = points
+        self.made_stamp[bodies] = self.reports
+        self.made += len(bodies)
+
+
 @dataclass
 class Candidates:
     """Pairs to test in a step: fibres the sphere can reach, and fibre pairs (a moving)."""
@@ -222,6 +328,8 @@ class BroadPhase:
         self._static = np.ones(self.fibre_count, np.int32)
         self._was_moving = np.zeros(0, np.int64)
         self._step = None                                 # the last candidates' StepPairs
+        self.lists = NeighbourLists(len(centres))              # the sphere's and the movers' neighbour lists
+        self._everyone = np.ones(self.fibre_count, np.int32)
 
     def _build(self, centres: np.ndarray) -> Grid:
         lower = np.array([-1.0, -1.0, -1.0])
@@ -247,7 +355,8 @@ class BroadPhase:
         reach = 0.5 * sphere_diameter + HALF_LENGTH + np.linalg.norm(sphere_velocity) * horizon
         points = np.vstack([centre[None], centres[moving]])
         radii = np.concatenate([[reach], 2 * HALF_LENGTH + speeds * horizon])
-        found = self.grid.query(points, radii, centres, static) if n else np.zeros((0, 2), np.int32)
+        found = (self.lists.query(self.grid, np.concatenate([[n], moving]), points, radii, centres, static)
+                 if n else np.zeros((0, 2), np.int32))
 
         sphere_fibres = found[found[:, 0] == 0, 1].astype(np.int64)
         if len(moving):
@@ -265,6 +374,14 @@ class BroadPhase:
             pair_a, pair_b = np.concatenate([pair_a, a]), np.concatenate([pair_b, b])
         self._step = StepPairs(moving, speeds, horizon, pair_a, pair_b)
         return Candidates(sphere_fibres, pair_a, pair_b)
+
+    def near_sphere(self, centres: np.ndarray, sphere_position: np.ndarray, reach: float) -> np.ndarray:
+        """The fibres (sorted, int64) whose centres are within `reach` [L] of the sphere's centre."""
+        if self.fibre_count == 0:
+            return np.zeros(0, np.int64)
+        found = self.lists.query(self.grid, np.array([self.fibre_count]), np.asarray(sphere_position)[None],
+                                 np.array([reach]), centres, self._everyone)
+        return found[:, 1].astype(np.int64)
 
     def step_taken(self, dt: float) -> None:
         """The step of the last candidates was taken, `dt` [L/U0] of their horizon."""
@@ -292,15 +409,15 @@ class BroadPhase:
             from_a, from_b = members(record.pair_a, chosen), members(record.pair_b, chosen)
             one = np.concatenate([chosen, record.pair_a[from_a], record.pair_b[from_b]])
             other = np.concatenate([chosen, record.pair_b[from_a], record.pair_a[from_b]])
-            offset = centres[other] - centres[one]
+            offset = take_rows(centres, other) - take_rows(centres, one)
             squared = offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1] + offset[:, 2] * offset[:, 2]
             near = squared <= radius * radius
             a.append(one[near])
             b.append(other[near])
         if not np.all(reused):
             rest = fibres[~reused]
-            found = self.grid.query(centres[rest], np.full(len(rest), radius), centres,
-                                    np.ones(self.fibre_count, np.int32))
+            found = self.lists.query(self.grid, rest, take_rows(centres, rest), np.full(len(rest), radius),
+                                     centres, self._everyone)
             a.append(rest[found[:, 0]])
             b.append(found[:, 1].astype(np.int64))
         return np.concatenate(a), np.concatenate(b)
@@ -332,8 +449,14 @@ class BroadPhase:
         close = distance <= 2 * HALF_LENGTH + (speeds[first] + speeds[second]) * horizon
         return moving[first[close]], moving[second[close]]
 
+    def moved(self, centres: np.ndarray, fibres: np.ndarray) -> None:
+        """Fibres `fibres` may have moved (the step's advance, a projection). Every move of a
+        fibre must be told here before the next query (the neighbour lists rely on it)."""
+        self.lists.moved(fibres)
+
     def refresh(self, centres: np.ndarray, moved: np.ndarray) -> None:
-        """Rebin when a fibre of `moved` has gone further than the skin since binning."""
+        """After a step that moved the fibres `moved`: rebin when one has gone further than
+        the skin since binning."""
         if self.grid.stale(centres, moved):
             self.grid = self._build(centres)
             self.rebins += 1

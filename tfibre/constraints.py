@@ -140,7 +140,8 @@ class SphereFibre(ConstraintType):
     def geometry(self, model, state, rows):
         fibre = state.contacts.pairs[rows, 1]
         gap, lam_b, normal = geo.sphere_fibre_geometry(
-            state.sphere_position, model.sphere_diameter, state.centres[fibre], state.directions[fibre])
+            state.sphere_position, model.sphere_diameter, geo.take_rows(state.centres, fibre),
+            geo.take_rows(state.directions, fibre))
         lam = np.zeros((len(rows), 2))
         lam[:, 1] = lam_b
         return gap, lam, normal, np.ones(len(rows))
@@ -152,7 +153,8 @@ class SphereFibre(ConstraintType):
             return [], np.inf
         v, w = velocities.of(fibres)
         t, touched = geo.sphere_touch_times(state.sphere_position, velocities.sphere, model.sphere_diameter,
-                                            state.centres[fibres], v, state.directions[fibres], w, horizon,
+                                            geo.take_rows(state.centres, fibres), v, geo.take_rows(state.directions, fibres),
+                                            w, horizon,
                                             touch_tolerance=numerics.touch_tolerance,
                                             max_iterations=numerics.touch_iterations,
                                             curvature=numerics.touch_curvature
@@ -176,7 +178,8 @@ class SideSide(ConstraintType):
         pairs, sign = state.contacts.pairs[rows], state.contacts.sign[rows]
         a, b = pairs[:, 0], pairs[:, 1]
         x, p = state.centres, state.directions
-        gap, lam_a, lam_b, normal, cross_norm = geo.fibre_fibre_geometry(x[a], p[a], x[b], p[b], sign)
+        gap, lam_a, lam_b, normal, cross_norm = geo.fibre_fibre_geometry(geo.take_rows(x, a), geo.take_rows(p, a),
+                                                                          geo.take_rows(x, b), geo.take_rows(p, b), sign)
         return gap, np.column_stack([lam_a, lam_b]), normal, cross_norm
 
     def first_contacts(self, model, state, candidates, velocities, horizon, numerics, confinement):
@@ -185,8 +188,9 @@ class SideSide(ConstraintType):
         if a.size == 0:
             return [], np.inf
         (va, wa), (vb, wb) = velocities.of(a), velocities.of(b)
-        t, sign = geo.fibre_crossing_times(state.centres[a], va, state.directions[a], wa,
-                                           state.centres[b], vb, state.directions[b], wb, horizon)
+        x, p = state.centres, state.directions
+        t, sign = geo.fibre_crossing_times(geo.take_rows(x, a), va, geo.take_rows(p, a), wa,
+                                           geo.take_rows(x, b), vb, geo.take_rows(p, b), wb, horizon)
         finite = np.isfinite(t)
         if not np.any(finite):
             return [], np.inf

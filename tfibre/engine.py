@@ -199,6 +199,7 @@ class Simulation:
         z_before = state.sphere_position[2]
         start = (state.centres[velocities.moving].copy(), state.directions[velocities.moving].copy())
         self.confinement.advance(state, velocities, dt)
+        self.broadphase.moved(state.centres, velocities.moving)
         apply_events(model, state, events, self.counters)
         movers = self.confinement.projected(self.mobility.movers(state, state.contacts.sphere_cluster()),
                                             velocities.moving)
@@ -264,6 +265,7 @@ class Simulation:
                 return
             made = touched_by_projection(model, state, self.broadphase, numerics)   # the sphere
             moved = moved[moved != SPHERE]                        # or a fibre may have moved
+            self.broadphase.moved(state.centres, moved)
             if moved.size:
                 slot = np.searchsorted(movers, moved)
                 made += self.confinement.crossed_by_projection(model, state, moved, centres[slot], directions[slot],

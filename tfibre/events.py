@@ -18,7 +18,7 @@ import numpy as np
 from .broadphase import Candidates
 from .constraints import SPHERE_FIBRE_TYPE, TYPES, NewContact, Transition, _resting_ends, body_mask
 from .contacts import (PARALLEL_LIMIT, PLANAR_CORNER, cross_product, lengths, line_parameters,
-                       sphere_fibre_geometry)
+                       sphere_fibre_geometry, take_rows)
 from .state import END_SIDE, SIDE_SIDE, SPHERE, SPHERE_FIBRE, members, pair_keys
 
 
@@ -119,8 +119,7 @@ def touched_by_projection(model, state, broadphase, numerics) -> list:
     if model.fibre_count == 0:
         return []
     reach = 0.5 * model.sphere_diameter + 0.5 + 1e-9
-    fibres = broadphase.grid.query(state.sphere_position[None], np.array([reach]), state.centres,
-                                   np.ones(model.fibre_count, np.int32))[:, 1].astype(np.int64)
+    fibres = broadphase.near_sphere(state.centres, state.sphere_position, reach)
     held = state.contacts.touching_sphere()
     fibres = fibres[~members(fibres, held)]
     if fibres.size == 0:
@@ -189,8 +188,8 @@ def crossed_by_projection(model, state, fibres, centres_before, directions_befor
     bound = (2.0 * (largest_x + (NEIGHBOUR_RADIUS + 2.0 * largest_x) * largest_p) + 1e-12) * (1.0 + 1e-9)
 
     def nearly_coplanar(lo, hi):
-        after = np.einsum("ij,ij->i", state.centres[lo] - state.centres[hi],
-                          cross_product(state.directions[lo], state.directions[hi]))
+        x, p = state.centres, state.directions
+        after = np.einsum("ij,ij->i", take_rows(x, lo) - take_rows(x, hi), cross_product(take_rows(p, lo), take_rows(p, hi)))
         return np.abs(after) <= bound
 
     lo, hi = _neighbour_pairs(model, state, fibres, centres_before, broadphase, fresh=True, near=nearly_coplanar,

@@ -15,7 +15,7 @@ import numpy as np
 
 
 from . import mobility
-from .contacts import sphere_fibre_geometry
+from .contacts import take_rows, sphere_fibre_geometry
 from .scene import START_HEIGHT_DEFAULT, Scene, SceneError, auto_start_height, load_configuration
 
 SPHERE = -1  # body index of the sphere in contact pairs
@@ -197,7 +197,7 @@ class Velocities:
         slot = table[fibres] if fibres.min() >= 0 else np.where(fibres >= 0, table[np.maximum(fibres, 0)],
                                                                   len(self.moving))   # the sphere: 0
         velocity_rows, spin_rows = self._lookup["rows"]
-        return velocity_rows[slot], spin_rows[slot]
+        return take_rows(velocity_rows, slot), take_rows(spin_rows, slot)
 
 
 @dataclass
