@@ -86,3 +86,41 @@ def test_velocities_of_gives_each_moving_fibres_rows_and_zero_for_the_others():
     assert not velocities.of(np.array([SPHERE]))[0].any()     # the sphere is no moving fibre
     still = Velocities(np.zeros(3), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
     assert not still.of(np.array([3, 4]))[0].any()
+
+
+def test_cholesky_solve_by_lapack_is_scipys_cho_solve_bit_for_bit():
+    """solver._solve_free calls dpotrf/dpotrs as scipy.linalg.cho_factor/cho_solve do: the same
+    solution bit for bit on positive definite matrices (symmetric to rounding only, as a
+    Delassus matrix's principal blocks are), and the same least-squares fallback on one that
+    is not positive definite."""
+    import scipy.linalg
+
+    from tfibre.solver import _solve_free
+
+    rng = np.random.default_rng(11)
+    for size in (1, 2, 5, 17, 60, 150):
+        for _ in range(5):
+            basis = rng.normal(size=(size, size))
+            matrix = basis @ basis.T + rng.uniform(1e-6, 1.0) * np.eye(size)
+            matrix[0, -1] += 1e-15 * matrix[0, -1]                 # symmetric to rounding only
+            rhs = rng.normal(size=size)
+            expected = scipy.linalg.cho_solve(scipy.linalg.cho_factor(matrix, check_finite=False), rhs,
+                                              check_finite=False)
+            assert np.array_equal(_solve_free(matrix, rhs).view(np.int64), expected.view(np.int64))
+    singular = np.array([[1.0, 2.0], [2.0, 1.0]])                  # indefinite: least squares
+    np.testing.assert_array_equal(_solve_free(singular, np.array([1.0, 0.0])),
+                                  np.linalg.lstsq(singular, np.array([1.0, 0.0]), rcond=None)[0])
+
+
+def test_take_rows_is_fancy_indexing():
+    """contacts.take_rows(array, index) = array[index] for int32 and int64 indices, negative ones
+    (counted from the end), repeats and empty ones; an index out of range raises as indexing does."""
+    from tfibre.contacts import take_rows
+
+    rng = np.random.default_rng(12)
+    array = rng.normal(size=(500, 3))
+    for index in (rng.integers(-500, 500, 3000), rng.integers(0, 500, 7).astype(np.int32),
+                  np.zeros(0, np.int64), np.array([499, 499, -1, 0])):
+        assert np.array_equal(take_rows(array, index), array[index])
+    with pytest.raises(IndexError):
+        take_rows(array, np.array([500]))

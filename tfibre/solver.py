@@ -89,11 +89,18 @@ def _solve_free(matrix: np.ndarray, rhs: np.ndarray, symmetric: bool = True) -> 
             return scipy.linalg.solve(matrix, rhs, check_finite=False)
         except (np.linalg.LinAlgError, scipy.linalg.LinAlgWarning):
             return np.linalg.lstsq(matrix, rhs, rcond=None)[0]
-    try:
-        factor = scipy.linalg.cho_factor(matrix, check_finite=False)
-        return scipy.linalg.cho_solve(factor, rhs, check_finite=False)
-    except np.linalg.LinAlgError:
+    # Cholesky by LAPACK's dpotrf/dpotrs as scipy.linalg.cho_factor/cho_solve call them (upper
+    # triangle, no copy flags, not cleaned): the same numbers, without their wrappers' checks
+    # and batch dispatch, which cost more than the factorization for a few dozen contacts
+    factor, info = scipy.linalg.lapack.dpotrf(matrix, lower=False, overwrite_a=False, clean=False)
+    if info > 0:               # not positive definite: the least-squares solution
         return np.linalg.lstsq(matrix, rhs, rcond=None)[0]
+    if info < 0:
+        raise ValueError(f"LAPACK dpotrf: illegal value in argument {-info}")
+    solution, info = scipy.linalg.lapack.dpotrs(factor, rhs, lower=False, overwrite_b=False)
+    if info != 0:
+        raise ValueError(f"LAPACK dpotrs: illegal value in argument {-info}")
+    return solution
 
 
 def _block_principal_pivoting(A_reg, q, active, tolerance, limit, bilateral=None):
@@ -110,7 +117,7 @@ def _block_principal_pivoting(A_reg, q, active, tolerance, limit, bilateral=None
     for iteration in range(1, limit + 1):
         force = np.zeros(size)
         free = np.flatnonzero(active)
-        force[free] = _solve_free(A_reg[np.ix_(free, free)], -q[free], symmetric)
+        force[free] = _solve_free(A_reg.take(free, axis=0).take(free, axis=1), -q[free], symmetric)
         if not np.all(np.isfinite(force)):
             return None, iteration
         rate = A_reg @ force + q
