@@ -168,3 +168,28 @@ def test_sparse_contact_system_is_the_dense_one(contacts, fibres):
     np.testing.assert_allclose(sparse_system.delassus, dense_system.delassus, rtol=0, atol=1e-14 * scale)
     force = rng.uniform(0, 1, contacts)
     np.testing.assert_allclose(sparse_system.mobility_jt @ force, slow @ force, rtol=0, atol=1e-14 * np.abs(slow).max())
+
+
+@pytest.mark.parametrize("contacts, fibres", [(1, 1), (4, 3), (40, 30), (250, 220), (300, 40), (200, 3)])
+def test_contact_blocks_are_the_sparse_route_bit_for_bit(contacts, fibres):
+    """constraints.ContactBlocks (the large-system route without scipy.sparse): J, M J^T,
+    J v, M J^T f and J M J^T equal the CSR route's bit for bit (signs of zeros too; a normal
+    with a zero component gives -0 entries), on systems from one contact to 300, with few
+    bodies (many contacts on each: long sums) and many."""
+    from tfibre.constraints import ContactBlocks, jacobian
+
+    rng, operator, state, bodies, pairs, normal, lam = _random_contacts(contacts, fibres, distinct=True)
+    count = fibres + 5
+    sparse_J = jacobian(pairs, lam, normal, bodies, count, sparse=True)
+    sparse_W = operator.apply(state, bodies, sparse_J.T)
+    slot = np.full(count, -1, np.int64)
+    slot[bodies] = np.arange(len(bodies))
+    blocks = ContactBlocks(pairs, lam, normal, slot, len(bodies))
+    W = blocks.mobility_jt(state, bodies, operator)
+    velocity, force = rng.normal(size=sparse_J.shape[1]), rng.uniform(0.0, 1.0, contacts)
+    force[::3] = 0.0
+    for got, expected in ((blocks.toarray(), sparse_J.toarray()), (W.toarray(), sparse_W.toarray()),
+                          (blocks @ velocity, sparse_J @ velocity), (W @ force, sparse_W @ force),
+                          (W.delassus(), (sparse_J @ sparse_W).toarray())):
+        assert got.shape == expected.shape
+        assert np.array_equal(got.view(np.int64), expected.view(np.int64))

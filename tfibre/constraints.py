@@ -387,6 +387,133 @@ def csr(row, column, value, shape):
     return scipy.sparse.csr_matrix((value[order], column[order], pointer), shape=shape)
 
 
+def sequential_sums(terms: np.ndarray, start=None) -> np.ndarray:
+    """(R,) the sums over axis 1 of `terms` (R, C), each added in order to `start` (R,; default
+    0): the order scipy.sparse's CSR products sum a row's stored entries in (from 0, by
+    column), which np.sum (pairwise) does not keep. Zero terms change no sum (from +0 a
+    running sum is never -0), so rows may be padded with zeros."""
+    total = np.zeros(len(terms)) if start is None else np.array(start, np.float64)
+    for column in np.asarray(terms).T:
+        total = total + column
+    return total
+
+
+class ContactBlocks:
+    """J (K, 3 + 6 m) of K normal point contacts, held as its incidences: each contact's
+    blocks on the sphere (its 3 columns) and on the moving fibres of its pair (6 columns at
+    3 + 6 slot), in J's column order; `mobility_jt` gives M J^T the same way. Products are
+    summed in the order of the scipy.sparse CSR route (constraints.csr) they replace, so
+    every number is that route's bit for bit (tests/test_mobility.py), without its
+    construction and dispatch (the step's largest SciPy cost for a few hundred contacts)."""
+
+    def __init__(self, pairs, lam, normal, slot, body_count: int):
+        count = len(pairs)
+        self.shape = (count, 3 + 6 * body_count)
+        contact, start, values = [], [], []
+        with_sphere = np.flatnonzero(pairs[:, 0] == SPHERE)
+        block = np.zeros((len(with_sphere), 6))
+        block[:, 0:3] = geo.take_rows(normal, with_sphere)
+        contact.append(with_sphere), start.append(np.zeros(len(with_sphere), np.int64)), values.append(block)
+        for end, side in ((0, 1.0), (1, -1.0)):          # as normal_point_entries forms them
+            body = pairs[:, end]
+            s = np.where(body >= 0, slot[np.maximum(body, 0)], -1)
+            use = np.flatnonzero(s >= 0)
+            n = side * geo.take_rows(normal, use)
+            contact.append(use), start.append(3 + 6 * s[use])
+            values.append(np.concatenate([n, lam[use, end][:, None] * n], axis=1))
+        contact, start = np.concatenate(contact), np.concatenate(start)
+        order = np.argsort(contact * self.shape[1] + start)
+        self.contact, self.start = contact[order], start[order]       # (E,): contact, first column
+        self.values = geo.take_rows(np.concatenate(values), order)                   # (E, 6), the sphere's padded
+        first = np.searchsorted(self.contact, self.contact)           # each contact's first incidence
+        self.second = np.arange(len(order)) != first                  # (E,) the contact's second block
+        self.on_sphere = self.start == 0
+
+    def mobility_jt(self, state, bodies, mobility) -> "MobilityBlocks":
+        """M J^T from the mobility's sphere factor and its fibre blocks (apply_blocks)."""
+        w = np.zeros_like(self.values)
+        sphere, fibre = np.flatnonzero(self.on_sphere), np.flatnonzero(~self.on_sphere)
+        w[sphere] = mobility.sphere * geo.take_rows(self.values, sphere)
+        w[fibre] = mobility.apply_blocks(state, bodies, (self.start[fibre] - 3) // 6, geo.take_rows(self.values, fibre))
+        return MobilityBlocks(self, w)
+
+    def __matmul__(self, vector: np.ndarray) -> np.ndarray:
+        """J v (K,) for v (3 + 6 m,)."""
+        padded = np.concatenate([np.asarray(vector, np.float64), np.zeros(3)])
+        products = self.values * padded[self.start[:, None] + np.arange(6)]
+        out = np.zeros(self.shape[0])
+        for second in (False, True):                                 # block by block, in column order
+            mine = self.second == second
+            rows = self.contact[mine]
+            out[rows] = sequential_sums(products[mine], out[rows])
+        return out
+
+    def toarray(self) -> np.ndarray:
+        """J as an ndarray, as the CSR route's toarray gives it (which adds entries to +0)."""
+        out = np.zeros(self.shape)
+        for width, mine in ((3, self.on_sphere), (6, ~self.on_sphere)):
+            columns = self.start[mine][:, None] + np.arange(width)
+            out[self.contact[mine][:, None], columns] = 0.0 + self.values[mine, :width]   # -0 as +0, as CSR's
+        return out
+
+
+class MobilityBlocks:
+    """M J^T (3 + 6 m, K) of a ContactBlocks J: w (E, 6), the mobility times each incidence's
+    block (the sphere's padded with zeros)."""
+
+    def __init__(self, jacobian: ContactBlocks, w: np.ndarray):
+        self.jacobian, self.w = jacobian, w
+        self.shape = (jacobian.shape[1], jacobian.shape[0])
+        # incidences by body (first column), then contact: the order a CSR row of M J^T holds
+        self.by_body = np.argsort(jacobian.start * max(jacobian.shape[0], 1) + jacobian.contact)
+        start = jacobian.start[self.by_body]
+        self.first = np.flatnonzero(np.diff(start, prepend=-1))                  # each body's first
+        self.counts = np.diff(np.append(self.first, len(start)))
+        self.body_start = start[self.first]
+        self.rank = np.arange(len(start)) - np.repeat(self.first, self.counts)   # place among its body's
+        self.body_of = np.repeat(np.arange(len(self.first)), self.counts)        # (E,) by_body order
+
+    def __matmul__(self, force: np.ndarray) -> np.ndarray:
+        """M J^T f (3 + 6 m,) for contact forces f (K,)."""
+        J, order = self.jacobian, self.by_body
+        products = geo.take_rows(self.w, order) * np.asarray(force, np.float64)[J.contact[order]][:, None]
+        out = np.zeros(self.shape[0])
+        sphere = int(self.counts[0]) if len(self.body_start) and self.body_start[0] == 0 else 0
+        if sphere:                      # the sphere's many contacts: its 3 rows summed down the column
+            out[0:3] = np.cumsum(np.vstack([np.zeros((1, 3)), products[:sphere, 0:3]]), axis=0)[-1]
+        fibres = slice(1 if sphere else 0, None)
+        body_of = self.body_of[sphere:] - (1 if sphere else 0)
+        terms = np.zeros((len(self.body_start[fibres]), 6, int(self.rank[sphere:].max(initial=-1)) + 1))
+        terms[body_of, :, self.rank[sphere:]] = products[sphere:]
+        sums = sequential_sums(terms.reshape(-1, terms.shape[2])).reshape(-1, 6)
+        out[self.body_start[fibres][:, None] + np.arange(6)] = sums
+        return out
+
+    def delassus(self) -> np.ndarray:
+        """J M J^T (K, K): each entry over the blocks its two contacts share, in J's column order."""
+        J, order = self.jacobian, self.by_body
+        size = self.counts[self.body_of]                              # (E,) incidences on its body
+        one = np.repeat(order, size)                                  # every ordered pair on a body
+        local = np.arange(len(one)) - np.repeat(np.cumsum(size) - size, size)
+        other = order[np.repeat(self.first[self.body_of], size) + local]
+        out = np.zeros((J.shape[0], J.shape[0]))
+        products = geo.take_rows(J.values, one) * geo.take_rows(self.w, other)
+        for second in (False, True):                                 # block by block, in column order
+            mine = J.second[one] == second
+            i, j = J.contact[one[mine]], J.contact[other[mine]]
+            out[i, j] = sequential_sums(products[mine], out[i, j])
+        return out
+
+    def toarray(self) -> np.ndarray:
+        """M J^T as an ndarray, as the CSR route's toarray gives it."""
+        J = self.jacobian
+        out = np.zeros(self.shape)
+        for width, mine in ((3, J.on_sphere), (6, ~J.on_sphere)):
+            rows = J.start[mine][:, None] + np.arange(width)
+            out[rows, J.contact[mine][:, None]] = 0.0 + self.w[mine, :width]
+        return out
+
+
 def dense(matrix) -> np.ndarray:
     """A ContactSystem matrix as an ndarray (a sparse one expanded)."""
     return matrix.toarray() if hasattr(matrix, "toarray") else matrix
@@ -417,6 +544,8 @@ class ContactSystem:
         """J M J^T (K, K) [1/L], an ndarray. Sparse, the product is summed over the
         non-zeros only: 15 K^2 multiply-adds at most instead of (3 + 6 m) K^2 (sigma = 10 L:
         200 contacts on 165 fibres, 1.2 ms dense), the same sum up to the order of its terms."""
+        if isinstance(self.mobility_jt, MobilityBlocks):
+            return self.mobility_jt.delassus()
         return dense(self.jacobian @ self.mobility_jt)
 
 
@@ -427,6 +556,12 @@ def assemble(model, state, rows: np.ndarray, bodies: np.ndarray, mobility, geome
     contact_geometry of `rows` in this state, where the caller has it."""
     gap, lam, normal, cross_norm = contact_geometry(model, state, rows) if geometry is None else geometry
     pairs = state.contacts.pairs[rows]
+    if len(rows) >= SPARSE_FROM and _ALL_NORMAL_POINT and getattr(mobility, "takes_blocks", False):
+        slot = np.full(model.fibre_count, -1, np.int64)
+        slot[bodies] = np.arange(len(bodies))
+        blocks = ContactBlocks(pairs, lam, normal, slot, len(bodies))
+        return ContactSystem(rows, bodies, gap, lam, normal, blocks, blocks.mobility_jt(state, bodies, mobility),
+                             cross_norm)
     if len(rows) >= SPARSE_FROM and _ALL_NORMAL_POINT:
         matrix = jacobian(pairs, lam, normal, bodies, model.fibre_count, sparse=True)
         forces = matrix.T if getattr(mobility, "takes_sparse", False) else matrix.toarray().T

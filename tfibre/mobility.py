@@ -78,7 +78,10 @@ def fibre_velocity(
 #   apply(state, bodies, F)       M F for generalized forces F (3 + 6 m, k), as a linear
 #                                 operator (matrix-free: M is never formed);
 #   takes_sparse (optional)       True: apply also takes F as scipy.sparse (J^T of a large
-#                                 contact system) and returns M F sparse.
+#                                 contact system) and returns M F sparse;
+#   takes_blocks (optional)       True: M is block-diagonal, with a scalar `sphere` and
+#                                 apply_blocks(state, bodies, slot, blocks) for fibre blocks
+#                                 (constraints.ContactBlocks: large contact systems).
 # Generalized coordinates: the sphere's velocity (3), then per fibre of `bodies` its centre
 # velocity dx/dt (3) and dp/dt (3); a generalized force is then (F_sphere, sum N, sum lambda N).
 # The contact solve (solver.solve_contacts) sees only this interface and the Jacobians.
@@ -94,6 +97,7 @@ class IsolatedBodies:
     """
 
     takes_sparse = True     # apply takes a scipy.sparse J^T (constraints.assemble) and reads its entries
+    takes_blocks = True     # apply_blocks gives M J^T block by block (constraints.ContactBlocks)
 
     def __init__(self, aspect_ratio: float, sphere_diameter: float, fibre_count: int,
                  pinned: bool = False, rule: str = "cluster"):
@@ -159,6 +163,13 @@ class IsolatedBodies:
             out[first, column[:, None]] = vx
             out[first + 3, column[:, None]] = vp
         return out
+
+    def apply_blocks(self, state, bodies: np.ndarray, slot: np.ndarray, blocks: np.ndarray) -> np.ndarray:
+        """(P, 6) (dx/dt, dp/dt) of fibres `slot` (into bodies) under generalized forces `blocks`
+        (P, 6, C-ordered), each alone: M F of a block-diagonal M, block by block (the same
+        numbers as apply's blocks)."""
+        vx, vp = self._block_velocities(state, bodies, slot, blocks)
+        return np.concatenate([vx, vp], axis=1)
 
     def _block_velocities(self, state, bodies, slot, blocks) -> tuple:
         """(dx/dt, dp/dt) (P, 3) each of fibres `slot` (into bodies) under the generalized
