@@ -294,7 +294,13 @@ class NeighbourLists:
             return pairs
         extra = _sorted_pairs(extra, self.fibre_count)
         key = lambda found: found[:, 0].astype(np.int64) * self.fibre_count + found[:, 1]
-        return np.insert(pairs, np.searchsorted(key(pairs), key(extra)), extra, axis=0)
+        merged = np.empty((len(pairs) + len(extra), 2), np.int32)   # extra into pairs, in key order
+        place = np.searchsorted(key(pairs), key(extra)) + np.arange(len(extra))
+        listed = np.ones(len(merged), bool)
+        listed[place] = False
+        merged[place] = extra
+        merged[listed] = pairs
+        return merged
 
     def _make(self, grid: Grid, bodies, points, radii, centres) -> None:
         wide = radii + self.skin
