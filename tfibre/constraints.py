@@ -526,10 +526,11 @@ SPARSE_FROM = 32    # contacts from which assemble keeps J (and M J^T) sparse
 class ContactSystem:
     """Geometry and Jacobian of the contacts `rows` acting on the bodies (sphere + `bodies`).
 
-    From SPARSE_FROM contacts on, `jacobian` is a scipy.sparse CSR matrix (each row
-    holds at most 15 non-zeros: the sphere's 3, 6 per fibre), and so is `mobility_jt`
-    where the mobility keeps it sparse (the block-diagonal one); both take `@` with
-    vectors alike, and `dense` expands them."""
+    From SPARSE_FROM contacts on, `jacobian` holds only its non-zeros (each row at most 15:
+    the sphere's 3, 6 per fibre): a ContactBlocks with a MobilityBlocks `mobility_jt` where
+    the mobility is block-diagonal (`takes_blocks`), else a scipy.sparse CSR matrix (and
+    `mobility_jt` sparse where the mobility takes sparse forces); all take `@` with vectors
+    alike, and `dense` expands them."""
     rows: np.ndarray         # indices into state.contacts
     bodies: np.ndarray       # fibres whose velocities enter (sorted)
     gap: np.ndarray          # (K,) [L]
@@ -551,8 +552,9 @@ class ContactSystem:
 
 def assemble(model, state, rows: np.ndarray, bodies: np.ndarray, mobility, geometry=None) -> ContactSystem:
     """The contact system of `rows` over the sphere and `bodies`, with M J^T from `mobility`
-    (sparse from SPARSE_FROM contacts where every type has normal point rows, and M J^T
-    sparse too where the mobility takes sparse forces: `takes_sparse`). `geometry`: the
+    (from SPARSE_FROM contacts where every type has normal point rows: as ContactBlocks
+    where the mobility is block-diagonal, `takes_blocks`, else sparse, and M J^T sparse too
+    where the mobility takes sparse forces, `takes_sparse`). `geometry`: the
     contact_geometry of `rows` in this state, where the caller has it."""
     gap, lam, normal, cross_norm = contact_geometry(model, state, rows) if geometry is None else geometry
     pairs = state.contacts.pairs[rows]
