@@ -154,11 +154,7 @@ def cell_neighbours(points, radii, centres, include, query, fibres):
     """Grid.query from a superset of candidates: the (query, fibre) pairs of `query`, `fibres`
     (F,) with |centre - point|^2 <= radius^2 and include[fibre], sorted; the test is
     brute_force_neighbours' (and the kernel's), so any superset gives the same pairs."""
-    offset = take_rows(np.asarray(centres, np.float64), fibres) - take_rows(points, query)
-    squared = offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1] + offset[:, 2] * offset[:, 2]
-    radius = radii[query]
-    near = (squared <= radius * radius) & (np.asarray(include)[fibres] != 0)
-    pairs = np.column_stack([query[near], fibres[near]]).astype(np.int32)
+    pairs = _near_pairs(points, radii, np.asarray(centres, np.float64), np.asarray(include), query, fibres)
     return _sorted_pairs(pairs, len(centres))
 
 
