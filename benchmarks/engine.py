@@ -2,7 +2,7 @@
 
     python benchmarks/engine.py [--seeds 3] [--against 44b5cb9] [--out benchmarks/results.md]
         [--scenes paper-n1,paper-n12] [--sections realizations,candidates,all-movers,broad-phase]
-        [--old-budget 0] [--new-budget 0] [--old-without KEY,...]
+        [--old-budget 0] [--new-budget 0] [--old-without KEY,...] [--set KEY=VALUE,...]
 
 1. Realizations of the `--scenes` (default paper-n1: nL^3 = 1, 8 x 8 x 64, 4,096
    fibres, and paper-n12: nL^3 = 12, 8 x 8 x 32, 24,576 fibres; also the large-sphere
@@ -99,9 +99,10 @@ def run_in(tree, name, sets):
 
 
 def old_against_new(against, seeds, scenes=("paper-n1", "paper-n12"), old_budget=0.0, new_budget=0.0,
-                    old_without=()):
+                    old_without=(), extra=()):
     """Rows (scene, fibres, old summaries, new summaries); `old_without`: scene keys left out of
-    the old commit's runs (keys it does not know, e.g. numerics.touch_curvature before it existed)."""
+    the old commit's runs (keys it does not know, e.g. numerics.touch_curvature before it existed);
+    `extra`: KEY=VALUE keys added to every scene."""
     rows = []
     with tempfile.TemporaryDirectory() as folder:
         tree = os.path.join(folder, "old")
@@ -109,6 +110,7 @@ def old_against_new(against, seeds, scenes=("paper-n1", "paper-n12"), old_budget
         try:
             for name in scenes:
                 base, keys = scene_of(name)
+                keys = keys + list(extra)
                 old, new = [], []
                 for seed in range(1, seeds + 1):
                     sets = keys + [f"scene.seed={seed}"]
@@ -203,6 +205,9 @@ def main():
                         help="stop this tree's realizations after this many seconds (0: none)")
     parser.add_argument("--old-without", default="",
                         help="comma-separated scene keys left out of the old commit's runs (keys it does not know)")
+    parser.add_argument("--set", default="", dest="extra",
+                        help="comma-separated KEY=VALUE scene keys added to every scene, both trees "
+                             "(e.g. numerics.hydro_refresh_bands=3)")
     args = parser.parse_args()
     sections = set(args.sections.split(","))
     load = os.getloadavg()[0]
@@ -222,8 +227,12 @@ def main():
         if args.old_without:
             lines.insert(-2, f"The old commit's runs leave out {args.old_without} (a key it does not know).")
             lines.insert(-2, "")
+        if args.extra:
+            lines.insert(-2, f"Every run sets {args.extra}.")
+            lines.insert(-2, "")
         for name, fibres, old, new in old_against_new(args.against, args.seeds, scenes, args.old_budget,
-                                                      args.new_budget, tuple(filter(None, args.old_without.split(",")))):
+                                                      args.new_budget, tuple(filter(None, args.old_without.split(","))),
+                                                      tuple(filter(None, args.extra.split(",")))):
             t_old = np.array([r["wall_seconds"] for r in old])
             t_new = np.array([r["wall_seconds"] for r in new])
             rate_old = sum(r["fall_distance"] for r in old) / t_old.sum()

@@ -157,6 +157,54 @@ def test_free_velocity_kept_from_the_first_apply_equals_its_own_solve_and_follow
     assert not np.allclose(moved, kept) and np.allclose(moved, fresh, rtol=0, atol=1e-14 * np.max(np.abs(fresh)))
 
 
+def test_narrow_product_is_the_matrix_product_to_rounding():
+    rng = np.random.default_rng(3)
+    matrix = rng.standard_normal((120, 40))
+    for k in (0, 1, 2, 5):
+        columns = rng.standard_normal((40, k))
+        expected = matrix @ columns
+        assert hydro.narrow_product(matrix, columns).shape == (120, k)
+        assert np.allclose(hydro.narrow_product(matrix, columns), expected, rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("refresh", [0.0, 1e-2])
+def test_stresslets_refined_on_the_single_precision_lu_meet_the_tolerance_in_float64(refresh):
+    """The LU of A_SS is float32 (a preconditioner); the refinement's float64 residuals bring
+    every stresslet solve to numerics.hydro_tolerance, fresh or stale, and to the direct
+    float64 solve within the block's conditioning; a stale LU only costs sweeps."""
+    state = _cluster(8, seed=9)
+    mobility = hydro.Hydrodynamic(ASPECT, SIGMA, 8, refresh=refresh, kernel=False)
+    mobility.free_velocity(state, np.arange(8))
+    assert mobility._stresslet_factor[0].dtype == np.float32
+    rng = np.random.default_rng(10)
+    for move in range(3):
+        state.centres[move] += [0.03, 0.0, -0.02]               # past the refresh: new rows, old LU
+        mobility.free_velocity(state, np.arange(8))
+        stretching = rng.standard_normal((8, 3))
+        solution = mobility._stresslets(stretching)
+        matrix = mobility._stresslet_matrix
+        residual = np.max(np.abs(matrix @ solution + stretching))
+        assert residual <= mobility.tolerance * np.max(np.abs(stretching))
+        direct = np.linalg.solve(matrix, -stretching)
+        assert np.allclose(solution, direct, rtol=0, atol=1e-11 * np.max(np.abs(direct)))
+    assert 1 <= mobility.refinement_sweeps <= hydro.STRESSLET_SWEEPS
+
+
+def test_a_block_too_ill_conditioned_for_a_single_precision_lu_is_solved_on_a_float64_one():
+    """Condition number 1e9: refinement on a float32 LU diverges (rate ~ 6e-8 x 1e9), so the
+    solve factors in float64 and meets a loose tolerance (1e-3; its residual ~ 1e-16 x 1e9)."""
+    rng = np.random.default_rng(12)
+    basis, _ = np.linalg.qr(rng.standard_normal((8, 8)))
+    mobility = hydro.Hydrodynamic(ASPECT, SIGMA, 8, kernel=False, tolerance=1e-3)
+    mobility._stresslet_matrix = basis @ np.diag(np.logspace(0, -9, 8)) @ basis.T
+    mobility._factor()
+    stretching = rng.standard_normal((8, 2))
+    solution = mobility._stresslets(stretching)
+    assert mobility._stresslet_factor[0].dtype == np.float64 and mobility.factorizations == 3
+    residual = np.max(np.abs(mobility._stresslet_matrix @ solution + stretching))
+    assert residual <= 1e-3 * np.max(np.abs(stretching))
+
+
 def test_refresh_recomputes_the_pairs_of_fibres_that_moved_past_it_and_keeps_the_rest():
     """With refresh 1e-3 L: a fibre moved 2e-3 gets its row and column of pair integrals again,
     so the result equals a fresh computation (the refinement on the old LU converges to

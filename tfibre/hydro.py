@@ -67,12 +67,13 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from typing import Sequence
 
 import numpy as np
 import scipy.linalg
 
-from .solver import LCPError
+from .solver import LCPError, one_blas_thread
 
 __all__ = [
     "M_ORDERS",
@@ -969,6 +970,15 @@ def _blocks_for_pairs(xa, pa, xb, pb, intervals, near_distance, outer, kernel: b
     return blocks
 
 
+def narrow_product(matrix: np.ndarray, columns: np.ndarray) -> np.ndarray:
+    """matrix @ columns for a large C-ordered matrix (m, n) and few columns (n, k), computed as
+    (columns^T matrix^T)^T: OpenBLAS's gemm for k = 2-16 columns in C order costs two to four
+    times the transposed product (measured at n = 2,304: 8.7 against 5.5 ms for A_SS and
+    two columns, 54 against 35 ms for the 6 N x N stresslet rates, one thread); the same
+    sums, rounded in another order."""
+    return (columns.T @ matrix.T).T
+
+
 class Hydrodynamic:
     """The mobility with long-range hydrodynamic interactions (2.5)-(2.18): every fibre moves.
 
@@ -1049,7 +1059,8 @@ class Hydrodynamic:
         first `apply`, see there)."""
         if len(bodies) != self.fibre_count:
             raise ValueError("the hydrodynamic mobility acts on all fibres at once")
-        self._update(state)
+        with one_blas_thread():                    # as in apply
+            self._update(state)
         if self._free is None:
             self.apply(state, bodies, np.zeros((3 + 6 * len(bodies), 0)))
         return self._free.copy()
@@ -1061,18 +1072,25 @@ class Hydrodynamic:
         The first call at a configuration also computes the free velocity (the weight's column)
         and keeps it: the stresslet product and solve cost nearly the same for k + 1 columns as
         for k (they read the N x N and 6 N x N arrays once), and the contact solve asks for
-        both at every step."""
+        both at every step.
+
+        BLAS and LAPACK run on one thread here (the products, solves and LU of the stresslet
+        block): with the machine's second core busy (a sweep's other worker), OpenBLAS's
+        second thread made the N x N product of the refinement 5 times slower (13.8 against
+        2.4 ms at N = 2,304), on an idle machine it halves it; one thread also keeps the
+        rounding, and so the run, independent of the machine's core count."""
         if len(bodies) != self.fibre_count:
             raise ValueError("the hydrodynamic mobility acts on all fibres at once")
-        self._update(state)
-        if self._free is None:
-            weight = np.zeros((3 + 6 * self.fibre_count, 1))
-            weight[2, 0] = -self.weight
-            out = self._apply(state, np.concatenate([forces, weight], axis=1))
-            self._free = out[:, -1].copy()
-            self.last_stresslets = self.last_stresslets[:, :-1]
-            return out[:, :-1]
-        return self._apply(state, forces)
+        with one_blas_thread():
+            self._update(state)
+            if self._free is None:
+                weight = np.zeros((3 + 6 * self.fibre_count, 1))
+                weight[2, 0] = -self.weight
+                out = self._apply(state, np.concatenate([forces, weight], axis=1))
+                self._free = out[:, -1].copy()
+                self.last_stresslets = self.last_stresslets[:, :-1]
+                return out[:, :-1]
+            return self._apply(state, forces)
 
     def _apply(self, state, forces: np.ndarray) -> np.ndarray:
         n, k = self.fibre_count, forces.shape[1]
@@ -1095,7 +1113,7 @@ class Hydrodynamic:
         rates[sources, 3:6] += self.rotational * (torque[sources] - pp @ torque[sources])
         # rigidity: stresslets S with E = 0, (2.11) for all fibres together
         stresslet = self._stresslets(rates[:, 6])
-        rates[:, :6] += (self._stresslet_rates.reshape(6 * n, n) @ stresslet).reshape(n, 6, k)
+        rates[:, :6] += narrow_product(self._stresslet_rates.reshape(6 * n, n), stresslet).reshape(n, 6, k)
         sphere += self._fibre_to_sphere[:, :, 6].T @ stresslet
         out = np.empty((3 + 6 * n, k))
         out[0:3] = sphere
@@ -1279,40 +1297,57 @@ class Hydrodynamic:
                 self._stresslet_rates[a, :, b] = blocks[:, :6]
                 self._stresslet_matrix[a, b] = blocks[:, 6]
 
-    def _factor(self) -> None:
+    def _factor(self, dtype=np.float32) -> None:
+        """LU of the stresslet block, in single precision unless `dtype` says otherwise: the
+        preconditioner of the float64 refinement in _stresslets (mixed-precision iterative
+        refinement, as LAPACK's dsgesv; half the memory and time of a float64 LU)."""
         n = len(self._stresslet_matrix)
-        self._stresslet_factor = scipy.linalg.lu_factor(self._stresslet_matrix, check_finite=False) if n else None
+        with warnings.catch_warnings():          # a singular LU shows in the refinement's residual
+            warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
+            self._stresslet_factor = scipy.linalg.lu_factor(self._stresslet_matrix.astype(dtype), overwrite_a=True,
+                                                            check_finite=False) if n else None
         self.factorizations += 1
 
+    def _lu_solve(self, rhs: np.ndarray) -> np.ndarray:
+        """(N, k) float64: the last LU applied to `rhs` column by column (single-precision
+        getrs with two right-hand sides took 6.4 ms at N = 2,304, with one 1.0 ms)."""
+        dtype = self._stresslet_factor[0].dtype
+        columns = [scipy.linalg.lu_solve(self._stresslet_factor, rhs[:, i].astype(dtype),
+                                         check_finite=False) for i in range(rhs.shape[1])]
+        return np.stack(columns, axis=1).astype(np.float64) if columns else np.zeros_like(rhs)
+
     def _stresslets(self, stretching: np.ndarray) -> np.ndarray:
-        """S (N, k) with A_SS S = -stretching: the LU of the configuration, or, while pair
-        integrals are refreshed fibre by fibre, iterative refinement preconditioned by the last
-        LU (each sweep S += LU^-1 (b - A_SS S)) until the residual is below
-        `tolerance` (numerics.hydro_tolerance) of |b|; factored again when it does not converge in
-        STRESSLET_SWEEPS sweeps."""
+        """S (N, k) with A_SS S = -stretching, to `tolerance` (numerics.hydro_tolerance) of |b|:
+        iterative refinement in float64, each sweep S += LU^-1 (b - A_SS S) with the last LU,
+        which is single precision (_factor) and, while pair integrals are refreshed fibre by
+        fibre, of an older A_SS. Either way the residual is computed in float64 from the current
+        A_SS, so only the number of sweeps depends on the LU (about 3 after a fresh one: its
+        rounding, 6e-8 times the block's condition number, sets the rate); factored again when
+        it does not converge in STRESSLET_SWEEPS sweeps, and for the next solve when it needed
+        more than STALE_SWEEPS; a block too ill-conditioned for a single-precision LU (6e-8 times
+        its condition number near 1: no convergence after a fresh one) is solved on a float64 LU."""
         rhs = -stretching
         if rhs.size == 0:
             return np.zeros_like(rhs)
-        solution = scipy.linalg.lu_solve(self._stresslet_factor, rhs, check_finite=False)
         scale = max(float(np.max(np.abs(rhs))), np.finfo(float).tiny)
-        for sweep in range(STRESSLET_SWEEPS + 1):
-            residual = rhs - self._stresslet_matrix @ solution
-            if float(np.max(np.abs(residual))) <= self.tolerance * scale:
-                self.refinement_sweeps = max(self.refinement_sweeps, sweep)
-                if sweep > STALE_SWEEPS:          # the LU has grown stale: a fresh one for the next
-                    self._factor()
-                return solution
-            if sweep == STRESSLET_SWEEPS:
-                break
-            solution = solution + scipy.linalg.lu_solve(self._stresslet_factor, residual, check_finite=False)
-        self._factor()
-        solution = scipy.linalg.lu_solve(self._stresslet_factor, rhs, check_finite=False)
-        residual = float(np.max(np.abs(rhs - self._stresslet_matrix @ solution)))
-        if not residual <= self.tolerance * scale:
-            raise HydrodynamicError(f"the stresslet system (2.11) is singular or ill-conditioned: residual "
-                                    f"{residual / scale:.2e} of the right-hand side after a fresh LU "
-                                    f"({len(rhs)} fibres)")
-        return solution
+        for attempt in range(3):                  # the last LU; a fresh one; a fresh float64 one
+            solution = self._lu_solve(rhs)
+            for sweep in range(STRESSLET_SWEEPS + 1):
+                residual = rhs - narrow_product(self._stresslet_matrix, solution)
+                error = float(np.max(np.abs(residual)))
+                if error <= self.tolerance * scale:
+                    self.refinement_sweeps = max(self.refinement_sweeps, sweep)
+                    if sweep > STALE_SWEEPS:          # the LU has grown stale: a fresh one for the next
+                        self._factor()
+                    return solution
+                if sweep == STRESSLET_SWEEPS or not math.isfinite(error):
+                    break
+                solution = solution + self._lu_solve(residual)
+            if attempt < 2:
+                self._factor(np.float32 if attempt == 0 else np.float64)
+        raise HydrodynamicError(f"the stresslet system (2.11) is singular or ill-conditioned: residual "
+                                f"{error / scale:.2e} of the right-hand side after a fresh float64 LU and "
+                                f"{STRESSLET_SWEEPS} refinement sweeps ({len(rhs)} fibres)")
 
     def _compute_force_columns(self, sources: np.ndarray) -> None:
         """The (F, T) columns of the fibres `sources` not yet computed at this configuration,
@@ -1340,7 +1375,7 @@ STRESSLET_TOLERANCE = 1e-12
 """Default largest stresslet residual |A_SS S + E| accepted, relative to max |E|
 (numerics.hydro_tolerance)."""
 
-STRESSLET_SWEEPS = 8
+STRESSLET_SWEEPS = 10
 """Refinement sweeps with the last LU before the stresslet block is factored again."""
 
 STALE_SWEEPS = 5

@@ -57,9 +57,14 @@ def single_threaded_blas(contacts: int):
     (OpenBLAS splits them differently with more threads). Below BLAS_THREADS_FROM
     contacts BLAS uses one thread by itself, and the switch (13 us) is skipped.
     """
-    global _blas_controller
     if contacts < BLAS_THREADS_FROM:
         return contextlib.nullcontext()
+    return one_blas_thread()
+
+
+def one_blas_thread():
+    """Context: BLAS and LAPACK on one thread (threadpoolctl), whatever the work."""
+    global _blas_controller
     if _blas_controller is None:
         from threadpoolctl import ThreadpoolController   # finds the loaded BLAS libraries once
         _blas_controller = ThreadpoolController()
