@@ -349,12 +349,15 @@ class Scene:
 
 # numerics.preset -> the accuracy knobs it sets (keys the scene names itself win). "default" is
 # the paper's method and the defaults above (frozen velocities: the step error is first order);
-# "fast" doubles the step and loosens the sliding cap; "accurate" takes a five times smaller
+# "fast" doubles the step and loosens the sliding cap and, with physics.hydrodynamics, reuses pair
+# integrals until a fibre moved 3e-2 L (the threshold doubling per distance band) and treats pairs
+# more than 4 L apart as point multipoles (README, "Hydrodynamics"); "accurate" takes a five times smaller
 # step, a three times tighter sliding cap and tighter tolerances. (The midpoint integrator,
 # second order while the sphere slides round a fibre, is not in it: in dense clusters it makes
 # many more contact events; README, "Presets".)
 PRESETS: dict[str, dict[str, Any]] = {
-    "fast": {"max_step": 0.05, "contact_turn": 0.2, "slide_samples": 8},
+    "fast": {"max_step": 0.05, "contact_turn": 0.2, "slide_samples": 8,
+             "hydro_refresh": 0.03, "hydro_refresh_bands": 3, "hydro_far_distance": 4.0},
     "default": {},
     "accurate": {"integrator": "midpoint", "max_step": 0.005, "contact_turn": 0.03, "slide_samples": 64,
                  "gap_tolerance": 1e-10, "lcp_tolerance": 1e-12, "touch_tolerance": 1e-12},
