@@ -120,7 +120,7 @@ def old_against_new(against, seeds, scenes=("paper-n1", "paper-n12"), old_budget
                     budget = [f"numerics.max_wall_seconds={new_budget:g}"] if new_budget else []
                     new.append(run_in(ROOT, base, sets + budget))
                     print(name, seed, old[-1]["wall_seconds"], old[-1]["status"], new[-1]["wall_seconds"],
-                          new[-1]["status"], flush=True)
+                          new[-1]["status"], old[-1]["drag_coefficient"], new[-1]["drag_coefficient"], flush=True)
                 rows.append((name, new[0]["fibre_count"], old, new))
         finally:
             subprocess.run(["git", "-C", ROOT, "worktree", "remove", "--force", tree], check=True)
@@ -221,8 +221,8 @@ def main():
                      "second (L/s) compares them" if args.old_budget else "") + ":", "",
                   "| scene | fibres | realizations | old s (mean, max) | new s (mean, max) | new / old | "
                   "old, new L fallen per wall s | new status | events / realization | steps / realization | "
-                  "same C_d and steps | old, new peak memory MB |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "same C_d and steps | largest C_d difference | old, new peak memory MB |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         scenes = [name for name in args.scenes.split(",") if name]
         if args.old_without:
             lines.insert(-2, f"The old commit's runs leave out {args.old_without} (a key it does not know).")
@@ -245,9 +245,12 @@ def main():
                        for o, n in zip(old, new))
             same_text = f"{same} of {len(old)}" + (f" (runs stopped by a budget: {stopped})" if stopped else "")
             ratio = f"{t_new.sum() / t_old.sum():.2f}" if not stopped else f"{rate_old / rate_new:.2f} (by L/s)"
+            differences = [abs(o["drag_coefficient"] - n["drag_coefficient"]) for o, n in zip(old, new)
+                           if o["drag_coefficient"] is not None and n["drag_coefficient"] is not None]
+            difference = f"{max(differences):.1e}" if differences else "-"
             lines.append(f"| {name} | {fibres} | {args.seeds} | {t_old.mean():.2f}, {t_old.max():.2f} | "
                          f"{t_new.mean():.2f}, {t_new.max():.2f} | {ratio} | {rate_old:.3f}, {rate_new:.3f} | "
-                         f"{status} | {events:.0f} | {steps:.0f} | {same_text} | "
+                         f"{status} | {events:.0f} | {steps:.0f} | {same_text} | {difference} | "
                          f"{_peak(old)}, {_peak(new)} |")
     if "candidates" not in sections:
         return finish(args, lines, sections)
