@@ -44,6 +44,9 @@ SETTINGS = [
     ("point multipoles beyond 2 L", ["numerics.hydro_far_distance=2"]),
     ("point multipoles beyond 4 L", ["numerics.hydro_far_distance=4"]),
     ("multipoles beyond 3 L + refresh 3e-2 L", ["numerics.hydro_far_distance=3", "numerics.hydro_refresh=0.03"]),
+    ("the fast preset's hydrodynamic knobs (refresh 3e-2 L, 3 bands, multipoles beyond 4 L)",
+     ["numerics.hydro_refresh=0.03", "numerics.hydro_refresh_bands=3", "numerics.hydro_far_distance=4"]),
+    ("numerics.preset = fast (those, max_step 0.05, contact_turn 0.2, slide_samples 8)", ["numerics.preset=fast"]),
     ("no hydrodynamics", ["physics.hydrodynamics=false"]),
 ]
 

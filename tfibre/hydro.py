@@ -1380,8 +1380,9 @@ STRESSLET_SWEEPS = 10
 
 STALE_SWEEPS = 5
 """A solve that needed more refinement sweeps than this factors the block again for the next
-(each sweep is an N^2 product and solve, an LU N^3/3; right after a fresh LU the next step,
-whose moved fibres changed their rows, takes about 3: at nL^3 = 0.5, 1,152 fibres, refresh 3e-2)."""
+(each sweep is an N^2 product and a single-precision back-substitution, an LU 2 N^3/3; a fresh
+float32 LU takes about 3 sweeps. Measured on Fig. 5's column at nL^3 = 1, refresh 3e-2 with 3
+bands, 45 s each: 3 made 95 LUs in 301 steps, 5 made 13 in 394-454 steps, 7 made 3 in 394)."""
 
 
 class HydrodynamicError(LCPError):
