@@ -1070,9 +1070,8 @@ class Hydrodynamic:
         with the stresslets eliminated; returns (3 + 6 N, k) = (U_sph; per fibre xdot, pdot).
 
         The first call at a configuration also computes the free velocity (the weight's column)
-        and keeps it: the stresslet product and solve cost nearly the same for k + 1 columns as
-        for k (they read the N x N and 6 N x N arrays once), and the contact solve asks for
-        both at every step.
+        and keeps it: the contact solve asks for both at every step, and one refinement over
+        k + 1 columns reads the N x N and 6 N x N arrays once per sweep for all of them.
 
         BLAS and LAPACK run on one thread here (the products, solves and LU of the stresslet
         block): with the machine's second core busy (a sweep's other worker), OpenBLAS's
