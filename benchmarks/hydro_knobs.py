@@ -9,8 +9,8 @@ each refresh threshold.
     python benchmarks/hydro_knobs.py --seeds 4 --workers 2 --out benchmarks/hydro-knobs.md
     python benchmarks/hydro_knobs.py --only multipoles --seeds 3 --out benchmarks/hydro-knobs-far.md
 
---only TEXT runs the paper method and the settings whose name contains TEXT (side by side,
-the same seeds).
+--only TEXT[,TEXT...] runs the paper method and the settings whose name contains one of the
+TEXTs (side by side, the same seeds).
 
 Scene: sigma = 0.5 L, r = 20, nL^3 = 1, random orientation, a 3 x 3 x 32 column (288
 fibres: small enough to run every setting; the knobs' effects, not the paper's C_d).
@@ -44,11 +44,18 @@ SETTINGS = [
     ("point multipoles beyond 2 L", ["numerics.hydro_far_distance=2"]),
     ("point multipoles beyond 4 L", ["numerics.hydro_far_distance=4"]),
     ("multipoles beyond 3 L + refresh 3e-2 L", ["numerics.hydro_far_distance=3", "numerics.hydro_refresh=0.03"]),
-    ("the fast preset's hydrodynamic knobs (refresh 3e-2 L, 3 bands, multipoles beyond 4 L)",
-     ["numerics.hydro_refresh=0.03", "numerics.hydro_refresh_bands=3", "numerics.hydro_far_distance=4"]),
-    ("numerics.preset = fast (those, max_step 0.05, contact_turn 0.2, slide_samples 8)", ["numerics.preset=fast"]),
+    ("stresslet tolerance 1e-8", ["numerics.hydro_tolerance=1e-8"]),
+    ("the fast preset's hydrodynamic knobs (refresh 3e-2 L, 3 bands, multipoles beyond 4 L, tolerance 1e-8)",
+     ["numerics.hydro_refresh=0.03", "numerics.hydro_refresh_bands=3", "numerics.hydro_far_distance=4",
+      "numerics.hydro_tolerance=1e-8"]),
+    ("numerics.preset = fast (those four, max_step 0.05, contact_turn 0.2, slide_samples 8)", ["numerics.preset=fast"]),
     ("no hydrodynamics", ["physics.hydrodynamics=false"]),
 ]
+
+def _chosen(only: str, name: str) -> bool:
+    """Whether --only's comma-separated texts pick the setting `name` (every one when empty)."""
+    return any(text in name for text in only.split(","))
+
 
 STEP_CHILD = r"""
 import json, sys, time
@@ -98,7 +105,7 @@ def main() -> None:
     parser.add_argument("--out", default="")
     args = parser.parse_args()
     seeds = list(range(1, args.seeds + 1))
-    settings = [row for index, row in enumerate(SETTINGS) if index == 0 or args.only in row[0]]
+    settings = [row for index, row in enumerate(SETTINGS) if index == 0 or _chosen(args.only, row[0])]
     jobs = [(name, overrides, seed) for name, overrides in settings for seed in seeds]
     with ThreadPoolExecutor(args.workers) as pool:
         results = list(pool.map(lambda job: run_one(job[1], job[2]), jobs))
@@ -143,7 +150,7 @@ def main() -> None:
                  ("point multipoles beyond 3 L", ["numerics.hydro_far_distance=3"]),
                  ("multipoles beyond 3 L + refresh 3e-2 L", ["numerics.hydro_far_distance=3",
                                                              "numerics.hydro_refresh=0.03"])]
-        for name, extra in [row for index, row in enumerate(steps) if index == 0 or args.only in row[0]]:
+        for name, extra in [row for index, row in enumerate(steps) if index == 0 or _chosen(args.only, row[0])]:
             out = subprocess.run([sys.executable, "-c", STEP_CHILD, json.dumps(big + extra), str(args.step_steps)],
                                  check=True, capture_output=True, text=True).stdout
             row = json.loads(out.strip().splitlines()[-1])

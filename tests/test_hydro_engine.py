@@ -167,6 +167,60 @@ def test_narrow_product_is_the_matrix_product_to_rounding():
         assert np.allclose(hydro.narrow_product(matrix, columns), expected, rtol=0, atol=1e-13)
 
 
+def test_hydrodynamic_columns_give_the_full_product_its_rows_and_its_combinations():
+    """apply_operator's M F is apply's, bit for bit, in full; its products with a force
+    combination (one gemv) and with a Jacobian (dense or CSR, over the bodies it touches) are
+    those of the full matrix to rounding; no force reads nothing and gives zeros."""
+    import scipy.sparse
+    state = _cluster(7, seed=21)
+    rng = np.random.default_rng(22)
+    forces = rng.standard_normal((3 + 42, 4))
+    mobility = hydro.Hydrodynamic(ASPECT, SIGMA, 7, kernel=False)
+    columns = mobility.apply_operator(state, np.arange(7), forces)
+    full = columns.toarray()
+    assert np.array_equal(full, hydro.Hydrodynamic(ASPECT, SIGMA, 7, kernel=False).apply(state, np.arange(7), forces))
+    scale = np.max(np.abs(full))
+    combination = rng.standard_normal(4)
+    assert np.allclose(columns @ combination, full @ combination, rtol=0, atol=1e-13 * scale)
+    assert np.array_equal(columns @ np.zeros(4), np.zeros(3 + 42))
+    jacobian = np.zeros((5, 3 + 42))
+    jacobian[:, 0:3] = rng.standard_normal((5, 3))
+    for fibre in (1, 4):                                   # two fibres touched, the rest not
+        jacobian[:, 3 + 6 * fibre:9 + 6 * fibre] = rng.standard_normal((5, 6))
+    expected = jacobian @ full
+    assert np.allclose(columns.left_product(jacobian), expected, rtol=0, atol=1e-13 * np.max(np.abs(expected)))
+    assert np.allclose(jacobian @ columns, expected, rtol=0, atol=1e-13 * np.max(np.abs(expected)))
+    assert np.allclose(columns.left_product(scipy.sparse.csr_matrix(jacobian)), expected, rtol=0,
+                       atol=1e-13 * np.max(np.abs(expected)))
+    assert columns.left_product(np.zeros((0, 3 + 42))).shape == (0, 4)
+    # the free velocity kept with the first columns at a configuration is the weight's column
+    weight = np.zeros((3 + 42, 1))
+    weight[2, 0] = -mobility.weight
+    kept = mobility.free_velocity(state, np.arange(7))
+    alone = hydro.Hydrodynamic(ASPECT, SIGMA, 7, kernel=False).apply(state, np.arange(7), weight)[:, 0]
+    assert np.allclose(kept, alone, rtol=0, atol=1e-13 * np.max(np.abs(alone)))
+
+
+def test_the_stresslet_lu_is_made_again_once_its_extra_sweeps_cost_a_new_one():
+    """The ski-rental rule of _stresslets: the first solve on an LU sets the baseline; the
+    sweeps beyond it add up, and the block is factored again once they reach the price of an
+    LU (_stale_budget, which grows with N: about 17 sweeps at N = 2,304, 60 at 13,824)."""
+    state = _cluster(8, seed=9)
+    mobility = hydro.Hydrodynamic(ASPECT, SIGMA, 8, refresh=1e-2, kernel=False)
+    mobility.free_velocity(state, np.arange(8))
+    budget = hydro._stale_budget(8)
+    assert budget == 2.0
+    factored = mobility.factorizations
+    mobility._fresh_sweeps = None
+    mobility._age(3)                                   # the baseline
+    mobility._age(3)
+    mobility._age(4)                                   # one beyond it
+    assert mobility.factorizations == factored and mobility._stale_sweeps == 1
+    mobility._age(4)                                   # two: an LU's price at N = 8
+    assert mobility.factorizations == factored + 1 and mobility._fresh_sweeps is None
+    assert 16 < hydro._stale_budget(2304) < 18 and 55 < hydro._stale_budget(13824) < 65
+
+
 @pytest.mark.parametrize("refresh", [0.0, 1e-2])
 def test_stresslets_refined_on_the_single_precision_lu_meet_the_tolerance_in_float64(refresh):
     """The LU of A_SS is float32 (a preconditioner); the refinement's float64 residuals bring
@@ -177,10 +231,10 @@ def test_stresslets_refined_on_the_single_precision_lu_meet_the_tolerance_in_flo
     mobility.free_velocity(state, np.arange(8))
     assert mobility._stresslet_factor[0].dtype == np.float32
     rng = np.random.default_rng(10)
-    for move in range(3):
+    for move, columns in enumerate((3, 1, 2, 5)):              # one getrs for 3 or more columns
         state.centres[move] += [0.03, 0.0, -0.02]               # past the refresh: new rows, old LU
         mobility.free_velocity(state, np.arange(8))
-        stretching = rng.standard_normal((8, 3))
+        stretching = rng.standard_normal((8, columns))
         solution = mobility._stresslets(stretching)
         matrix = mobility._stresslet_matrix
         residual = np.max(np.abs(matrix @ solution + stretching))

@@ -323,9 +323,11 @@ def test_presets_set_the_knobs_a_scene_does_not_set_and_the_resolved_scene_recor
 
 def test_the_fast_preset_sets_the_hydrodynamic_knobs_and_default_keeps_the_papers_method():
     fast = load_scene(None, ["numerics.preset=fast", "physics.hydrodynamics=true"]).numerics
-    assert (fast.hydro_refresh, fast.hydro_refresh_bands, fast.hydro_far_distance) == (0.03, 3, 4.0)
+    assert (fast.hydro_refresh, fast.hydro_refresh_bands, fast.hydro_far_distance, fast.hydro_tolerance) == \
+        (0.03, 3, 4.0, 1e-8)
     default = load_scene(None, ["physics.hydrodynamics=true"]).numerics
-    assert (default.hydro_refresh, default.hydro_refresh_bands, default.hydro_far_distance) == (0.0, 0, 0.0)
+    assert (default.hydro_refresh, default.hydro_refresh_bands, default.hydro_far_distance,
+            default.hydro_tolerance) == (0.0, 0, 0.0, 1e-12)
     mine = load_scene(None, ["numerics.preset=fast", "numerics.hydro_refresh=0"]).numerics
     assert mine.hydro_refresh == 0.0 and mine.hydro_far_distance == 4.0          # explicit wins
 

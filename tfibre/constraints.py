@@ -537,7 +537,7 @@ class ContactSystem:
     lam: np.ndarray          # (K, 2) contact parameters on body a and b
     normal: np.ndarray       # (K, 3) unit, pushes body a away from b
     jacobian: object         # (K, 3 + 6 m), ndarray or CSR
-    mobility_jt: object      # (3 + 6 m, K) M J^T, ndarray or sparse
+    mobility_jt: object      # (3 + 6 m, K) M J^T, ndarray, sparse or an operator (apply_operator)
     cross_norm: np.ndarray   # (K,) |p_a ^ p_b| (1 for sphere contacts)
 
     @property
@@ -547,6 +547,8 @@ class ContactSystem:
         200 contacts on 165 fibres, 1.2 ms dense), the same sum up to the order of its terms."""
         if isinstance(self.mobility_jt, MobilityBlocks):
             return self.mobility_jt.delassus()
+        if hasattr(self.mobility_jt, "left_product"):           # an operator (apply_operator)
+            return self.mobility_jt.left_product(self.jacobian)
         return dense(self.jacobian @ self.mobility_jt)
 
 
@@ -570,7 +572,8 @@ def assemble(model, state, rows: np.ndarray, bodies: np.ndarray, mobility, geome
     else:
         matrix = jacobian(pairs, lam, normal, bodies, model.fibre_count, state.contacts.kind[rows])
         forces = matrix.T
-    return ContactSystem(rows, bodies, gap, lam, normal, matrix, mobility.apply(state, bodies, forces), cross_norm)
+    apply = getattr(mobility, "apply_operator", mobility.apply)
+    return ContactSystem(rows, bodies, gap, lam, normal, matrix, apply(state, bodies, forces), cross_norm)
 
 
 def rows_on(state, movers: np.ndarray) -> np.ndarray:

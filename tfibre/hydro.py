@@ -971,12 +971,97 @@ def _blocks_for_pairs(xa, pa, xb, pb, intervals, near_distance, outer, kernel: b
 
 
 def narrow_product(matrix: np.ndarray, columns: np.ndarray) -> np.ndarray:
-    """matrix @ columns for a large C-ordered matrix (m, n) and few columns (n, k), computed as
-    (columns^T matrix^T)^T: OpenBLAS's gemm for k = 2-16 columns in C order costs two to four
-    times the transposed product (measured at n = 2,304: 8.7 against 5.5 ms for A_SS and
-    two columns, 54 against 35 ms for the 6 N x N stresslet rates, one thread); the same
-    sums, rounded in another order."""
+    """matrix @ columns for a large C-ordered matrix (m, n) and few columns (n, k): up to
+    GEMV_COLUMNS columns one gemv each, more as (columns^T matrix^T)^T. Each is memory-bound,
+    a pass over the matrix, and OpenBLAS's gemm does that pass at a third of gemv's speed
+    (one thread, N x N at N = 13,824: one gemv 0.096 s, gemm with 2 columns 0.29, 4 0.27, 16
+    0.38), while its gemm for 2-16 columns in C order costs two to four times the transposed
+    product (n = 2,304: 8.7 against 5.5 ms for A_SS and two columns, 54 against 35 ms for the
+    6 N x N stresslet rates); the same sums, rounded in another order."""
+    if columns.shape[1] <= GEMV_COLUMNS:
+        out = np.empty((matrix.shape[0], columns.shape[1]))
+        for i in range(columns.shape[1]):
+            out[:, i] = matrix @ columns[:, i]
+        return out
     return (columns.T @ matrix.T).T
+
+
+GEMV_COLUMNS = 2
+
+
+def _generalized(sphere: np.ndarray, rates: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """(3 + 6 n, ...) generalized velocities from the sphere's velocity (3, ...) and the fibres'
+    (U, omega) (n, 6, ...): per fibre xdot = U and pdot = omega ^ p."""
+    n = len(rates)
+    out = np.empty((3 + 6 * n,) + rates.shape[2:])
+    out[0:3] = sphere
+    fibre = out[3:].reshape((n, 2, 3) + rates.shape[2:])
+    fibre[:, 0] = rates[:, 0:3]
+    p = directions[:, :, None] if rates.ndim == 3 else directions
+    fibre[:, 1] = np.cross(rates[:, 3:6], p, axis=1)
+    return out
+
+
+class HydrodynamicColumns:
+    """M F (3 + 6 N, k) of the hydrodynamic mobility kept as its parts: the sphere's velocity
+    (3, k), the fibres' direct (U, omega) (N, 6, k) and the stresslets S (N, k), whose flow on
+    every fibre is the (6 N x N) stresslet rates times S. Formed in full (`toarray`) that
+    product reads the 6 N^2 rates for all k columns at once, which OpenBLAS does at a third of
+    its speed for one (a k-column gemm against a gemv: 0.27 against 0.09 s for N x N at
+    N = 13,824, one thread); the contact solve needs only the contact bodies' rows (the
+    Delassus matrix, `left_product`) and one combination (the velocities, `@ force`), a single
+    gemv. `__array_ufunc__ = None` makes NumPy hand `J @ self` to __rmatmul__."""
+
+    __array_ufunc__ = None
+
+    def __init__(self, sphere: np.ndarray, direct: np.ndarray, stresslets: np.ndarray, flow: np.ndarray,
+                 directions: np.ndarray):
+        self.sphere, self.direct, self.stresslets = sphere, direct, stresslets
+        self.flow, self.directions = flow, directions        # (N, 6, N) rates per S; (N, 3)
+        n, k = stresslets.shape
+        self.shape = (3 + 6 * n, k)
+
+    def toarray(self) -> np.ndarray:
+        """(3 + 6 N, k) in full."""
+        n, k = self.stresslets.shape
+        with one_blas_thread():
+            rates = self.direct + narrow_product(self.flow.reshape(6 * n, n), self.stresslets).reshape(n, 6, k)
+        return _generalized(self.sphere, rates, self.directions)
+
+    def __matmul__(self, force: np.ndarray) -> np.ndarray:
+        """M F f (3 + 6 N,) for a combination f (k,) of the columns: one pass over the rates."""
+        n = len(self.stresslets)
+        f = np.asarray(force, np.float64)
+        if not np.any(f):                  # no contact force (none, or all zero): nothing to read
+            return np.zeros(self.shape[0])
+        with one_blas_thread():
+            rates = self.direct @ f + (self.flow.reshape(6 * n, n) @ (self.stresslets @ f)).reshape(n, 6)
+        return _generalized(self.sphere @ f, rates, self.directions)
+
+    def rows(self, fibres: np.ndarray) -> np.ndarray:
+        """(3 + 6 m, k): the sphere's rows and those of `fibres` (m,), in that order."""
+        with one_blas_thread():
+            rates = self.direct[fibres] + np.matmul(self.flow[fibres], self.stresslets)
+        return _generalized(self.sphere, rates, self.directions[fibres])
+
+    def left_product(self, jacobian) -> np.ndarray:
+        """J M F (K, k) for J (K, 3 + 6 N), an ndarray or scipy.sparse: over the sphere's columns
+        and those of the fibres J touches."""
+        n, k = self.stresslets.shape
+        if jacobian.shape[0] == 0:
+            return np.zeros((0, k))
+        if hasattr(jacobian, "indices"):                        # CSR
+            jacobian = jacobian.tocsr()
+            used = np.unique((jacobian.indices[jacobian.indices >= 3] - 3) // 6)
+        else:
+            used = np.flatnonzero(np.any(np.asarray(jacobian)[:, 3:].reshape(len(jacobian), n, 6) != 0.0, axis=(0, 2)))
+        columns = np.concatenate([np.arange(3), (3 + 6 * used[:, None] + np.arange(6)).ravel()])
+        part = jacobian[:, columns]
+        product = part @ self.rows(used)
+        return np.asarray(product.toarray() if hasattr(product, "toarray") else product)
+
+    def __rmatmul__(self, jacobian) -> np.ndarray:
+        return self.left_product(jacobian)
 
 
 class Hydrodynamic:
@@ -1036,6 +1121,8 @@ class Hydrodynamic:
         self._pairs_at = None              # (B + 1, N, 3) centres, directions at which each fibre's pairs of each
                                            # distance band were computed
         self._stresslet_factor = None
+        self._fresh_sweeps = None          # refinement sweeps of the first solve on the last LU
+        self._stale_sweeps = 0             # sweeps beyond those since (_age)
         self._force_cache = {}
         self._free = None                  # the free velocity at the cached configuration
         self.pair_computations = 0         # how often pair integrals were computed (all or some fibres)
@@ -1062,16 +1149,23 @@ class Hydrodynamic:
         with one_blas_thread():                    # as in apply
             self._update(state)
         if self._free is None:
-            self.apply(state, bodies, np.zeros((3 + 6 * len(bodies), 0)))
+            self.apply_operator(state, bodies, np.zeros((3 + 6 * len(bodies), 0)))
         return self._free.copy()
 
     def apply(self, state, bodies: np.ndarray, forces: np.ndarray) -> np.ndarray:
         """M F for generalized forces F (3 + 6 N, k) = (F_sph; per fibre sum N, sum lambda N),
-        with the stresslets eliminated; returns (3 + 6 N, k) = (U_sph; per fibre xdot, pdot).
+        with the stresslets eliminated; returns (3 + 6 N, k) = (U_sph; per fibre xdot, pdot):
+        apply_operator's columns in full."""
+        return self.apply_operator(state, bodies, forces).toarray()
+
+    def apply_operator(self, state, bodies: np.ndarray, forces: np.ndarray) -> HydrodynamicColumns:
+        """M F as a HydrodynamicColumns (constraints.assemble takes it where a mobility has it):
+        the contact solve then reads the N x 6 N stresslet rates twice a step, for the free
+        velocity and for the velocities of its forces, one column each.
 
         The first call at a configuration also computes the free velocity (the weight's column)
         and keeps it: the contact solve asks for both at every step, and one refinement over
-        k + 1 columns reads the N x N and 6 N x N arrays once per sweep for all of them.
+        k + 1 columns reads the N x N array once per sweep for all of them.
 
         BLAS and LAPACK run on one thread here (the products, solves and LU of the stresslet
         block): with the machine's second core busy (a sweep's other worker), OpenBLAS's
@@ -1085,13 +1179,15 @@ class Hydrodynamic:
             if self._free is None:
                 weight = np.zeros((3 + 6 * self.fibre_count, 1))
                 weight[2, 0] = -self.weight
-                out = self._apply(state, np.concatenate([forces, weight], axis=1))
-                self._free = out[:, -1].copy()
-                self.last_stresslets = self.last_stresslets[:, :-1]
-                return out[:, :-1]
-            return self._apply(state, forces)
+                both = self._columns(state, np.concatenate([np.asarray(forces, np.float64), weight], axis=1))
+                k = both.shape[1] - 1
+                self._free = both @ np.eye(k + 1)[k]
+                self.last_stresslets = both.stresslets[:, :k]
+                return HydrodynamicColumns(both.sphere[:, :k], both.direct[:, :, :k], both.stresslets[:, :k],
+                                           both.flow, both.directions)
+            return self._columns(state, forces)
 
-    def _apply(self, state, forces: np.ndarray) -> np.ndarray:
+    def _columns(self, state, forces: np.ndarray) -> HydrodynamicColumns:
         n, k = self.fibre_count, forces.shape[1]
         p = state.directions
         blocks = forces[3:].reshape(n, 2, 3, k)
@@ -1112,15 +1208,9 @@ class Hydrodynamic:
         rates[sources, 3:6] += self.rotational * (torque[sources] - pp @ torque[sources])
         # rigidity: stresslets S with E = 0, (2.11) for all fibres together
         stresslet = self._stresslets(rates[:, 6])
-        rates[:, :6] += narrow_product(self._stresslet_rates.reshape(6 * n, n), stresslet).reshape(n, 6, k)
         sphere += self._fibre_to_sphere[:, :, 6].T @ stresslet
-        out = np.empty((3 + 6 * n, k))
-        out[0:3] = sphere
-        fibre = out[3:].reshape(n, 2, 3, k)
-        fibre[:, 0] = rates[:, 0:3]
-        fibre[:, 1] = np.cross(rates[:, 3:6], p[:, :, None], axis=1)     # pdot = omega ^ p
         self.last_stresslets = stresslet
-        return out
+        return HydrodynamicColumns(sphere, rates[:, :6], stresslet, self._stresslet_rates, p.copy())
 
     def __getstate__(self) -> dict:
         """What a checkpoint keeps: no cached integrals that the next configuration recomputes
@@ -1306,11 +1396,17 @@ class Hydrodynamic:
             self._stresslet_factor = scipy.linalg.lu_factor(self._stresslet_matrix.astype(dtype), overwrite_a=True,
                                                             check_finite=False) if n else None
         self.factorizations += 1
+        self._fresh_sweeps = None                # the sweeps of the first solve on it (the baseline)
+        self._stale_sweeps = 0                   # sweeps beyond the baseline since it was made
 
     def _lu_solve(self, rhs: np.ndarray) -> np.ndarray:
-        """(N, k) float64: the last LU applied to `rhs` column by column (single-precision
-        getrs with two right-hand sides took 6.4 ms at N = 2,304, with one 1.0 ms)."""
+        """(N, k) float64: the last LU applied to `rhs`, one getrs for all columns from
+        MULTIPLE_RHS_FROM on, else column by column (single precision, one thread: two
+        right-hand sides cost twice one, 0.19 against 0.096 s at N = 13,824, but 8 only
+        0.24 s; at N = 2,304: 6 and 9 against 3 ms for 1)."""
         dtype = self._stresslet_factor[0].dtype
+        if rhs.shape[1] >= MULTIPLE_RHS_FROM:
+            return scipy.linalg.lu_solve(self._stresslet_factor, rhs.astype(dtype), check_finite=False).astype(np.float64)
         columns = [scipy.linalg.lu_solve(self._stresslet_factor, rhs[:, i].astype(dtype),
                                          check_finite=False) for i in range(rhs.shape[1])]
         return np.stack(columns, axis=1).astype(np.float64) if columns else np.zeros_like(rhs)
@@ -1321,9 +1417,11 @@ class Hydrodynamic:
         which is single precision (_factor) and, while pair integrals are refreshed fibre by
         fibre, of an older A_SS. Either way the residual is computed in float64 from the current
         A_SS, so only the number of sweeps depends on the LU (about 3 after a fresh one: its
-        rounding, 6e-8 times the block's condition number, sets the rate); factored again when
-        it does not converge in STRESSLET_SWEEPS sweeps, and for the next solve when it needed
-        more than STALE_SWEEPS; a block too ill-conditioned for a single-precision LU (6e-8 times
+        rounding, 6e-8 times the block's condition number, sets the rate). The LU is made again
+        when a solve does not converge in STRESSLET_SWEEPS sweeps (or diverges), and for the
+        next solve once the sweeps its age has cost, beyond those of its first solve, add up to
+        the price of a new one (_stale_budget: the ski-rental rule, at most twice the best
+        schedule's cost); a block too ill-conditioned for a single-precision LU (6e-8 times
         its condition number near 1: no convergence after a fresh one) is solved on a float64 LU."""
         rhs = -stretching
         if rhs.size == 0:
@@ -1331,22 +1429,33 @@ class Hydrodynamic:
         scale = max(float(np.max(np.abs(rhs))), np.finfo(float).tiny)
         for attempt in range(3):                  # the last LU; a fresh one; a fresh float64 one
             solution = self._lu_solve(rhs)
+            last = math.inf
             for sweep in range(STRESSLET_SWEEPS + 1):
                 residual = rhs - narrow_product(self._stresslet_matrix, solution)
                 error = float(np.max(np.abs(residual)))
                 if error <= self.tolerance * scale:
                     self.refinement_sweeps = max(self.refinement_sweeps, sweep)
-                    if sweep > STALE_SWEEPS:          # the LU has grown stale: a fresh one for the next
-                        self._factor()
+                    self._age(sweep)
                     return solution
-                if sweep == STRESSLET_SWEEPS or not math.isfinite(error):
+                if sweep == STRESSLET_SWEEPS or not error < last:      # out of sweeps, or diverging
                     break
+                last = error
                 solution = solution + self._lu_solve(residual)
             if attempt < 2:
                 self._factor(np.float32 if attempt == 0 else np.float64)
         raise HydrodynamicError(f"the stresslet system (2.11) is singular or ill-conditioned: residual "
                                 f"{error / scale:.2e} of the right-hand side after a fresh float64 LU and "
                                 f"{STRESSLET_SWEEPS} refinement sweeps ({len(rhs)} fibres)")
+
+    def _age(self, sweeps: int) -> None:
+        """Count a converged solve's sweeps against the LU; factor again for the next solve once
+        the sweeps beyond its first solve's add up to _stale_budget."""
+        if self._fresh_sweeps is None:
+            self._fresh_sweeps, self._stale_sweeps = sweeps, 0
+            return
+        self._stale_sweeps += max(sweeps - self._fresh_sweeps, 0)
+        if self._stale_sweeps >= _stale_budget(self.fibre_count):
+            self._factor()
 
     def _compute_force_columns(self, sources: np.ndarray) -> None:
         """The (F, T) columns of the fibres `sources` not yet computed at this configuration,
@@ -1377,11 +1486,16 @@ STRESSLET_TOLERANCE = 1e-12
 STRESSLET_SWEEPS = 10
 """Refinement sweeps with the last LU before the stresslet block is factored again."""
 
-STALE_SWEEPS = 5
-"""A solve that needed more refinement sweeps than this factors the block again for the next
-(each sweep is an N^2 product and a single-precision back-substitution, an LU 2 N^3/3; a fresh
-float32 LU takes about 3 sweeps. Measured on Fig. 5's column at nL^3 = 1, refresh 3e-2 with 3
-bands, 45 s each: 3 made 95 LUs in 301 steps, 5 made 13 in 394-454 steps, 7 made 3 in 394)."""
+MULTIPLE_RHS_FROM = 3
+"""Right-hand sides from which _lu_solve makes one getrs call for all (fewer: one each)."""
+
+
+def _stale_budget(fibre_count: int) -> float:
+    """The price of a stresslet LU in refinement sweeps (an N^2 product and back-substitutions,
+    a few columns): an LU is 2 N^3/3, a sweep some N^2, so the price grows with N, as
+    N^0.7 / 13 over the sizes measured (one thread: 17 sweeps at N = 2,304, a 0.13 s LU against
+    7.5 ms; 59 at 13,824, 27 s against 0.46 s); at least 2."""
+    return max(2.0, fibre_count ** 0.7 / 13.0)
 
 
 class HydrodynamicError(LCPError):

@@ -79,6 +79,9 @@ def fibre_velocity(
 #                                 operator (matrix-free: M is never formed);
 #   takes_sparse (optional)       True: apply also takes F as scipy.sparse (J^T of a large
 #                                 contact system) and returns M F sparse;
+#   apply_operator (optional)     M F as an operator (shape, `@ f`, left_product(J), toarray())
+#                                 where M F in full costs more than the solve's products with it
+#                                 (hydro.HydrodynamicColumns); constraints.assemble takes it;
 #   takes_blocks (optional)       True: M is block-diagonal, with a scalar `sphere` and
 #                                 apply_blocks(state, bodies, slot, blocks) for fibre blocks
 #                                 (constraints.ContactBlocks: large contact systems).
