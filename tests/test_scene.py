@@ -324,7 +324,7 @@ def test_presets_set_the_knobs_a_scene_does_not_set_and_the_resolved_scene_recor
 def test_the_fast_preset_sets_the_hydrodynamic_knobs_and_default_keeps_the_papers_method():
     fast = load_scene(None, ["numerics.preset=fast", "physics.hydrodynamics=true"]).numerics
     assert (fast.hydro_refresh, fast.hydro_refresh_bands, fast.hydro_far_distance, fast.hydro_tolerance) == \
-        (0.03, 3, 4.0, 1e-8)
+        (0.1, 3, 4.0, 1e-8)
     default = load_scene(None, ["physics.hydrodynamics=true"]).numerics
     assert (default.hydro_refresh, default.hydro_refresh_bands, default.hydro_far_distance,
             default.hydro_tolerance) == (0.0, 0, 0.0, 1e-12)

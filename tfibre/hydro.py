@@ -1417,7 +1417,9 @@ class Hydrodynamic:
         which is single precision (_factor) and, while pair integrals are refreshed fibre by
         fibre, of an older A_SS. Either way the residual is computed in float64 from the current
         A_SS, so only the number of sweeps depends on the LU (about 3 after a fresh one: its
-        rounding, 6e-8 times the block's condition number, sets the rate). The LU is made again
+        rounding, 6e-8 times the block's condition number, sets the rate); a column is swept
+        until its own residual meets the tolerance (of the largest |b|), so the later sweeps read
+        A_SS for fewer columns (one or two: a gemv each). The LU is made again
         when a solve does not converge in STRESSLET_SWEEPS sweeps (or diverges), and for the
         next solve once the sweeps its age has cost, beyond those of its first solve, add up to
         the price of a new one (_stale_budget: the ski-rental rule, at most twice the best
@@ -1429,18 +1431,22 @@ class Hydrodynamic:
         scale = max(float(np.max(np.abs(rhs))), np.finfo(float).tiny)
         for attempt in range(3):                  # the last LU; a fresh one; a fresh float64 one
             solution = self._lu_solve(rhs)
+            active = np.arange(rhs.shape[1])      # the columns still above the tolerance
             last = math.inf
             for sweep in range(STRESSLET_SWEEPS + 1):
-                residual = rhs - narrow_product(self._stresslet_matrix, solution)
-                error = float(np.max(np.abs(residual)))
-                if error <= self.tolerance * scale:
+                residual = rhs[:, active] - narrow_product(self._stresslet_matrix, solution[:, active])
+                column_error = np.max(np.abs(residual), axis=0)
+                error = float(np.max(column_error))
+                done = column_error <= self.tolerance * scale
+                if np.all(done):
                     self.refinement_sweeps = max(self.refinement_sweeps, sweep)
                     self._age(sweep)
                     return solution
                 if sweep == STRESSLET_SWEEPS or not error < last:      # out of sweeps, or diverging
                     break
-                last = error
-                solution = solution + self._lu_solve(residual)
+                last = float(np.max(column_error[~done]))
+                active, residual = active[~done], residual[:, ~done]   # a converged column is left as it is
+                solution[:, active] += self._lu_solve(residual)
             if attempt < 2:
                 self._factor(np.float32 if attempt == 0 else np.float64)
         raise HydrodynamicError(f"the stresslet system (2.11) is singular or ill-conditioned: residual "

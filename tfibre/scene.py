@@ -357,7 +357,7 @@ class Scene:
 # many more contact events; README, "Presets".)
 PRESETS: dict[str, dict[str, Any]] = {
     "fast": {"max_step": 0.05, "contact_turn": 0.2, "slide_samples": 8,
-             "hydro_refresh": 0.03, "hydro_refresh_bands": 3, "hydro_far_distance": 4.0, "hydro_tolerance": 1e-8},
+             "hydro_refresh": 0.1, "hydro_refresh_bands": 3, "hydro_far_distance": 4.0, "hydro_tolerance": 1e-8},
     "default": {},
     "accurate": {"integrator": "midpoint", "max_step": 0.005, "contact_turn": 0.03, "slide_samples": 64,
                  "gap_tolerance": 1e-10, "lcp_tolerance": 1e-12, "touch_tolerance": 1e-12},
