@@ -1,6 +1,6 @@
 """Benchmark: wall time per realization, old commit against this tree; candidate search against movers.
 
-    python benchmarks/engine.py [--seeds 3] [--against 44b5cb9] [--out benchmarks/results.md]
+    python benchmarks/engine.py [--seeds 3 | --seed-values S1,S2] [--against 44b5cb9] [--out benchmarks/results.md]
         [--scenes paper-n1,paper-n12] [--sections realizations,candidates,all-movers,broad-phase]
         [--old-budget 0] [--new-budget 0] [--old-without KEY,...] [--set KEY=VALUE,...]
 
@@ -9,8 +9,9 @@
    points of Figs. 9-11, named sigmaS-nC, e.g. sigma10-n0.6, sigma5-n0.6, sigma2-n11.4:
    the scene of demos/sweeps/figures/drag-nC-sS.toml with r = 20; and hydro-nC, the
    Fig. 5 column with hydrodynamics at nL^3 = C; and dense-nC, the default scene at
-   nL^3 = C in Fig. 14's 8 x 8 x 32 column, e.g. dense-n120 (245,760 fibres); the others
-   without hydrodynamics),
+   nL^3 = C in Fig. 14's 8 x 8 x 32 column, e.g. dense-n120 (245,760 fibres); and any
+   figure sweep of demos/sweeps/figures by name, e.g. fig19-n2-s0.3, with `--seed-values`
+   its realizations' seeds (their summaries' scene.seed); the others without hydrodynamics),
    run by this tree and by the commit `--against` (checked out in a temporary git
    worktree), interleaved one realization at a time in fresh processes on the
    same machine. The time is the summary's `wall_seconds` (the event loop,
@@ -62,8 +63,9 @@ def scene_of(name: str) -> tuple[str, list]:
     """(base scene, overrides) of a benchmark scene: a built-in name; sigmaS-nC, the
     Figs. 9-11 point of demos/sweeps/figures/drag-nC-sS.toml (its keys, r = 20); hydro-nC,
     the Fig. 5 scene of demos/sweeps/figures/fig5-s0.5.toml (6 x 6 x 64, sigma = 0.5, r = 20,
-    numerics.hydro_refresh = 0.03) with hydrodynamics at nL^3 = C; or dense-nC, the default
-    scene at nL^3 = C in Fig. 14's dense column, 8 x 8 x 32 (nL^3 = 120: 245,760 fibres)."""
+    numerics.hydro_refresh = 0.03) with hydrodynamics at nL^3 = C; dense-nC, the default
+    scene at nL^3 = C in Fig. 14's dense column, 8 x 8 x 32 (nL^3 = 120: 245,760 fibres); or
+    the name of a figure sweep in demos/sweeps/figures (fig19-n2-s0.3: its fixed keys)."""
     import tomllib
     if name.startswith("dense-n"):
         return "default", [f"scene.name={name}", "column.width=8.0", "column.depth=8.0", "column.height=32.0",
@@ -76,6 +78,9 @@ def scene_of(name: str) -> tuple[str, list]:
     elif name.startswith("sigma"):
         sigma, concentration = name[len("sigma"):].split("-n")
         with open(os.path.join(FIGURE_SCENES, f"drag-n{concentration}-s{sigma}.toml"), "rb") as handle:
+            table = tomllib.load(handle)
+    elif os.path.exists(os.path.join(FIGURE_SCENES, f"{name}.toml")):      # a figure sweep's scene
+        with open(os.path.join(FIGURE_SCENES, f"{name}.toml"), "rb") as handle:
             table = tomllib.load(handle)
     else:
         return name, []
@@ -98,7 +103,7 @@ def run_in(tree, name, sets):
     return json.loads(out.strip().splitlines()[-1])
 
 
-def old_against_new(against, seeds, scenes=("paper-n1", "paper-n12"), old_budget=0.0, new_budget=0.0,
+def old_against_new(against, seeds: list, scenes=("paper-n1", "paper-n12"), old_budget=0.0, new_budget=0.0,
                     old_without=(), extra=()):
     """Rows (scene, fibres, old summaries, new summaries); `old_without`: scene keys left out of
     the old commit's runs (keys it does not know, e.g. numerics.touch_curvature before it existed);
@@ -112,7 +117,7 @@ def old_against_new(against, seeds, scenes=("paper-n1", "paper-n12"), old_budget
                 base, keys = scene_of(name)
                 keys = keys + list(extra)
                 old, new = [], []
-                for seed in range(1, seeds + 1):
+                for seed in seeds:
                     sets = keys + [f"scene.seed={seed}"]
                     budget = [f"numerics.max_wall_seconds={old_budget:g}"] if old_budget else []
                     old_sets = [k for k in sets if k.split("=", 1)[0] not in old_without]
@@ -192,7 +197,9 @@ def broad_phase(name, queries, repeats):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--seeds", type=int, default=3, help="seeds 1 to this")
+    parser.add_argument("--seed-values", default="",
+                        help="comma-separated seeds instead (e.g. a figure sweep's realizations)")
     parser.add_argument("--against", default="44b5cb9", help="the commit to compare with")
     parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results.md"))
     parser.add_argument("--scenes", default="paper-n1,paper-n12",
@@ -230,7 +237,9 @@ def main():
         if args.extra:
             lines.insert(-2, f"Every run sets {args.extra}.")
             lines.insert(-2, "")
-        for name, fibres, old, new in old_against_new(args.against, args.seeds, scenes, args.old_budget,
+        seeds = ([int(v) for v in args.seed_values.split(",")] if args.seed_values
+                 else list(range(1, args.seeds + 1)))
+        for name, fibres, old, new in old_against_new(args.against, seeds, scenes, args.old_budget,
                                                       args.new_budget, tuple(filter(None, args.old_without.split(","))),
                                                       tuple(filter(None, args.extra.split(",")))):
             t_old = np.array([r["wall_seconds"] for r in old])
@@ -248,7 +257,7 @@ def main():
             differences = [abs(o["drag_coefficient"] - n["drag_coefficient"]) for o, n in zip(old, new)
                            if o["drag_coefficient"] is not None and n["drag_coefficient"] is not None]
             difference = f"{max(differences):.1e}" if differences else "-"
-            lines.append(f"| {name} | {fibres} | {args.seeds} | {t_old.mean():.2f}, {t_old.max():.2f} | "
+            lines.append(f"| {name} | {fibres} | {len(seeds)} | {t_old.mean():.2f}, {t_old.max():.2f} | "
                          f"{t_new.mean():.2f}, {t_new.max():.2f} | {ratio} | {rate_old:.3f}, {rate_new:.3f} | "
                          f"{status} | {events:.0f} | {steps:.0f} | {same_text} | {difference} | "
                          f"{_peak(old)}, {_peak(new)} |")

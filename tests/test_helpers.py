@@ -124,3 +124,60 @@ def test_take_rows_is_fancy_indexing():
         assert np.array_equal(take_rows(array, index), array[index])
     with pytest.raises(IndexError):
         take_rows(array, np.array([500]))
+
+
+def test_bundles_are_scipys_connected_components_of_the_links():
+    # lubrication._bundles by union-find: the same partition, numbered by the lowest fibre as
+    # connected_components numbers it, on random link graphs (chains, stars, repeats, self pairs)
+    from tfibre.lubrication import Links, _bundles
+
+    rng = np.random.default_rng(7)
+    for trial in range(400):
+        count = int(rng.integers(1, 40))
+        pool = rng.choice(500, size=int(rng.integers(2, 60)), replace=False)
+        links = Links()
+        links.add(rng.choice(pool, count), rng.choice(pool, count), np.ones(count), np.ones(count))
+        labels, fibres = _bundles(links)
+        expected_fibres, inverse = np.unique(np.concatenate([links.end_fibre, links.side_fibre]),
+                                             return_inverse=True)
+        graph = coo_matrix((np.ones(count), (inverse[:count], inverse[count:])),
+                           shape=(len(expected_fibres), len(expected_fibres)))
+        _, expected = connected_components(graph, directed=False)
+        assert np.array_equal(fibres, expected_fibres) and np.array_equal(labels, expected)
+    assert len(_bundles(Links())[0]) == 0
+
+
+def test_planar_end_side_times_bisect_a_few_pairs_in_python_floats_bit_for_bit(monkeypatch):
+    # up to SCALAR_EXITS brackets are bisected row by row (_planar_distance_one); the times,
+    # ends and normals must be those of the NumPy bisection of every row together
+    from tfibre import contacts
+
+    rng = np.random.default_rng(11)
+    e = np.array([0.0, 1.0, 0.0])
+
+    def planar(shape):
+        v = _vectors(rng, shape) * 0.1
+        v[..., 1] = 0.0
+        return v
+
+    found = 0
+    for trial in range(300):
+        count = int(rng.integers(1, 6))
+        xa = rng.uniform(0, 1.2, (count, 3)) * [1, 0, 1]
+        xb = rng.uniform(0, 1.2, (count, 3)) * [1, 0, 1]
+        pa, pb = planar((count, 3)), planar((count, 3))
+        pa /= np.linalg.norm(pa, axis=1, keepdims=True)
+        pb /= np.linalg.norm(pb, axis=1, keepdims=True)
+        va, vb = planar((count, 3)), planar((count, 3))
+        wa = planar((count, 3)); wa -= np.sum(wa * pa, axis=1, keepdims=True) * pa
+        wb = planar((count, 3)); wb -= np.sum(wb * pb, axis=1, keepdims=True) * pb
+        horizon = float(10.0 ** rng.uniform(-6, 0))
+        args = (xa, va, pa, wa, xb, vb, pb, wb, horizon, e)
+        scalar = contacts.planar_end_side_times(*args)
+        with monkeypatch.context() as patch:
+            patch.setattr(contacts, "SCALAR_EXITS", -1)
+            vector = contacts.planar_end_side_times(*args)
+        for got, want in zip(scalar, vector):
+            assert np.array_equal(got, want)
+        found += int(np.isfinite(scalar[0]).sum())
+    assert found > 50                     # the comparison saw many contacts

@@ -563,6 +563,29 @@ it passes (measured: the same run reached t = 14.5 in 14,000 steps). 1e-6 L is 5
 diameters at r = 20: a near miss by that much counts as a touch."""
 
 
+def _planar_distance_one(row, end: float, plane: list):
+    """t -> f(t) of planar_end_side_times for one pair in Python floats, bit for bit: row (x1,
+    v1, p1, w1, x2, v2, p2, w2) 3-lists, the end's fibre first; the operations of its
+    `distance` in their order (norms (x^2 + y^2) + z^2, the einsum dot (x + z) + y, the
+    components of cross_product)."""
+    x1, v1, p1, w1, x2, v2, p2, w2 = row
+    half = 0.5 * end
+    ex, ey, ez = plane
+
+    def distance(t: float) -> float:
+        qx, qy, qz = p1[0] + w1[0] * t, p1[1] + w1[1] * t, p1[2] + w1[2] * t
+        norm = math.sqrt((qx * qx + qy * qy) + qz * qz)
+        ox = ((x1[0] + v1[0] * t) + half * (qx / norm) - x2[0]) - v2[0] * t
+        oy = ((x1[1] + v1[1] * t) + half * (qy / norm) - x2[1]) - v2[1] * t
+        oz = ((x1[2] + v1[2] * t) + half * (qz / norm) - x2[2]) - v2[2] * t
+        ax, ay, az = p2[0] + w2[0] * t, p2[1] + w2[1] * t, p2[2] + w2[2] * t
+        norm = math.sqrt((ax * ax + ay * ay) + az * az)
+        ax, ay, az = ax / norm, ay / norm, az / norm
+        cx, cy, cz = ay * ez - az * ey, az * ex - ax * ez, ax * ey - ay * ex
+        return (ox * cx + oz * cz) + oy * cy
+    return distance
+
+
 def planar_end_side_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, plane_normal,
                           samples=DEFAULTS.slide_samples, skip=None):
     """Earliest time at which an end of one fibre of a pair reaches the other's side, in a plane.
@@ -595,22 +618,37 @@ def planar_end_side_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, plane_normal,
     for body, (x1, v1, p1, w1, x2, v2, p2, w2, swapped) in enumerate(bodies):
         for column, s in enumerate((1.0, -1.0)):
             tested = np.ones(count, bool) if skip is None else ~skip[:, 2 * body + column]
-            def distance(t, rows):
-                tt = t[..., None]
-                tip = x1[rows] + v1[rows] * tt + 0.5 * s * _normalize(p1[rows] + w1[rows] * tt)
-                offset = tip - x2[rows] - v2[rows] * tt
-                axis = _normalize(p2[rows] + w2[rows] * tt)
-                return _dot(offset, cross_product(axis, e)), _dot(offset, axis)
+            def distances(rows):
+                """f(t) (and lam_b(t) with along=True) of the rows `rows`, gathered once (the
+                bisection calls it up to BISECTIONS times)."""
+                x1r, v1r, p1r, w1r = x1[rows], v1[rows], p1[rows], w1[rows]
+                x2r, v2r, p2r, w2r = x2[rows], v2[rows], p2[rows], w2[rows]
 
-            f, _ = distance(np.broadcast_to(grid[:, None], (samples + 1, count)), np.arange(count))
+                def distance(t, along=False):
+                    tt = t[..., None]
+                    tip = x1r + v1r * tt + 0.5 * s * _normalize(p1r + w1r * tt)
+                    offset = tip - x2r - v2r * tt
+                    axis = _normalize(p2r + w2r * tt)
+                    f = _dot(offset, cross_product(axis, e))
+                    return (f, _dot(offset, axis)) if along else f
+                return distance
+
+            f = distances(np.arange(count))(np.broadcast_to(grid[:, None], (samples + 1, count)))
             start = np.sign(f[0])
             crossed = (np.sign(f[1:]) == -start[None]) & (start[None] != 0.0) & tested[None]
             rows = np.flatnonzero(crossed.any(axis=0))
             if rows.size == 0:
                 continue
             first = np.argmax(crossed[:, rows], axis=0)
-            low, _ = _bisect(lambda t: distance(t, rows)[0], grid[first], grid[first + 1])
-            _, along = distance(low, rows)
+            distance = distances(rows)
+            if rows.size <= SCALAR_EXITS:        # a few brackets: row by row in Python floats
+                plane = e.tolist()
+                low = np.array([_bisect_one(_planar_distance_one([v[row].tolist() for v in (x1, v1, p1, w1, x2, v2, p2, w2)],
+                                                                 s, plane), lo, hi)[0]
+                                for row, lo, hi in zip(rows.tolist(), grid[first].tolist(), grid[first + 1].tolist())])
+            else:
+                low, _ = _bisect(distance, grid[first], grid[first + 1])
+            _, along = distance(low, along=True)
             inside = np.abs(along) <= HALF_LENGTH + PLANAR_CORNER
             better = inside & (low < time[rows])
             hit = rows[better]

@@ -413,16 +413,29 @@ def bundle_sizes(links: Links) -> np.ndarray:
 
 
 def _bundles(links: Links):
-    """(labels, fibres): the bundle of each fibre of `fibres` (sorted fibres in any link)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
+    """(labels, fibres): the bundle of each fibre of `fibres` (sorted fibres in any link), the
+    connected components of the links numbered by their lowest fibre, as scipy's
+    connected_components numbers them; by union-find in Python, since a step asks for them
+    several times and holds tens of links (SciPy's sparse graph cost some 100 us a call,
+    14 % of a monolayer step with links)."""
     fibres, inverse = np.unique(np.concatenate([links.end_fibre, links.side_fibre]), return_inverse=True)
     if fibres.size == 0:
-        return np.zeros(0, np.int64), fibres
+        return np.zeros(0, np.int32), fibres
     count = len(links)
-    graph = coo_matrix((np.ones(count), (inverse[:count], inverse[count:])), shape=(len(fibres), len(fibres)))
-    _, labels = connected_components(graph, directed=False)
+    parent = list(range(len(fibres)))
+
+    def root(node: int) -> int:
+        while parent[node] != node:
+            parent[node] = parent[parent[node]]
+            node = parent[node]
+        return node
+
+    for a, b in zip(inverse[:count].tolist(), inverse[count:].tolist()):
+        ra, rb = root(a), root(b)
+        if ra != rb:
+            parent[max(ra, rb)] = min(ra, rb)
+    names = {}
+    labels = np.array([names.setdefault(root(node), len(names)) for node in range(len(fibres))], np.int32)
     return labels, fibres
 
 
