@@ -642,10 +642,11 @@ def planar_end_side_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, plane_normal,
             first = np.argmax(crossed[:, rows], axis=0)
             distance = distances(rows)
             if rows.size <= SCALAR_EXITS:        # a few brackets: row by row in Python floats
-                plane = e.tolist()
-                low = np.array([_bisect_one(_planar_distance_one([v[row].tolist() for v in (x1, v1, p1, w1, x2, v2, p2, w2)],
-                                                                 s, plane), lo, hi)[0]
-                                for row, lo, hi in zip(rows.tolist(), grid[first].tolist(), grid[first + 1].tolist())])
+                def distance_of_row(row):
+                    return _planar_distance_one([v[row].tolist() for v in (x1, v1, p1, w1, x2, v2, p2, w2)],
+                                                s, e.tolist())
+                low = np.array([_bisect_one(distance_of_row(row), lo, hi)[0] for row, lo, hi in
+                                zip(rows.tolist(), grid[first].tolist(), grid[first + 1].tolist())])
             else:
                 low, _ = _bisect(distance, grid[first], grid[first + 1])
             _, along = distance(low, along=True)
