@@ -219,6 +219,37 @@ def test_planar_end_side_first_contact_matches_sampling_for_coplanar_fibres():
     assert contact_geometry(model, moved, np.array([0]))[0][0] == pytest.approx(0.0, abs=1e-9)
 
 
+@pytest.mark.parametrize("beyond, touches", [(-1e-7, True), (1e-7, False), (2e-13, True)])
+def test_in_a_plane_an_end_crossing_the_line_beyond_the_sides_end_does_not_touch_it(beyond, touches):
+    """Fibre 1, upright, falls with its lower end `beyond` [L] past fibre 0's +x end: it crosses
+    0's line there, inside 0 (beyond < 0), past its end by more than contacts.PLANAR_TOUCH (no
+    contact: the end goes by the corner), or within that rounding margin (a touch)."""
+    scene, model, state = _world([[5.0, 5.0, 5.0], [5.5 + beyond, 5.0, 5.51]], [[1, 0, 0], [0, 0, 1]])
+    velocities = Velocities(np.zeros(3), np.array([0, 1]), np.array([[0, 0, 0], [0, 0, -0.1]]),
+                            np.zeros((2, 3)))
+    pair = Candidates(NONE, np.array([0]), np.array([1]))
+    found, bound = constraints.END_SIDE_TYPE.first_contacts(model, state, pair, velocities, 0.5,
+                                                            scene.numerics, InPlane([0.0, 1.0, 0.0]))
+    if touches:
+        (contact, t), = found
+        assert contact.pair == (1, 0) and contact.sign == -1.0 and t == pytest.approx(0.1, abs=1e-9)
+    else:
+        assert found == [] and bound == np.inf
+
+
+def test_a_held_planar_end_beyond_the_sides_end_keeps_the_sides_in_plane_normal():
+    """Fibre 1's lower end rests 5e-7 L past fibre 0's +x end and 1e-9 L above its line: in a
+    plane the contact's normal stays 0's in-plane normal (+z, the end's side); the 3-D rule,
+    the direction from 0's end point to the tip, lies nearly along 0's axis there."""
+    tip = np.array([5.5 + 5e-7, 5.0, 5.0 + 1e-9])
+    scene, model, state = _world([[5.0, 5.0, 5.0], tip + [0.0, 0.0, 0.5]], [[1, 0, 0], [0, 0, 1]])
+    for plane, expected in ((np.array([0.0, 1.0, 0.0]), [0.0, 0.0, 1.0]), (None, [1.0, 0.0, 0.002])):
+        state.contacts = Contacts()
+        state.contacts.add([(1, 0)], [-1.0], END_SIDE, np.array([[0.0, 0.0, 1.0]]))
+        constraints.END_SIDE_TYPE.after_step(state, np.array([0]), plane)
+        np.testing.assert_allclose(state.contacts.reference[0], expected, atol=1e-5)
+
+
 def test_a_planar_confinement_forms_end_side_contacts_through_the_event_loop():
     """find_events and apply_events with a confinement whose kinds include END_SIDE: the
     end-side contact forms, with its kind, pair, end and normal, and holds at zero gap."""

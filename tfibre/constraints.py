@@ -126,8 +126,9 @@ class ConstraintType(ABC):
     def transition(self, model, state, transition: Transition, keep: np.ndarray, counters) -> None:
         """Apply a due transition: change rows of state.contacts in place, clear `keep` to drop."""
 
-    def after_step(self, state, rows: np.ndarray) -> None:
-        """Refresh what the contacts `rows` carry from step to step (after the projection)."""
+    def after_step(self, state, rows: np.ndarray, plane_normal=None) -> None:
+        """Refresh what the contacts `rows` carry from step to step (after the projection);
+        `plane_normal`: the confinement's plane (None in 3-D)."""
 
 
 class SphereFibre(ConstraintType):
@@ -295,10 +296,23 @@ class EndSide(ConstraintType):
             keep[rows] = False
             counters.slid_off += len(rows)
 
-    def after_step(self, state, rows):
-        """Carry the normal along: the unit vector from b's axis to a's end now."""
+    def after_step(self, state, rows, plane_normal=None):
+        """Carry the normal along: the unit vector from b's axis to a's end now.
+
+        In a plane with unit normal e it is the side's in-plane normal p_b ^ e on the side the
+        end was on, also while the end rests beyond b's end (within contacts.PLANAR_CORNER):
+        there the direction from b's end point to a's end, the 3-D rule, is that of a vector
+        of 1e-8 L, which can lie along b's axis; the solve then finds the end separating along
+        the axis, breaks the contact, and the end, crossing b's line within the margin, makes
+        it again at once (README, "Monolayer", "Slow realizations")."""
         contacts = state.contacts
         a, b = contacts.pairs[rows, 0], contacts.pairs[rows, 1]
+        if plane_normal is not None:
+            side_normal = geo.cross_product(state.directions[b], np.asarray(plane_normal, np.float64))
+            side_normal /= geo.lengths(side_normal)[:, None]
+            side = np.sign(np.einsum("ij,ij->i", contacts.reference[rows], side_normal))
+            contacts.reference[rows] = np.where(side[:, None] < 0.0, -side_normal, side_normal)
+            return
         tips = state.centres[a] + 0.5 * contacts.sign[rows, None] * state.directions[a]
         lam_b = np.clip(np.einsum("ij,ij->i", tips - state.centres[b], state.directions[b]), -0.5, 0.5)
         separation = tips - state.centres[b] - lam_b[:, None] * state.directions[b]

@@ -552,15 +552,24 @@ def end_slide_off_times(xa, va, pa, wa, end, xb, vb, pb, wb, horizon, samples=DE
 
 
 PLANAR_CORNER = 1e-6
-"""[L] In a plane, an end counts as on a side until it is this far beyond the side's end, both
-when an end-side contact forms and when it slides off: two ends meeting end to end (the
-first has just slid off the second) turn past each other exactly at the corner, where a
-test without this margin can miss the end entering the other's side by 1e-16 L. It is also
-the step two ends pressed tip to tip make each time their contact passes from one fibre's
-end on the other's side to the reverse: with 1e-9 L such a pair flipped every step at
+"""[L] In a plane, a held end-side contact holds until its end is this far beyond the side's
+end: it is the step two ends pressed tip to tip make each time their contact passes from one
+fibre's end on the other's side to the reverse: with 1e-9 L such a pair flipped every step at
 dt ~ 4e-8 (nL^2 = 6, 8 x 32, seed 1: 80,000 steps for 0.004 L/U0 at t = 4.28); with 1e-6 L
 it passes (measured: the same run reached t = 14.5 in 14,000 steps). 1e-6 L is 5e-5 fibre
-diameters at r = 20: a near miss by that much counts as a touch."""
+diameters at r = 20."""
+
+PLANAR_TOUCH = 1e-12
+"""[L] In a plane, an end that crosses a side's line at most this far beyond the side's end
+makes an end-side contact (the rounding of the crossing's position: two ends meeting end to
+end turn past each other exactly at the corner, where a test without it can miss the end
+entering the other's side by 1e-16 L). Not PLANAR_CORNER: an end that crosses the line's
+extension beyond the side's end has not met the side, and the side it comes from is the
+wrong one once it moves along the side (two fibres meeting tip to tip at a small angle: the
+end crosses the extension at a lateral offset of angle x distance, 1e-9 L; a contact there
+kept the end on the far side of the other's line while the other's end rested on this one's
+side, the projection parted the two ends along their axes past PLANAR_CORNER and the contact
+slid off, to be made again 5e-5 L/U0 later, for 10^5 steps; README, "Monolayer")."""
 
 
 def _planar_distance_one(row, end: float, plane: list):
@@ -650,7 +659,7 @@ def planar_end_side_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, plane_normal,
             else:
                 low, _ = _bisect(distance, grid[first], grid[first + 1])
             _, along = distance(low, along=True)
-            inside = np.abs(along) <= HALF_LENGTH + PLANAR_CORNER
+            inside = np.abs(along) <= HALF_LENGTH + PLANAR_TOUCH
             better = inside & (low < time[rows])
             hit = rows[better]
             time[hit], swap[hit], end[hit] = low[better], swapped, s

@@ -204,13 +204,13 @@ class Simulation:
         movers = self.confinement.projected(self.mobility.movers(state, state.contacts.sphere_cluster()),
                                             velocities.moving)
         self._project(movers, self._hold(solve))
-        refresh_held(state)
+        refresh_held(state, self.confinement.plane_normal)
         repairs = self.confinement.check(model, state, velocities.moving, self.broadphase, start)
         if repairs:                            # an end's drift across a side (the plane): back
             apply_events(model, state, ContactEvents(repairs), self.counters)
             self._project(self.confinement.projected(self.mobility.movers(state, state.contacts.sphere_cluster()),
                                                      velocities.moving), self._hold(solve))
-            refresh_held(state)
+            refresh_held(state, self.confinement.plane_normal)
             self.confinement.check(model, state, velocities.moving, self.broadphase, start, repair=False)
         if lubrication is not None:
             lubrication.after_step(model, state, solve, dt)

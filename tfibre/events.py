@@ -17,7 +17,7 @@ import numpy as np
 
 from .broadphase import Candidates
 from .constraints import SPHERE_FIBRE_TYPE, TYPES, NewContact, Transition, _resting_ends, body_mask
-from .contacts import (PARALLEL_LIMIT, PLANAR_CORNER, cross_product, lengths, line_parameters,
+from .contacts import (PARALLEL_LIMIT, PLANAR_TOUCH, cross_product, lengths, line_parameters,
                        sphere_fibre_geometry, take_rows)
 from .state import END_SIDE, SIDE_SIDE, SPHERE, SPHERE_FIBRE, members, pair_keys
 
@@ -252,7 +252,7 @@ def planar_crossed_by_projection(model, state, fibres, centres_before, direction
         f_then, _, normal_then = offsets(then)
         f_now, along_now, _ = offsets(now)
         crossed = ((f_then != 0.0) & (np.sign(f_now) == -np.sign(f_then))
-                   & (np.abs(along_now) <= 0.5 + PLANAR_CORNER))
+                   & (np.abs(along_now) <= 0.5 + PLANAR_TOUCH))
         if skip is not None:
             crossed &= ~skip[:, column]
         ends, sides = (lo, hi) if end_body == "lo" else (hi, lo)
@@ -262,12 +262,13 @@ def planar_crossed_by_projection(model, state, fibres, centres_before, direction
     return made
 
 
-def refresh_held(state) -> None:
-    """Let each type refresh what its contacts carry from step to step."""
+def refresh_held(state, plane_normal=None) -> None:
+    """Let each type refresh what its contacts carry from step to step (`plane_normal`: the
+    confinement's plane, None in 3-D)."""
     for constraint in TYPES:
         rows = np.flatnonzero(state.contacts.kind == constraint.kind)
         if rows.size:
-            constraint.after_step(state, rows)
+            constraint.after_step(state, rows, plane_normal)
 
 
 def sliding_step_limit(model, state, velocities, turn: float) -> float:

@@ -1216,9 +1216,20 @@ class Hydrodynamic:
         """What a checkpoint keeps: no cached integrals that the next configuration recomputes
         anyway (all of them at refresh 0; at refresh > 0 the pair integrals and the LU they are
         refined on stay, since later steps depend on them), so a resumed run is the same bit for
-        bit and its checkpoint small."""
+        bit and its checkpoint small.
+
+        This object forgets its configuration too (its next call recomputes that
+        configuration's arrays, as the restored copy's does): a recomputed column and a cached
+        one can differ in the last bit, since a refinement's rounding depends on the columns
+        solved with it (the first call at a configuration solves the weight's column with the
+        forces', a later one only the forces'; measured with NumPy 2.4.6 and SciPy 1.17.1,
+        whose OpenBLAS getrs gives other bits for 3 right-hand sides than for the first 3 of 4).
+        So a run that goes on after a checkpoint and one resumed from it stay the same bit for
+        bit. (A checkpoint falls after a step that moved the sphere, whose configuration is new
+        to both, except one written on SIGINT or SIGTERM after a zero-length step.)"""
         state = dict(self.__dict__)
         state.update(_configuration=None, _force_cache={}, _free=None)
+        self._configuration, self._force_cache, self._free = None, {}, None
         for name in ("_sphere_to_fibre", "_fibre_to_sphere"):
             state.pop(name, None)
         if self.refresh == 0.0:
