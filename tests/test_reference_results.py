@@ -13,7 +13,7 @@ scripts/pin_summaries.py checks more cases (theory-check sweeps, recorded scenes
 The last bits depend on the machine: NumPy's SIMD loops and OpenBLAS's kernels round
 differently with and without AVX-512. PINNED holds the values of the AVX-512 machines these
 pins were made on (an Intel CPU with AVX-512); on a CPU without it (an AMD EPYC with AVX2,
-NumPy 2.4.6, SciPy 1.17.1; session 16's code gives the same default there) three
+NumPy 2.4.6, SciPy 1.17.1; session 16's code gives the same default and paper-n2 there) three
 C_d differ, with the same steps and events everywhere: default and paper-n2 by 1.3e-15 and
 4.4e-16 relative, paper-n12 (chaotic at nL^3 = 12) by 2.9e-7. WITHOUT_AVX512 pins those.
 """
