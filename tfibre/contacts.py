@@ -569,7 +569,7 @@ wrong one once it moves along the side (two fibres meeting tip to tip at a small
 end crosses the extension at a lateral offset of angle x distance, 1e-9 L; a contact there
 kept the end on the far side of the other's line while the other's end rested on this one's
 side, the projection parted the two ends along their axes past PLANAR_CORNER and the contact
-slid off, to be made again 5e-5 L/U0 later, for 10^5 steps; README, "Monolayer")."""
+slid off, to be made again 5e-5 L/U0 later: 5,000 times in 0.75 L/U0; README, "Monolayer")."""
 
 
 def _planar_distance_one(row, end: float, plane: list):
