@@ -1227,9 +1227,8 @@ class Hydrodynamic:
         So a run that goes on after a checkpoint and one resumed from it stay the same bit for
         bit. (A checkpoint falls after a step that moved the sphere, whose configuration is new
         to both, except one written on SIGINT or SIGTERM after a zero-length step.)"""
-        state = dict(self.__dict__)
-        state.update(_configuration=None, _force_cache={}, _free=None)
         self._configuration, self._force_cache, self._free = None, {}, None
+        state = dict(self.__dict__)
         for name in ("_sphere_to_fibre", "_fibre_to_sphere"):
             state.pop(name, None)
         if self.refresh == 0.0:
