@@ -10,20 +10,19 @@ run (chaotic at nL^3 = 12) takes another path: C_d 1.3741 before, the value belo
 and ::test_projection_never_pushes_fibres_through_each_other fail on 44b5cb9).
 scripts/pin_summaries.py checks more cases (theory-check sweeps, recorded scenes).
 
-The last bits depend on the machine: NumPy's SIMD loops and OpenBLAS's kernels round
-differently with and without AVX-512. PINNED holds the values of the AVX-512 machines these
-pins were made on (an Intel CPU with AVX-512); on a CPU without it (an AMD EPYC with AVX2,
-NumPy 2.4.6, SciPy 1.17.1; session 16's code gives the same default and paper-n2 there) three
-C_d differ, with the same steps and events everywhere: default and paper-n2 by 1.3e-15 and
-4.4e-16 relative, paper-n12 (chaotic at nL^3 = 12) by 2.9e-7. WITHOUT_AVX512 pins those.
+The last bits depend on the machine, through the OpenBLAS kernels that run (its DYNAMIC_ARCH
+build picks them by CPU at load time). PINNED holds the values of the machines these pins were
+made on (Intel CPUs with AVX-512, OpenBLAS's SkylakeX kernels). Where OpenBLAS runs its Haswell
+kernels three C_d differ, with the same steps and events: default and paper-n2 by 1.3e-15 and
+4.4e-16 relative, paper-n12 (chaotic at nL^3 = 12) by 2.9e-7; HASWELL_KERNELS pins those. Seen
+on two AMD EPYC machines with NumPy 2.4.6 and SciPy 1.17.1, one with AVX2 only and one with
+AVX-512 (so it is the BLAS kernel, not NumPy's SIMD loops); session 16's code gives the same
+default and paper-n2 there.
 """
 
 import pytest
 
-try:
-    from numpy._core._multiarray_umath import __cpu_features__ as _CPU
-except ImportError:                      # NumPy 1.x
-    from numpy.core._multiarray_umath import __cpu_features__ as _CPU
+import threadpoolctl
 
 from tfibre.engine import Simulation
 from tfibre.scene import load_scene
@@ -39,14 +38,22 @@ PINNED = {
     "vertical": (0.9999999999999665, 1011, {"contact_made_sphere_fibre": 2, "contact_made_fibre_fibre": 0, "broken_by_force": 2, "broken_by_sliding_off": 0, "broken_parallel": 0, "side_contact_reached_end": 0, "end_contact_became_side": 0}),
 }
 
-WITHOUT_AVX512 = {"default": 1.0219142092509097, "paper-n12": 1.4315568347807415, "paper-n2": 1.0204198944306409}
+HASWELL_KERNELS = {"default": 1.0219142092509097, "paper-n12": 1.4315568347807415, "paper-n2": 1.0204198944306409}
+
+
+def _openblas_kernel() -> str:
+    """The kernel family OpenBLAS chose on this CPU ("haswell", "skylakex", ...), lower case."""
+    import numpy  # noqa: F401  (loads the OpenBLAS that NumPy and SciPy use)
+    kernels = [info.get("architecture", "") for info in threadpoolctl.threadpool_info()
+               if info.get("internal_api") == "openblas"]
+    return kernels[0].lower() if kernels else ""
 
 
 @pytest.mark.parametrize("name", sorted(PINNED))
 def test_built_in_scene_gives_its_pinned_result_bit_for_bit(name):
     drag, steps, events = PINNED[name]
-    if not _CPU.get("AVX512F", False):
-        drag = WITHOUT_AVX512.get(name, drag)
+    if _openblas_kernel() == "haswell":
+        drag = HASWELL_KERNELS.get(name, drag)
     summary = Simulation(load_scene(name)).run()
     assert summary["status"] == "completed"
     assert (summary["drag_coefficient"], summary["steps"], summary["events"]) == (drag, steps, events)
