@@ -1,6 +1,6 @@
 """The paper's figures: tables (markdown + CSV) and PNG plots (fig3, fig5, fig13_hi with and without hydrodynamics, the rest without).
 
-    python demos/figures.py fig3|fig5|fig6|fig9|fig10|fig11|fig13|fig13_hi|fig14|fig18|fig19|mono_small|all [--quick] [--realizations N] [--max-sigma S]
+    python demos/figures.py fig3|fig5|fig6|fig9|fig10|fig11|fig13|fig13_hi|fig14|fig18|fig19|eps0|mono_small|all [--quick] [--realizations N] [--max-sigma S]
                             [--max-concentration C]
                             [--workers N] [--scheduler tcp://host:8786] [--out demos/results]
 
@@ -22,6 +22,8 @@ fig14  C_d against nL^3 from 0.25 to 120 with chi = 0 and chi = 0.4 (Coulomb fri
 fig18  monolayer (section 7): C_d against nL^2 = 1-6 at sigma = 0.4 (8 x 32 plane, lubrication eps_0 = 2);
        paper: C_d = 1 + 0.25 nL^2, standard errors.
 fig19  monolayer: C_d against sigma = 0.2-0.8 at nL^2 = 2; paper: independent of sigma.
+eps0   monolayer: C_d at lubrication eps_0 = 1 and 10 on the seeds of Fig. 19's sigma = 0.4 point
+       (eps_0 = 2; a paired sweep), the paired changes of C_d - 1; paper: 5 % for a tenfold change.
 mono_small  the monolayer's small-sphere limit (7.5), C_d - 1 = (nL^2/pi) log(L/sigma) + O(1), nL^2 = 0.5,
        sigma = 0.05-0.2, r = 100, free and pinned fibres.
 fig13_hi  the same with and without hydrodynamics at nL^3 = 0.5 and 1 (6 x 6 x 32).
@@ -100,14 +102,16 @@ class Group:
     grid: dict
     realizations: int
     comment: str = ""
+    paired: bool = False          # every point's realization r has the same seed (sweep.paired)
+    seed_of: str = ""             # take the base seed of the group of this name (default: its own)
 
     @property
     def path(self) -> str:
         return os.path.join(SWEEP_DIR, self.name + ".toml")
 
     def write(self) -> str:
-        text = sweep_text(base="default", realizations=self.realizations, seed=stable_seed(self.name),
-                          output=f"../../runs/figures/{self.name}", fixed=self.fixed, grid=self.grid,
+        text = sweep_text(base="default", realizations=self.realizations, seed=stable_seed(self.seed_of or self.name),
+                          paired=self.paired, output=f"../../runs/figures/{self.name}", fixed=self.fixed, grid=self.grid,
                           comment=self.comment + "\nWritten by demos/figures.py; run alone with "
                           f"`tfibre sweep demos/sweeps/figures/{self.name}.toml`.")
         write_if_changed(self.path, text)
@@ -419,6 +423,16 @@ def fig19_uses() -> list:
     return [Use(group, None, every if float(group.fixed["sphere.diameter"]) in quick else None, 2) for group in groups]
 
 
+def eps0_uses() -> list:
+    """eps_0 of the lubrication (section 7.1) at 1 and 10 on the realizations of Fig. 19's
+    sigma = 0.4 point (eps_0 = 2): the same seeds, so the same initial configurations."""
+    (fig19,) = [use.group for use in fig19_uses() if use.group.name == "fig19-n2-s0.4"]
+    group = Group("eps0-n2-s0.4", dict(fig19.fixed), {"physics.lubrication_gap": [1.0, 10.0]}, fig19.realizations,
+                  "eps_0 sensitivity (section 7.1): Fig. 19's sigma = 0.4, nL^2 = 2 scene at eps_0 = 1 and 10, "
+                  "on the seeds of fig19-n2-s0.4 (eps_0 = 2).", paired=True, seed_of=fig19.name)
+    return [Use(fig19, None, lambda v: True, 3), Use(group, None, lambda v: True, 3)]
+
+
 def mono_small_uses() -> list:
     """The small-sphere limit (7.4)-(7.5) in a dilute monolayer: free and pinned fibres."""
     def keys(sigma):
@@ -477,8 +491,9 @@ def collect(run: Run) -> list:
         for point in read_points(sweep, points):
             index = int(point["point"])
             job = next(j for j in sweep.jobs if j.point == index)
-            walls = [r["wall_seconds"] for r in results if int(r["point"]) == index]
-            rows.append({"group": use.group.name, "scene": job.scene, "point": point, "walls": walls,
+            mine = [r for r in results if int(r["point"]) == index]
+            rows.append({"group": use.group.name, "scene": job.scene, "point": point,
+                         "walls": [r["wall_seconds"] for r in mine], "results": mine,
                          "full_realizations": use.group.realizations})
     return rows
 
@@ -1042,6 +1057,63 @@ def monolayer_figure(args, run, rows, axis: str, name: str, title: str):
     return md, DRAG_CSV, [drag_csv(x) for x in d], fig
 
 
+def eps0(args, run, rows):
+    """C_d against eps_0 on common seeds: per-eps_0 means and the paired changes of C_d - 1."""
+    plt = pyplot()
+    by_gap = {}                                        # eps_0 -> {seed: C_d} of completed realizations
+    for r in rows:
+        gap = value(r, "physics.lubrication_gap")
+        gap = 2.0 if gap == "auto" else float(gap)     # "auto" is 2 in a monolayer (README, scene keys)
+        by_gap[gap] = {int(x["seed"]): x["drag_coefficient"] for x in r["results"]
+                       if x["status"] == "completed" and math.isfinite(x["drag_coefficient"])}
+    gaps = sorted(by_gap)
+    md = header("eps_0 sensitivity: monolayer C_d at eps_0 = 1, 2 and 10 on the same seeds "
+                "(nL^2 = 2, sigma = 0.4 L, r = 20)", args, run, rows,
+                cost_estimate(run.every, rows, lambda s: s["physics"]["lubrication_gap"] if
+                              s["physics"]["lubrication_gap"] != "auto" else 2.0), "eps0", MONOLAYER_NOTE)
+    md += ["| eps_0 | completed | C_d (standard error) | C_d - 1 |", "|---|---|---|---|"]
+    csv_rows = []
+    for gap in gaps:
+        cds = np.array(list(by_gap[gap].values()))
+        se = cds.std(ddof=1) / math.sqrt(len(cds)) if len(cds) > 1 else math.nan
+        md.append(f"| {gap:g} | {len(cds)} | {fmt(cds.mean(), se, 3) if len(cds) else '-'} | "
+                  f"{cds.mean() - 1 if len(cds) else math.nan:.3f} |")
+    md += ["", "Paired changes (realizations completed at both eps_0; the same seed, so the same initial "
+           "configuration): the mean difference of C_d with its standard error, and that difference as a "
+           "fraction of the mean C_d - 1 at the smaller eps_0 (the paper: a tenfold change of eps_0 changes "
+           "the additional drag by 5 %).", "",
+           "| eps_0 from | to | pairs | mean change of C_d (s.e.) | relative change of C_d - 1 (s.e.) |",
+           "|---|---|---|---|---|"]
+    for low, high in ((a, b) for i, a in enumerate(gaps) for b in gaps[i + 1:]):
+        seeds = sorted(set(by_gap[low]) & set(by_gap[high]))
+        diff = np.array([by_gap[high][k] - by_gap[low][k] for k in seeds])
+        base = np.array([by_gap[low][k] - 1.0 for k in seeds])
+        se = diff.std(ddof=1) / math.sqrt(len(diff)) if len(diff) > 1 else math.nan
+        relative = diff.mean() / base.mean() if len(diff) else math.nan
+        md.append(f"| {low:g} | {high:g} | {len(diff)} | {fmt(diff.mean(), se, 3) if len(diff) else '-'} | "
+                  f"{fmt(relative, se / base.mean(), 2) if len(diff) > 1 else '-'} |")
+        csv_rows.append([low, high, len(diff), diff.mean() if len(diff) else math.nan, se, relative,
+                         se / base.mean() if len(diff) > 1 else math.nan])
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    seeds = sorted(set().union(*(set(by_gap[g]) for g in gaps))) if gaps else []
+    for k in seeds:
+        mine = [g for g in gaps if k in by_gap[g]]
+        ax.plot(mine, [by_gap[g][k] for g in mine], "-", color="0.7", lw=0.8)
+    means = [np.mean(list(by_gap[g].values())) for g in gaps]
+    ses = [np.std(list(by_gap[g].values()), ddof=1) / math.sqrt(len(by_gap[g])) if len(by_gap[g]) > 1 else 0.0
+           for g in gaps]
+    errorbar(ax, gaps, means, ses, color="tab:blue", label="mean (standard error); grey: each seed")
+    ax.set_xscale("log")
+    ax.set_xlabel("eps$_0$ (fibre radii)")
+    ax.set_ylabel("C$_d$")
+    ax.set_title("eps$_0$ sensitivity, monolayer nL$^2$ = 2, σ = 0.4 L" + suffix(args, rows), fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return md, ["eps0_from", "eps0_to", "pairs", "mean_change_cd", "mean_change_cd_se", "relative_change_cd_minus_1",
+                "relative_change_cd_minus_1_se"], csv_rows, fig
+
+
 def mono_small(args, run, rows):
     """The small-sphere limit (7.5): C_d - 1 against log(L / sigma), free and pinned fibres."""
     plt = pyplot()
@@ -1096,6 +1168,7 @@ FIGURES = {
     "fig19": (fig19_uses, lambda a, r, rows: monolayer_figure(
         a, r, rows, "sigma", "fig19", "Fig. 19: monolayer C_d against sigma (nL^2 = 2, r = 20)")),
     "mono_small": (mono_small_uses, mono_small),
+    "eps0": (eps0_uses, eps0),
 }
 
 

@@ -43,11 +43,13 @@ def _toml_value(value) -> str:
 
 
 def sweep_text(*, base: str, realizations: int, seed: int, output: str, fixed: dict, grid: dict,
-               comment: str = "") -> str:
-    """The text of a sweep file (see README, Sweeps)."""
+               comment: str = "", paired: bool = False) -> str:
+    """The text of a sweep file (see README, Sweeps); ``paired``: the same seeds at every point."""
     lines = [f"# {line}" for line in comment.splitlines()] if comment else []
     lines += ["[sweep]", f"base = {_toml_value(base)}", f"realizations = {realizations}",
-              f"seed = {seed}", f"output = {_toml_value(output)}", "", "[sweep.set]"]
+              f"seed = {seed}", f"output = {_toml_value(output)}"]
+    lines += ["paired = true"] if paired else []
+    lines += ["", "[sweep.set]"]
     lines += [f"{_toml_value(k)} = {_toml_value(v)}" for k, v in fixed.items()]
     if grid:
         lines += ["", "[grid]"]

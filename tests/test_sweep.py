@@ -83,6 +83,26 @@ def test_seeds_are_reproducible_distinct_and_independent_of_the_rest_of_the_file
     assert [j.values for j in first.jobs] == [(0.5,), (0.5,), (1.0,), (1.0,)]
 
 
+def test_a_paired_sweep_gives_every_point_the_same_seeds_and_the_same_placements(tmp_path):
+    text = SWEEP.replace("workers = 2", "workers = 2\npaired = true").replace(
+        '"fibres.concentration" = [0.5, 1.0]', '"numerics.max_step" = [0.02, 0.01]')
+    sweep = load_sweep(_sweep_file(tmp_path, "paired", text))
+    assert sweep.paired
+    seeds = {(j.point, j.realization): j.seed for j in sweep.jobs}
+    assert seeds == {(p, r): derive_seed(11, 0, r) for p in (0, 1) for r in (0, 1)}
+    assert seeds[0, 0] != seeds[0, 1]
+    assert len({j.name for j in sweep.jobs}) == 4          # the results still differ by point
+    from tfibre.scene import scene_from_dict
+    from tfibre.state import initial_state
+    for r in (0, 1):
+        first, second = (initial_state(scene_from_dict(j.scene))[1] for j in sweep.jobs if j.realization == r)
+        assert np.array_equal(first.centres, second.centres) and len(first.centres) > 0
+    run_sweep(sweep, progress=False, max_jobs=2, workers=1)       # a sweep stopped after two: one whole pair
+    assert {(j.point, j.realization) for j in sweep.jobs if os.path.exists(sweep.result_path(j))} == {(0, 0), (1, 0)}
+    unpaired = load_sweep(_sweep_file(tmp_path, "unpaired", text.replace("paired = true", "paired = false")))
+    assert [j.seed for j in unpaired.jobs] == [derive_seed(11, j.point, j.realization) for j in unpaired.jobs]
+
+
 # ---------------------------------------------------------------- local run, tables
 
 def test_local_sweep_writes_one_row_per_realization_and_one_per_point(reference):
@@ -192,6 +212,7 @@ BAD_SWEEPS = [
     (GOOD.replace('"default"', '"no-such-scene"'), "sweep.base"),
     (GOOD + "workers = 0\n", "sweep.workers"),
     (GOOD + "record = 1\n", "sweep.record"),
+    (GOOD + 'paired = "yes"\n', "sweep.paired"),
     (GOOD + "colour = 1\n", "sweep.colour"),
     (GOOD + "[extra]\n", "[extra]"),
     (GOOD + '[sweep.set]\n"fibres.colour" = 1\n', "fibres.colour"),

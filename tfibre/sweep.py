@@ -9,6 +9,7 @@ A sweep file (TOML)::
     output = "sweep-out"      # folder (relative to this file unless absolute)
     record = false            # also write one .rrd per realization
     workers = 4               # local worker processes (default: os.cpu_count())
+    paired = false            # true: realization r has the same seed at every grid point
 
     [sweep.set]               # fixed overrides of the base scene
     "column.height" = 32
@@ -20,7 +21,13 @@ A sweep file (TOML)::
 Seeds: realization r of grid point p gets ``scene.seed = derive_seed(seed, p, r)``,
 the first 64-bit word of ``numpy.random.SeedSequence(seed, spawn_key=(p, r))``
 shifted right by one bit (an integer in [0, 2**63)). They depend only on the
-sweep file, never on the order or the machine the realizations run on.
+sweep file, never on the order or the machine the realizations run on. With
+``paired = true`` realization r of every point takes point 0's seed,
+``derive_seed(seed, 0, r)``: the points start from the same random
+configurations wherever the grid keys do not enter the placement (a
+lubrication gap, a step size), so their differences can be taken
+realization by realization (common random numbers); they then run realization
+by realization (r = 0 at every point first), so a stopped sweep leaves whole sets.
 
 One job is one realization, ``Simulation(scene).run()`` in a worker process
 (a local process pool, or the workers of a dask.distributed cluster). The
@@ -66,7 +73,7 @@ __all__ = ["SweepError", "Job", "Sweep", "SweepReport", "derive_seed", "load_swe
            "run_realization", "run_sweep", "write_tables", "EVENT_KINDS"]
 
 LEVEL = 0.9                 # confidence level of every interval in the tables
-SWEEP_KEYS = ("base", "realizations", "seed", "output", "record", "workers", "set")
+SWEEP_KEYS = ("base", "realizations", "seed", "output", "record", "workers", "paired", "set")
 RESERVED = {
     "scene.seed": "it is derived per realization from sweep.seed",
     "output.recording": "the sweep writes recordings itself (use sweep.record)",
@@ -120,6 +127,7 @@ class Sweep:
     output: str               # absolute folder
     record: bool
     workers: int
+    paired: bool              # every point's realization r has the same seed (point 0's)
     fixed: dict               # "section.key" -> value
     grid: dict                # "section.key" -> list of values
     points: tuple             # per point: tuple of grid values
@@ -287,6 +295,9 @@ def load_sweep(path: str) -> Sweep:
     record = table.get("record", False)
     if not isinstance(record, bool):
         raise SweepError(f"{path}: sweep.record = {_show(record)}: wrong type (valid: true or false)")
+    paired = table.get("paired", False)
+    if not isinstance(paired, bool):
+        raise SweepError(f"{path}: sweep.paired = {_show(paired)}: wrong type (valid: true or false)")
 
     fixed_table = table.get("set", {})
     if not isinstance(fixed_table, dict):
@@ -335,11 +346,11 @@ def load_sweep(path: str) -> Sweep:
         points.append(values)
         for realization in range(realizations):
             scene = json.loads(json.dumps(resolved))
-            scene["scene"]["seed"] = derive_seed(seed, index, realization)
+            scene["scene"]["seed"] = derive_seed(seed, 0 if paired else index, realization)
             jobs.append(Job(index, realization, scene["scene"]["seed"], values, scene,
                             scene_digest(scene)))
     return Sweep(path=path, base=base, realizations=realizations, seed=seed, output=output,
-                 record=record, workers=workers, fixed=fixed, grid=grid,
+                 record=record, workers=workers, paired=paired, fixed=fixed, grid=grid,
                  points=tuple(tuple(p) for p in points), jobs=tuple(jobs))
 
 
@@ -578,6 +589,8 @@ def run_sweep(sweep: Sweep, *, scheduler: str | None = None, workers: int | None
     A job that raises is reported in ``failures`` and left missing, so a rerun retries it.
     """
     todo = [job for job in sweep.jobs if _read_result(sweep, job) is None]
+    if sweep.paired:     # realization by realization, so that a stopped sweep leaves whole pairs
+        todo.sort(key=lambda job: (job.realization, job.point))
     report = SweepReport(total=len(sweep.jobs), skipped=len(sweep.jobs) - len(todo), sweep=sweep)
     if select is not None:
         todo = [job for job in todo if select(job)]
