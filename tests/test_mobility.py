@@ -170,12 +170,13 @@ def test_sparse_contact_system_is_the_dense_one(contacts, fibres):
     np.testing.assert_allclose(sparse_system.mobility_jt @ force, slow @ force, rtol=0, atol=1e-14 * np.abs(slow).max())
 
 
-@pytest.mark.parametrize("contacts, fibres", [(1, 1), (4, 3), (40, 30), (250, 220), (300, 40), (200, 3)])
+@pytest.mark.parametrize("contacts, fibres", [(1, 1), (4, 3), (40, 30), (250, 220), (300, 40), (200, 3), (400, 2)])
 def test_contact_blocks_are_the_sparse_route_bit_for_bit(contacts, fibres):
     """constraints.ContactBlocks (the large-system route without scipy.sparse): J, M J^T,
     J v, M J^T f and J M J^T equal the CSR route's bit for bit (signs of zeros too; a normal
-    with a zero component gives -0 entries), on systems from one contact to 300, with few
-    bodies (many contacts on each: long sums) and many."""
+    with a zero component gives -0 entries), on systems from one contact to 400, with few
+    bodies (many contacts on each: long sums; of 400 on the sphere and two fibres about 130
+    are on the sphere, its block summed apart) and many."""
     from tfibre.constraints import ContactBlocks, jacobian
 
     rng, operator, state, bodies, pairs, normal, lam = _random_contacts(contacts, fibres, distinct=True)

@@ -492,7 +492,7 @@ class MobilityBlocks:
         J, order = self.jacobian, self.by_body
         products = geo.take_rows(self.w, order) * np.asarray(force, np.float64)[J.contact[order]][:, None]
         out = np.zeros(self.shape[0])
-        sphere = int(self.counts[0]) if len(self.body_start) and self.body_start[0] == 0 else 0
+        sphere = self._sphere_incidences()
         if sphere:                      # the sphere's many contacts: its 3 rows summed down the column
             out[0:3] = np.cumsum(np.vstack([np.zeros((1, 3)), products[:sphere, 0:3]]), axis=0)[-1]
         fibres = slice(1 if sphere else 0, None)
@@ -503,14 +503,32 @@ class MobilityBlocks:
         out[self.body_start[fibres][:, None] + np.arange(6)] = sums
         return out
 
+    def _sphere_incidences(self) -> int:
+        """How many incidences are on the sphere (the first ones in by_body order)."""
+        return int(self.counts[0]) if len(self.body_start) and self.body_start[0] == 0 else 0
+
     def delassus(self) -> np.ndarray:
-        """J M J^T (K, K): each entry over the blocks its two contacts share, in J's column order."""
+        """J M J^T (K, K): each entry over the blocks its two contacts share, in J's column order.
+
+        The sphere's block comes first in that order (its columns 0-2; a contact's sphere
+        incidence is its first), so its K_s^2 entries are three outer products summed in
+        column order, onto zeros, as the pair-by-pair sum below forms them (whose gathers of
+        K_s^2 rows were most of a large sphere's step); the fibres' blocks are added after."""
         J, order = self.jacobian, self.by_body
-        size = self.counts[self.body_of]                              # (E,) incidences on its body
-        one = np.repeat(order, size)                                  # every ordered pair on a body
-        local = np.arange(len(one)) - np.repeat(np.cumsum(size) - size, size)
-        other = order[np.repeat(self.first[self.body_of], size) + local]
         out = np.zeros((J.shape[0], J.shape[0]))
+        sphere = self._sphere_incidences()
+        if sphere:
+            mine = order[:sphere]
+            values, w = geo.take_rows(J.values, mine), geo.take_rows(self.w, mine)
+            block = np.zeros((sphere, sphere))
+            for column in range(3):
+                block = block + np.multiply.outer(values[:, column], w[:, column])
+            contacts = J.contact[mine]
+            out[contacts[:, None], contacts[None, :]] = block
+        size = self.counts[self.body_of[sphere:]]                     # incidences on each one's body
+        one = np.repeat(order[sphere:], size)                         # every ordered pair on a fibre
+        local = np.arange(len(one)) - np.repeat(np.cumsum(size) - size, size)
+        other = order[np.repeat(self.first[self.body_of[sphere:]], size) + local]
         products = geo.take_rows(J.values, one) * geo.take_rows(self.w, other)
         for second in (False, True):                                 # block by block, in column order
             mine = J.second[one] == second
