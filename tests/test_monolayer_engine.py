@@ -119,6 +119,51 @@ def test_the_plane_guard_stops_a_run_on_a_crossing_instead_of_going_on():
     Plane(0.0).check(model, _two_fibres(1e-9), np.array([1]), _BroadPhase())   # touching is not crossing
 
 
+def test_a_fibre_the_projection_alone_pushed_across_a_sides_corner_is_checked_from_where_it_was():
+    """Traced in a Fig. 19 realization (sigma = 0.4 L, seed 8526494947729600113, t = 36.11):
+    two fibres at rest, touched by the sphere at a step's end, are moved by the projection
+    only. Its first sweep pushed an end across the other's line just beyond that side's end
+    (a corner: no contact, contacts.PLANAR_TOUCH), its second back within the side on the
+    wrong side (no change of side in that sweep), and the step's check looked only at the
+    step's movers: the crossing went on unseen until it grew into a CrossingError. The check
+    now takes the projection's fibres, from where each was before the projection moved it."""
+    from tfibre.engine import _with_start_positions
+
+    model = Simulation(_scene("fibres.concentration=0", "column.width=4", "column.height=20")).model
+    model = type(model)(**{**model.__dict__, "fibre_count": 2})
+    e = np.array([0.0, 1.0, 0.0])
+    # a narrow-angled corner as traced: fibre 1 at 80 degrees to fibre 0, its lower end over
+    # 0's right end, 0's end 2.7e-8 L beyond 1's end (so never on 1's side)
+    up = np.array([-np.cos(np.radians(80.0)), 0.0, np.sin(np.radians(80.0))])
+    place = lambda x, z: np.array([x, 0.0, z]) + 0.5 * up       # fibre 1's centre for its lower end at (x, z)
+    state = State(0.0, np.array([5.0, 0.0, 5.0]), np.array([[0.0, 0.0, 0.0], place(0.5 - 7e-9, 2.6e-8)]),
+                  np.array([[1.0, 0.0, 0.0], up]), Contacts())
+    start = state.centres[[1]].copy(), state.directions[[1]].copy()
+    sweeps = [(0.5 + 1.8e-9, -1.5e-8), (0.5 - 6.9e-9, -1.1e-8)]     # where the end went, sweep by sweep
+    for x, z in sweeps:
+        before = state.centres[[1]].copy(), state.directions[[1]].copy()
+        state.centres[1] = place(x, z)
+        assert planar_crossed_by_projection(model, state, np.array([1]), *before, _BroadPhase(), e) == []
+    assert intersecting_pairs(state.centres[:, [0, 2]], state.directions[:, [0, 2]]).tolist() == [[0, 1]]
+    nothing = np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3))
+    assert Plane(0.0).check(model, state, nothing[0], _BroadPhase(), nothing[1:]) == []     # the miss
+    checked = _with_start_positions(nothing, (np.array([1]), *start))
+    (repair,) = Plane(0.0).check(model, state, checked[0], _BroadPhase(), checked[1:])
+    assert repair.pair == (1, 0) and repair.kind == END_SIDE and repair.sign == -1.0
+    np.testing.assert_allclose(repair.reference, [0.0, 0.0, 1.0], atol=1e-15)      # back to its side
+
+
+def test_start_positions_unite_sorted_and_the_earlier_position_wins():
+    from tfibre.engine import _with_start_positions
+
+    known = (np.array([2, 5]), np.array([[2.0] * 3, [5.0] * 3]), np.array([[0.2] * 3, [0.5] * 3]))
+    more = (np.array([1, 5, 7]), np.full((3, 3), -1.0), np.full((3, 3), -0.1))
+    fibres, centres, directions = _with_start_positions(known, more)
+    assert fibres.tolist() == [1, 2, 5, 7]
+    assert centres[:, 0].tolist() == [-1.0, 2.0, 5.0, -1.0] and directions[:, 0].tolist() == [-0.1, 0.2, 0.5, -0.1]
+    assert _with_start_positions(known, (np.array([5]), more[1][:1], more[2][:1])) is known
+
+
 def _grazing_case():
     """The sphere sliding along a fibre 2e-9 L below it and not closing: the gap stays tiny."""
     radius = 0.2

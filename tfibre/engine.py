@@ -109,6 +109,19 @@ class Trajectory:
                 np.asarray(self.cluster_sizes), np.asarray(self.touching))
 
 
+def _with_start_positions(known: tuple, more: tuple) -> tuple:
+    """(fibres, centres, directions) of two such sets (fibres sorted, with the positions each
+    had then) united, sorted; a fibre in both keeps its position in `known` (the earlier)."""
+    fibres, centres, directions = known
+    new = ~members(more[0], fibres)
+    if not np.any(new):
+        return known
+    every = np.concatenate([fibres, more[0][new]])
+    order = np.argsort(every, kind="stable")
+    return (every[order], np.concatenate([centres, more[1][new]])[order],
+            np.concatenate([directions, more[2][new]])[order])
+
+
 def _remakes_broken(events, before: np.ndarray, after_solve: np.ndarray, fibre_count: int) -> bool:
     """True if a contact the step makes is one the step's solve broke (in `before`, not in
     `after_solve`: contact pairs at the step's start and after its solve)."""
@@ -203,15 +216,19 @@ class Simulation:
         apply_events(model, state, events, self.counters)
         movers = self.confinement.projected(self.mobility.movers(state, state.contacts.sphere_cluster()),
                                             velocities.moving)
-        self._project(movers, self._hold(solve))
+        checked = (velocities.moving, *start)
+        projected = self._project(movers, self._hold(solve))
         refresh_held(state, self.confinement.plane_normal)
-        repairs = self.confinement.check(model, state, velocities.moving, self.broadphase, start)
+        if self.confinement.plane_normal is not None:    # the plane's check: the projection's fibres too
+            checked = _with_start_positions(checked, projected)
+        repairs = self.confinement.check(model, state, checked[0], self.broadphase, checked[1:])
         if repairs:                            # an end's drift across a side (the plane): back
             apply_events(model, state, ContactEvents(repairs), self.counters)
-            self._project(self.confinement.projected(self.mobility.movers(state, state.contacts.sphere_cluster()),
-                                                     velocities.moving), self._hold(solve))
+            projected = self._project(self.confinement.projected(
+                self.mobility.movers(state, state.contacts.sphere_cluster()), velocities.moving), self._hold(solve))
             refresh_held(state, self.confinement.plane_normal)
-            self.confinement.check(model, state, velocities.moving, self.broadphase, start, repair=False)
+            checked = _with_start_positions(checked, projected)
+            self.confinement.check(model, state, checked[0], self.broadphase, checked[1:], repair=False)
         if lubrication is not None:
             lubrication.after_step(model, state, solve, dt)
         made, broken = (contact_changes(before, state.contacts.pairs, model.fibre_count)
@@ -251,29 +268,34 @@ class Simulation:
         (Free3D.project); else None."""
         return None if solve.sliding is None else self._sliding[0]
 
-    def _project(self, movers, hold=None) -> None:
+    def _project(self, movers, hold=None) -> tuple:
         """The confinement's drift projection; a body it pushes onto or through another that it
         did not hold (the sphere onto a fibre, a fibre through a fibre) makes a contact there,
         and the projection is repeated with it (up to numerics.projection_sweeps times).
-        `hold`: contacts brought back to the gap tolerance from either side (friction)."""
+        `hold`: contacts brought back to the gap tolerance from either side (friction).
+        Returns (fibres, centres, directions): the fibres it moved (sorted) and where each was
+        before it first moved them."""
         model, state, numerics = self.model, self.state, self.scene.numerics
+        first = (np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
         for _ in range(numerics.projection_sweeps):
             centres, directions = state.centres[movers], state.directions[movers]
             shift, moved = self.confinement.project(model, state, self.mobility.projection, movers, numerics, hold)
             self.max_projection = max(self.max_projection, shift)
             if shift == 0.0:
-                return
+                return first
             made = touched_by_projection(model, state, self.broadphase, numerics)   # the sphere
             moved = moved[moved != SPHERE]                        # or a fibre may have moved
             self.broadphase.moved(state.centres, moved)
             if moved.size:
                 slot = np.searchsorted(movers, moved)
+                first = _with_start_positions(first, (moved, centres[slot], directions[slot]))
                 made += self.confinement.crossed_by_projection(model, state, moved, centres[slot], directions[slot],
                                               self.broadphase)
             if not made:
-                return
+                return first
             apply_events(model, state, ContactEvents(made), self.counters)
             movers = self.mobility.movers(state, state.contacts.sphere_cluster())
+        return first
 
     def _midpoint_velocities(self, velocities, horizon: float):
         """The explicit midpoint rule: the velocities of the configuration half a step on.
