@@ -1013,6 +1013,14 @@ def _standard_error(x) -> float:
     return x["cd1_ci"] / stats.t.ppf(0.95, n - 1) if n > 1 and math.isfinite(x["cd1_ci"]) else math.nan
 
 
+def _mean_and_error(values) -> tuple[float, float]:
+    """Mean and standard error of the mean of `values` (nan where there are fewer than 2)."""
+    values = np.asarray(list(values), np.float64)
+    if values.size == 0:
+        return math.nan, math.nan
+    return float(values.mean()), (float(values.std(ddof=1) / math.sqrt(values.size)) if values.size > 1 else math.nan)
+
+
 MONOLAYER_NOTE = ("Monolayer (section 7), no long-range hydrodynamics, lubrication between nearly aligned fibres "
                   "(physics.lubrication_gap = auto, eps_0 = 2). Means over the completed realizations with "
                   "standard errors (the paper's bars) and 90 % Student-t intervals.")
@@ -1074,10 +1082,8 @@ def eps0(args, run, rows):
     md += ["| eps_0 | completed | C_d (standard error) | C_d - 1 |", "|---|---|---|---|"]
     csv_rows = []
     for gap in gaps:
-        cds = np.array(list(by_gap[gap].values()))
-        se = cds.std(ddof=1) / math.sqrt(len(cds)) if len(cds) > 1 else math.nan
-        md.append(f"| {gap:g} | {len(cds)} | {fmt(cds.mean(), se, 3) if len(cds) else '-'} | "
-                  f"{cds.mean() - 1 if len(cds) else math.nan:.3f} |")
+        mean, se = _mean_and_error(by_gap[gap].values())
+        md.append(f"| {gap:g} | {len(by_gap[gap])} | {fmt(mean, se, 3) if by_gap[gap] else '-'} | {mean - 1:.3f} |")
     md += ["", "Paired changes (realizations completed at both eps_0; the same seed, so the same initial "
            "configuration): the mean difference of C_d with its standard error, and that difference as a "
            "fraction of the mean C_d - 1 at the smaller eps_0 (the paper: a tenfold change of eps_0 changes "
@@ -1086,23 +1092,19 @@ def eps0(args, run, rows):
            "|---|---|---|---|---|"]
     for low, high in ((a, b) for i, a in enumerate(gaps) for b in gaps[i + 1:]):
         seeds = sorted(set(by_gap[low]) & set(by_gap[high]))
-        diff = np.array([by_gap[high][k] - by_gap[low][k] for k in seeds])
-        base = np.array([by_gap[low][k] - 1.0 for k in seeds])
-        se = diff.std(ddof=1) / math.sqrt(len(diff)) if len(diff) > 1 else math.nan
-        relative = diff.mean() / base.mean() if len(diff) else math.nan
-        md.append(f"| {low:g} | {high:g} | {len(diff)} | {fmt(diff.mean(), se, 3) if len(diff) else '-'} | "
-                  f"{fmt(relative, se / base.mean(), 2) if len(diff) > 1 else '-'} |")
-        csv_rows.append([low, high, len(diff), diff.mean() if len(diff) else math.nan, se, relative,
-                         se / base.mean() if len(diff) > 1 else math.nan])
+        change, se = _mean_and_error(by_gap[high][k] - by_gap[low][k] for k in seeds)
+        base, _ = _mean_and_error(by_gap[low][k] - 1.0 for k in seeds)
+        relative = change / base
+        md.append(f"| {low:g} | {high:g} | {len(seeds)} | {fmt(change, se, 3) if seeds else '-'} | "
+                  f"{fmt(relative, se / base, 2) if len(seeds) > 1 else '-'} |")
+        csv_rows.append([low, high, len(seeds), change, se, relative, se / base])
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
     seeds = sorted(set().union(*(set(by_gap[g]) for g in gaps))) if gaps else []
     for k in seeds:
         mine = [g for g in gaps if k in by_gap[g]]
         ax.plot(mine, [by_gap[g][k] for g in mine], "-", color="0.7", lw=0.8)
-    means = [np.mean(list(by_gap[g].values())) for g in gaps]
-    ses = [np.std(list(by_gap[g].values()), ddof=1) / math.sqrt(len(by_gap[g])) if len(by_gap[g]) > 1 else 0.0
-           for g in gaps]
-    errorbar(ax, gaps, means, ses, color="tab:blue", label="mean (standard error); grey: each seed")
+    means, ses = zip(*(_mean_and_error(by_gap[g].values()) for g in gaps)) if gaps else ((), ())
+    errorbar(ax, gaps, means, np.array(ses), color="tab:blue", label="mean (standard error); grey: each seed")
     ax.set_xscale("log")
     ax.set_xlabel("eps$_0$ (fibre radii)")
     ax.set_ylabel("C$_d$")
