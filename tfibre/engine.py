@@ -273,8 +273,8 @@ class Simulation:
         did not hold (the sphere onto a fibre, a fibre through a fibre) makes a contact there,
         and the projection is repeated with it (up to numerics.projection_sweeps times).
         `hold`: contacts brought back to the gap tolerance from either side (friction).
-        Returns (fibres, centres, directions): the fibres it moved (sorted) and where each was
-        before it first moved them."""
+        Returns (fibres, centres, directions): in a plane the fibres it moved (sorted) and where
+        each was before it first moved them (for the plane's crossing check); in 3-D none."""
         model, state, numerics = self.model, self.state, self.scene.numerics
         first = (np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
         for _ in range(numerics.projection_sweeps):
@@ -288,7 +288,8 @@ class Simulation:
             self.broadphase.moved(state.centres, moved)
             if moved.size:
                 slot = np.searchsorted(movers, moved)
-                first = _with_start_positions(first, (moved, centres[slot], directions[slot]))
+                if self.confinement.plane_normal is not None:     # only the plane's check reads them
+                    first = _with_start_positions(first, (moved, centres[slot], directions[slot]))
                 made += self.confinement.crossed_by_projection(model, state, moved, centres[slot], directions[slot],
                                               self.broadphase)
             if not made:
