@@ -1,7 +1,7 @@
 """The paper's figures: tables (markdown + CSV) and PNG plots (fig3, fig5, fig13_hi with and without hydrodynamics, the rest without).
 
     python demos/figures.py fig3|fig5|fig6|fig9|fig10|fig11|fig13|fig13_hi|fig14|fig18|fig19|eps0|mono_small|all [--quick] [--realizations N] [--max-sigma S]
-                            [--max-concentration C]
+                            [--min-concentration C] [--max-concentration C]
                             [--workers N] [--scheduler tcp://host:8786] [--out demos/results]
 
 fig3   the entrance transient: the sphere's mean speed over the first 16 L at nL^3 = 1.2, with and
@@ -459,18 +459,20 @@ class Run:
 
 
 def prepare(uses: list, quick: bool, realizations: int | None, max_sigma: float | None = None,
-            max_concentration: float | None = None) -> Run:
+            max_concentration: float | None = None, min_concentration: float | None = None) -> Run:
     run = Run(list(uses), [])
+    low = -math.inf if min_concentration is None else min_concentration
+    high = math.inf if max_concentration is None else max_concentration
     for use in uses:
         use.group.write()      # every sweep file of the figure, so each can be run alone
     for use in uses:
         keep = use.keep_quick if quick else (use.keep_full or (lambda v: True))
         if keep is None:
             continue
-        if max_concentration is not None:
-            dense = [c for c in use.group.grid.get("fibres.concentration", []) if c > max_concentration]
-            run.skipped_concentrations += dense
-            keep = (lambda k: lambda v: k(v) and v.get("fibres.concentration", 0.0) <= max_concentration)(keep)
+        if max_concentration is not None or min_concentration is not None:
+            outside = [c for c in use.group.grid.get("fibres.concentration", []) if not low <= c <= high]
+            run.skipped_concentrations += outside
+            keep = (lambda k: lambda v: k(v) and low <= v.get("fibres.concentration", 0.0) <= high)(keep)
         if max_sigma is not None and use.group.fixed["sphere.diameter"] > max_sigma:
             run.skipped.append(use.group.fixed["sphere.diameter"])
             continue
@@ -558,12 +560,14 @@ def header(title: str, args, run: Run, rows: list, estimate: tuple, name: str, n
     else:
         if run.skipped:
             command += f" --max-sigma {args.max_sigma:g}"
+        bounds = "".join(f" --{flag}-concentration {value:g}" for flag, value in
+                         (("min", args.min_concentration), ("max", args.max_concentration)) if value is not None)
         if run.skipped_concentrations:
-            command += f" --max-concentration {args.max_concentration:g}"
+            command += bounds
         lines += [f"Full run (`{command}`): {done} realizations completed of {total}.", ""]
         if run.skipped_concentrations:
             left = ", ".join(f"{c:g}" for c in sorted(set(run.skipped_concentrations)))
-            lines += [f"**Not run here:** nL^3 = {left} (--max-concentration {args.max_concentration:g}); "
+            lines += [f"**Not run here:** concentration = {left} ({bounds.strip()}); "
                       "see the README for their cost.", ""]
         if run.skipped:
             left = ", ".join(f"{s:g}" for s in sorted(set(run.skipped)))
@@ -1184,6 +1188,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default=os.path.join(HERE, "results"), help="folder of the tables and plots")
     parser.add_argument("--max-sigma", type=float, help="leave out the points with sigma/L above this")
     parser.add_argument("--max-concentration", type=float, help="leave out the grid points with nL^3 above this")
+    parser.add_argument("--min-concentration", type=float, help="leave out the grid points with nL^3 below this")
     parser.add_argument("--groups", help="only these sweep groups of the figure (comma-separated sweep file names, "
                         "e.g. fig5-s1,fig8-vertical); the outputs are then named by --name")
     parser.add_argument("--name", help="base name of the outputs (default FIG or FIG-quick); needed with --groups, "
@@ -1207,7 +1212,8 @@ def main(argv=None) -> int:
                              f"(its groups: {', '.join(use.group.name for use in uses)})")
             uses = [use for use in uses if use.group.name in wanted]
         output = args.output = args.name or name + ("-quick" if args.quick else "")
-        run = prepare(uses, args.quick, args.realizations, args.max_sigma, args.max_concentration)
+        run = prepare(uses, args.quick, args.realizations, args.max_sigma, args.max_concentration,
+                      args.min_concentration)
         if not args.quiet:
             print(f"{name}: {sum(len(s.jobs) for s in run.sweeps)} realization(s) in {len(run.sweeps)} sweep(s)",
                   file=sys.stderr)
