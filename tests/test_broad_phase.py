@@ -407,3 +407,133 @@ def test_near_sphere_and_the_candidates_agree_with_the_grid_after_moves():
         expected = broad.grid.query(state.sphere_position[None], np.array([1.0 + 1e-9]), state.centres,
                                     np.ones(count, np.int32))[:, 1]
         np.testing.assert_array_equal(broad.near_sphere(state.centres, state.sphere_position, 1.0 + 1e-9), expected)
+
+
+def _moving_state(rng, count, movers, horizon_speed=1.0):
+    """A random dense state, `movers` fibres moving with random velocities and spins."""
+    from tfibre.state import Contacts, State, Velocities
+
+    centres = rng.uniform(LOWER, UPPER, (count, 3))
+    directions = rng.normal(size=(count, 3))
+    directions /= np.linalg.norm(directions, axis=1)[:, None]
+    state = State(0.0, np.array([4.0, 4.0, 4.0]), centres, directions, Contacts())
+    moving = np.sort(rng.choice(count, movers, replace=False)).astype(np.int64)
+    velocity = rng.normal(size=(movers, 3)) * horizon_speed
+    spin = np.cross(rng.normal(size=(movers, 3)), directions[moving]) * horizon_speed
+    velocity[:3] = 0.0                                       # some movers at rest
+    return state, Velocities(np.array([0.0, 0.0, -1.0]), moving, velocity, spin)
+
+
+def _prefilter_keeps(state, velocities, a, b, horizon):
+    """(P,) bool: the pairs (a, b) that fibre_crossing_times' prefilter keeps (its NumPy code)."""
+    from tfibre.contacts import _may_cross, _triple_coefficients
+
+    x, p = state.centres, state.directions
+    lo, hi = np.minimum(a, b), np.maximum(a, b)           # as find_events passes them
+    (vl, wl), (vh, wh) = velocities.of(lo), velocities.of(hi)
+    return _may_cross(_triple_coefficients(x[lo], vl, p[lo], wl, x[hi], vh, p[hi], wh), horizon)
+
+
+@pytest.mark.parametrize("seed,movers,horizon", [(0, 40, 0.01), (1, 200, 0.002), (2, 200, 0.05), (3, 1, 0.1)])
+def test_the_crossing_kernel_keeps_every_candidate_the_prefilter_keeps_in_candidate_order(seed, movers, horizon):
+    """BroadPhase.crossing_pairs: a subsequence of candidates()' fibre pairs (the same order)
+    that holds every pair the NumPy prefilter keeps, and culls the rest of most."""
+    from tfibre.broadphase import BroadPhase
+    from tfibre.contacts import lengths
+
+    rng = np.random.default_rng(seed)
+    state, velocities = _moving_state(rng, 6000, movers)
+    speeds = lengths(velocities.fibre)
+    broad = BroadPhase(state.centres, UPPER)
+    every = broad.candidates(state, 0.5, velocities.sphere, velocities.moving, speeds, horizon)
+    listed = list(zip(every.pair_a.tolist(), every.pair_b.tolist()))
+    keeps = _prefilter_keeps(state, velocities, every.pair_a, every.pair_b, horizon)
+    expected = [pair for pair, keep in zip(listed, keeps) if keep]
+    a, b = broad.crossing_pairs(state, velocities, speeds, horizon)
+    got = list(zip(a.tolist(), b.tolist()))
+    position = {pair: k for k, pair in enumerate(listed)}
+    assert all(pair in position for pair in got)                       # candidates only
+    assert [position[pair] for pair in got] == sorted(position[pair] for pair in got)   # in their order
+    assert set(expected) <= set(got)                                   # every pair the prefilter keeps
+    if len(listed) > 1000:
+        assert len(got) < 0.5 * len(listed)                             # and it does cull
+
+
+def test_the_crossing_kernel_keeps_pairs_exactly_at_the_prefilters_edge():
+    """Pairs whose horizon puts |c0| at 2 (|c1| h + |c2| h^2 + |c3| h^3) to the last bit (the
+    prefilter's decision at its edge, by bisection on h): every pair it keeps, the kernel keeps."""
+    from tfibre.broadphase import BroadPhase
+    from tfibre.contacts import lengths
+
+    rng = np.random.default_rng(11)
+    kept = 0
+    for trial in range(30):
+        state, velocities = _moving_state(rng, 2, 1 + trial % 2, horizon_speed=1.0)
+        state.centres[1] = state.centres[0] + rng.normal(size=3) * 0.2       # within L
+        velocities.fibre[:] = rng.normal(size=velocities.fibre.shape)
+        velocities._lookup.clear()
+        speeds = lengths(velocities.fibre)
+        a, b = np.array([0]), np.array([1])
+        low, high = 0.0, 10.0
+        if not _prefilter_keeps(state, velocities, a, b, high)[0]:
+            continue
+        for _ in range(200):                                      # the last h it culls, the first it keeps
+            middle = 0.5 * (low + high)
+            if middle in (low, high):
+                break
+            low, high = (low, middle) if _prefilter_keeps(state, velocities, a, b, middle)[0] else (middle, high)
+        broad = BroadPhase(state.centres, UPPER)
+        for horizon in (low, high):
+            every = broad.candidates(state, 0.5, velocities.sphere, velocities.moving, speeds, horizon)
+            if len(every.pair_a) == 0 or not _prefilter_keeps(state, velocities, every.pair_a, every.pair_b,
+                                                               horizon)[0]:
+                continue
+            found = broad.crossing_pairs(state, velocities, speeds, horizon)
+            assert len(found[0]) == 1
+            kept += 1
+    assert kept >= 10
+
+
+@pytest.mark.parametrize("seed,moved,bound", [(0, 30, 1e-3), (1, 300, 1e-2), (2, 5, 0.2)])
+def test_the_coplanar_kernel_keeps_every_neighbour_pair_within_the_bound(seed, moved, bound):
+    """BroadPhase.coplanar_neighbours: pairs of neighbours() (a != b) only, and every one whose
+    |(x_lo - x_hi).(p_lo ^ p_hi)| (events.crossed_by_projection's NumPy test) is at most bound."""
+    from tfibre.broadphase import BroadPhase
+    from tfibre.contacts import cross_product
+
+    rng = np.random.default_rng(seed)
+    state, _ = _moving_state(rng, 6000, 1)
+    fibres = np.sort(rng.choice(6000, moved, replace=False)).astype(np.int64)
+    broad = BroadPhase(state.centres, UPPER)
+    radius = 1.0 + 1e-9
+    a, b = broad.neighbours(state.centres, fibres, radius)
+    a, b = a[a != b], b[a != b]
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    x, p = state.centres, state.directions
+    triple = np.einsum("ij,ij->i", x[lo] - x[hi], cross_product(p[lo], p[hi]))
+    expected = set(zip(a[np.abs(triple) <= bound].tolist(), b[np.abs(triple) <= bound].tolist()))
+    got_a, got_b = broad.coplanar_neighbours(state, fibres, radius, bound)
+    got = list(zip(got_a.tolist(), got_b.tolist()))
+    assert len(set(got)) == len(got) and set(got) <= set(zip(a.tolist(), b.tolist()))
+    assert expected <= set(got)
+    assert len(got) < len(a)
+
+
+def test_dense_runs_are_the_same_bit_for_bit_whether_kernels_or_numpy_cull(monkeypatch):
+    """The culling kernels change the cost only: a dense run's steps, trajectory and final
+    fibres are identical with every step culled by the kernels and with none."""
+    from tfibre import broadphase
+    from tfibre.engine import Simulation
+    from tfibre.scene import load_scene
+
+    runs = {}
+    for mode in ("numpy", "kernel"):
+        monkeypatch.setattr(broadphase, "CULLING", mode)
+        simulation = Simulation(load_scene("paper-n12", ["numerics.max_events=400"]))
+        summary = simulation.run()
+        runs[mode] = (summary, simulation.trajectory.arrays()[1], simulation.state.centres.copy(),
+                      simulation.state.directions.copy())
+    (first, *arrays), (second, *others) = runs["numpy"], runs["kernel"]
+    assert first["steps"] == second["steps"] > 200 and first["status"] == second["status"] == "event_limit"
+    for one, other in zip(arrays, others):
+        np.testing.assert_array_equal(one, other)

@@ -338,6 +338,37 @@ def test_projection_pushes_a_penetrating_contact_back_to_the_gap_tolerance():
     np.testing.assert_array_equal(again.sphere_position, state.sphere_position)
 
 
+
+@pytest.mark.parametrize("cycle", [True, False])
+def test_projection_stops_on_three_fibres_jammed_at_one_point_in_a_cycle_of_sides(cycle, monkeypatch):
+    """Three coplanar fibres through one point, each pair in contact there: with the sides
+    in a cycle (0 above 1, 1 above 2, 2 above 0) the three gaps sum to zero under any small
+    move, so no sweep can open them all: the second sweep finds the first moved none of them,
+    and the projection stops there, counted as locked (it used to solve the same system
+    numerics.projection_sweeps times). With the sides in order (0 > 1 > 2) one sweep opens
+    all three and nothing is counted."""
+    import tfibre.confinement as confinement_module
+
+    angles = np.radians([0.0, 60.0, 120.0])
+    directions = np.column_stack([np.cos(angles), np.sin(angles), np.zeros(3)])
+    scene, model, state = _world([[5.0, 5.0, 5.0]] * 3, directions)
+    state.contacts.add([(0, 1), (1, 2), (0, 2)], [1.0, 1.0, -1.0 if cycle else 1.0], SIDE_SIDE)
+    solves = []
+    original = confinement_module.solve_lcp
+    monkeypatch.setattr(confinement_module, "solve_lcp", lambda *a, **k: solves.append(1) or original(*a, **k))
+    confinement = Free3D()
+    shift, moved = confinement.project(model, state, IsolatedBodies(20, SIGMA, 3), np.array([0, 1, 2]),
+                                       scene.numerics)
+    gap = contact_geometry(model, state, np.arange(3))[0]
+    eps = scene.numerics.gap_tolerance
+    if cycle:
+        assert confinement.locked_projections == 1 and len(solves) == 1
+        assert abs(float(np.sum(gap))) < 1e-3 * eps         # the gaps still sum to zero: none can open
+        assert np.min(gap) < 0.5 * eps
+    else:
+        assert confinement.locked_projections == 0 and len(solves) == 1
+        assert np.all(gap >= 0.5 * eps) and moved.tolist() == [0, 1, 2]
+
 def test_jacobian_by_type_equals_the_shared_normal_point_rows(monkeypatch):
     rng = np.random.default_rng(40)
     pairs = np.array([[SPHERE, 0], [0, 1], [2, 1], [1, 3]])

@@ -25,7 +25,7 @@ from .scene import Scene, SceneError, load_scene
 
 # ---------------------------------------------------------------- summaries
 
-_ADDED_LATER = {"lcp_pivots": None}   # summary keys newer than tfibre 0.1.0's first recordings
+_ADDED_LATER = {"lcp_pivots": None, "locked_projections": None}   # summary keys newer than tfibre 0.1.0's first recordings
 _OPTIONAL_SECTIONS = ("friction", "hydrodynamics", "monolayer")   # keys a summary has only when its scene has that physics
 
 
@@ -72,6 +72,7 @@ class Summary:
     max_sphere_rise: float
     grid_rebins: int
     lcp_pivots: int | None       # None in summaries written before it was counted
+    locked_projections: int | None   # drift projections ended on jammed contacts (None: before 0.1.x counted them)
     path_samples: np.ndarray
     speed_profile: dict
     friction: dict | None = None
@@ -96,7 +97,7 @@ class Summary:
 
     def to_dict(self) -> dict:
         """The summary JSON (the same dict, key for key, that `tfibre run` writes; a summary
-        read from an older file gains lcp_pivots = None)."""
+        read from an older file gains lcp_pivots = None and locked_projections = None)."""
         out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         out["path_samples"] = self.path_samples.tolist()
         for key in _OPTIONAL_SECTIONS:

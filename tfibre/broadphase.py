@@ -40,6 +40,8 @@ NUMPY_GRID_FIBRES = 4096   # other "auto" queries whose cells hold at most this 
 LIST_SKIN = 0.25           # [L] the candidate queries' neighbour lists reach this much beyond the query radius
 LIST_ROUNDING = 1e-9       # [L] added to the lists' reuse bound for the rounding of the distances it sums
 RECENT_LIMIT = 4096        # fibres reported as moved after which the neighbour lists start again
+CULL_PAIRS = 4000          # "auto" culling: the kernels where a step's fibres have more neighbours than this
+CULLING = "auto"           # "auto", "kernel" or "numpy" (tests set it): who culls a step's fibre pairs
 
 
 @dataclass
@@ -342,12 +344,13 @@ class BroadPhase:
         return Grid.build(centres, lower, upper, cell_size=CELL_SIZE, skin=SKIN)
 
     def candidates(self, state, sphere_diameter: float, sphere_velocity: np.ndarray,
-                   moving: np.ndarray, speeds: np.ndarray, horizon: float) -> Candidates:
+                   moving: np.ndarray, speeds: np.ndarray, horizon: float, fibre_pairs: bool = True) -> Candidates:
         """Candidate pairs for a step of `horizon` with the sphere at `sphere_velocity` and
         fibres `moving` (sorted) at translational `speeds` (m,); the others static.
 
         Sphere candidates: static ones in grid order, then moving ones; fibre pairs:
-        moving-static by (moving fibre, partner), then moving-moving (a < b) likewise."""
+        moving-static by (moving fibre, partner), then moving-moving (a < b) likewise
+        (`fibre_pairs` False: none; crossing_pairs gives those that may cross)."""
         n = self.fibre_count
         static = self._static
         static[self._was_moving] = 1
@@ -355,9 +358,10 @@ class BroadPhase:
         self._was_moving = moving
         centre, centres = state.sphere_position, state.centres
         reach = 0.5 * sphere_diameter + HALF_LENGTH + np.linalg.norm(sphere_velocity) * horizon
-        points = np.vstack([centre[None], centres[moving]])
-        radii = np.concatenate([[reach], 2 * HALF_LENGTH + speeds * horizon])
-        found = (self.lists.query(self.grid, np.concatenate([[n], moving]), points, radii, centres, static)
+        queried = moving if fibre_pairs else moving[:0]
+        points = np.vstack([centre[None], centres[queried]])
+        radii = np.concatenate([[reach], 2 * HALF_LENGTH + speeds[:len(queried)] * horizon])
+        found = (self.lists.query(self.grid, np.concatenate([[n], queried]), points, radii, centres, static)
                  if n else np.zeros((0, 2), np.int32))
 
         sphere_fibres = found[found[:, 0] == 0, 1].astype(np.int64)
@@ -367,6 +371,9 @@ class BroadPhase:
             sphere_fibres = np.concatenate([sphere_fibres, moving[near]])
 
         pair_a = pair_b = np.zeros(0, np.int64)
+        if not fibre_pairs:
+            self._step = None          # no pairs kept: neighbours() queries the lists
+            return Candidates(sphere_fibres, pair_a, pair_b)
         if len(moving):
             with_static = found[found[:, 0] > 0]
             pair_a = moving[with_static[:, 0] - 1]
@@ -376,6 +383,89 @@ class BroadPhase:
             pair_a, pair_b = np.concatenate([pair_a, a]), np.concatenate([pair_b, b])
         self._step = StepPairs(moving, speeds, horizon, pair_a, pair_b)
         return Candidates(sphere_fibres, pair_a, pair_b)
+
+    def culls(self, fibres: int) -> bool:
+        """True where the culling kernels take a step's fibre pairs (crossing_pairs,
+        coplanar_neighbours): `fibres` fibres whose centres have more than CULL_PAIRS
+        neighbours within L between them at the column's mean density (or CULLING says so).
+        Either way the same pairs are tested: this changes only the cost."""
+        if CULLING != "auto":
+            return CULLING == "kernel"
+        density = self.fibre_count / max(float(np.prod(self.column_size)), 1e-300)
+        return fibres * density * (4.0 / 3.0 * np.pi) > CULL_PAIRS
+
+    def _launch(self, kernel, arguments, capacity: int) -> np.ndarray:
+        """A culling kernel's (P, 2) int64 pairs, the output grown until it holds them all."""
+        from . import kernels   # imported lazily: importing tfibre never loads Taichi
+        kernels.ensure_taichi()
+        grid = self.grid
+        while True:
+            pairs = np.zeros((capacity, 2), np.int32)
+            count = np.zeros(1, np.int32)
+            kernel(*arguments, grid.cell_start, grid.cell_fibres, grid.origin, grid.shape.astype(np.int32),
+                   grid.cell_size, grid.skin, pairs, count)
+            if int(count[0]) <= capacity:
+                return pairs[:int(count[0])].astype(np.int64)
+            capacity = int(count[0])
+
+    def crossing_pairs(self, state, velocities, speeds: np.ndarray, horizon: float) -> tuple[np.ndarray, np.ndarray]:
+        """(pair_a, pair_b): the fibre pairs of candidates() (in its order) that may cross in
+        the step, for one Taichi kernel in place of the neighbour lists, the pairs' gathers
+        and the prefilter's cubic coefficients (the cost of a dense step: nL^3 = 120, 55,000
+        candidates of which 76 pass the prefilter).
+
+        kernels.side_side_may_cross culls with every bound widened, so it keeps every pair the
+        prefilter (contacts.fibre_crossing_times) keeps; of those, the ones candidates() holds
+        are chosen here by its own exact tests, computed alike (moving-static: the squared
+        distance against (L + |v_a| h)^2; moving-moving: the distance against
+        L + (|v_a| + |v_b|) h), so the crossing search sees the same pairs in the same order,
+        less some it answers inf: the same events, bit for bit."""
+        from . import kernels
+        moving = velocities.moving
+        if len(moving) == 0:
+            empty = np.zeros(0, np.int64)
+            return empty, empty
+        slot = np.full(self.fibre_count, -1, np.int32)
+        slot[moving] = np.arange(len(moving), dtype=np.int32)
+        centres = np.ascontiguousarray(state.centres, np.float64)
+        arguments = (np.ascontiguousarray(moving, np.int32), slot, np.ascontiguousarray(velocities.fibre, np.float64),
+                     np.ascontiguousarray(velocities.spin, np.float64), np.ascontiguousarray(speeds, np.float64),
+                     float(np.max(speeds)), float(horizon), centres,
+                     np.ascontiguousarray(state.directions, np.float64))
+        found = self._launch(kernels.side_side_may_cross, arguments, max(256, 4 * len(moving)))
+        a, b = found[:, 0], found[:, 1]
+        row_a, row_b = slot[a].astype(np.int64), slot[b].astype(np.int64)
+        static = row_b < 0
+        offset = take_rows(centres, b) - take_rows(centres, a)
+        squared = offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1] + offset[:, 2] * offset[:, 2]
+        radius = (2 * HALF_LENGTH + speeds * horizon).take(row_a)
+        near_static = static & (squared <= radius * radius)
+        distance = lengths(take_rows(centres, a) - take_rows(centres, b))
+        close = ~static & (distance <= 2 * HALF_LENGTH + (speeds.take(row_a) + speeds.take(np.maximum(row_b, 0)))
+                           * horizon)
+        order = []
+        for keep in (near_static, close):          # candidates() order: static partners, then moving
+            rows = np.flatnonzero(keep)
+            order.append(rows[np.argsort(a[rows] * max(self.fibre_count, 1) + b[rows], kind="stable")])
+        rows = np.concatenate(order)
+        return a[rows], b[rows]
+
+    def coplanar_neighbours(self, state, fibres: np.ndarray, radius: float, bound: float) -> tuple[np.ndarray, np.ndarray]:
+        """(a, b): the pairs of neighbours(centres, fibres, radius) with a != b whose triple
+        product |(x_a - x_b).(p_a ^ p_b)| may be at most `bound`, by one Taichi kernel
+        (kernels.projection_may_cross, every bound widened) and the neighbours' own exact
+        distance test; a superset of those the caller's exact test keeps (in another order)."""
+        from . import kernels
+        fibres = np.asarray(fibres, np.int64)
+        centres = np.ascontiguousarray(state.centres, np.float64)
+        arguments = (np.ascontiguousarray(fibres, np.int32), float(bound), float(radius), centres,
+                     np.ascontiguousarray(state.directions, np.float64))
+        found = self._launch(kernels.projection_may_cross, arguments, max(256, 4 * len(fibres)))
+        a, b = found[:, 0], found[:, 1]
+        offset = take_rows(centres, b) - take_rows(centres, a)
+        squared = offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1] + offset[:, 2] * offset[:, 2]
+        near = squared <= radius * radius
+        return a[near], b[near]
 
     def near_sphere(self, centres: np.ndarray, sphere_position: np.ndarray, reach: float) -> np.ndarray:
         """The fibres (sorted, int64) whose centres are within `reach` [L] of the sphere's centre."""

@@ -26,6 +26,10 @@ class Free3D:
     (an end meets a side first only on a set of measure zero in 3-D)."""
     plane_normal = None
     first_contact_kinds = (SPHERE_FIBRE, SIDE_SIDE)
+    LOCKED_CHANGE = 0.01         # a sweep that changes no unmet gap by this much (relative to eps): locked
+
+    def __init__(self):
+        self.locked_projections = 0   # projections stopped at a sweep that could not move the unmet gaps
 
     def displace(self, state, fibres: np.ndarray, sphere: np.ndarray, centres: np.ndarray,
                  directions: np.ndarray) -> None:
@@ -75,11 +79,21 @@ class Free3D:
         contacts that carried force there, so that no gap term lowers their normal
         forces in the next solve; README, "Friction"); they also count as done only
         within eps/2 of eps.
+
+        A sweep that changed none of the gaps still unmet after it (below eps/2; of a held
+        contact, also above 1.5 eps) by LOCKED_CHANGE eps ends the projection (counted in
+        locked_projections): those contacts are jammed, their forces balancing on the bodies
+        (three fibres pressed together at one point in a cycle of sides, a > b > c > a: no move
+        opens all three), and every further sweep would solve the same system to the same end,
+        its compliance (numerics.lcp_regularization) leaving those gaps where they are. (A gap
+        that another contact's large correction moved, even the wrong way, is not jammed: the
+        next sweep corrects it.)
         """
         with single_threaded_blas(len(state.contacts)):
             eps = numerics.gap_tolerance
             largest = 0.0
             moved = np.zeros(0, np.int64)
+            before = None
             for _ in range(numerics.projection_sweeps):
                 rows = rows_on(state, movers)
                 if rows.size == 0:
@@ -88,8 +102,15 @@ class Free3D:
                 gap = geometry[0]
                 held = None if hold is None else members(pair_keys(state.contacts.pairs[rows],
                                                                    model.fibre_count), hold)
-                if np.min(gap) >= 0.5 * eps and (held is None or not np.any(gap[held] > 1.5 * eps)):
+                unmet = gap < 0.5 * eps
+                if held is not None:
+                    unmet |= held & (gap > 1.5 * eps)
+                if not np.any(unmet):
                     break
+                if before is not None and np.all(np.abs(gap[unmet] - before[unmet]) < self.LOCKED_CHANGE * eps):
+                    self.locked_projections += 1
+                    break
+                before = gap
                 touched = state.contacts.pairs[rows].ravel()
                 bodies = mobility.coupled(movers, touched[touched >= 0])
                 system = assemble(model, state, rows, bodies, mobility, geometry)
@@ -120,6 +141,7 @@ class Plane(Free3D):
     first_contact_kinds = (SPHERE_FIBRE, END_SIDE)
 
     def __init__(self, plane_y: float):
+        super().__init__()
         self.plane_y = float(plane_y)
         self.plane_normal = np.array([0.0, 1.0, 0.0])
 

@@ -36,8 +36,13 @@ def find_events(model, state, velocities, horizon: float, broadphase, confinemen
     step = horizon
     found = []           # (NewContact, time)
     speeds = lengths(velocities.fibre) if len(moving) else np.zeros(0)
+    # a dense step's fibre pairs: those that may cross, culled by a kernel (the same events)
+    culled = confinement.plane_normal is None and len(moving) > 0 and broadphase.culls(len(moving))
     candidates = broadphase.candidates(state, model.sphere_diameter, velocities.sphere, moving,
-                                       speeds, horizon)
+                                       speeds, horizon, fibre_pairs=not culled)
+    if culled:
+        candidates = Candidates(candidates.sphere_fibres, *broadphase.crossing_pairs(state, velocities, speeds,
+                                                                                      horizon))
     existing = pair_keys(state.contacts.pairs, model.fibre_count)
 
     # new contacts: each kind that can form first (the confinement says which) among the
@@ -133,21 +138,25 @@ NEIGHBOUR_RADIUS = 1.0 + 1e-9     # [L] centre distance within which the project
 
 
 def _neighbour_pairs(model, state, fibres, centres_before, broadphase, fresh: bool,
-                     near=None, moved=None) -> tuple[np.ndarray, np.ndarray]:
+                     near=None, moved=None, coplanar=None) -> tuple[np.ndarray, np.ndarray]:
     """(lo, hi) sorted unique fibre pairs, lo < hi, of a fibre of `fibres` (moved by a
     projection from `centres_before`) and a neighbour whose centre is within L (the broad
     phase's neighbours); `fresh`: only pairs not in contact; `near(lo, hi)`: a mask of the
     pairs to keep, applied before the rest; `moved`: |centres - centres_before| of `fibres`,
-    where the caller has it."""
+    where the caller has it; `coplanar`: a bound on |triple product| that `near` applies (in
+    3-D), with which many fibres' neighbours are culled by a kernel first (the same pairs)."""
     empty = np.zeros(0, np.int64)
     if len(fibres) == 0:
         return empty, empty
     if moved is None:
         moved = lengths(state.centres[fibres] - centres_before)
     broadphase.projected(float(np.max(moved)))
-    a, b = broadphase.neighbours(state.centres, fibres, NEIGHBOUR_RADIUS)
-    keep = a != b
-    a, b = a[keep], b[keep]
+    if coplanar is not None and broadphase.culls(len(fibres)):
+        a, b = broadphase.coplanar_neighbours(state, fibres, NEIGHBOUR_RADIUS, coplanar)
+    else:
+        a, b = broadphase.neighbours(state.centres, fibres, NEIGHBOUR_RADIUS)
+        keep = a != b
+        a, b = a[keep], b[keep]
     lo, hi = np.minimum(a, b), np.maximum(a, b)
     if near is not None:
         keep = near(lo, hi)
@@ -193,7 +202,7 @@ def crossed_by_projection(model, state, fibres, centres_before, directions_befor
         return np.abs(after) <= bound
 
     lo, hi = _neighbour_pairs(model, state, fibres, centres_before, broadphase, fresh=True, near=nearly_coplanar,
-                              moved=moved_x)
+                              moved=moved_x, coplanar=bound)
     if lo.size == 0:
         return []
     before = lambda rows: _before_projection(state, rows, fibres, centres_before, directions_before)

@@ -102,6 +102,142 @@ def grid_neighbours(
                                     out_pairs[index, 1] = fibre
 
 
+@ti.func
+def _cell_range(point, reach: ti.f64, grid_origin: ti.template(), grid_shape: ti.template(), cell_size: ti.f64):
+    """The lowest and highest cell (i, j, k) within `reach` of `point`, clamped to the grid."""
+    low = ti.Vector([0, 0, 0])
+    high = ti.Vector([0, 0, 0])
+    for axis in ti.static(range(3)):
+        lo = ti.cast(ti.floor((point[axis] - reach - grid_origin[axis]) / cell_size), ti.i32)
+        hi = ti.cast(ti.floor((point[axis] + reach - grid_origin[axis]) / cell_size), ti.i32)
+        low[axis] = ti.max(0, ti.min(lo, grid_shape[axis] - 1))
+        high[axis] = ti.max(0, ti.min(hi, grid_shape[axis] - 1))
+    return low, high
+
+
+@ti.func
+def _row3(array: ti.template(), row: ti.i32):
+    return ti.Vector([array[row, 0], array[row, 1], array[row, 2]])
+
+
+CULL_RELATIVE = 1e-9    # the culling kernels widen every bound by this much, relatively,
+CULL_ROUNDING = 1e-12   # and by this much of the magnitudes that round into the tested value
+
+
+@ti.kernel
+def side_side_may_cross(
+    movers: i32_1d,              # (m,) moving fibres (sorted)
+    mover_slot: i32_1d,          # (N,) each fibre's row in movers, -1 if it is static
+    velocities: f64_2d,          # (m, 3) dx/dt of the movers [U0]
+    spins: f64_2d,               # (m, 3) dp/dt of the movers [U0/L]
+    speeds: f64_1d,              # (m,) |dx/dt| [U0]
+    fastest: ti.f64,             # max(speeds) [U0]
+    horizon: ti.f64,             # the step's horizon h [L/U0]
+    centres: f64_2d,             # (N, 3) current fibre centres [L]
+    directions: f64_2d,          # (N, 3) unit axes
+    cell_start: i32_1d,          # the broad phase's grid, as in grid_neighbours
+    cell_fibres: i32_1d,
+    grid_origin: f64_1d,
+    grid_shape: i32_1d,
+    cell_size: ti.f64,
+    skin: ti.f64,
+    out_pairs: i32_2d,           # (capacity, 2) (mover, partner) fibres
+    out_count: i32_1d,           # (1,) pairs found (may exceed capacity)
+):
+    """Every pair of a mover a and a fibre b (static, or moving with b > a) whose centres are
+    within L + (|v_a| + |v_b|) h and whose triple product may reach zero in [0, h]: not
+    |c0| > 2 (|c1| h + |c2| h^2 + |c3| h^3) (contacts._may_cross), each bound widened by
+    CULL_RELATIVE and by CULL_ROUNDING times the magnitudes of the terms that round into
+    c0..c3 and the distance. A superset of the pairs the NumPy broad phase and prefilter
+    keep, whatever the rounding of either; the host tests those exactly."""
+    capacity = out_pairs.shape[0]
+    for q in range(movers.shape[0]):
+        a = movers[q]
+        xa, pa = _row3(centres, a), _row3(directions, a)
+        va, wa = _row3(velocities, q), _row3(spins, q)
+        radius = (1.0 + (speeds[q] + fastest) * horizon) * (1.0 + CULL_RELATIVE) + CULL_ROUNDING
+        low, high = _cell_range(xa, radius + skin, grid_origin, grid_shape, cell_size)
+        for i in range(low[0], high[0] + 1):
+            for j in range(low[1], high[1] + 1):
+                for k in range(low[2], high[2] + 1):
+                    cell = (i * grid_shape[1] + j) * grid_shape[2] + k
+                    for slot in range(cell_start[cell], cell_start[cell + 1]):
+                        b = cell_fibres[slot]
+                        row_b = mover_slot[b]
+                        if b != a and (row_b < 0 or b > a):
+                            d = xa - _row3(centres, b)
+                            speed_b = 0.0
+                            vb = ti.Vector([0.0, 0.0, 0.0])
+                            wb = ti.Vector([0.0, 0.0, 0.0])
+                            if row_b >= 0:
+                                speed_b = speeds[row_b]
+                                vb, wb = _row3(velocities, row_b), _row3(spins, row_b)
+                            reach = (1.0 + (speeds[q] + speed_b) * horizon) * (1.0 + CULL_RELATIVE) + CULL_ROUNDING
+                            if d.dot(d) <= reach * reach:
+                                pb = _row3(directions, b)
+                                dv = va - vb
+                                c0v = pa.cross(pb)
+                                c1v = pa.cross(wb) + wa.cross(pb)
+                                c2v = wa.cross(wb)
+                                c0 = d.dot(c0v)
+                                c1 = d.dot(c1v) + dv.dot(c0v)
+                                c2 = d.dot(c2v) + dv.dot(c1v)
+                                c3 = dv.dot(c2v)
+                                h = horizon
+                                bound = (ti.abs(c1) + (ti.abs(c2) + ti.abs(c3) * h) * h) * h
+                                nd, ndv, nw = d.norm(), dv.norm(), wa.norm() + wb.norm()
+                                nww = wa.norm() * wb.norm()
+                                scale = nd + h * (nd * nw + ndv) + h * h * (nd * nww + ndv * nw) + h * h * h * ndv * nww
+                                if not (ti.abs(c0) > 2.0 * bound * (1.0 + CULL_RELATIVE) + CULL_ROUNDING * scale):
+                                    index = ti.atomic_add(out_count[0], 1)
+                                    if index < capacity:
+                                        out_pairs[index, 0] = a
+                                        out_pairs[index, 1] = b
+
+
+@ti.kernel
+def projection_may_cross(
+    fibres: i32_1d,              # (m,) fibres the drift projection moved
+    bound: ti.f64,               # |triple product| above which a pair is not tested [L]
+    radius: ti.f64,              # centre distance within which pairs are sought [L]
+    centres: f64_2d,             # (N, 3) current fibre centres [L]
+    directions: f64_2d,          # (N, 3) unit axes
+    cell_start: i32_1d,          # the broad phase's grid, as in grid_neighbours
+    cell_fibres: i32_1d,
+    grid_origin: f64_1d,
+    grid_shape: i32_1d,
+    cell_size: ti.f64,
+    skin: ti.f64,
+    out_pairs: i32_2d,           # (capacity, 2) (moved fibre, neighbour)
+    out_count: i32_1d,           # (1,) pairs found (may exceed capacity)
+):
+    """Every pair of a fibre a of `fibres` and another b whose centres are within `radius`
+    and whose triple product |(x_a - x_b).(p_a ^ p_b)| is at most `bound` (both widened as
+    in side_side_may_cross): a superset of events.crossed_by_projection's nearly coplanar
+    neighbour pairs; a pair of two moved fibres is reported from each."""
+    capacity = out_pairs.shape[0]
+    wide = radius * (1.0 + CULL_RELATIVE) + CULL_ROUNDING
+    for q in range(fibres.shape[0]):
+        a = fibres[q]
+        xa, pa = _row3(centres, a), _row3(directions, a)
+        low, high = _cell_range(xa, wide + skin, grid_origin, grid_shape, cell_size)
+        for i in range(low[0], high[0] + 1):
+            for j in range(low[1], high[1] + 1):
+                for k in range(low[2], high[2] + 1):
+                    cell = (i * grid_shape[1] + j) * grid_shape[2] + k
+                    for slot in range(cell_start[cell], cell_start[cell + 1]):
+                        b = cell_fibres[slot]
+                        if b != a:
+                            d = xa - _row3(centres, b)
+                            if d.dot(d) <= wide * wide:
+                                triple = d.dot(pa.cross(_row3(directions, b)))
+                                if ti.abs(triple) <= bound * (1.0 + CULL_RELATIVE) + CULL_ROUNDING * (1.0 + d.norm()):
+                                    index = ti.atomic_add(out_count[0], 1)
+                                    if index < capacity:
+                                        out_pairs[index, 0] = a
+                                        out_pairs[index, 1] = b
+
+
 # ---------------------------------------------------------------- rendering
 
 f32_3d = ti.types.ndarray(dtype=ti.f32, ndim=3)

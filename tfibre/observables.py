@@ -227,6 +227,7 @@ def summarize(simulation, wall_seconds: float) -> dict:
         "max_sphere_rise": simulation.max_sphere_rise,
         "grid_rebins": simulation.rebins,
         "lcp_pivots": simulation.pivots,
+        "locked_projections": simulation.confinement.locked_projections,
         **({"friction": counters.friction_dict()} if scene.physics.frictional else {}),
         **({"hydrodynamics": simulation.mobility.summary()} if scene.physics.hydrodynamics else {}),
         **({"monolayer": {"initial_nematic_order": simulation.initial_nematic_order,
