@@ -57,6 +57,12 @@ class Grid:
     cell_start: np.ndarray
     cell_fibres: np.ndarray
     binned_centres: np.ndarray
+    fibre_slot: np.ndarray = None    # (N,) each fibre's slot in cell_fibres
+
+    def __post_init__(self):
+        if self.fibre_slot is None:
+            self.fibre_slot = np.empty(len(self.cell_fibres), np.int64)
+            self.fibre_slot[self.cell_fibres] = np.arange(len(self.cell_fibres))
 
     @classmethod
     def build(cls, centres: np.ndarray, lower: np.ndarray, upper: np.ndarray,
@@ -321,6 +327,56 @@ class Candidates:
     pair_b: np.ndarray          # (P,) fibre indices (static or moving)
 
 
+CULL_CELL = 0.5     # [L] the culling kernels' grid: cells of this size,
+CULL_SKIN = 0.1     # [L] rebinned when a fibre has moved this far since binning
+
+
+class CullingGrid:
+    """The culling kernels' own grid (kernels.side_side_may_cross, projection_may_cross):
+    finer cells and a thinner skin than the broad phase's (a kernel searches radius + skin,
+    so these visit a third as many fibres: at nL^3 = 120, 13 L^3 of fibres about each query
+    against 45), with every fibre's current centre and direction copied in cell order
+    (one cell's fibres in contiguous rows). Told of every move (BroadPhase.moved), it
+    updates the copies and rebins before a kernel runs when a fibre has gone beyond the skin."""
+
+    def __init__(self, column_size: np.ndarray):
+        self.column_size = np.asarray(column_size, np.float64)
+        self.grid = None
+        self.centres = self.directions = None     # (N, 3) in cell order
+        self.mover = None                         # (N,) int32 in cell order: -1, or a mover's row in a call
+        self.told = []                            # fibres told moved since the last prepare
+        self.rebins = 0
+
+    def moved(self, fibres) -> None:
+        if self.grid is not None and len(fibres):
+            self.told.append(np.asarray(fibres, np.int64))
+
+    def prepare(self, state) -> None:
+        """Bring the copies up to the current state: rebin if a fibre told moved is now more
+        than the skin from where it was binned, else copy the moved fibres' rows."""
+        if self.grid is not None and self.told:
+            fibres = np.unique(np.concatenate(self.told))
+            if self.grid.stale(state.centres, fibres):
+                self.grid = None
+            else:
+                slots = self.grid.fibre_slot[fibres]
+                self.centres[slots] = state.centres[fibres]
+                self.directions[slots] = state.directions[fibres]
+        self.told = []
+        if self.grid is None:
+            centres = state.centres
+            lower = np.minimum(np.full(3, -1.0), centres.min(axis=0) - 1.0)
+            upper = np.maximum(self.column_size + 1.0, centres.max(axis=0) + 1.0)
+            self.grid = Grid.build(centres, lower, upper, cell_size=CULL_CELL, skin=CULL_SKIN)
+            order = self.grid.cell_fibres
+            self.centres, self.directions = centres.take(order, axis=0), state.directions.take(order, axis=0)
+            self.mover = np.full(len(centres), -1, np.int32)
+            self.rebins += 1
+
+    def ordered(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.centres, self.directions
+
+
 class BroadPhase:
     """The grid of all fibres and the candidate search of each step."""
 
@@ -334,6 +390,7 @@ class BroadPhase:
         self._step = None                                 # the last candidates' StepPairs
         self.lists = NeighbourLists(len(centres))              # the sphere's and the movers' neighbour lists
         self._everyone = np.ones(self.fibre_count, np.int32)
+        self._culling = None         # the culling kernels' CullingGrid, made on first use
 
     def _build(self, centres: np.ndarray) -> Grid:
         lower = np.array([-1.0, -1.0, -1.0])
@@ -384,6 +441,10 @@ class BroadPhase:
         self._step = StepPairs(moving, speeds, horizon, pair_a, pair_b)
         return Candidates(sphere_fibres, pair_a, pair_b)
 
+    def __getstate__(self):
+        """Pickled (a checkpoint) without the culling grid, which is made again on use."""
+        return {**self.__dict__, "_culling": None}
+
     def culls(self, fibres: int) -> bool:
         """True where the culling kernels take a step's fibre pairs (crossing_pairs,
         coplanar_neighbours): `fibres` fibres whose centres have more than CULL_PAIRS
@@ -394,11 +455,17 @@ class BroadPhase:
         density = self.fibre_count / max(float(np.prod(self.column_size)), 1e-300)
         return fibres * density * (4.0 / 3.0 * np.pi) > CULL_PAIRS
 
+    def _culling_grid(self, state) -> "CullingGrid":
+        if self._culling is None:
+            self._culling = CullingGrid(self.column_size)
+        self._culling.prepare(state)
+        return self._culling
+
     def _launch(self, kernel, arguments, capacity: int) -> np.ndarray:
         """A culling kernel's (P, 2) int64 pairs, the output grown until it holds them all."""
         from . import kernels   # imported lazily: importing tfibre never loads Taichi
         kernels.ensure_taichi()
-        grid = self.grid
+        grid = self._culling.grid
         while True:
             pairs = np.zeros((capacity, 2), np.int32)
             count = np.zeros(1, np.int32)
@@ -425,24 +492,30 @@ class BroadPhase:
         if len(moving) == 0:
             empty = np.zeros(0, np.int64)
             return empty, empty
-        slot = np.full(self.fibre_count, -1, np.int32)
-        slot[moving] = np.arange(len(moving), dtype=np.int32)
         centres = np.ascontiguousarray(state.centres, np.float64)
-        arguments = (np.ascontiguousarray(moving, np.int32), slot, np.ascontiguousarray(velocities.fibre, np.float64),
+        culling = self._culling_grid(state)
+        cell_centres, cell_directions = culling.centres, culling.directions
+        mover_slots = culling.grid.fibre_slot[moving]
+        culling.mover[mover_slots] = np.arange(len(moving), dtype=np.int32)
+        arguments = (np.ascontiguousarray(moving, np.int32), np.ascontiguousarray(velocities.fibre, np.float64),
                      np.ascontiguousarray(velocities.spin, np.float64), np.ascontiguousarray(speeds, np.float64),
                      float(np.max(speeds)), float(horizon), centres,
-                     np.ascontiguousarray(state.directions, np.float64))
-        found = self._launch(kernels.side_side_may_cross, arguments, max(256, 4 * len(moving)))
+                     np.ascontiguousarray(state.directions, np.float64), cell_centres, cell_directions,
+                     culling.mover)
+        try:
+            found = self._launch(kernels.side_side_may_cross, arguments, max(256, 4 * len(moving)))
+        finally:
+            culling.mover[mover_slots] = -1
         a, b = found[:, 0], found[:, 1]
-        row_a, row_b = slot[a].astype(np.int64), slot[b].astype(np.int64)
-        static = row_b < 0
+        row_a = np.searchsorted(moving, a)
+        row_b = np.minimum(np.searchsorted(moving, b), len(moving) - 1)
+        static = moving[row_b] != b
         offset = take_rows(centres, b) - take_rows(centres, a)
         squared = offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1] + offset[:, 2] * offset[:, 2]
         radius = (2 * HALF_LENGTH + speeds * horizon).take(row_a)
         near_static = static & (squared <= radius * radius)
         distance = lengths(take_rows(centres, a) - take_rows(centres, b))
-        close = ~static & (distance <= 2 * HALF_LENGTH + (speeds.take(row_a) + speeds.take(np.maximum(row_b, 0)))
-                           * horizon)
+        close = ~static & (distance <= 2 * HALF_LENGTH + (speeds.take(row_a) + speeds.take(row_b)) * horizon)
         order = []
         for keep in (near_static, close):          # candidates() order: static partners, then moving
             rows = np.flatnonzero(keep)
@@ -459,7 +532,7 @@ class BroadPhase:
         fibres = np.asarray(fibres, np.int64)
         centres = np.ascontiguousarray(state.centres, np.float64)
         arguments = (np.ascontiguousarray(fibres, np.int32), float(bound), float(radius), centres,
-                     np.ascontiguousarray(state.directions, np.float64))
+                     np.ascontiguousarray(state.directions, np.float64), *self._culling_grid(state).ordered())
         found = self._launch(kernels.projection_may_cross, arguments, max(256, 4 * len(fibres)))
         a, b = found[:, 0], found[:, 1]
         offset = take_rows(centres, b) - take_rows(centres, a)
@@ -543,8 +616,11 @@ class BroadPhase:
 
     def moved(self, centres: np.ndarray, fibres: np.ndarray) -> None:
         """Fibres `fibres` may have moved (the step's advance, a projection). Every move of a
-        fibre must be told here before the next query (the neighbour lists rely on it)."""
+        fibre must be told here before the next query (the neighbour lists and the culling
+        kernels' cell-ordered copies rely on it)."""
         self.lists.moved(fibres)
+        if self._culling is not None:
+            self._culling.moved(fibres)
 
     def refresh(self, centres: np.ndarray, moved: np.ndarray) -> None:
         """After a step that moved the fibres `moved`: rebin when one has gone further than

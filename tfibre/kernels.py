@@ -116,6 +116,25 @@ def _cell_range(point, reach: ti.f64, grid_origin: ti.template(), grid_shape: ti
 
 
 @ti.func
+def _cell_distance_squared(point, i: ti.i32, j: ti.i32, k: ti.i32, grid_origin: ti.template(),
+                           grid_shape: ti.template(), cell_size: ti.f64) -> ti.f64:
+    """Squared distance from `point` to cell (i, j, k)'s box; 0 for the grid's outer cells
+    along an axis where the point lies beyond them (they hold every centre out there)."""
+    index = ti.Vector([i, j, k])
+    total = 0.0
+    for axis in ti.static(range(3)):
+        low = grid_origin[axis] + index[axis] * cell_size
+        high = low + cell_size
+        if index[axis] == 0:
+            low = -1e300
+        if index[axis] == grid_shape[axis] - 1:
+            high = 1e300
+        gap = ti.max(0.0, ti.max(low - point[axis], point[axis] - high))
+        total += gap * gap
+    return total
+
+
+@ti.func
 def _row3(array: ti.template(), row: ti.i32):
     return ti.Vector([array[row, 0], array[row, 1], array[row, 2]])
 
@@ -127,7 +146,6 @@ CULL_ROUNDING = 1e-12   # and by this much of the magnitudes that round into the
 @ti.kernel
 def side_side_may_cross(
     movers: i32_1d,              # (m,) moving fibres (sorted)
-    mover_slot: i32_1d,          # (N,) each fibre's row in movers, -1 if it is static
     velocities: f64_2d,          # (m, 3) dx/dt of the movers [U0]
     spins: f64_2d,               # (m, 3) dp/dt of the movers [U0/L]
     speeds: f64_1d,              # (m,) |dx/dt| [U0]
@@ -135,6 +153,9 @@ def side_side_may_cross(
     horizon: ti.f64,             # the step's horizon h [L/U0]
     centres: f64_2d,             # (N, 3) current fibre centres [L]
     directions: f64_2d,          # (N, 3) unit axes
+    cell_centres: f64_2d,        # (N, 3) the same, in the grid's cell order (cell_fibres)
+    cell_directions: f64_2d,     # (N, 3)
+    cell_mover: i32_1d,          # (N,) in cell order: the fibre's row in movers, -1 if static
     cell_start: i32_1d,          # the broad phase's grid, as in grid_neighbours
     cell_fibres: i32_1d,
     grid_origin: f64_1d,
@@ -149,50 +170,54 @@ def side_side_may_cross(
     |c0| > 2 (|c1| h + |c2| h^2 + |c3| h^3) (contacts._may_cross), each bound widened by
     CULL_RELATIVE and by CULL_ROUNDING times the magnitudes of the terms that round into
     c0..c3 and the distance. A superset of the pairs the NumPy broad phase and prefilter
-    keep, whatever the rounding of either; the host tests those exactly."""
+    keep, whatever the rounding of either; the host tests those exactly. The partners are
+    read in cell order (one cell's fibres are contiguous there)."""
     capacity = out_pairs.shape[0]
     for q in range(movers.shape[0]):
         a = movers[q]
         xa, pa = _row3(centres, a), _row3(directions, a)
         va, wa = _row3(velocities, q), _row3(spins, q)
         radius = (1.0 + (speeds[q] + fastest) * horizon) * (1.0 + CULL_RELATIVE) + CULL_ROUNDING
-        low, high = _cell_range(xa, radius + skin, grid_origin, grid_shape, cell_size)
+        reach = radius + skin
+        low, high = _cell_range(xa, reach, grid_origin, grid_shape, cell_size)
         for i in range(low[0], high[0] + 1):
             for j in range(low[1], high[1] + 1):
                 for k in range(low[2], high[2] + 1):
-                    cell = (i * grid_shape[1] + j) * grid_shape[2] + k
-                    for slot in range(cell_start[cell], cell_start[cell + 1]):
-                        b = cell_fibres[slot]
-                        row_b = mover_slot[b]
-                        if b != a and (row_b < 0 or b > a):
-                            d = xa - _row3(centres, b)
-                            speed_b = 0.0
-                            vb = ti.Vector([0.0, 0.0, 0.0])
-                            wb = ti.Vector([0.0, 0.0, 0.0])
-                            if row_b >= 0:
-                                speed_b = speeds[row_b]
-                                vb, wb = _row3(velocities, row_b), _row3(spins, row_b)
-                            reach = (1.0 + (speeds[q] + speed_b) * horizon) * (1.0 + CULL_RELATIVE) + CULL_ROUNDING
-                            if d.dot(d) <= reach * reach:
-                                pb = _row3(directions, b)
-                                dv = va - vb
-                                c0v = pa.cross(pb)
-                                c1v = pa.cross(wb) + wa.cross(pb)
-                                c2v = wa.cross(wb)
-                                c0 = d.dot(c0v)
-                                c1 = d.dot(c1v) + dv.dot(c0v)
-                                c2 = d.dot(c2v) + dv.dot(c1v)
-                                c3 = dv.dot(c2v)
-                                h = horizon
-                                bound = (ti.abs(c1) + (ti.abs(c2) + ti.abs(c3) * h) * h) * h
-                                nd, ndv, nw = d.norm(), dv.norm(), wa.norm() + wb.norm()
-                                nww = wa.norm() * wb.norm()
-                                scale = nd + h * (nd * nw + ndv) + h * h * (nd * nww + ndv * nw) + h * h * h * ndv * nww
-                                if not (ti.abs(c0) > 2.0 * bound * (1.0 + CULL_RELATIVE) + CULL_ROUNDING * scale):
-                                    index = ti.atomic_add(out_count[0], 1)
-                                    if index < capacity:
-                                        out_pairs[index, 0] = a
-                                        out_pairs[index, 1] = b
+                    if _cell_distance_squared(xa, i, j, k, grid_origin, grid_shape, cell_size) <= reach * reach:
+                        cell = (i * grid_shape[1] + j) * grid_shape[2] + k
+                        for slot in range(cell_start[cell], cell_start[cell + 1]):
+                            b = cell_fibres[slot]
+                            row_b = cell_mover[slot]
+                            if b != a and (row_b < 0 or b > a):
+                                d = xa - _row3(cell_centres, slot)
+                                speed_b = 0.0
+                                vb = ti.Vector([0.0, 0.0, 0.0])
+                                wb = ti.Vector([0.0, 0.0, 0.0])
+                                if row_b >= 0:
+                                    speed_b = speeds[row_b]
+                                    vb, wb = _row3(velocities, row_b), _row3(spins, row_b)
+                                near = (1.0 + (speeds[q] + speed_b) * horizon) * (1.0 + CULL_RELATIVE) + CULL_ROUNDING
+                                if d.dot(d) <= near * near:
+                                    pb = _row3(cell_directions, slot)
+                                    dv = va - vb
+                                    c0v = pa.cross(pb)
+                                    c1v = pa.cross(wb) + wa.cross(pb)
+                                    c2v = wa.cross(wb)
+                                    c0 = d.dot(c0v)
+                                    c1 = d.dot(c1v) + dv.dot(c0v)
+                                    c2 = d.dot(c2v) + dv.dot(c1v)
+                                    c3 = dv.dot(c2v)
+                                    h = horizon
+                                    bound = (ti.abs(c1) + (ti.abs(c2) + ti.abs(c3) * h) * h) * h
+                                    nd, ndv, nw = d.norm(), dv.norm(), wa.norm() + wb.norm()
+                                    nww = wa.norm() * wb.norm()
+                                    scale = (nd + h * (nd * nw + ndv) + h * h * (nd * nww + ndv * nw)
+                                             + h * h * h * ndv * nww)
+                                    if not (ti.abs(c0) > 2.0 * bound * (1.0 + CULL_RELATIVE) + CULL_ROUNDING * scale):
+                                        index = ti.atomic_add(out_count[0], 1)
+                                        if index < capacity:
+                                            out_pairs[index, 0] = a
+                                            out_pairs[index, 1] = b
 
 
 @ti.kernel
@@ -202,6 +227,8 @@ def projection_may_cross(
     radius: ti.f64,              # centre distance within which pairs are sought [L]
     centres: f64_2d,             # (N, 3) current fibre centres [L]
     directions: f64_2d,          # (N, 3) unit axes
+    cell_centres: f64_2d,        # (N, 3) the same, in the grid's cell order (cell_fibres)
+    cell_directions: f64_2d,     # (N, 3)
     cell_start: i32_1d,          # the broad phase's grid, as in grid_neighbours
     cell_fibres: i32_1d,
     grid_origin: f64_1d,
@@ -217,26 +244,27 @@ def projection_may_cross(
     neighbour pairs; a pair of two moved fibres is reported from each."""
     capacity = out_pairs.shape[0]
     wide = radius * (1.0 + CULL_RELATIVE) + CULL_ROUNDING
+    reach = wide + skin
     for q in range(fibres.shape[0]):
         a = fibres[q]
         xa, pa = _row3(centres, a), _row3(directions, a)
-        low, high = _cell_range(xa, wide + skin, grid_origin, grid_shape, cell_size)
+        low, high = _cell_range(xa, reach, grid_origin, grid_shape, cell_size)
         for i in range(low[0], high[0] + 1):
             for j in range(low[1], high[1] + 1):
                 for k in range(low[2], high[2] + 1):
-                    cell = (i * grid_shape[1] + j) * grid_shape[2] + k
-                    for slot in range(cell_start[cell], cell_start[cell + 1]):
-                        b = cell_fibres[slot]
-                        if b != a:
-                            d = xa - _row3(centres, b)
-                            if d.dot(d) <= wide * wide:
-                                triple = d.dot(pa.cross(_row3(directions, b)))
-                                if ti.abs(triple) <= bound * (1.0 + CULL_RELATIVE) + CULL_ROUNDING * (1.0 + d.norm()):
-                                    index = ti.atomic_add(out_count[0], 1)
-                                    if index < capacity:
-                                        out_pairs[index, 0] = a
-                                        out_pairs[index, 1] = b
-
+                    if _cell_distance_squared(xa, i, j, k, grid_origin, grid_shape, cell_size) <= reach * reach:
+                        cell = (i * grid_shape[1] + j) * grid_shape[2] + k
+                        for slot in range(cell_start[cell], cell_start[cell + 1]):
+                            b = cell_fibres[slot]
+                            if b != a:
+                                d = xa - _row3(cell_centres, slot)
+                                if d.dot(d) <= wide * wide:
+                                    triple = d.dot(pa.cross(_row3(cell_directions, slot)))
+                                    if ti.abs(triple) <= bound * (1.0 + CULL_RELATIVE) + CULL_ROUNDING * (1.0 + d.norm()):
+                                        index = ti.atomic_add(out_count[0], 1)
+                                        if index < capacity:
+                                            out_pairs[index, 0] = a
+                                            out_pairs[index, 1] = b
 
 # ---------------------------------------------------------------- rendering
 
