@@ -537,3 +537,26 @@ def test_dense_runs_are_the_same_bit_for_bit_whether_kernels_or_numpy_cull(monke
     assert first["steps"] == second["steps"] > 200 and first["status"] == second["status"] == "event_limit"
     for one, other in zip(arrays, others):
         np.testing.assert_array_equal(one, other)
+
+
+def test_the_culling_grid_follows_told_moves_and_rebins_past_its_skin():
+    """CullingGrid: its cell-ordered copies equal the state's rows after told moves within the
+    skin (no rebinning), and a move past the skin rebins it on the next prepare."""
+    from tfibre.broadphase import CULL_SKIN, CullingGrid
+
+    rng = np.random.default_rng(5)
+    state, _ = _moving_state(rng, 3000, 1)
+    culling = CullingGrid(UPPER)
+    culling.prepare(state)
+    assert culling.rebins == 1
+    for distance, rebinned in ((0.5 * CULL_SKIN, 1), (2.0 * CULL_SKIN, 2)):
+        moved = rng.choice(3000, 40, replace=False)
+        step = rng.normal(size=(40, 3))
+        state.centres[moved] += distance * step / np.linalg.norm(step, axis=1)[:, None]
+        state.directions[moved] = np.roll(state.directions[moved], 1, axis=1)
+        culling.moved(moved)
+        culling.prepare(state)
+        assert culling.rebins == rebinned
+        order = culling.grid.cell_fibres
+        np.testing.assert_array_equal(culling.centres, state.centres[order])
+        np.testing.assert_array_equal(culling.directions, state.directions[order])
