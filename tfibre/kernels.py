@@ -149,6 +149,7 @@ def side_side_may_cross(
     velocities: f64_2d,          # (m, 3) dx/dt of the movers [U0]
     spins: f64_2d,               # (m, 3) dp/dt of the movers [U0/L]
     speeds: f64_1d,              # (m,) |dx/dt| [U0]
+    spin_norms: f64_1d,          # (m,) at least |dp/dt| [U0/L]
     fastest: ti.f64,             # max(speeds) [U0]
     horizon: ti.f64,             # the step's horizon h [L/U0]
     centres: f64_2d,             # (N, 3) current fibre centres [L]
@@ -209,8 +210,12 @@ def side_side_may_cross(
                                     c3 = dv.dot(c2v)
                                     h = horizon
                                     bound = (ti.abs(c1) + (ti.abs(c2) + ti.abs(c3) * h) * h) * h
-                                    nd, ndv, nw = d.norm(), dv.norm(), wa.norm() + wb.norm()
-                                    nww = wa.norm() * wb.norm()
+                                    # bounds on |d|, |dv|, |w_a| + |w_b| and |w_a| |w_b| (no square roots)
+                                    nd, ndv = near, speeds[q] + speed_b
+                                    spin_b = 0.0
+                                    if row_b >= 0:
+                                        spin_b = spin_norms[row_b]
+                                    nw, nww = spin_norms[q] + spin_b, spin_norms[q] * spin_b
                                     scale = (nd + h * (nd * nw + ndv) + h * h * (nd * nww + ndv * nw)
                                              + h * h * h * ndv * nww)
                                     if not (ti.abs(c0) > 2.0 * bound * (1.0 + CULL_RELATIVE) + CULL_ROUNDING * scale):
@@ -260,7 +265,7 @@ def projection_may_cross(
                                 d = xa - _row3(cell_centres, slot)
                                 if d.dot(d) <= wide * wide:
                                     triple = d.dot(pa.cross(_row3(cell_directions, slot)))
-                                    if ti.abs(triple) <= bound * (1.0 + CULL_RELATIVE) + CULL_ROUNDING * (1.0 + d.norm()):
+                                    if ti.abs(triple) <= bound * (1.0 + CULL_RELATIVE) + CULL_ROUNDING * (1.0 + wide):
                                         index = ti.atomic_add(out_count[0], 1)
                                         if index < capacity:
                                             out_pairs[index, 0] = a
