@@ -552,6 +552,8 @@ def header(title: str, args, run: Run, rows: list, estimate: tuple, name: str, n
         command += f" --realizations {args.realizations}"
     if getattr(args, "groups", None):
         command += f" --groups {args.groups} --name {args.name}"
+    elif getattr(args, "name", None):
+        command += f" --name {args.name}"
     lines = [f"# {title}", ""]
     if args.quick:
         lines += [f"**QUICK RUN** (`{command}`): a subset of the points, {'/'.join(map(str, asked))} "
