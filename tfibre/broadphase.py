@@ -499,7 +499,7 @@ class BroadPhase:
         culling.mover[mover_slots] = np.arange(len(moving), dtype=np.int32)
         arguments = (np.ascontiguousarray(moving, np.int32), np.ascontiguousarray(velocities.fibre, np.float64),
                      np.ascontiguousarray(velocities.spin, np.float64), np.ascontiguousarray(speeds, np.float64),
-                     lengths(velocities.spin) * (1.0 + 1e-12), float(np.max(speeds)), float(horizon), centres,
+                     float(np.max(speeds)), float(horizon), centres,
                      np.ascontiguousarray(state.directions, np.float64), cell_centres, cell_directions,
                      culling.mover)
         try:

@@ -135,21 +135,6 @@ def _cell_distance_squared(point, i: ti.i32, j: ti.i32, k: ti.i32, grid_origin: 
 
 
 @ti.func
-def _cell_slots(point, reach: ti.f64, low, extent, n: ti.i32, cell_start: ti.template(),
-                grid_origin: ti.template(), grid_shape: ti.template(), cell_size: ti.f64):
-    """The slots [first, last) in cell_fibres of the n-th cell of the block low .. low + extent
-    (row-major), or an empty range where that cell's box is beyond `reach` of `point`."""
-    i = low[0] + n // (extent[1] * extent[2])
-    j = low[1] + (n // extent[2]) % extent[1]
-    k = low[2] + n % extent[2]
-    first, last = 0, 0
-    if _cell_distance_squared(point, i, j, k, grid_origin, grid_shape, cell_size) <= reach * reach:
-        cell = (i * grid_shape[1] + j) * grid_shape[2] + k
-        first, last = cell_start[cell], cell_start[cell + 1]
-    return first, last
-
-
-@ti.func
 def _row3(array: ti.template(), row: ti.i32):
     return ti.Vector([array[row, 0], array[row, 1], array[row, 2]])
 
@@ -164,7 +149,6 @@ def side_side_may_cross(
     velocities: f64_2d,          # (m, 3) dx/dt of the movers [U0]
     spins: f64_2d,               # (m, 3) dp/dt of the movers [U0/L]
     speeds: f64_1d,              # (m,) |dx/dt| [U0]
-    spin_norms: f64_1d,          # (m,) at least |dp/dt| [U0/L]
     fastest: ti.f64,             # max(speeds) [U0]
     horizon: ti.f64,             # the step's horizon h [L/U0]
     centres: f64_2d,             # (N, 3) current fibre centres [L]
@@ -196,46 +180,44 @@ def side_side_may_cross(
         radius = (1.0 + (speeds[q] + fastest) * horizon) * (1.0 + CULL_RELATIVE) + CULL_ROUNDING
         reach = radius + skin
         low, high = _cell_range(xa, reach, grid_origin, grid_shape, cell_size)
-        extent = high - low + 1
-        for n in range(extent[0] * extent[1] * extent[2]):
-            first, last = _cell_slots(xa, reach, low, extent, n, cell_start, grid_origin, grid_shape, cell_size)
-            for slot in range(first, last):
-                b = cell_fibres[slot]
-                row_b = cell_mover[slot]
-                if b != a and (row_b < 0 or b > a):
-                    d = xa - _row3(cell_centres, slot)
-                    speed_b = 0.0
-                    vb = ti.Vector([0.0, 0.0, 0.0])
-                    wb = ti.Vector([0.0, 0.0, 0.0])
-                    if row_b >= 0:
-                        speed_b = speeds[row_b]
-                        vb, wb = _row3(velocities, row_b), _row3(spins, row_b)
-                    near = (1.0 + (speeds[q] + speed_b) * horizon) * (1.0 + CULL_RELATIVE) + CULL_ROUNDING
-                    if d.dot(d) <= near * near:
-                        pb = _row3(cell_directions, slot)
-                        dv = va - vb
-                        c0v = pa.cross(pb)
-                        c1v = pa.cross(wb) + wa.cross(pb)
-                        c2v = wa.cross(wb)
-                        c0 = d.dot(c0v)
-                        c1 = d.dot(c1v) + dv.dot(c0v)
-                        c2 = d.dot(c2v) + dv.dot(c1v)
-                        c3 = dv.dot(c2v)
-                        h = horizon
-                        bound = (ti.abs(c1) + (ti.abs(c2) + ti.abs(c3) * h) * h) * h
-                        # bounds on |d|, |dv|, |w_a| + |w_b| and |w_a| |w_b| (no square roots)
-                        nd, ndv = near, speeds[q] + speed_b
-                        spin_b = 0.0
-                        if row_b >= 0:
-                            spin_b = spin_norms[row_b]
-                        nw, nww = spin_norms[q] + spin_b, spin_norms[q] * spin_b
-                        scale = (nd + h * (nd * nw + ndv) + h * h * (nd * nww + ndv * nw)
-                                 + h * h * h * ndv * nww)
-                        if not (ti.abs(c0) > 2.0 * bound * (1.0 + CULL_RELATIVE) + CULL_ROUNDING * scale):
-                            index = ti.atomic_add(out_count[0], 1)
-                            if index < capacity:
-                                out_pairs[index, 0] = a
-                                out_pairs[index, 1] = b
+        for i in range(low[0], high[0] + 1):
+            for j in range(low[1], high[1] + 1):
+                for k in range(low[2], high[2] + 1):
+                    if _cell_distance_squared(xa, i, j, k, grid_origin, grid_shape, cell_size) <= reach * reach:
+                        cell = (i * grid_shape[1] + j) * grid_shape[2] + k
+                        for slot in range(cell_start[cell], cell_start[cell + 1]):
+                            b = cell_fibres[slot]
+                            row_b = cell_mover[slot]
+                            if b != a and (row_b < 0 or b > a):
+                                d = xa - _row3(cell_centres, slot)
+                                speed_b = 0.0
+                                vb = ti.Vector([0.0, 0.0, 0.0])
+                                wb = ti.Vector([0.0, 0.0, 0.0])
+                                if row_b >= 0:
+                                    speed_b = speeds[row_b]
+                                    vb, wb = _row3(velocities, row_b), _row3(spins, row_b)
+                                near = (1.0 + (speeds[q] + speed_b) * horizon) * (1.0 + CULL_RELATIVE) + CULL_ROUNDING
+                                if d.dot(d) <= near * near:
+                                    pb = _row3(cell_directions, slot)
+                                    dv = va - vb
+                                    c0v = pa.cross(pb)
+                                    c1v = pa.cross(wb) + wa.cross(pb)
+                                    c2v = wa.cross(wb)
+                                    c0 = d.dot(c0v)
+                                    c1 = d.dot(c1v) + dv.dot(c0v)
+                                    c2 = d.dot(c2v) + dv.dot(c1v)
+                                    c3 = dv.dot(c2v)
+                                    h = horizon
+                                    bound = (ti.abs(c1) + (ti.abs(c2) + ti.abs(c3) * h) * h) * h
+                                    nd, ndv, nw = d.norm(), dv.norm(), wa.norm() + wb.norm()
+                                    nww = wa.norm() * wb.norm()
+                                    scale = (nd + h * (nd * nw + ndv) + h * h * (nd * nww + ndv * nw)
+                                             + h * h * h * ndv * nww)
+                                    if not (ti.abs(c0) > 2.0 * bound * (1.0 + CULL_RELATIVE) + CULL_ROUNDING * scale):
+                                        index = ti.atomic_add(out_count[0], 1)
+                                        if index < capacity:
+                                            out_pairs[index, 0] = a
+                                            out_pairs[index, 1] = b
 
 
 @ti.kernel
@@ -267,21 +249,22 @@ def projection_may_cross(
         a = fibres[q]
         xa, pa = _row3(centres, a), _row3(directions, a)
         low, high = _cell_range(xa, reach, grid_origin, grid_shape, cell_size)
-        extent = high - low + 1
-        for n in range(extent[0] * extent[1] * extent[2]):
-            first, last = _cell_slots(xa, reach, low, extent, n, cell_start, grid_origin, grid_shape, cell_size)
-            for slot in range(first, last):
-                b = cell_fibres[slot]
-                if b != a:
-                    d = xa - _row3(cell_centres, slot)
-                    if d.dot(d) <= wide * wide:
-                        triple = d.dot(pa.cross(_row3(cell_directions, slot)))
-                        if ti.abs(triple) <= bound * (1.0 + CULL_RELATIVE) + CULL_ROUNDING * (1.0 + wide):
-                            index = ti.atomic_add(out_count[0], 1)
-                            if index < capacity:
-                                out_pairs[index, 0] = a
-                                out_pairs[index, 1] = b
-
+        for i in range(low[0], high[0] + 1):
+            for j in range(low[1], high[1] + 1):
+                for k in range(low[2], high[2] + 1):
+                    if _cell_distance_squared(xa, i, j, k, grid_origin, grid_shape, cell_size) <= reach * reach:
+                        cell = (i * grid_shape[1] + j) * grid_shape[2] + k
+                        for slot in range(cell_start[cell], cell_start[cell + 1]):
+                            b = cell_fibres[slot]
+                            if b != a:
+                                d = xa - _row3(cell_centres, slot)
+                                if d.dot(d) <= wide * wide:
+                                    triple = d.dot(pa.cross(_row3(cell_directions, slot)))
+                                    if ti.abs(triple) <= bound * (1.0 + CULL_RELATIVE) + CULL_ROUNDING * (1.0 + d.norm()):
+                                        index = ti.atomic_add(out_count[0], 1)
+                                        if index < capacity:
+                                            out_pairs[index, 0] = a
+                                            out_pairs[index, 1] = b
 
 # ---------------------------------------------------------------- rendering
 
