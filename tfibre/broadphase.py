@@ -172,11 +172,17 @@ def _sorted_pairs(pairs: np.ndarray, fibre_count: int) -> np.ndarray:
     return take_rows(pairs, np.argsort(pairs[:, 0].astype(np.int64) * max(fibre_count, 1) + pairs[:, 1]))
 
 
+def _squared_lengths(offset: np.ndarray) -> np.ndarray:
+    """|offset|^2 of (P, 3) rows, summed x, y, z: the one distance test of every query here
+    (the grid kernel's, bit for bit)."""
+    return offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1] + offset[:, 2] * offset[:, 2]
+
+
 def _near_pairs(points, radii, centres, include, query, fibres) -> np.ndarray:
     """(query, fibre) int32 pairs of the given ones with |centre - point|^2 <= radius^2 (the
     grid's test) and include[fibre], in the order given."""
     offset = take_rows(centres, fibres) - take_rows(points, query)
-    squared = offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1] + offset[:, 2] * offset[:, 2]
+    squared = _squared_lengths(offset)
     radius = radii.take(query)
     near = (squared <= radius * radius) & (include.take(fibres) != 0)
     pairs = np.empty((int(np.count_nonzero(near)), 2), np.int32)
@@ -511,7 +517,7 @@ class BroadPhase:
         row_b = np.minimum(np.searchsorted(moving, b), len(moving) - 1)
         static = moving[row_b] != b
         offset = take_rows(centres, b) - take_rows(centres, a)
-        squared = offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1] + offset[:, 2] * offset[:, 2]
+        squared = _squared_lengths(offset)
         radius = (2 * HALF_LENGTH + speeds * horizon).take(row_a)
         near_static = static & (squared <= radius * radius)
         distance = lengths(take_rows(centres, a) - take_rows(centres, b))
@@ -536,7 +542,7 @@ class BroadPhase:
         found = self._launch(kernels.projection_may_cross, arguments, max(256, 4 * len(fibres)))
         a, b = found[:, 0], found[:, 1]
         offset = take_rows(centres, b) - take_rows(centres, a)
-        squared = offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1] + offset[:, 2] * offset[:, 2]
+        squared = _squared_lengths(offset)
         near = squared <= radius * radius
         return a[near], b[near]
 
@@ -575,7 +581,7 @@ class BroadPhase:
             one = np.concatenate([chosen, record.pair_a[from_a], record.pair_b[from_b]])
             other = np.concatenate([chosen, record.pair_b[from_a], record.pair_a[from_b]])
             offset = take_rows(centres, other) - take_rows(centres, one)
-            squared = offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1] + offset[:, 2] * offset[:, 2]
+            squared = _squared_lengths(offset)
             near = squared <= radius * radius
             a.append(one[near])
             b.append(other[near])
