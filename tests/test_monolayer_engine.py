@@ -153,6 +153,41 @@ def test_a_fibre_the_projection_alone_pushed_across_a_sides_corner_is_checked_fr
     np.testing.assert_allclose(repair.reference, [0.0, 0.0, 1.0], atol=1e-15)      # back to its side
 
 
+def test_a_bundle_crossed_and_uncrossed_at_its_corner_by_two_sweeps_gets_no_contact_on_the_wrong_side():
+    """Traced in a Fig. 18 realization (nL^2 = 6, fig18-s0.4 p5 r4, t = 32.18): fibres 15 and
+    881 lay on each other (gaps 4e-10 and 1e-9 L), ends together. A projection sweep pushed
+    them across each other at the corner with only 15's end inside 881's length (a contact
+    on its old side); the next pushed them back with 881's end now inside 15's length, and
+    against that sweep's start 881's end came from the wrong side: a contact holding it there
+    made the two corner gaps sum to zero, the projection locked and the step's check stopped
+    the run. Against the projection's start nothing crossed at 881's end."""
+    from tfibre.engine import _with_start_positions
+
+    model = Simulation(_scene("fibres.concentration=0", "column.width=4", "column.height=20")).model
+    model = type(model)(**{**model.__dict__, "fibre_count": 2})
+    e, along_x = np.array([0.0, 1.0, 0.0]), np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    # fibre 1 lies 1e-9 L above fibre 0; where it goes, sweep by sweep: (x shift, height)
+    state = State(0.0, np.array([5.0, 0.0, 5.0]), np.array([[0.0, 0.0, 0.0], [2e-10, 0.0, 1e-9]]), along_x.copy(),
+                  Contacts())
+    state.contacts.add([(1, 0)], [-1.0], [END_SIDE], [np.array([0.0, 0.0, 1.0])])   # 1's lower-x end rests on 0
+    start = _with_start_positions((np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3))),
+                                  (np.array([1]), state.centres[[1]].copy(), state.directions[[1]].copy()))
+    before = state.centres[[1]].copy(), state.directions[[1]].copy()
+    state.centres[1] = [6e-11, 0.0, -7e-11]        # sweep 1: crossed, 0's end inside 1, 1's end beyond 0
+    (made,) = planar_crossed_by_projection(model, state, np.array([1]), *before, _BroadPhase(), e, start)
+    assert made.pair == (0, 1) and made.sign == 1.0
+    np.testing.assert_allclose(made.reference, [0.0, 0.0, -1.0], atol=1e-15)       # fibre 0 below fibre 1
+    state.contacts.add([made.pair], [made.sign], [END_SIDE], [made.reference])
+    before = state.centres[[1]].copy(), state.directions[[1]].copy()
+    state.centres[1] = [-7e-10, 0.0, 1e-9]         # sweep 2: back above, 1's end now inside 0's length
+    assert planar_crossed_by_projection(model, state, np.array([1]), *before, _BroadPhase(), e, start) == []
+    # against sweep 2's own start, 1's end "came" from below 0 (the contact that locked the
+    # projection), and 0's other end from above 1
+    wrong = planar_crossed_by_projection(model, state, np.array([1]), *before, _BroadPhase(), e)
+    assert sorted((c.pair, c.sign, float(np.sign(c.reference[2]))) for c in wrong) == [((0, 1), -1.0, 1.0),
+                                                                                        ((1, 0), 1.0, -1.0)]
+
+
 def test_start_positions_unite_sorted_and_the_earlier_position_wins():
     from tfibre.engine import _with_start_positions
 

@@ -41,9 +41,11 @@ class Free3D:
             p = state.directions[fibres] + directions
             state.directions[fibres] = p / lengths(p)[..., None]
 
-    def crossed_by_projection(self, model, state, fibres, centres_before, directions_before, broadphase) -> list:
+    def crossed_by_projection(self, model, state, fibres, centres_before, directions_before, broadphase,
+                              start=None) -> list:
         """Contacts the drift projection made by pushing fibres through each other
-        (events.crossed_by_projection: side-side)."""
+        (events.crossed_by_projection: side-side, against the sweep's start; `start` is the
+        plane's)."""
         return events.crossed_by_projection(model, state, fibres, centres_before, directions_before, broadphase)
 
     def projected(self, movers: np.ndarray, moved: np.ndarray) -> np.ndarray:
@@ -145,10 +147,12 @@ class Plane(Free3D):
         self.plane_y = float(plane_y)
         self.plane_normal = np.array([0.0, 1.0, 0.0])
 
-    def crossed_by_projection(self, model, state, fibres, centres_before, directions_before, broadphase) -> list:
-        """In the plane an end is pushed across a side (events.planar_crossed_by_projection)."""
+    def crossed_by_projection(self, model, state, fibres, centres_before, directions_before, broadphase,
+                              start=None) -> list:
+        """In the plane an end is pushed across a side (events.planar_crossed_by_projection),
+        against where the fibres were when the projection began (`start`)."""
         return events.planar_crossed_by_projection(model, state, fibres, centres_before, directions_before,
-                                                   broadphase, self.plane_normal)
+                                                   broadphase, self.plane_normal, start)
 
     def projected(self, movers: np.ndarray, moved: np.ndarray) -> np.ndarray:
         """The movers and every fibre that moved in the step: a contact whose pair an event at

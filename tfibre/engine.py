@@ -288,10 +288,11 @@ class Simulation:
             self.broadphase.moved(state.centres, moved)
             if moved.size:
                 slot = np.searchsorted(movers, moved)
-                if self.confinement.plane_normal is not None:     # only the plane's check reads them
-                    first = _with_start_positions(first, (moved, centres[slot], directions[slot]))
+                start = None
+                if self.confinement.plane_normal is not None:     # only the plane reads them
+                    first = start = _with_start_positions(first, (moved, centres[slot], directions[slot]))
                 made += self.confinement.crossed_by_projection(model, state, moved, centres[slot], directions[slot],
-                                              self.broadphase)
+                                                               self.broadphase, start)
             if not made:
                 return first
             apply_events(model, state, ContactEvents(made), self.counters)

@@ -234,21 +234,29 @@ def crossed_by_projection(model, state, fibres, centres_before, directions_befor
 
 
 def planar_crossed_by_projection(model, state, fibres, centres_before, directions_before, broadphase,
-                                 plane_normal) -> list:
+                                 plane_normal, start=None) -> list:
     """End-side contacts the drift projection made in a plane (the monolayer's counterpart of
     crossed_by_projection): an end of a fibre that the projection pushed across the axis of a
     neighbour (its signed distance from that axis changed sign, the end within the
-    neighbour's length afterwards), one of the pair having moved (`fibres`, from
-    centres_before, directions_before). Ends already resting on the other fibre are left
+    neighbour's length afterwards), one of the pair having moved in this sweep (`fibres`,
+    from centres_before, directions_before). Ends already resting on the other fibre are left
     out. Each becomes an END_SIDE contact whose normal is the side the end was on before,
-    so that the next projection puts it back there."""
+    so that the next projection puts it back there.
+
+    `start` (fibres sorted, centres, directions): where the fibres the projection has moved
+    so far were when it began; "before" is then that, not the start of this sweep. Two fibres
+    lying on each other with their ends together (a fully overlapped bundle) can cross at the
+    corner in one sweep with only one end inside the other's length (a contact is made for
+    it), and cross back in the next with the other end inside: against the sweep's start that
+    end came from the wrong side, and its contact would hold the two ends on opposite sides,
+    a pair of gaps summing to zero that no move opens (nL^2 = 6, fig18-s0.4 p5 r4, t = 32.18)."""
     lo, hi = _neighbour_pairs(model, state, fibres, centres_before, broadphase, fresh=False)
     if lo.size == 0:
         return []
     skip = _resting_ends(state.contacts, lo, hi, model.fibre_count)
     e = np.asarray(plane_normal, np.float64)
-    then = {body: _before_projection(state, rows, fibres, centres_before, directions_before)
-            for body, rows in (("lo", lo), ("hi", hi))}
+    before = (fibres, centres_before, directions_before) if start is None else start
+    then = {body: _before_projection(state, rows, *before) for body, rows in (("lo", lo), ("hi", hi))}
     now = {"lo": (state.centres[lo], state.directions[lo]), "hi": (state.centres[hi], state.directions[hi])}
     made = []
     for column, (end_body, side_body, sign) in enumerate((("lo", "hi", 1.0), ("lo", "hi", -1.0),
