@@ -10,7 +10,9 @@ clearing a blockage (section 7.3), rendered headless from a committed recording.
 2. Picks the four panel times from the recording's mode timeline (/metrics/sphere_mode; 0 free
    fall, 1 rolling, 2 blocked): (a) the last free-fall frame before the sphere first meets a
    fibre inside the plane, (b) the middle of the longest rolling spell before the longest
-   blockage, (c) the start of the longest blockage and (d) its last frame before it clears.
+   blockage, (c) the start of the longest blockage and (d) the first frame after it cleared (its
+   last frame if the recording ends blocked). At nL^2 = 4 the sphere touches a fibre in every
+   frame inside the plane, so (a) is above the fibres.
 3. Renders them face-on with `tfibre render FILE --time a,b,c,d --follow 4` (printed, so the
    figure can be remade or changed by hand); the panel labels name the mode.
 """
@@ -55,7 +57,8 @@ def panel_times(times: np.ndarray, modes: np.ndarray, depths: np.ndarray) -> lis
     meet = int(entered[0]) if entered.size else roll[0]
     fall = [k for k in range(meet) if modes[k] == 0 and depths[k] > -0.5]
     free = fall[-1] if fall else 0
-    return [float(times[free]), float(times[(roll[0] + roll[1]) // 2]), float(times[first]), float(times[last])]
+    cleared = min(last + 1, len(times) - 1)
+    return [float(times[free]), float(times[(roll[0] + roll[1]) // 2]), float(times[first]), float(times[cleared])]
 
 
 def main(argv=None) -> int:

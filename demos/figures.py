@@ -35,7 +35,9 @@ Every realization runs through tfibre.sweep: the script writes one sweep file pe
 geometry under demos/sweeps/figures/ (outputs in demos/runs/figures/, not committed), so a
 run is resumable (run the same command again) and can go to a Dask cluster with --scheduler
 (each file can also be run alone with `tfibre sweep FILE`). --quick runs a subset of the
-points and only the first few realizations of each; a later full run reuses them. Columns:
+points and only the first few realizations of each; a later full run reuses them.
+`fig18` and `fig19` with `--from-tables T1,T2,... --name NAME` draw the figure from committed
+partial tables instead (demos/results/T.csv, one point each), running nothing. Columns:
 width = depth = max(8, 3 sigma + 4), height = max(64 if nL^3 <= 1 else 32, 20 + 3 sigma)
 (the window [10 L, height - 5 L] is then at least 17 L and 3 sigma long), start height
 max(1, sigma/2 + 1); numerics.max_step = min(0.025, sigma/20): a small sphere's C_d converges
@@ -1034,19 +1036,58 @@ MONOLAYER_NOTE = ("Monolayer (section 7), no long-range hydrodynamics, lubricati
 
 def monolayer_figure(args, run, rows, axis: str, name: str, title: str):
     """C_d against nL^2 (Fig. 18) or sigma (Fig. 19) for the monolayer."""
-    plt = pyplot()
-    d = drag_rows(rows)
-    key = {"concentration": "nL3", "sigma": "sigma"}[axis]
-    d.sort(key=lambda x: x[key])
+    d = [{**x, **mode_means(x["row"]["results"])} for x in drag_rows(rows)]
     md = header(title, args, run, rows, cost_estimate(run.every, rows, lambda s: (
         s["fibres"]["concentration"] if axis == "concentration" else s["sphere"]["diameter"])), name, MONOLAYER_NOTE)
-    md += ["| nL^2 | sigma | completed/total | C_d (standard error) | C_d (90 % CI) | paper | contacting fibres "
-           "| wall s / realization |", "|---|---|---|---|---|---|---|---|"]
+    body, fig = monolayer_points(d, axis, title + suffix(args, rows))
+    return md + body, MONOLAYER_CSV, [monolayer_csv(x) for x in sorted(d, key=lambda x: x[MONOLAYER_AXES[axis]])], fig
+
+
+MODE_COLUMNS = {"blocked": "monolayer.mode_fractions.blocked", "blockages": "monolayer.blockages",
+                "clearing": "monolayer.mean_blockage_time"}
+"""The sphere's modes (section 7.3) a monolayer table gives: the fraction of the C_d window's
+time blocked, blockages per realization and the mean time to clear one [L/U0] (README, "Monolayer")."""
+MONOLAYER_CSV = [*DRAG_CSV, "blocked_fraction", "blockages", "mean_blockage_time"]
+
+
+def mode_means(results: list) -> dict:
+    """Means over a point's completed realizations (results.csv rows) of MODE_COLUMNS (nan where
+    the sweep's tables predate them); the clearing time is weighted by blockages."""
+    done = [r for r in results if r.get("status") == "completed"]
+    number = lambda r, key: float(r.get(MODE_COLUMNS[key], math.nan))
+    blocked = [number(r, "blocked") for r in done]
+    counts = np.array([number(r, "blockages") for r in done])
+    times = np.array([number(r, "clearing") for r in done])
+    cleared = np.isfinite(times) & (counts > 0)
+    return {"blocked": float(np.mean(blocked)) if done else math.nan,
+            "blockages": float(np.mean(counts)) if done else math.nan,
+            "clearing": float(np.sum(counts[cleared] * times[cleared]) / np.sum(counts[cleared]))
+            if np.any(cleared) else math.nan}
+
+
+def monolayer_csv(x) -> list:
+    return [*drag_csv(x), x.get("blocked", math.nan), x.get("blockages", math.nan), x.get("clearing", math.nan)]
+
+
+def monolayer_points(d: list, axis: str, title: str) -> tuple[list, object]:
+    """The table (and, for Fig. 18, the slope) and the plot of monolayer points `d`
+    (drag_rows' dicts; a "table" key, where present, names the committed table a point is from)."""
+    plt = pyplot()
+    key = MONOLAYER_AXES[axis]
+    d = sorted(d, key=lambda x: x[key])
+    sources = any("table" in x for x in d)
+    cell = lambda v, form: "-" if not math.isfinite(v) else format(v, form)
+    md = ["| nL^2 | sigma | completed/total | C_d (standard error) | C_d (90 % CI) | paper | contacting fibres "
+          "| time blocked | blockages | mean time to clear [L/U0] | wall s / realization |"
+          + (" from |" if sources else ""),
+          "|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if sources else "")]
     for x in d:
         se = _standard_error(x)
         md.append(f"| {x['nL3']:g} | {x['sigma']:g} | {x['completed']}/{x['asked']} | {fmt(1 + x['cd1'], se, 3)} | "
                   f"{fmt(1 + x['cd1'], x['cd1_ci'], 3)} | {1 + PAPER_FIG18 * x['nL3']:.3g} | "
-                  f"{fmt(x['contacting'], x['contacting_ci'], 3)} | {x['wall']:.0f} |")
+                  f"{fmt(x['contacting'], x['contacting_ci'], 3)} | {cell(x.get('blocked', math.nan), '.0%')} | "
+                  f"{cell(x.get('blockages', math.nan), '.1f')} | {cell(x.get('clearing', math.nan), '.2f')} | "
+                  f"{x['wall']:.0f} |" + (f" `{x.get('table', '')}` |" if sources else ""))
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
     xs = [x[key] for x in d]
     errorbar(ax, xs, [1 + x["cd1"] for x in d], [_standard_error(x) for x in d], color="tab:blue",
@@ -1056,7 +1097,8 @@ def monolayer_figure(args, run, rows, axis: str, name: str, title: str):
         ax.plot(grid, 1 + PAPER_FIG18 * grid, ":", color="k", label=f"paper: 1 + {PAPER_FIG18} nL$^2$")
         fit = _slope([(x["nL3"], x["cd1"], x["cd1_ci"]) for x in d])
         md += ["", f"Slope of C_d - 1 against nL^2 (least squares through the origin, 90 % interval): "
-               f"{fmt(*fit, 3)} (paper: {PAPER_FIG18})."]
+               f"{fmt(*fit, 3)} (paper: {PAPER_FIG18}; "
+               f"{'inside' if abs(fit[0] - PAPER_FIG18) <= fit[1] else 'outside'} the interval)."]
         ax.set_xlabel("nL$^2$")
         ax.set_xlim(0, 6.5)
     else:
@@ -1064,11 +1106,68 @@ def monolayer_figure(args, run, rows, axis: str, name: str, title: str):
         ax.set_xlabel("σ / L")
         ax.set_xlim(0, 0.9)
     ax.set_ylabel("C$_d$")
-    ax.set_title(title + suffix(args, rows), fontsize=10)
+    ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper left")
     fig.tight_layout()
-    return md, DRAG_CSV, [drag_csv(x) for x in d], fig
+    return md, fig
+
+
+MONOLAYER_AXES = {"concentration": "nL3", "sigma": "sigma"}     # a monolayer figure's axis: its drag_rows key
+MONOLAYER_TITLES = {"fig18": ("concentration", "Fig. 18: monolayer C_d against nL^2 (sigma = 0.4 L, r = 20)"),
+                    "fig19": ("sigma", "Fig. 19: monolayer C_d against sigma (nL^2 = 2, r = 20)")}
+
+
+def refuse(message: str) -> None:
+    """Bad input: one line on stderr and exit status 2."""
+    print(message, file=sys.stderr)
+    raise SystemExit(2)
+
+
+def read_drag_table(path: str) -> list:
+    """The points of a committed drag table (DRAG_CSV columns) as drag_rows' dicts, less "row"."""
+    import csv
+
+    try:
+        with open(path, encoding="utf-8", newline="") as stream:
+            table = list(csv.DictReader(stream))
+    except OSError as error:
+        refuse(f"figures: {path}: {error.strerror}")
+    if not table or set(DRAG_CSV) - set(table[0]):
+        refuse(f"figures: {path}: not a drag table (its columns: {', '.join(DRAG_CSV)})")
+    number = lambda text: float(text) if text not in ("", "nan") else math.nan
+    return [{"nL3": number(t["nL3"]), "sigma": number(t["sigma"]), "r": number(t["aspect_ratio"]),
+             "cd1": number(t["cd_minus_1"]), "cd1_ci": number(t["cd_minus_1_ci90"]),
+             "contacting": number(t["mean_contacting_fibres"]),
+             "contacting_ci": number(t["mean_contacting_fibres_ci90"]), "asked": int(t["realizations"]),
+             "completed": int(t["completed"]), "incomplete": int(t["incomplete"]), "missing": int(t["missing"]),
+             "wall": number(t["wall_seconds_per_realization"]), "column": t["column"],
+             "max_step": number(t["max_step"]), "blocked": number(t.get("blocked_fraction", "")),
+             "blockages": number(t.get("blockages", "")), "clearing": number(t.get("mean_blockage_time", ""))}
+            for t in table]
+
+
+def combined_monolayer(figure: str, tables: list, out: str, name: str) -> tuple:
+    """Fig. 18 or 19 from committed partial tables (demos/results/TABLE.csv), one point per
+    (nL^2, sigma): a point in two tables is refused, so that each point has one provenance."""
+    axis, title = MONOLAYER_TITLES[figure]
+    points, seen = [], {}
+    for table in tables:
+        for x in read_drag_table(os.path.join(out, table + ".csv")):
+            where = (x["nL3"], x["sigma"])
+            if where in seen:
+                refuse(f"figures: --from-tables: nL^2 = {where[0]:g}, sigma = {where[1]:g} is in both "
+                                 f"{seen[where]} and {table}")
+            seen[where] = table
+            points.append({**x, "table": table})
+    command = f"python demos/figures.py {figure} --from-tables {','.join(tables)} --name {name}"
+    md = [f"# {title}", "",
+          f"Combined (`{command}`) from the committed tables {', '.join(f'`{t}.md`' for t in tables)}: no "
+          "simulation here; each table's own header gives the command, the code and the wall time of its "
+          "points.", "", MONOLAYER_NOTE, ""]
+    points.sort(key=lambda x: x[MONOLAYER_AXES[axis]])
+    body, fig = monolayer_points(points, axis, title)
+    return md + body, MONOLAYER_CSV, [monolayer_csv(x) for x in points], fig
 
 
 def eps0(args, run, rows):
@@ -1171,10 +1270,10 @@ FIGURES = {
     "fig13": (fig13_uses, fig13),
     "fig13_hi": (fig13_hi_uses, fig13_hi),
     "fig14": (fig14_uses, fig14),
-    "fig18": (fig18_uses, lambda a, r, rows: monolayer_figure(
-        a, r, rows, "concentration", "fig18", "Fig. 18: monolayer C_d against nL^2 (sigma = 0.4 L, r = 20)")),
-    "fig19": (fig19_uses, lambda a, r, rows: monolayer_figure(
-        a, r, rows, "sigma", "fig19", "Fig. 19: monolayer C_d against sigma (nL^2 = 2, r = 20)")),
+    "fig18": (fig18_uses, lambda a, r, rows: monolayer_figure(a, r, rows, MONOLAYER_TITLES["fig18"][0], "fig18",
+                                                              MONOLAYER_TITLES["fig18"][1])),
+    "fig19": (fig19_uses, lambda a, r, rows: monolayer_figure(a, r, rows, MONOLAYER_TITLES["fig19"][0], "fig19",
+                                                              MONOLAYER_TITLES["fig19"][1])),
     "mono_small": (mono_small_uses, mono_small),
     "eps0": (eps0_uses, eps0),
 }
@@ -1195,8 +1294,20 @@ def main(argv=None) -> int:
                         "e.g. fig5-s1,fig8-vertical); the outputs are then named by --name")
     parser.add_argument("--name", help="base name of the outputs (default FIG or FIG-quick); needed with --groups, "
                         "so that a partial run does not overwrite the figure's table")
+    parser.add_argument("--from-tables", help="fig18 or fig19 only: draw the figure from these committed partial "
+                        "tables of --out (comma-separated names, e.g. fig18-n1-2,fig18-n3-4), running nothing; "
+                        "needs --name")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
+    if args.from_tables:
+        if args.figure not in MONOLAYER_TITLES or not args.name:
+            parser.error("--from-tables: fig18 or fig19, with --name")
+        md, csv_header, csv_rows, fig = combined_monolayer(args.figure, args.from_tables.split(","), args.out,
+                                                           args.name)
+        save(os.path.join(args.out, args.name), md, csv_header, csv_rows, fig)
+        if not args.quiet:
+            print("\n".join(md))
+        return 0
     if args.groups and not args.name:
         parser.error("--groups needs --name (the partial table's output name)")
     if args.name and args.figure == "all":

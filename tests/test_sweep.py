@@ -487,3 +487,23 @@ def test_realizations_out_of_wall_time_continue_on_the_next_run_to_the_uninterru
     ours = [{k: r[k] for k in keep} for r in _rows(tmp_path / "budget" / "results.csv")]
     theirs = [{k: r[k] for k in keep} for r in _rows(folder / "full" / "results.csv")]
     assert ours == theirs
+
+
+def test_a_monolayer_summarys_modes_and_blockages_become_result_columns():
+    from tfibre.sweep import SUMMARY_COLUMNS, _summary_columns, _summary_value
+
+    plain = {"status": "completed", "events": {"contact_made_sphere_fibre": 3}, "scene": {"column": {"width": 8}},
+             "speed_profile": {"speeds": [1.0]}, "path_samples": [[0.0, 1.0]]}
+    monolayer = {**plain, "monolayer": {"mode_fractions": {"free_fall": 0.1, "rolling": 0.3, "blocked": 0.6},
+                                        "blockages": 23, "mean_blockage_time": 1.08,
+                                        "lubrication": {"started": 12, "largest_bundle": 4}}}
+    columns = _summary_columns([plain, monolayer])
+    assert columns[:len(SUMMARY_COLUMNS)] == list(SUMMARY_COLUMNS)
+    assert columns[len(SUMMARY_COLUMNS):] == [
+        "monolayer.mode_fractions.free_fall", "monolayer.mode_fractions.rolling", "monolayer.mode_fractions.blocked",
+        "monolayer.blockages", "monolayer.mean_blockage_time", "monolayer.lubrication.started",
+        "monolayer.lubrication.largest_bundle"]                   # nested scene, profile and path tables are not
+    assert _summary_value(monolayer, "monolayer.mode_fractions.blocked") == 0.6
+    assert _summary_value(monolayer, "monolayer.blockages") == 23
+    assert _summary_value(plain, "monolayer.blockages") is None            # a 3-D realization: empty cell
+    assert _summary_value(plain, "events.contact_made_sphere_fibre") == 3

@@ -464,13 +464,27 @@ def _cell(value) -> str:
     return repr(float(value)) if isinstance(value, float) else str(value)
 
 
+FLATTENED = ("events", "monolayer")
+"""Summary tables whose scalar entries become columns SECTION.KEY[.KEY] (a monolayer's mode
+fractions, blockages and mean clearing time: monolayer.mode_fractions.blocked, ...)."""
+
+
+def _leaves(value, name: str):
+    """(column, value) of every scalar in the nested dict `value` under `name`."""
+    if isinstance(value, dict):
+        for key, inner in value.items():
+            yield from _leaves(inner, f"{name}.{key}")
+    elif not isinstance(value, list):
+        yield name, value
+
+
 def _summary_columns(summaries: list) -> list:
     """Every scalar summary value: SUMMARY_COLUMNS first, then any others the summaries hold."""
     columns = list(SUMMARY_COLUMNS)
     for summary in summaries:
         for key, value in summary.items():
-            if key == "events" and isinstance(value, dict):
-                names = [f"events.{kind}" for kind in value]
+            if key in FLATTENED and isinstance(value, dict):
+                names = [name for name, _ in _leaves(value, key)]
             elif key == "seed" or isinstance(value, (dict, list)):
                 continue
             else:
@@ -480,8 +494,12 @@ def _summary_columns(summaries: list) -> list:
 
 
 def _summary_value(summary: dict, column: str):
-    if column.startswith("events."):
-        return summary.get("events", {}).get(column[len("events."):])
+    section, _, rest = column.partition(".")
+    if section in FLATTENED and rest:
+        value = summary.get(section)
+        for key in rest.split("."):
+            value = value.get(key) if isinstance(value, dict) else None
+        return value
     return summary.get(column)
 
 
