@@ -37,8 +37,8 @@ run is resumable (run the same command again) and can go to a Dask cluster with 
 (each file can also be run alone with `tfibre sweep FILE`). --quick runs a subset of the
 points and only the first few realizations of each; a later full run reuses them.
 `fig18` and `fig19` with `--from-tables T1,T2,... --name NAME` draw the figure from committed
-partial tables instead (demos/results/T.csv, one point each), running nothing. Columns:
-width = depth = max(8, 3 sigma + 4), height = max(64 if nL^3 <= 1 else 32, 20 + 3 sigma)
+partial tables instead (demos/results/T.csv; a point in two is the later's), running nothing.
+Columns: width = depth = max(8, 3 sigma + 4), height = max(64 if nL^3 <= 1 else 32, 20 + 3 sigma)
 (the window [10 L, height - 5 L] is then at least 17 L and 3 sigma long), start height
 max(1, sigma/2 + 1); numerics.max_step = min(0.025, sigma/20): a small sphere's C_d converges
 only at first order in the step (demos/results/theory_check.md), and the paper's 0.025 is
@@ -422,7 +422,11 @@ def fig19_uses() -> list:
                     f"Fig. 19: monolayer, nL^2 = 2, sigma = {sigma:g}, r = 20, 8 x 32 plane, lubrication eps_0 = 2 (auto).")
               for sigma in (0.2, 0.3, 0.4, 0.5, 0.6, 0.8)]
     every = lambda v: True
-    return [Use(group, None, every if float(group.fixed["sphere.diameter"]) in quick else None, 2) for group in groups]
+    wide = Group("fig19-n2-s0.8-w12", monolayer_keys(0.8, **{"fibres.concentration": 2.0, "column.width": 12.0}), {},
+                 10, "Fig. 19's sigma = 0.8 point on a 12 L wide plane (the figure's: 8 L): does the width change "
+                 "C_d? (run alone: --groups fig19-n2-s0.8-w12 --name fig19-s0.8-w12)")
+    return [*(Use(group, None, every if float(group.fixed["sphere.diameter"]) in quick else None, 2)
+              for group in groups), Use(wide, None, None, 2)]
 
 
 def eps0_uses() -> list:
@@ -1077,13 +1081,15 @@ def monolayer_points(d: list, axis: str, title: str) -> tuple[list, object]:
     d = sorted(d, key=lambda x: x[key])
     sources = any("table" in x for x in d)
     cell = lambda v, form: "-" if not math.isfinite(v) else format(v, form)
-    md = ["| nL^2 | sigma | completed/total | C_d (standard error) | C_d (90 % CI) | paper | contacting fibres "
-          "| time blocked | blockages | mean time to clear [L/U0] | wall s / realization |"
+    md = ["| nL^2 | sigma | plane [L] | completed/total | C_d (standard error) | C_d (90 % CI) | paper "
+          "| contacting fibres | time blocked | blockages | mean time to clear [L/U0] | wall s / realization |"
           + (" from |" if sources else ""),
-          "|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if sources else "")]
+          "|---|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if sources else "")]
     for x in d:
         se = _standard_error(x)
-        md.append(f"| {x['nL3']:g} | {x['sigma']:g} | {x['completed']}/{x['asked']} | {fmt(1 + x['cd1'], se, 3)} | "
+        width, _, height = x["column"].split(" x ")                 # W x D x H: the plane is W x H
+        md.append(f"| {x['nL3']:g} | {x['sigma']:g} | {width} x {height} | {x['completed']}/{x['asked']} | "
+                  f"{fmt(1 + x['cd1'], se, 3)} | "
                   f"{fmt(1 + x['cd1'], x['cd1_ci'], 3)} | {1 + PAPER_FIG18 * x['nL3']:.3g} | "
                   f"{fmt(x['contacting'], x['contacting_ci'], 3)} | {cell(x.get('blocked', math.nan), '.0%')} | "
                   f"{cell(x.get('blockages', math.nan), '.1f')} | {cell(x.get('clearing', math.nan), '.2f')} | "
@@ -1149,23 +1155,26 @@ def read_drag_table(path: str) -> list:
 
 def combined_monolayer(figure: str, tables: list, out: str, name: str) -> tuple:
     """Fig. 18 or 19 from committed partial tables (demos/results/TABLE.csv), one point per
-    (nL^2, sigma): a point in two tables is refused, so that each point has one provenance."""
+    (nL^2, sigma, plane): a point in two tables is taken from the later one (a rerun), and the
+    header says which it replaced."""
     axis, title = MONOLAYER_TITLES[figure]
-    points, seen = [], {}
+    chosen, replaced = {}, []
     for table in tables:
         for x in read_drag_table(os.path.join(out, table + ".csv")):
-            where = (x["nL3"], x["sigma"])
-            if where in seen:
-                refuse(f"figures: --from-tables: nL^2 = {where[0]:g}, sigma = {where[1]:g} is in both "
-                                 f"{seen[where]} and {table}")
-            seen[where] = table
-            points.append({**x, "table": table})
+            where = (x["nL3"], x["sigma"], x["column"])
+            if where in chosen:
+                old = chosen[where]
+                replaced.append(f"nL^2 = {where[0]:g}, sigma = {where[1]:g} from `{table}` "
+                                f"({x['completed']}/{x['asked']} completed), not `{old['table']}`'s "
+                                f"({old['completed']}/{old['asked']})")
+            chosen[where] = {**x, "table": table}
+    points = list(chosen.values())
     command = f"python demos/figures.py {figure} --from-tables {','.join(tables)} --name {name}"
     md = [f"# {title}", "",
           f"Combined (`{command}`) from the committed tables {', '.join(f'`{t}.md`' for t in tables)}: no "
           "simulation here; each table's own header gives the command, the code and the wall time of its "
-          "points.", "", MONOLAYER_NOTE, ""]
-    points.sort(key=lambda x: x[MONOLAYER_AXES[axis]])
+          "points." + (f" A point in two tables is the later's: {'; '.join(replaced)}." if replaced else ""),
+          "", MONOLAYER_NOTE, ""]
     body, fig = monolayer_points(points, axis, title)
     return md + body, MONOLAYER_CSV, [monolayer_csv(x) for x in points], fig
 
