@@ -422,11 +422,13 @@ def fig19_uses() -> list:
                     f"Fig. 19: monolayer, nL^2 = 2, sigma = {sigma:g}, r = 20, 8 x 32 plane, lubrication eps_0 = 2 (auto).")
               for sigma in (0.2, 0.3, 0.4, 0.5, 0.6, 0.8)]
     every = lambda v: True
-    wide = Group("fig19-n2-s0.8-w12", monolayer_keys(0.8, **{"fibres.concentration": 2.0, "column.width": 12.0}), {},
-                 10, "Fig. 19's sigma = 0.8 point on a 12 L wide plane (the figure's: 8 L): does the width change "
-                 "C_d? (run alone: --groups fig19-n2-s0.8-w12 --name fig19-s0.8-w12)")
+    wide = [Group(f"fig19-n2-s{sigma:g}-w12", monolayer_keys(sigma, **{"fibres.concentration": 2.0,
+                                                                       "column.width": 12.0}), {},
+                  10, f"Fig. 19's sigma = {sigma:g} point on a 12 L wide plane (the figure's: 8 L): does the width "
+                  f"change C_d? (run alone: --groups fig19-n2-s{sigma:g}-w12 --name fig19-s{sigma:g}-w12)")
+            for sigma in (0.6, 0.8)]
     return [*(Use(group, None, every if float(group.fixed["sphere.diameter"]) in quick else None, 2)
-              for group in groups), Use(wide, None, None, 2)]
+              for group in groups), *(Use(group, None, None, 2) for group in wide)]
 
 
 def eps0_uses() -> list:
