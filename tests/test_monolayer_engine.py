@@ -40,6 +40,7 @@ def test_a_monolayer_scene_places_nL2_times_the_area_fibres_in_the_column_mid_pl
     (["fibres.orientation=\"vertical\""], "random sequential addition"),
     (["fibres.concentration=13"], "nL^2 <= 12"),
     (["scene.kind=\"slab\""], "unknown scene kind"),
+    (["column.width=1.5"], "column.width = 1.5: random sequential addition"),
 ])
 def test_bad_monolayer_scenes_are_refused_with_one_line_naming_the_key(extra, needle):
     with pytest.raises(SceneError) as error:

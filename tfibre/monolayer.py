@@ -57,6 +57,8 @@ from dataclasses import dataclass
 import numpy as np
 
 HALF_LENGTH = 0.5                  # [L] half the fibre length
+MIN_PERIOD = 2 * 2 * HALF_LENGTH   # [L] the shortest side of a periodic placement: two fibre lengths, so that
+                                   # a fibre and its nearest image never overlap one another's neighbourhood
 CELL_SIZE = 1.0                    # [L] minimum grid cell: segments of length L meet only if centres are within L
 DEFAULT_ATTEMPTS_PER_FIBRE = 100   # default budget: total attempts <= this * requested fibres
 MIN_BATCH, MAX_BATCH = 64, 1 << 15  # candidates drawn per batch (changes the cost, never the law)
@@ -273,7 +275,7 @@ def intersecting_pairs(centres, directions, period=None) -> np.ndarray:
 
 def _checked_period(period) -> np.ndarray:
     period = np.asarray(period, np.float64).reshape(2)
-    if not np.all(period >= 2 * 2 * HALF_LENGTH):
+    if not np.all(period >= MIN_PERIOD):
         raise ValueError(f"a periodic rectangle needs width and height >= 2 L, got {period.tolist()}")
     return period
 

@@ -565,6 +565,14 @@ def _check_monolayer(scene: Scene, source: str) -> None:
         raise SceneError(f"{source}: fibres.orientation = {_show(scene.fibres.orientation)}: a random monolayer "
                          f"is placed isotropically by random sequential addition (valid: \"isotropic\", or a "
                          f"fibres.configuration file)")
+    if scene.fibres.configuration == "":
+        from .monolayer import MIN_PERIOD
+        for name in ("width", "height"):
+            side = getattr(scene.column, name)
+            if side < MIN_PERIOD:
+                raise SceneError(f"{source}: column.{name} = {_show(side)}: random sequential addition places a "
+                                 f"monolayer periodically on a plane at least {MIN_PERIOD:g} L on each side "
+                                 f"(valid: >= {MIN_PERIOD:g} for scene.kind = \"monolayer\")")
     if scene.fibres.configuration == "" and scene.fibres.concentration > MONOLAYER_MAX_CONCENTRATION:
         raise SceneError(f"{source}: fibres.concentration = {_show(scene.fibres.concentration)}: beyond what random "
                          f"sequential addition places in reasonable time (valid: nL^2 <= "
