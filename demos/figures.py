@@ -1042,11 +1042,11 @@ MONOLAYER_NOTE = ("Monolayer (section 7), no long-range hydrodynamics, lubricati
 
 def monolayer_figure(args, run, rows, axis: str, name: str, title: str):
     """C_d against nL^2 (Fig. 18) or sigma (Fig. 19) for the monolayer."""
-    d = [{**x, **mode_means(x["row"]["results"])} for x in drag_rows(rows)]
+    d = sorted(({**x, **mode_means(x["row"]["results"])} for x in drag_rows(rows)), key=lambda x: x[MONOLAYER_AXES[axis]])
     md = header(title, args, run, rows, cost_estimate(run.every, rows, lambda s: (
         s["fibres"]["concentration"] if axis == "concentration" else s["sphere"]["diameter"])), name, MONOLAYER_NOTE)
     body, fig = monolayer_points(d, axis, title + suffix(args, rows))
-    return md + body, MONOLAYER_CSV, [monolayer_csv(x) for x in sorted(d, key=lambda x: x[MONOLAYER_AXES[axis]])], fig
+    return md + body, MONOLAYER_CSV, [monolayer_csv(x) for x in d], fig
 
 
 MODE_COLUMNS = {"blocked": "monolayer.mode_fractions.blocked", "blockages": "monolayer.blockages",
@@ -1076,11 +1076,11 @@ def monolayer_csv(x) -> list:
 
 
 def monolayer_points(d: list, axis: str, title: str) -> tuple[list, object]:
-    """The table (and, for Fig. 18, the slope) and the plot of monolayer points `d`
-    (drag_rows' dicts; a "table" key, where present, names the committed table a point is from)."""
+    """The table (and, for Fig. 18, the slope) and the plot of monolayer points `d` (drag_rows'
+    dicts, sorted along `axis`; a "table" key, where present, names the committed table a point
+    is from)."""
     plt = pyplot()
     key = MONOLAYER_AXES[axis]
-    d = sorted(d, key=lambda x: x[key])
     sources = any("table" in x for x in d)
     cell = lambda v, form: "-" if not math.isfinite(v) else format(v, form)
     md = ["| nL^2 | sigma | plane [L] | completed/total | C_d (standard error) | C_d (90 % CI) | paper "
@@ -1170,7 +1170,7 @@ def combined_monolayer(figure: str, tables: list, out: str, name: str) -> tuple:
                                 f"({x['completed']}/{x['asked']} completed), not `{old['table']}`'s "
                                 f"({old['completed']}/{old['asked']})")
             chosen[where] = {**x, "table": table}
-    points = list(chosen.values())
+    points = sorted(chosen.values(), key=lambda x: x[MONOLAYER_AXES[axis]])
     command = f"python demos/figures.py {figure} --from-tables {','.join(tables)} --name {name}"
     md = [f"# {title}", "",
           f"Combined (`{command}`) from the committed tables {', '.join(f'`{t}.md`' for t in tables)}: no "
