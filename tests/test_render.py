@@ -7,7 +7,8 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from tfibre import render
+from tfibre import api, render
+from tfibre.scene import load_scene
 from tfibre.cli import main
 from tfibre.render import Frame, View, render_panels
 
@@ -283,6 +284,32 @@ def test_render_subcommand_draws_panels_from_a_recording(tmp_path):
     assert np.any(np.all(image == render.SPHERE_COLOUR, axis=2))
 
 
+def test_render_draws_scenes_at_their_start_side_by_side_with_their_placements_order(tmp_path):
+    out = tmp_path / "start.png"
+    code = main(["render", "monolayer", "default", "--set", "column.width=4", "--set", "column.height=16",
+                 "--size", "200x300", "--out", str(out)])
+    assert code == 0
+    image = iio.imread(out)
+    assert image.shape == (300, 2 * 200, 3)
+    assert np.any(np.all(image == render.SPHERE_COLOUR, axis=2))
+    frame, label = api.initial_frame(load_scene("monolayer", ["column.width=4", "column.height=16"]))
+    assert frame.time == 0.0 and len(frame.segments) == round(2 * 4 * 16) and not frame.contacts.size
+    assert label.startswith("nL^2 = 2  S = 0.")
+    assert api.initial_frame(load_scene(None, ["column.height=16"]))[1] == "nL^3 = 0.5"
+
+
+def test_render_asks_a_recording_for_times_and_a_scene_for_set_keys(tmp_path, capsys):
+    recording = tmp_path / "r.rrd"
+    assert main(["run", "--set", "column.height=16", "--quiet", "--record", str(recording),
+                 "--summary", str(tmp_path / "s.json")]) == 0
+    capsys.readouterr()
+    for args, named in ((["render", str(recording)], "needs --time"),
+                        (["render", str(recording), "--time", "1", "--set", "sphere.diameter=0.2"], "--set")):
+        assert main(args) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and named in err[0]
+
+
 @pytest.mark.parametrize("args, named", [
     (["run", "--snapshots", "abc"], "--snapshots"),
     (["run", "--snapshots", "-1"], "--snapshots"),
@@ -294,6 +321,9 @@ def test_render_subcommand_draws_panels_from_a_recording(tmp_path):
     (["run", "--snapshots", "0", "--plane", "zx"], "--plane"),
     (["render", "missing.rrd", "--time", "1"], "missing.rrd"),
     (["render", "missing.rrd", "--time", "x"], "--time"),
+    (["render", "monolayer", "--time", "1"], "--time 0"),
+    (["render", "nosuch-scene"], "nosuch-scene"),
+    (["render", "monolayer", "--set", "fibres.concentration=99"], "fibres.concentration"),
 ])
 def test_bad_render_options_exit_2_with_one_line(args, named, capsys):
     try:

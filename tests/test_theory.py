@@ -642,3 +642,53 @@ def test_pinned_fibre_time_with_friction_limits_and_no_sticking_for_ever():
                        (lambda: theory.friction_dissipation_rate(0.0, 0.3, 0.1), "sphere_diameter")):
         with pytest.raises(ValueError, match=rf"^{name} must be"):
             call()
+
+
+# --- monolayer: (7.4) cut off by the free fibre's turning (monolayer_free_drag) --------------------
+
+@pytest.mark.parametrize("position, tilt", [(0.1, 0.3), (-0.3, 0.1), (0.0, 1e-4), (-0.2, -0.5),
+                                            (-0.49, 0.01), (0.5, 0.0), (0.3, -2.0)])
+def test_monolayer_turn_exit_time_solves_the_sliding_and_turning_equations(position, tilt):
+    def leaves(t, y):
+        return abs(y[0]) - 0.5
+    leaves.terminal = True
+    # ds/dtau = e, de/dtau = s; start just inside so that an end start is not counted at once
+    start = 1e-9 if abs(position) == 0.5 else 0.0
+    y0 = [position + start * tilt, tilt + start * position]
+    run = solve_ivp(lambda t, y: [y[1], y[0]], (start, 100.0), y0, events=leaves, rtol=1e-12, atol=1e-14)
+    assert theory.monolayer_turn_exit_time(position, tilt) == pytest.approx(run.t[-1], rel=1e-8, abs=2e-9)
+
+
+@pytest.mark.filterwarnings("ignore::scipy.integrate.IntegrationWarning")   # one tilt near 1e-3: the total is held to 1e-8 below
+def test_the_turning_fibres_inner_integral_exceeds_log_e_by_three_halves_plus_log_two():
+    # c = lim int_{-E}^{E} dE0 int ds0 tau_exit - log E; tau_exit(-s0, -E0) = tau_exit(s0, E0)
+    def over_positions(tilt):
+        edges = [-0.5, -tilt, 0.5] if tilt < 0.5 else [-0.5, 0.5]      # a log singularity at s0 = -E0
+        return sum(quad(lambda s: theory.monolayer_turn_exit_time(s, tilt), a, b, limit=200,
+                        epsabs=1e-12, epsrel=1e-10)[0] for a, b in zip(edges, edges[1:]))
+    span = 200.0
+    inner = 2 * quad(over_positions, 0.0, span, points=[0.5], limit=500, epsabs=1e-11, epsrel=1e-11)[0]
+    assert inner - math.log(span) == pytest.approx(theory.MONOLAYER_TURN_CONSTANT, abs=1e-8)
+    assert theory.MONOLAYER_TURN_CONSTANT == pytest.approx(1.5 + math.log(2), abs=1e-15)
+
+
+def test_the_turn_exit_time_matches_the_pinned_fibres_slide_far_from_horizontal():
+    # E0 >> 1: tau_exit -> (1/2 - s0)/E0, the inner limit of the pinned delay s/cos(theta) (7.4)
+    for position in [-0.4, 0.0, 0.3]:
+        tilt = 1e4
+        assert theory.monolayer_turn_exit_time(position, tilt) * tilt == pytest.approx(0.5 - position, rel=1e-3)
+
+
+def test_monolayer_free_drag_has_half_the_printed_logarithm_and_its_turn_rate():
+    r = 100.0
+    beta = theory.monolayer_turn_rate(0.01, r)
+    assert beta == pytest.approx(9 * 0.01 * math.log(200))
+    n = 0.5
+    expected = 1 + n / (2 * math.pi) * (math.log(4 / beta) + 2)
+    assert theory.monolayer_free_drag(n, 0.01, r) == pytest.approx(expected, rel=1e-14)
+    sigma = np.array([1e-3, 1e-5])
+    slope = np.diff(theory.monolayer_free_drag(1.0, sigma, r)) / np.diff(np.log(1 / sigma))
+    printed = np.diff(theory.monolayer_drag(1.0, sigma)) / np.diff(np.log(1 / sigma))
+    assert slope[0] == pytest.approx(1 / (2 * math.pi)) and printed[0] == pytest.approx(2 * slope[0])
+    with pytest.raises(ValueError, match="aspect_ratio"):
+        theory.monolayer_turn_rate(0.1, 0.2)

@@ -8,7 +8,8 @@ The Python API (see the README, "Python API"; every name is documented where it 
     resume(checkpoint)               continue a run saved with run(..., checkpoint=PATH)
     Summary                          the summary JSON as a typed object (to_dict())
     read_recording(path)             a .rrd read back as arrays (RecordingData)
-    inspect_recording, render_recording, run_sweep, read_table, scenes, live_url
+    inspect_recording, render_recording, render_sources, initial_frame, run_sweep, read_table,
+    scenes, live_url
     View, Snapshots, Video           the headless renderer's view and observers
     theory                           the paper's asymptotic small-sphere theory (a module)
 
@@ -20,7 +21,7 @@ __version__ = "0.1.0"
 
 _API = ("Scene", "SceneError", "Summary", "RecordingData", "Callback", "load_scene", "run",
         "simulation", "finish", "resume", "resumed_simulation", "read_recording", "inspect_recording", "render_recording",
-        "run_sweep", "read_table", "scenes", "live_url", "View", "Snapshots", "Video")
+        "render_sources", "initial_frame", "run_sweep", "read_table", "scenes", "live_url", "View", "Snapshots", "Video")
 
 __all__ = list(_API) + ["theory", "__version__"]
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import os
 from dataclasses import dataclass
 from typing import Callable, Iterable, Mapping, Sequence
 
@@ -322,11 +323,56 @@ def render_recording(path: str, times: Sequence[float], out: str, view=None) -> 
     """Draw the recording's state at each of `times` [L/U0] (the latest frame at or before
     it) into one PNG of side-by-side panels at `out`; returns the Frames drawn. view: a
     tfibre.View (default: the xz plane, the whole column, 480 x 800 pixels per panel)."""
-    from .record import read_frames
-    from .render import View, render_panels, write_png
+    return render_sources([path], times, out, view)
 
-    frames = read_frames(path, times)
-    write_png(out, render_panels(frames, view or View()))
+
+def initial_frame(scene) -> tuple:
+    """(Frame, label) of a scene's initial configuration, without running it: the label is
+    'nL^2 = 2  S = 0.041' in a monolayer (S: the placement's 2-D nematic order, section 7.2),
+    'nL^3 = 0.5' in 3-D. scene: anything load_scene takes."""
+    from .render import frame_from_state
+    from .state import initial_state
+
+    model, state = initial_state(load_scene(scene))
+    frame = frame_from_state(model, state)
+    concentration = f"{model.scene.fibres.concentration:g}"
+    if not model.scene.monolayer:
+        return frame, f"nL^3 = {concentration}"
+    from .monolayer import nematic_order_2d
+    order = float(nematic_order_2d(state.directions[:, [0, 2]])) if model.fibre_count else 0.0
+    return frame, f"nL^2 = {concentration}  S = {order:.3f}"
+
+
+def render_sources(sources: Sequence, times: Sequence[float] | None, out: str, view=None,
+                   overrides=()) -> list:
+    """One PNG at `out` of side-by-side panels, source by source: a recording (a path ending
+    in .rrd) at each of `times` [L/U0], a scene (a TOML file, a built-in name, a dict or a
+    Scene, with `overrides` as load_scene's) at its initial configuration (only t = 0: it is
+    not run). Returns the Frames drawn. Raises ValueError for a scene asked for t > 0 or a
+    recording without times, SceneError for a bad scene, RecordingError for a bad recording."""
+    from .record import read_frames
+    from .render import View, frame_label, render_panels, write_png
+
+    frames, labels = [], []
+    for source in sources:
+        if isinstance(source, (str, os.PathLike)) and os.fspath(source).endswith(".rrd"):
+            if not times:
+                raise ValueError(f"{os.fspath(source)}: a recording needs --time (the sim times to draw)")
+            try:
+                drawn = read_frames(os.fspath(source), times)
+            except ValueError as error:          # RecordingError is one: name the file
+                raise type(error)(f"{os.fspath(source)}: {error}") from None
+            frames += drawn
+            labels += [frame_label(frame) for frame in drawn]
+            continue
+        if times and any(time != 0.0 for time in times):
+            name = os.fspath(source) if isinstance(source, (str, os.PathLike)) else "a scene"
+            raise ValueError(f"{name}: a scene is drawn at its start only (--time 0); record a run "
+                             "(tfibre run SCENE --record FILE.rrd) to draw later times")
+        frame, label = initial_frame(load_scene(source, overrides))
+        frames.append(frame)
+        labels.append(label)
+    write_png(out, render_panels(frames, view or View(), labels))
     return frames
 
 
@@ -397,5 +443,5 @@ def __getattr__(name):      # the render observers and view, loaded on first use
 
 
 __all__ = ["Scene", "SceneError", "Summary", "RecordingData", "Callback", "load_scene", "run",
-           "simulation", "finish", "resume", "resumed_simulation", "scenes", "live_url", "read_recording", "inspect_recording", "render_recording", "run_sweep",
+           "simulation", "finish", "resume", "resumed_simulation", "scenes", "live_url", "read_recording", "inspect_recording", "render_recording", "render_sources", "initial_frame", "run_sweep",
            "read_table"]

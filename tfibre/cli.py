@@ -9,7 +9,7 @@ recording written and, with --checkpoint, a checkpoint to `tfibre resume`. `tfib
 result (whatever its status), 2 a bad sweep file, 3 some realizations failed
 and are missing (a rerun retries them), 130 interrupted. `tfibre inspect` and
 `tfibre render`: 2 for a recording that is missing, not a tfibre recording, or
-truncated. 141: the output pipe closed (e.g. `tfibre scenes | head -1`).
+truncated, and for a bad scene source. 141: the output pipe closed (e.g. `tfibre scenes | head -1`).
 Every command goes through the Python API (tfibre.api); this module parses
 arguments and prints.
 """
@@ -215,21 +215,26 @@ def _add_view_options(parser) -> None:
 
 def _command_render(args) -> int:
     from . import api
-    from .record import RecordingError
     from .render import parse_times
 
     try:
-        times = parse_times(args.time, "--time")
+        times = parse_times(args.time, "--time") if args.time else []
         view = _view(args)
     except ValueError as error:
         return _fail(str(error))
-    if not os.path.isfile(args.recording):
-        return _fail(f"{args.recording}: no such file")
-    out = args.out or os.path.splitext(os.path.basename(args.recording))[0] + ".png"
+    recordings = [source for source in args.sources if source.endswith(".rrd")]
+    for recording in recordings:
+        if not os.path.isfile(recording):
+            return _fail(f"{recording}: no such file")
+    if recordings and not times:
+        return _fail(f"{recordings[0]}: a recording needs --time (the sim times to draw)")
+    if args.set and len(recordings) == len(args.sources):
+        return _fail("--set: no scene among the sources (it overrides the keys of scenes drawn at their start)")
+    out = args.out or os.path.splitext(os.path.basename(args.sources[0]))[0] + ".png"
     try:
-        frames = api.render_recording(args.recording, times, out, view)
-    except (RecordingError, ValueError) as error:
-        return _fail(f"{args.recording}: {error}")
+        frames = api.render_sources(args.sources, times, out, view, args.set or ())
+    except ValueError as error:           # SceneError, RecordingError, a scene asked for t > 0
+        return _fail(str(error))
     except OSError as error:
         return _fail(f"{out}: {_os_error(error).split(': ', 1)[-1]}")
     print(f"{len(frames)} panel(s) at t = {', '.join(f'{f.time:g}' for f in frames)} -> {out}")
@@ -314,11 +319,16 @@ def build_parser() -> argparse.ArgumentParser:
     resume.add_argument("--quiet", action="store_true", help="no progress bar and no printed summary")
     resume.set_defaults(handler=_command_resume)
 
-    render = commands.add_parser("render", parents=[common], help="draw a recording's state at given times into "
-                                 "a PNG of side-by-side panels, headless")
-    render.add_argument("recording", metavar="FILE.rrd", help="a tfibre recording")
-    render.add_argument("--time", action="append", required=True, metavar="T",
-                        help="sim time of a panel (repeatable; T1,T2 also accepted)")
+    render = commands.add_parser("render", parents=[common], help="draw recordings' states at given times, or "
+                                 "scenes' initial configurations, into a PNG of side-by-side panels, headless")
+    render.add_argument("sources", nargs="+", metavar="SOURCE",
+                        help="a tfibre recording (FILE.rrd), or a scene (a TOML file or a built-in name) drawn "
+                        "at its start without running it; several give panels side by side, in order")
+    render.add_argument("--time", action="append", metavar="T",
+                        help="sim time of a panel of each recording (repeatable; T1,T2 also accepted; "
+                        "needed for a recording; a scene has only 0)")
+    render.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                        help="override one key of every scene source (repeatable)")
     render.add_argument("--out", metavar="FILE.png", help="output PNG (default FILE.png)")
     _add_view_options(render)
     render.set_defaults(handler=_command_render)

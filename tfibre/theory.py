@@ -33,6 +33,8 @@ Errata (derived here; the paper's quoted numbers 0.03475 and 0.1103 are right):
          (renewal theorem); the two agree at the paper's leading order U_s = U0.
   (7.4)  integrand tan(theta) should be sin^2(theta) tan(theta): the same
          logarithmic divergence, a finite part lower by n L^2 / (2 pi).
+  (7.5)  the free fibre's turning cuts (7.4) off at pi/2 - theta ~ (9 sigma ln(2r)/L)^(1/2),
+         not sigma/L: the logarithm's coefficient is n L^2 / (2 pi) (monolayer_free_drag).
 """
 
 from __future__ import annotations
@@ -248,12 +250,73 @@ def monolayer_drag(concentration, sphere_diameter):
     concentration: n L^2 >= 0; sphere_diameter: sigma/L in (0, 1). The fibre
     turned by the sphere cuts (7.4) off at pi/2 - theta ~ sigma/L; the O(1)
     constant beside the logarithm is not determined (monolayer_delay gives it
-    for an explicit cutoff).
+    for an explicit cutoff). As printed; derived here, the cutoff is the square root
+    of that and the coefficient half: monolayer_free_drag.
     """
     concentration = _nonnegative("concentration", concentration)
     sphere_diameter = _finite("sphere_diameter", sphere_diameter, lambda v: (v > 0) & (v < 1),
                               "in (0, 1) (fibre lengths)")
     return _out(1.0 + concentration / math.pi * np.log(1.0 / sphere_diameter))
+
+
+# The divergence of (7.4) cut off by the fibre's turning (derived here; the paper states the cutoff
+# pi/2 - theta ~ sigma/L without derivation). A free fibre nearly horizontal, tilt e (its +s end
+# lower), the sphere on it at s from its centre: the sphere's weight 3 pi sigma presses it at s and
+# turns it at de/dt = (3 ln(2r)/pi) (3 pi sigma) s = beta s (2.3), while the sphere slides along it
+# at ds/dt = sin(e) ~ e. So s'' = beta s: with tau = beta^(1/2) t and e = beta^(1/2) E,
+# s = s0 cosh(tau) + E0 sinh(tau), and the sphere leaves at |s| = 1/2 after tau_exit (closed form
+# below), against the pinned fibre's (1/2 - s0)/e. The fibre's translation (compliance
+# (3/4) sigma ln(2r) against the sphere's, section 2.5) changes the delay by O(beta^(1/2)).
+# Matching this inner region (e ~ beta^(1/2)) to the pinned delay (7.4) outside it:
+#     (C_d - 1)/(n L^2) = (1/pi) [ (1/2) log(1/beta) - 1/2 + c ] + o(1),
+#     c = lim_{E -> inf} [ int_{-E}^{E} dE0 int_{-1/2}^{1/2} ds0 tau_exit(s0, E0) - log E ] = 3/2 + log 2
+# (-1/2 is the finite part of the corrected (7.4), monolayer_delay; c was found by quadrature to 13
+# digits, tests/test_theory.py). The logarithm's coefficient is n L^2/(2 pi), half of (7.5)'s: the
+# cutoff is pi/2 - theta ~ (9 (sigma/L) ln(2r))^(1/2), not sigma/L.
+
+MONOLAYER_TURN_CONSTANT = 1.5 + math.log(2.0)
+
+
+def monolayer_turn_rate(sphere_diameter, aspect_ratio):
+    """beta = 9 (sigma/L) ln(2r) [(U0/L)^2]: a free fibre's tilt rate per unit distance of the sphere from its centre.
+
+    A sphere of weight 3 pi sigma (U0 = 1) resting at s from the centre of a nearly horizontal
+    free fibre turns it at de/dt = beta s, by the rotational mobility 3 ln(2r)/pi (2.3).
+    """
+    sphere_diameter = _positive("sphere_diameter", sphere_diameter)
+    aspect_ratio = _finite("aspect_ratio", aspect_ratio, lambda v: v > 0.5, "> 1/2")
+    return _out(9.0 * sphere_diameter * np.log(2.0 * aspect_ratio))
+
+
+def monolayer_turn_exit_time(position, tilt):
+    """tau_exit: scaled time for s'' = s from s(0) = position, s'(0) = tilt to |s| = 1/2; dimensionless.
+
+    tau_exit = log((1/2 + D) / |s0 + E0|),  D = (1/4 - s0^2 + E0^2)^(1/2),
+    from s = A e^tau + B e^-tau with A = (s0 + E0)/2, B = (s0 - E0)/2 (the larger root of
+    A x^2 -+ x/2 + B = 0, x = e^tau, for the end A's sign leads to). position in [-1/2, 1/2]
+    [L]; tilt E0 = e0 / beta^(1/2). Times beta^(-1/2) it is the time [L/U0] a small sphere
+    stays on a nearly horizontal free fibre (monolayer_turn_rate); infinite at s0 = -E0.
+    """
+    position = _finite("position", position, lambda v: np.abs(v) <= 0.5, "in [-1/2, 1/2] (fibre lengths)")
+    tilt = _finite("tilt", tilt, lambda v: np.ones_like(v, bool), "finite")
+    root = np.sqrt(0.25 - position**2 + tilt**2)
+    lead = np.abs(position + tilt)
+    # (1/2 + D)/|u| - 1 with D - |u| = (1/4 - 2 s0 u)/(D + |u|), u = s0 + E0: no cancellation at large E0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        excess = (0.5 + (0.25 - 2.0 * position * (position + tilt)) / (root + lead)) / lead
+        return _out(np.where(lead == 0.0, np.inf, np.log1p(excess)))
+
+
+def monolayer_free_drag(concentration, sphere_diameter, aspect_ratio):
+    """C_d ~ 1 + (n L^2/pi) [ (1/2) log(1/beta) - 1/2 + c ] for free fibres, beta << 1; dimensionless.
+
+    beta = monolayer_turn_rate (9 sigma ln(2r)), c = MONOLAYER_TURN_CONSTANT = 3/2 + log 2, so
+    C_d - 1 = (n L^2/(2 pi)) [log(4 / beta) + 2]: (7.5) with half its coefficient and its constant
+    (the derivation is above). First order in n L^2; valid when beta << 1 (sigma/L << 1/(9 ln 2r)).
+    """
+    concentration = _nonnegative("concentration", concentration)
+    beta = monolayer_turn_rate(sphere_diameter, aspect_ratio)
+    return _out(1.0 + concentration / math.pi * (0.5 * np.log(1.0 / beta) - 0.5 + MONOLAYER_TURN_CONSTANT))
 
 
 def monolayer_regime(concentration, sphere_diameter, aspect_ratio, margin=3.0):
