@@ -24,8 +24,9 @@ fig18  monolayer (section 7): C_d against nL^2 = 1-6 at sigma = 0.4 (8 x 32 plan
 fig19  monolayer: C_d against sigma = 0.2-0.8 at nL^2 = 2; paper: independent of sigma.
 eps0   monolayer: C_d at lubrication eps_0 = 1 and 10 on the seeds of Fig. 19's sigma = 0.4 point
        (eps_0 = 2; a paired sweep), the paired changes of C_d - 1; paper: 5 % for a tenfold change.
-mono_small  the monolayer's small-sphere limit (7.5), C_d - 1 = (nL^2/pi) log(L/sigma) + O(1), nL^2 = 0.5,
-       sigma = 0.05-0.2, r = 100, free and pinned fibres.
+mono_small  the monolayer's small-sphere limit (7.5), C_d - 1 = (nL^2/pi) log(L/sigma) + O(1), r = 100:
+       free fibres at sigma = 0.02-0.2 and nL^2 = 0.5, and 0.05-0.2 at 0.25 (with the
+       single-encounter dilute limit and theory.monolayer_free_drag), pinned at 0.05-0.2 (nL^2 = 0.5).
 fig13_hi  the same with and without hydrodynamics at nL^3 = 0.5 and 1 (6 x 6 x 32).
 fig13  D_h and D_v of a sigma = 0.2 sphere against nL^3 (scaled by U_s sigma), against
        tfibre.theory.small_sphere_diffusivities (fixed fibres) and the paper's lines (which
@@ -441,15 +442,27 @@ def eps0_uses() -> list:
     return [Use(fig19, None, lambda v: True, 3), Use(group, None, lambda v: True, 3)]
 
 
+MONO_SMALL_FREE = (0.02, 0.05, 0.1, 0.2)          # sigma/L of the free-fibre points
+MONO_SMALL_PINNED = (0.05, 0.1, 0.2)              # and of the pinned ones (they stall: (7.4) diverges)
+MONO_SMALL_DILUTER = (0.05, 0.1, 0.2)             # free again at half the concentration (second order in n)
+MONO_SMALL_CONCENTRATION, MONO_SMALL_ASPECT_RATIO = 0.5, 100.0
+
+
 def mono_small_uses() -> list:
-    """The small-sphere limit (7.4)-(7.5) in a dilute monolayer: free and pinned fibres."""
-    def keys(sigma):
-        fixed = monolayer_keys(sigma, **{"fibres.concentration": 0.5, "fibres.aspect_ratio": 100.0})
-        del fixed["fibres.pinned"]                              # a grid key here
-        return fixed
-    groups = [Group(f"mono-small-s{sigma:g}", keys(sigma), {"fibres.pinned": [False, True]}, 10,
-                    f"(7.5): monolayer, nL^2 = 0.5, sigma = {sigma:g}, r = 100, 8 x 32 plane, free and pinned fibres.")
-              for sigma in (0.05, 0.1, 0.2)]
+    """The small-sphere limit (7.4)-(7.5) in a dilute monolayer: free fibres (40 realizations a point) and
+    pinned ones (10: most stall on a nearly horizontal fibre)."""
+    def keys(sigma, pinned, concentration=MONO_SMALL_CONCENTRATION):
+        return monolayer_keys(sigma, **{"fibres.concentration": concentration,
+                                        "fibres.aspect_ratio": MONO_SMALL_ASPECT_RATIO, "fibres.pinned": pinned})
+    groups = [Group(f"mono-small-free-s{sigma:g}", keys(sigma, False), {}, 40,
+                    f"(7.5): monolayer, nL^2 = 0.5, sigma = {sigma:g}, r = 100, 8 x 32 plane, free fibres.")
+              for sigma in MONO_SMALL_FREE]
+    groups += [Group(f"mono-small-pinned-s{sigma:g}", keys(sigma, True), {}, 10,
+                     f"(7.4): monolayer, nL^2 = 0.5, sigma = {sigma:g}, r = 100, 8 x 32 plane, pinned fibres.")
+               for sigma in MONO_SMALL_PINNED]
+    groups += [Group(f"mono-small-n0.25-free-s{sigma:g}", keys(sigma, False, 0.5 * MONO_SMALL_CONCENTRATION), {}, 40,
+                     f"(7.5): monolayer, nL^2 = 0.25, sigma = {sigma:g}, r = 100, 8 x 32 plane, free fibres.")
+               for sigma in MONO_SMALL_DILUTER]
     return [Use(group, None, lambda v: True, 4) for group in groups]
 
 
@@ -1232,41 +1245,79 @@ def eps0(args, run, rows):
                 "relative_change_cd_minus_1_se"], csv_rows, fig
 
 
+PLANE_ENCOUNTER_HITS = 8000
+
+
+def plane_encounters(sigma: float, workers: int | None) -> dict:
+    """The monolayer's dilute limit on free fibres from demos/single_encounter.py --plane (per nL^2)."""
+    with Pool(workers) as pool:
+        return single_encounter.plane_statistics(sigma, MONO_SMALL_ASPECT_RATIO, False, PLANE_ENCOUNTER_HITS,
+                                                 seed=1, pool=pool)
+
+
 def mono_small(args, run, rows):
-    """The small-sphere limit (7.5): C_d - 1 against log(L / sigma), free and pinned fibres."""
+    """The small-sphere limit (7.5): C_d - 1 against log(L / sigma), free and pinned fibres, with the
+    single-encounter dilute limit and the turning fibre's asymptote (theory.monolayer_free_drag)."""
     plt = pyplot()
     d = drag_rows(rows)
     for x in d:
         x["pinned"] = bool(value(x["row"], "fibres.pinned"))
-    d.sort(key=lambda x: (x["pinned"], x["sigma"]))
-    md = header("(7.5): C_d - 1 of a small sphere in a dilute monolayer (nL^2 = 0.5, r = 100)", args, run, rows,
+    d.sort(key=lambda x: (x["pinned"], -x["nL3"], x["sigma"]))
+    r = MONO_SMALL_ASPECT_RATIO
+    md = header("(7.5): C_d - 1 of a small sphere in a dilute monolayer (nL^2 = 0.5 and 0.25, r = 100)", args, run, rows,
                 cost_estimate(run.every, rows, lambda s: s["sphere"]["diameter"]), "mono_small", MONOLAYER_NOTE)
-    md += ["| fibres | sigma | completed/total | C_d - 1 (90 % CI) | (7.5): (nL^2/pi) log(L/sigma) "
-           "| wall s / realization |", "|---|---|---|---|---|---|"]
+    md += [f"Single encounters: `demos/single_encounter.py --plane` ({PLANE_ENCOUNTER_HITS} encounters a sigma, "
+           "seed 1), the same equations integrated independently, first order in n, times nL^2. "
+           "Asymptote: `theory.monolayer_free_drag` (the free fibre's turning cuts (7.4) off; "
+           "beta = 9 sigma ln(2r) << 1), (nL^2/(2 pi)) [log(4/beta) + 2]. (7.5): the paper's leading "
+           "logarithm (nL^2/pi) log(L/sigma), with an O(1) constant it does not give.", "",
+           "| fibres | nL^2 | sigma | beta | completed/total | C_d - 1 (90 % CI) | single encounters x nL^2 (90 %) "
+           "| asymptote | (7.5) | wall s / realization |", "|---|---|---|---|---|---|---|---|---|---|"]
+    encounters = {}
     for x in d:
-        md.append(f"| {'pinned' if x['pinned'] else 'free'} | {x['sigma']:g} | {x['completed']}/{x['asked']} | "
-                  f"{fmt(x['cd1'], x['cd1_ci'], 3)} | {theory.monolayer_drag(x['nL3'], x['sigma']) - 1:.3g} | "
-                  f"{x['wall']:.0f} |")
+        beta, n = theory.monolayer_turn_rate(x["sigma"], r), x["nL3"]
+        if x["pinned"]:
+            single, asymptote = "diverges (7.4)", "diverges"
+        else:
+            if x["sigma"] not in encounters:
+                encounters[x["sigma"]] = plane_encounters(x["sigma"], args.workers)
+            s = encounters[x["sigma"]]
+            single = fmt(n * s["drag"][0], n * s["drag"][1], 3)
+            asymptote = f"{theory.monolayer_free_drag(n, x['sigma'], r) - 1:.3g}"
+        md.append(f"| {'pinned' if x['pinned'] else 'free'} | {n:g} | {x['sigma']:g} | {beta:.3g} | "
+                  f"{x['completed']}/{x['asked']} | {fmt(x['cd1'], x['cd1_ci'], 3)} | {single} | {asymptote} | "
+                  f"{theory.monolayer_drag(n, x['sigma']) - 1:.3g} | {x['wall']:.0f} |")
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
-    for pinned, colour in ((False, "tab:blue"), (True, "tab:red")):
-        mine = [x for x in d if x["pinned"] == pinned and math.isfinite(x["cd1"])]
+    series = sorted({(x["pinned"], x["nL3"]) for x in d})
+    colours = {(False, MONO_SMALL_CONCENTRATION): "tab:blue", (False, 0.5 * MONO_SMALL_CONCENTRATION): "tab:purple"}
+    for pinned, n in series:
+        mine = [x for x in d if (x["pinned"], x["nL3"]) == (pinned, n) and math.isfinite(x["cd1"])]
         if not mine:
             continue
         logs = np.log([1 / x["sigma"] for x in mine])
-        errorbar(ax, logs, [x["cd1"] for x in mine], [x["cd1_ci"] for x in mine], color=colour,
-                 label=f"tfibre, {'pinned' if pinned else 'free'} fibres (90 % CI)")
+        label = f"tfibre, {'pinned' if pinned else 'free'} fibres, nL$^2$ = {n:g} (90 % CI)"
+        errorbar(ax, logs, [x["cd1"] / n for x in mine], [x["cd1_ci"] / n for x in mine],
+                 color="tab:red" if pinned else colours.get((pinned, n), "tab:gray"),
+                 label=label + (", completed runs only" if pinned else ""))
         if len(mine) >= 2:
             slope, intercept = np.polyfit(logs, [x["cd1"] for x in mine], 1)
-            md += ["", f"{'Pinned' if pinned else 'Free'} fibres: C_d - 1 = {slope:.3g} log(L/sigma) "
+            md += ["", f"{'Pinned' if pinned else 'Free'} fibres at nL^2 = {n:g}: C_d - 1 = {slope:.3g} log(L/sigma) "
                    f"{intercept:+.3g} (least squares over the sigma points; (7.5): slope nL^2/pi = "
-                   f"{0.5 / math.pi:.3g})."]
-    grid = np.linspace(1.0, 3.5, 20)
-    ax.plot(grid, 0.5 / math.pi * grid, ":", color="k", label="(7.5): (nL$^2$/π) log(L/σ)")
+                   f"{n / math.pi:.3g}; the asymptote's nL^2/(2 pi) = {n / (2 * math.pi):.3g})."]
+    if encounters:
+        sigmas = sorted(encounters)
+        errorbar(ax, np.log(1 / np.array(sigmas)) + 0.03, [encounters[s]["drag"][0] for s in sigmas],
+                 [encounters[s]["drag"][1] for s in sigmas], color="k", fmt="s", mfc="none",
+                 label="single encounters (90 % CI)")
+    grid = np.linspace(1.0, 5.0, 40)
+    ax.plot(grid, theory.monolayer_free_drag(1.0, np.exp(-grid), r) - 1, "--", color="tab:green",
+            label="asymptote (1/2π)[log(4/β) + 2], β = 9σ ln 2r")
+    ax.plot(grid, grid / math.pi, ":", color="k", label="(7.5): (1/π) log(L/σ)")
     ax.set_xlabel("log(L / σ)")
-    ax.set_ylabel("C$_d$ − 1")
-    ax.set_title("(7.5): dilute monolayer, nL$^2$ = 0.5" + suffix(args, rows), fontsize=10)
+    ax.set_ylabel("(C$_d$ − 1) / nL$^2$")
+    ax.set_title("(7.5): dilute monolayer, r = 100" + suffix(args, rows), fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="upper left")
+    ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     return md, ["pinned", *DRAG_CSV], [[int(x["pinned"]), *drag_csv(x)] for x in d], fig
 

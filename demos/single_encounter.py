@@ -64,6 +64,7 @@ from tfibre import theory          # the theory columns only; the encounters use
 Z90 = 1.6448536269514722          # two-sided 90 % normal quantile
 CONTACT_STEP = 2e-3               # solve_ivp max_step in contact [L/U0]
 FREE_STEP = 5e-3                  # and in free fall (the gap is not monotonic: do not step over a touch)
+ENGINE_MIN_SIGMA = 0.02           # --engine: smaller spheres take the engine sigma/20 steps, too many for a check
 PLANE_CONTACT_STEP = 0.05         # in contact in the plane: long slides; error control resolves the end (see --check-steps)
 
 
@@ -183,8 +184,17 @@ def plane_hit_sample(task):
     vertical uniform over [0, pi) less the band |theta - pi/2| < min_tilt, the path's offset uniform
     over a width 1 + sigma. Returns (draws, delay, dx, dy, contact time, contacts)."""
     sigma, aspect_ratio, pinned, seed, index, min_tilt, contact_step, free_fraction = task
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
+    draws, offset, direction = plane_draw(sigma, seed, index, min_tilt)
     encounter = Encounter(sigma, aspect_ratio, pinned)
+    # a long horizon: a nearly horizontal fibre holds a small sphere for ~ beta^(-1/2) log(1/|s0 + E0|)
+    return (draws, *encounter.run(np.array([offset, 0.0]), direction, plane_start(offset, direction, sigma),
+                                  contact_step=contact_step, free_step=min(FREE_STEP, free_fraction * sigma),
+                                  horizon=1e5))
+
+
+def plane_draw(sigma, seed, index, min_tilt):
+    """Encounter `index`'s draws: (draws, offset [L], direction) of the first that hits."""
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
     half = 0.5 + sigma / 2
     draws = 0
     while True:
@@ -194,10 +204,7 @@ def plane_hit_sample(task):
         direction = np.array([math.sin(theta), 0.0, math.cos(theta)])
         offset = rng.uniform(-half, half)
         if abs(offset) - 0.5 * abs(direction[0]) < sigma / 2:
-            # a long horizon: a nearly horizontal fibre holds a small sphere for ~ beta^(-1/2) log(1/|s0 + E0|)
-            return (draws, *encounter.run(np.array([offset, 0.0]), direction, plane_start(offset, direction, sigma),
-                                          contact_step=contact_step, free_step=min(FREE_STEP, free_fraction * sigma),
-                                          horizon=1e5))
+            return draws, offset, direction
 
 
 def ratio(values, draws):
@@ -243,15 +250,7 @@ def engine_delay(task):
     """The same plane encounter through tfibre's monolayer engine (one fibre from a configuration
     file): (delay [L/U0], steps). The one place this script uses tfibre's engine."""
     sigma, aspect_ratio, pinned, seed, index, min_tilt, preset = task
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
-    half = 0.5 + sigma / 2
-    while True:              # the draws of plane_hit_sample, in the same order
-        theta = rng.uniform(0.0, math.pi - 2 * min_tilt)
-        theta += 2 * min_tilt if theta > 0.5 * math.pi - min_tilt else 0.0
-        direction = np.array([math.sin(theta), 0.0, math.cos(theta)])
-        offset = rng.uniform(-half, half)
-        if abs(offset) - 0.5 * abs(direction[0]) < sigma / 2:
-            break
+    _, offset, direction = plane_draw(sigma, seed, index, min_tilt)     # plane_hit_sample's encounter
     import tempfile
     from tfibre.engine import Simulation
     from tfibre.scene import load_scene
@@ -293,8 +292,9 @@ def plane_table(rows, args, wall, command):
              f"Command: `{command}` ({wall:.0f} s on {args.workers} workers). r = {args.aspect_ratio:g}, fibre "
              f"and path in one vertical plane, angles uniform, no hydrodynamic interactions, {args.hits} integrated "
              "encounters per row; 90 % intervals. Every column is per nL^2 (first order in n, U_s = 1). "
-             f"Pinned rows leave out fibres within {args.min_tilt:g} rad of horizontal, where (7.4) diverges; "
-             "their theory is the corrected (7.4) with that cutoff (`theory.monolayer_delay`, sigma -> 0). "
+             + (f"Pinned rows leave out fibres within {args.min_tilt:g} rad of horizontal, where (7.4) diverges; "
+                "their theory is the corrected (7.4) with that cutoff (`theory.monolayer_delay`, sigma -> 0). "
+                if "pinned" in args.fibres else "") +
              "Free rows' theory is `theory.monolayer_free_drag`, the asymptote for beta = 9 sigma ln(2r) << 1: "
              "(1/(2 pi)) [log(4/beta) + 2]; the paper's (7.5) is (1/pi) log(L/sigma) + O(1).", "",
              "| fibres | sigma/L | beta | (C_d - 1)/nL^2 | theory | (7.5) log term | contacting fibres / nL^2 "
@@ -389,7 +389,7 @@ def plane_main(args, argv) -> int:
                     checks.append((kind, sigma, *plane_step_check(sigma, args.aspect_ratio, kind == "pinned",
                                                                   args.check_steps, args.seed, pool, cutoff)))
                     print(f"{kind} sigma={sigma:g}: step check {checks[-1][2]:.2e}", file=sys.stderr)
-                for preset in args.engine_presets if args.engine else []:
+                for preset in args.engine_presets if args.engine and sigma >= ENGINE_MIN_SIGMA else []:
                     engine.append((kind, sigma, preset, *plane_engine_check(
                         sigma, args.aspect_ratio, kind == "pinned", args.engine, args.seed, pool, cutoff, preset)))
                     print(f"{kind} sigma={sigma:g} engine {preset}: {engine[-1][3]:.2e}", file=sys.stderr)
@@ -406,7 +406,8 @@ def plane_main(args, argv) -> int:
                   "|---|---|---|---|"]
         lines += [f"| {kind} | {sigma:g} | {diff:.2e} | {largest:.3g} |" for kind, sigma, diff, largest in checks]
     if engine:
-        lines += ["", f"The engine: the first {args.engine} encounters of each row again through tfibre's monolayer "
+        lines += ["", f"The engine: the first {args.engine} encounters of each row with sigma >= {ENGINE_MIN_SIGMA:g} "
+                  "again through tfibre's monolayer "
                   "engine (`scene.kind = \"monolayer\"`, one fibre from a configuration file, `numerics.preset` as "
                   "given), delays compared with this script's:", "",
                   "| fibres | sigma/L | preset | largest delay difference [L/U0] | mean difference | mean delay |",
