@@ -428,8 +428,14 @@ def fig19_uses() -> list:
                   10, f"Fig. 19's sigma = {sigma:g} point on a 12 L wide plane (the figure's: 8 L): does the width "
                   f"change C_d? (run alone: --groups fig19-n2-s{sigma:g}-w12 --name fig19-s{sigma:g}-w12)")
             for sigma in (0.6, 0.8)]
+    # sigma = 0.8 again on both planes with seeds of their own (the width question's 1.9 s.e. hint)
+    more = [Group(f"fig19-n2-s0.8{plane}-more", monolayer_keys(0.8, **{"fibres.concentration": 2.0,
+                                                                      "column.width": width}), {},
+                  10, f"Fig. 19's sigma = 0.8 point on a {width:g} L plane, ten more realizations with seeds of their "
+                  f"own (run alone: --groups fig19-n2-s0.8{plane}-more --name fig19-s0.8{plane}-more)")
+            for plane, width in (("", 8.0), ("-w12", 12.0))]
     return [*(Use(group, None, every if float(group.fixed["sphere.diameter"]) in quick else None, 2)
-              for group in groups), *(Use(group, None, None, 2) for group in wide)]
+              for group in groups), *(Use(group, None, None, 2) for group in wide + more)]
 
 
 def eps0_uses() -> list:

@@ -329,7 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "needed for a recording; a scene has only 0)")
     render.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                         help="override one key of every scene source (repeatable)")
-    render.add_argument("--out", metavar="FILE.png", help="output PNG (default FILE.png)")
+    render.add_argument("--out", metavar="FILE.png", help="output PNG (default: the first source's name with .png, in this folder)")
     _add_view_options(render)
     render.set_defaults(handler=_command_render)
 

@@ -324,7 +324,9 @@ def monolayer_regime(concentration, sphere_diameter, aspect_ratio, margin=3.0):
 
     margin/r <= sigma <= 1/margin and n L^2 <= 1/margin: a sphere thick against
     the fibres, small against them, in a monolayer dilute enough that it meets
-    one fibre at a time. Returns bool or a bool array (broadcast).
+    one fibre at a time. Returns bool or a bool array (broadcast). The free-fibre
+    asymptote monolayer_free_drag needs more: beta = monolayer_turn_rate << 1,
+    sigma << 1/(9 ln 2r) (0.02 L at r = 100).
     """
     concentration = _nonnegative("concentration", concentration)
     sphere_diameter = _positive("sphere_diameter", sphere_diameter)
