@@ -447,3 +447,27 @@ def test_links_the_mixed_solve_cannot_hold_end_and_the_step_is_solved_without_th
                            simulation.counters, lubrication=simulation.lubrication)
     assert simulation.lubrication.ended_solve >= 1 and len(simulation.state.links) < links
     assert solve.link_forces is None and np.all(solve.forces >= 0.0)     # contacts only: they push
+
+
+def _single_encounter_demo():
+    """demos/single_encounter.py: one sphere and one fibre integrated by solve_ivp from the paper's
+    equations, written out there independently of tfibre's engine."""
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "demos" / "single_encounter.py"
+    spec = importlib.util.spec_from_file_location("single_encounter_demo", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("pinned, index", [(False, 0), (False, 3), (True, 1)])
+def test_one_fibre_in_the_plane_delays_the_sphere_as_the_independent_integration_does(pinned, index):
+    demo = _single_encounter_demo()
+    sigma, aspect_ratio, min_tilt = 0.1, 100.0, 0.05
+    independent = demo.plane_hit_sample((sigma, aspect_ratio, pinned, 1, index, min_tilt,
+                                         demo.PLANE_CONTACT_STEP, 0.25))[1]
+    engine, steps = demo.engine_delay((sigma, aspect_ratio, pinned, 1, index, min_tilt, "accurate"))
+    assert independent > 0.1 and steps > 100                   # a real encounter, not a miss
+    assert engine == pytest.approx(independent, abs=2e-4)
