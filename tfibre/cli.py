@@ -226,8 +226,6 @@ def _command_render(args) -> int:
     for recording in recordings:
         if not os.path.isfile(recording):
             return _fail(f"{recording}: no such file")
-    if recordings and not times:
-        return _fail(f"{recordings[0]}: a recording needs --time (the sim times to draw)")
     if args.set and len(recordings) == len(args.sources):
         return _fail("--set: no scene among the sources (it overrides the keys of scenes drawn at their start)")
     out = args.out or os.path.splitext(os.path.basename(args.sources[0]))[0] + ".png"
