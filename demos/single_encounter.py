@@ -43,7 +43,8 @@ the mean delay diverges (7.4), so pinned rows need --min-tilt (fibres that close
 horizontal are left out; the theory is the corrected (7.4) with that cutoff); on
 free fibres the turning fibre cuts the divergence off (tfibre.theory.monolayer_free_drag).
 A small sphere can stay long on a nearly horizontal fibre, so contacts use long steps
-under error control; --check-steps K repeats K encounters with 40 times shorter ones.
+under error control; --check-steps K repeats K encounters with 25 times shorter steps in
+contact and 10 times in free fall.
 --engine K runs the first K encounters of each row through tfibre's monolayer engine too.
 """
 
@@ -59,7 +60,7 @@ from multiprocessing import Pool
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from tfibre import theory          # the theory columns only; the encounters use nothing from tfibre
+from tfibre import theory          # the theory columns; the encounters use nothing else from tfibre (engine_delay, --engine, runs its engine on purpose)
 
 Z90 = 1.6448536269514722          # two-sided 90 % normal quantile
 CONTACT_STEP = 2e-3               # solve_ivp max_step in contact [L/U0]
@@ -239,7 +240,7 @@ def plane_statistics(sigma, aspect_ratio, pinned, hits, seed, pool, min_tilt=0.0
 
 def plane_step_check(sigma, aspect_ratio, pinned, count, seed, pool, min_tilt=0.0):
     """Largest |delay difference| [L/U0] over the first `count` encounters between the demo's steps
-    (PLANE_CONTACT_STEP, sigma/4 in free fall) and 40 and 10 times finer ones (CONTACT_STEP, sigma/40)."""
+    (PLANE_CONTACT_STEP, sigma/4 in free fall) and 25 and 10 times finer ones (CONTACT_STEP, sigma/40)."""
     runs = [np.array(pool.map(plane_hit_sample, [(sigma, aspect_ratio, pinned, seed, i, min_tilt, step, free)
                                                  for i in range(count)]))
             for step, free in ((PLANE_CONTACT_STEP, 0.25), (CONTACT_STEP, 0.025))]
