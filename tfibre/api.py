@@ -343,6 +343,11 @@ def initial_frame(scene) -> tuple:
     return frame, f"nL^2 = {concentration}  S = {order:.3f}"
 
 
+def is_recording_source(source) -> bool:
+    """Whether a render source is a recording (a path ending in .rrd) rather than a scene."""
+    return isinstance(source, (str, os.PathLike)) and os.fspath(source).endswith(".rrd")
+
+
 def render_sources(sources: Sequence, times: Sequence[float] | None, out: str, view=None,
                    overrides=()) -> list:
     """One PNG at `out` of side-by-side panels, source by source: a recording (a path ending
@@ -355,7 +360,7 @@ def render_sources(sources: Sequence, times: Sequence[float] | None, out: str, v
 
     frames, labels = [], []
     for source in sources:
-        if isinstance(source, (str, os.PathLike)) and os.fspath(source).endswith(".rrd"):
+        if is_recording_source(source):
             if not times:
                 raise ValueError(f"{os.fspath(source)}: a recording needs --time (the sim times to draw)")
             try:

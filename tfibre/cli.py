@@ -222,7 +222,7 @@ def _command_render(args) -> int:
         view = _view(args)
     except ValueError as error:
         return _fail(str(error))
-    recordings = [source for source in args.sources if source.endswith(".rrd")]
+    recordings = [source for source in args.sources if api.is_recording_source(source)]
     for recording in recordings:
         if not os.path.isfile(recording):
             return _fail(f"{recording}: no such file")
