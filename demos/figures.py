@@ -80,6 +80,7 @@ FIG14_FRICTION = 0.4              # the paper's chi_s = chi_d
 PAPER_FIG5, PAPER_FIG7 = 0.044, 0.5   # with hydrodynamics: C_d - 1 and contacting fibres per nL^3 (Figs. 5, 7)
 PAPER_FIG8 = 0.013                # with hydrodynamics, vertically aligned fibres: C_d - 1 per nL^3 (Fig. 8)
 FIG5_REFRESH = 0.03               # numerics.hydro_refresh of the hydrodynamic runs (benchmarks/hydro-knobs.md)
+FIG5_BANDS = 3                    # numerics.hydro_refresh_bands of Figs. 5, 7, 8 (C_d moved <= 1.1e-6; README, Performance)
 
 SIGMAS = [0.1, 0.2, 0.3, 0.5, 0.7, 1.0, 1.5, 2.0, 3.0, 5.0, 7.0, 10.0]
 
@@ -383,13 +384,14 @@ def fig5_uses() -> list:
     def keys(sigma, orientation="isotropic"):
         fixed = scene_keys(sigma, None, **{"column.width": 6.0, "column.depth": 6.0, "column.height": 64.0,
                                            "fibres.orientation": orientation,
-                                           "numerics.hydro_refresh": FIG5_REFRESH})
+                                           "numerics.hydro_refresh": FIG5_REFRESH,
+                                           "numerics.hydro_refresh_bands": FIG5_BANDS})
         del fixed["physics.hydrodynamics"]                     # a grid key here
         return fixed
     grid = {"fibres.concentration": [0.25, 0.5, 1.0], "physics.hydrodynamics": [False, True]}
     groups = [Group(f"fig5-s{sigma:g}", keys(sigma), grid, 25,
                     f"Figs. 5, 7: sigma = {sigma:g}, r = 20, 6 x 6 x 64, with and without hydrodynamics "
-                    f"(numerics.hydro_refresh = {FIG5_REFRESH:g}).") for sigma in (0.5, 1.0)]
+                    f"(numerics.hydro_refresh = {FIG5_REFRESH:g}, {FIG5_BANDS} distance bands).") for sigma in (0.5, 1.0)]
     groups.append(Group("fig8-vertical", keys(0.5, "vertical"), grid, 25,
                         "Fig. 8: vertically aligned fibres, sigma = 0.5, r = 20, 6 x 6 x 64, with and without "
                         "hydrodynamics."))
@@ -486,7 +488,8 @@ class Run:
 
 
 def prepare(uses: list, quick: bool, realizations: int | None, max_sigma: float | None = None,
-            max_concentration: float | None = None, min_concentration: float | None = None) -> Run:
+            max_concentration: float | None = None, min_concentration: float | None = None,
+            first_realization: int = 0) -> Run:
     run = Run(list(uses), [])
     low = -math.inf if min_concentration is None else min_concentration
     high = math.inf if max_concentration is None else max_concentration
@@ -505,7 +508,7 @@ def prepare(uses: list, quick: bool, realizations: int | None, max_sigma: float 
             continue
         (sweep,) = load_groups([use.group.path])
         count = realizations or (use.quick_realizations if quick else None)
-        restricted, points = restrict(sweep, count, keep)
+        restricted, points = restrict(sweep, count, keep, first_realization)
         run.uses.append(use)
         run.sweeps.append(restricted)
         run.kept.append(points)
@@ -995,8 +998,9 @@ def fig5(args, run, rows):
         x["hi"] = bool(value(x["row"], "physics.hydrodynamics"))
         x["orientation"] = value(x["row"], "fibres.orientation")
     d.sort(key=lambda x: (x["orientation"], x["sigma"], x["hi"], x["nL3"]))
-    note = (f"Hydrodynamic runs with numerics.hydro_refresh = {FIG5_REFRESH:g} (pair integrals of a fibre "
-            "recomputed once it moved 0.03 L; its effect on C_d is measured in benchmarks/hydro-knobs.md), "
+    note = (f"Hydrodynamic runs with numerics.hydro_refresh = {FIG5_REFRESH:g} and hydro_refresh_bands = {FIG5_BANDS} "
+            f"(pair integrals of a fibre recomputed once it moved {FIG5_REFRESH:g} L x 2^k for pairs 2^k to 2^(k+1) L "
+            "apart; their effect on C_d is measured in benchmarks/hydro-knobs.md), "
             "every other knob at the paper's method. Means over the completed realizations with 90 % "
             "Student-t intervals.")
     md = header("Figs. 5, 7, 8: C_d - 1 and contacting fibres with hydrodynamics (r = 20, 6 x 6 x 64)", args, run,
@@ -1347,6 +1351,15 @@ FIGURES = {
 }
 
 
+def tabulate(sweeps: list) -> float:
+    """Write each sweep's tables from its finished realizations, running none; return 0 s of wall time."""
+    from tfibre.sweep import write_tables
+
+    for sweep in sweeps:
+        write_tables(sweep)
+    return 0.0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("figure", choices=[*FIGURES, "all"])
@@ -1365,6 +1378,11 @@ def main(argv=None) -> int:
     parser.add_argument("--from-tables", help="fig18 or fig19 only: draw the figure from these committed partial "
                         "tables of --out (comma-separated names, e.g. fig18-n1-2,fig18-n3-4), running nothing; "
                         "needs --name")
+    parser.add_argument("--first-realization", type=int, default=0,
+                        help="only realizations from this index on (to split a point between two processes; "
+                        "tabulate the whole point afterwards with --tables-only)")
+    parser.add_argument("--tables-only", action="store_true",
+                        help="run nothing: tabulate the realizations finished so far (the rest counted as missing)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     if args.from_tables:
@@ -1394,12 +1412,12 @@ def main(argv=None) -> int:
             uses = [use for use in uses if use.group.name in wanted]
         output = args.output = args.name or name + ("-quick" if args.quick else "")
         run = prepare(uses, args.quick, args.realizations, args.max_sigma, args.max_concentration,
-                      args.min_concentration)
+                      args.min_concentration, args.first_realization)
         if not args.quiet:
             print(f"{name}: {sum(len(s.jobs) for s in run.sweeps)} realization(s) in {len(run.sweeps)} sweep(s)",
                   file=sys.stderr)
         try:
-            run.wall = run_groups(run.sweeps, scheduler=args.scheduler, workers=args.workers,
+            run.wall = tabulate(run.sweeps) if args.tables_only else run_groups(run.sweeps, scheduler=args.scheduler, workers=args.workers,
                                   progress=not args.quiet, ledger=ledger_path(output))
         except KeyboardInterrupt:        # SIGINT, or SIGTERM (the sweeps stop their workers)
             print(f"{name}: interrupted; the finished realizations are kept in demos/runs/figures/ "

@@ -69,8 +69,9 @@ def write_if_changed(path: str, text: str) -> None:
         stream.write(text)
 
 
-def restrict(sweep, realizations: int | None = None, keep=None):
-    """The same sweep with only its first ``realizations`` per point and the points ``keep(values)``.
+def restrict(sweep, realizations: int | None = None, keep=None, first: int = 0):
+    """The same sweep with only its realizations ``first`` to ``realizations`` - 1 per point and the
+    points ``keep(values)`` (``first`` > 0 splits a point's realizations between processes).
 
     Realization r of point p keeps its seed and scene (hence its result file),
     so the restricted sweep's results are a subset of the full sweep's. The
@@ -79,7 +80,7 @@ def restrict(sweep, realizations: int | None = None, keep=None):
     """
     count = sweep.realizations if realizations is None else min(realizations, sweep.realizations)
     points = {i for i, values in enumerate(sweep.points) if keep is None or keep(dict(zip(sweep.grid_keys, values)))}
-    jobs = tuple(job for job in sweep.jobs if job.point in points and job.realization < count)
+    jobs = tuple(job for job in sweep.jobs if job.point in points and first <= job.realization < count)
     return dataclasses.replace(sweep, realizations=count, jobs=jobs), points
 
 

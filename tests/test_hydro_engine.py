@@ -471,3 +471,40 @@ def test_a_pickled_hydrodynamic_mobility_continues_bit_for_bit_and_small(refresh
     for move in (0.0, 0.05):
         state.centres[3] += move
         assert np.array_equal(copy.apply(state, np.arange(40), forces), kept.apply(state, np.arange(40), forces))
+
+
+@pytest.mark.parametrize("along", [0.2, 0.5])
+def test_the_hydrodynamic_single_encounter_demo_moves_as_the_engines_mobility_with_one_fibre(along):
+    """demos/hydro_encounter.py writes the one-sphere-one-fibre motion out from the
+    sphere-fibre integrals; under the weight and a contact force (side, lambda = 0.2, and an
+    end, lambda = 0.5) it gives the velocities of hydro.Hydrodynamic with one fibre."""
+    import importlib.util
+    import pathlib
+    import sys
+
+    demos = pathlib.Path(__file__).resolve().parents[1] / "demos"
+    sys.path.insert(0, str(demos))
+    try:
+        spec = importlib.util.spec_from_file_location("hydro_encounter", demos / "hydro_encounter.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(str(demos))
+    encounter = module.HydroEncounter(SIGMA, ASPECT)
+    direction = _unit([0.3, -0.5, 0.8])
+    centre = np.array([0.1, 0.2, -0.3])
+    normal = _unit(np.cross(direction, [1.0, 0.0, 0.0]))
+    sphere = centre + along * direction + (0.5 * SIGMA + 1e-3) * normal
+    state = _state(sphere, centre, direction)
+    mobility = hydro.Hydrodynamic(ASPECT, SIGMA, 1, kernel=False)
+    forces = np.zeros((9, 2))
+    forces[2, 0] = -3.0 * math.pi * SIGMA                            # the weight
+    forces[0:3, 1], forces[3:6, 1], forces[6:9, 1] = normal, -normal, -along * normal   # contact: N, sum lambda N
+    expected = mobility.apply(state, np.array([0]), forces)
+    coupling = encounter.coupling(sphere, centre, direction)
+    zero = np.zeros(3)
+    for column, (sphere_force, fibre_force, torque) in enumerate(
+            [(encounter.weight, zero, zero), (normal, -normal, np.cross(direction, -along * normal))]):
+        got = np.concatenate(encounter.motion(coupling, direction, sphere_force, fibre_force, torque))
+        np.testing.assert_allclose(got, expected[:, column], rtol=1e-11, atol=1e-13 * np.max(np.abs(expected)))
+    assert abs(expected[2, 0] + 1.0) > 1e-3        # the fibre changes the sphere's fall: the coupling is tested

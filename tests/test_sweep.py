@@ -83,6 +83,23 @@ def test_seeds_are_reproducible_distinct_and_independent_of_the_rest_of_the_file
     assert [j.values for j in first.jobs] == [(0.5,), (0.5,), (1.0,), (1.0,)]
 
 
+def test_demo_restriction_splits_a_points_realizations_between_processes_keeping_their_seeds(tmp_path):
+    """demos/sweeplib.restrict: realizations [first, count) of the kept points, each job the
+    full sweep's own (so two processes given [0, k) and [k, n) run every job once)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("sweeplib", Path(__file__).resolve().parents[1] / "demos" / "sweeplib.py")
+    sweeplib = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sweeplib)
+    full = load_sweep(_sweep_file(tmp_path, "split", SWEEP.replace("realizations = 2", "realizations = 5")))
+    dense = lambda values: values["fibres.concentration"] == 1.0
+    head, points = sweeplib.restrict(full, 3, dense)
+    tail, _ = sweeplib.restrict(full, None, dense, first=3)
+    assert points == {1}
+    assert [j.realization for j in head.jobs] == [0, 1, 2] and [j.realization for j in tail.jobs] == [3, 4]
+    assert [j.name for j in head.jobs + tail.jobs] == [j.name for j in full.jobs if j.point == 1]
+
+
 def test_a_paired_sweep_gives_every_point_the_same_seeds_and_the_same_placements(tmp_path):
     text = SWEEP.replace("workers = 2", "workers = 2\npaired = true").replace(
         '"fibres.concentration" = [0.5, 1.0]', '"numerics.max_step" = [0.02, 0.01]')
