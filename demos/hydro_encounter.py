@@ -47,7 +47,7 @@ from multiprocessing import Pool
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from single_encounter import Z90, fmt
+from single_encounter import Z90, Encounter, fmt
 from tfibre import hydro
 
 RTOL, ATOL = 1e-8, 1e-12           # solve_ivp tolerances (the delays agree with 1e-9 and 1e-7 to 1e-9 L/U0)
@@ -93,12 +93,7 @@ class HydroEncounter:
         sphere = self.mu_sphere * sphere_force + coupling.T @ np.concatenate([fibre_force, fibre_torque, [stresslet]])
         return sphere, rates[0:3], cross(rates[3:6], p)
 
-    def nearest(self, y):
-        sphere, centre, direction = y[0:3], y[3:6], y[6:9] / np.linalg.norm(y[6:9])
-        along = float(np.clip((sphere - centre) @ direction, -0.5, 0.5))
-        normal = sphere - centre - along * direction
-        distance = float(np.linalg.norm(normal))
-        return distance, normal / distance, along, direction
+    nearest = Encounter.nearest       # (distance, unit normal, lambda, direction) of the segment's nearest point
 
     def _parts(self, y):
         distance, normal, along, direction = self.nearest(y)
