@@ -10,9 +10,16 @@ free (neutrally buoyant) fibre of isotropic orientation centred at a horizontal
 offset from the sphere's path, the sphere starting `reach` above the fibre's
 centre and followed until it is `reach` below it. Per nL^3 (U_s = U0 = 1):
 
-    C_d - 1            = sum over strata k of A_k <delay>_k
-    contacting fibres  = sum over strata k of A_k <contact time>_k
+    C_d - 1            = sum over strata k of A_k <w delay>_k
+    contacting fibres  = sum over strata k of A_k <w contact time>_k
 
+with w the fibre's speed of approach relative to the sphere's fall speed at the start: the
+offsets are drawn uniformly on the plane `reach` below the sphere (the fibres' density
+stays uniform in the incompressible flow), and the fibres met per unit fall are those
+crossing it, at that rate (the sphere's flow drags fibres near its path down at about
+0.75 sigma/z, so without w the sums carry an O(sigma/reach) bias: 60 encounters of the first
+stratum at sigma = 0.5, started 4 and 8 L above, differ in mean delay by -9.3e-5 +/- 2.1e-5
+L/U0 without w and by 7e-6 +/- 7e-6 with it, against a mean of 1.9e-3).
 where the offsets are drawn in square annuli (strata) about the path: the square of
 half-width w_0 (by default 0.75 L, every geometric hit of a sphere up to 0.5 L
 lies inside it), then the annuli out to w_1, w_2, ...; A_k is a stratum's area.
@@ -125,14 +132,20 @@ class HydroEncounter:
     lift.terminal, lift.direction = True, 1
 
     def run(self, offset, direction, reach: float):
-        """(delay, contact time, contacts) of the sphere from `reach` above the fibre's centre to
-        `reach` below it, the fibre centred at the origin, the path at horizontal `offset`."""
+        """(weight, delay, contact time, contacts) of the sphere from `reach` above the fibre's
+        centre to `reach` below it, the fibre centred at the origin, the path at horizontal
+        `offset`; weight: the fibre's approach speed over the sphere's fall speed at the start."""
         y = np.concatenate([[offset[0], offset[1], reach], np.zeros(3), direction])
 
         def passed(t, y, touching):
             return y[2] - y[5] + reach
         passed.terminal, passed.direction = True, -1
 
+        # the fibres met per unit fall are those crossing the plane `reach` below the sphere, at the
+        # rate of their approach: offsets drawn uniformly on that plane (the density stays uniform in
+        # the incompressible flow) count with the approach speed over the sphere's fall speed
+        sphere, fibre, _ = self.rates(0.0, y, False).reshape(3, 3)
+        weight = (sphere[2] - fibre[2]) / sphere[2]
         t, contact_time, contacts = 0.0, 0.0, 0
         while contacts < 50:
             # in free fall, segments no longer than the gap over the largest approach speed (the
@@ -157,7 +170,7 @@ class HydroEncounter:
             t, y = sliding.t[-1], sliding.y[:, -1]
             if sliding.status != 1:
                 raise RuntimeError(f"contact did not end (offset {offset}, direction {direction})")
-        return t - (reach - y[2]), contact_time, contacts
+        return weight, t - (reach - y[2]), contact_time, contacts
 
 
 def draw(seed: int, stratum: int, index: int, inner: float, outer: float):
@@ -184,7 +197,8 @@ def strata_statistics(sigma, aspect_ratio, reach, seed, half_widths, samples, po
     for k, (outer, count) in enumerate(zip(half_widths, samples)):
         tasks = [(sigma, aspect_ratio, reach, seed, k, i, inner, outer) for i in range(count)]
         out = np.array(pool.map(sample, tasks, chunksize=max(1, count // 64)))
-        delay, contact, contacts = out.T
+        weight, delay, contact, contacts = out.T
+        delay, contact = weight * delay, weight * contact
         area = (2 * outer) ** 2 - (2 * inner) ** 2
         mean = lambda v: (float(v.mean()), Z90 * float(v.std(ddof=1)) / math.sqrt(len(v)))
         rows.append({"inner": inner, "outer": outer, "area": area, "delay": mean(delay), "contact": mean(contact),
