@@ -607,11 +607,15 @@ def header(title: str, args, run: Run, rows: list, estimate: tuple, name: str, n
                       "cluster (see the estimate below and the README).", ""]
     sim = sum(sum(r["walls"]) for r in rows)
     total, ran, calls = ledger_total(ledger_path(args.output))
-    lines += [f"Wall time here: {total:.0f} s in all over {calls} invocation(s) of this command that ran {ran} "
-              f"realization(s) (this invocation: {run.wall:.0f} s), on {args.workers or os.cpu_count()} local "
-              f"worker(s) of a shared 2-core machine; {sim:.0f} s of simulation summed over the realizations in the "
-              f"table (some may have been run by another figure sharing its sweeps). "
-              f"Estimated full run: {hours(estimate[0])}"
+    if getattr(args, "tables_only", False):
+        wall = (f"Tabulated (`{command} --tables-only`) from the realizations finished so far, run by other "
+                f"invocations; {sim:.0f} s of simulation summed over those in the table. ")
+    else:
+        wall = (f"Wall time here: {total:.0f} s in all over {calls} invocation(s) of this command that ran {ran} "
+                f"realization(s) (this invocation: {run.wall:.0f} s), on {args.workers or os.cpu_count()} local "
+                f"worker(s) of a shared 2-core machine; {sim:.0f} s of simulation summed over the realizations in "
+                f"the table (some may have been run by another figure sharing its sweeps). ")
+    lines += [f"{wall}Estimated full run: {hours(estimate[0])}"
               f"{' or more (points beyond the measured ones are costed as the largest measured one; large spheres cost far more)' if estimate[1] else ''}.",
               "", note, ""]
     return lines
