@@ -1,7 +1,7 @@
 """The dilute limit with hydrodynamic interactions: one sphere passing one free fibre.
 
-    python demos/hydro_encounter.py [--sigma 0.5 1.0] [--aspect-ratio 20] [--samples 2000 1000 500]
-                                    [--half-widths 0.75 1.5 3] [--reach 4] [--workers 2]
+    python demos/hydro_encounter.py [--sigma 0.5] [--aspect-ratio 20] [--samples 1200 500 300 200]
+                                    [--half-widths 0.75 1.5 3 6] [--reach 4] [--workers 2]
 
 At small nL^3 every first-order statistic is an integral over encounters with one
 fibre at a time. With hydrodynamic interactions a fibre disturbs the sphere also
@@ -202,18 +202,19 @@ def strata_statistics(sigma, aspect_ratio, reach, seed, half_widths, samples, po
         area = (2 * outer) ** 2 - (2 * inner) ** 2
         mean = lambda v: (float(v.mean()), Z90 * float(v.std(ddof=1)) / math.sqrt(len(v)))
         rows.append({"inner": inner, "outer": outer, "area": area, "delay": mean(delay), "contact": mean(contact),
-                     "hits": float(np.mean(contacts > 0)), "count": count})
+                     "touching_delay": mean(delay * (contacts > 0)), "hits": float(np.mean(contacts > 0)),
+                     "count": count})
         inner = outer
     return rows
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sigma", type=float, nargs="+", default=[0.5, 1.0])
+    parser.add_argument("--sigma", type=float, nargs="+", default=[0.5])
     parser.add_argument("--aspect-ratio", type=float, default=20.0)
-    parser.add_argument("--half-widths", type=float, nargs="+", default=[0.75, 1.5, 3.0],
+    parser.add_argument("--half-widths", type=float, nargs="+", default=[0.75, 1.5, 3.0, 6.0],
                         help="outer half-widths [L] of the square strata about the path")
-    parser.add_argument("--samples", type=int, nargs="+", default=[2000, 1000, 500], help="encounters per stratum")
+    parser.add_argument("--samples", type=int, nargs="+", default=[1200, 500, 300, 200], help="encounters per stratum")
     parser.add_argument("--reach", type=float, default=4.0, help="start and end heights about the fibre [L]")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--workers", type=int, default=os.cpu_count())
@@ -239,24 +240,25 @@ def main(argv=None) -> int:
     wall = time.perf_counter() - started
     command = " ".join(["python demos/hydro_encounter.py", *(argv if argv is not None else sys.argv[1:])])
     lines = ["# Single encounters with hydrodynamic interactions: the dilute limit of Figs. 5 and 7", "",
-             f"Command: `{command}` ({wall:.0f} s on {args.workers} workers). r = {args.aspect_ratio:g}, free "
+             f"Command: `{command}` ({wall:.0f} s on {args.workers} worker(s)). r = {args.aspect_ratio:g}, free "
              f"isotropic fibres, the sphere from {args.reach:g} L above a fibre's centre to {args.reach:g} L below it; "
              "per nL^3 (first order in n, U0 = 1), 90 % intervals. Strata: square annuli of offsets about the path, "
              "each row the sum over the strata out to its half-width (3 L: the 6 x 6 L column of Figs. 5, 7).", "",
              "| sigma/L | offsets out to half-width [L] | encounters | hits in the last stratum | (C_d - 1)/nL^3 "
-             "| of it, the last stratum | contacting fibres / nL^3 |", "|---|---|---|---|---|---|---|"]
+             "| of it, the last stratum | of it, encounters with a contact | contacting fibres / nL^3 |",
+             "|---|---|---|---|---|---|---|---|"]
     for sigma, rows in results:
-        drag = contact = drag_var = contact_var = 0.0
+        sums = {key: [0.0, 0.0] for key in ("delay", "touching_delay", "contact")}    # value, variance
         count = 0
         for r in rows:
-            drag += r["area"] * r["delay"][0]
-            drag_var += (r["area"] * r["delay"][1]) ** 2
-            contact += r["area"] * r["contact"][0]
-            contact_var += (r["area"] * r["contact"][1]) ** 2
+            for key, total in sums.items():
+                total[0] += r["area"] * r[key][0]
+                total[1] += (r["area"] * r[key][1]) ** 2
             count += r["count"]
-            lines.append(f"| {sigma:g} | {r['outer']:g} | {count} | {100 * r['hits']:.1f} % | "
-                         f"{fmt(drag, math.sqrt(drag_var))} | {fmt(r['area'] * r['delay'][0], r['area'] * r['delay'][1])} "
-                         f"| {fmt(contact, math.sqrt(contact_var))} |")
+            shown = {key: fmt(value, math.sqrt(variance)) for key, (value, variance) in sums.items()}
+            lines.append(f"| {sigma:g} | {r['outer']:g} | {count} | {100 * r['hits']:.1f} % | {shown['delay']} | "
+                         f"{fmt(r['area'] * r['delay'][0], r['area'] * r['delay'][1])} | {shown['touching_delay']} | "
+                         f"{shown['contact']} |")
     print("\n".join(lines))
     return 0
 
