@@ -1398,6 +1398,8 @@ def main(argv=None) -> int:
         if not args.quiet:
             print("\n".join(md))
         return 0
+    if args.first_realization < 0:
+        parser.error(f"--first-realization {args.first_realization}: must be >= 0")
     if args.groups and not args.name:
         parser.error("--groups needs --name (the partial table's output name)")
     if args.name and args.figure == "all":
@@ -1421,8 +1423,11 @@ def main(argv=None) -> int:
             print(f"{name}: {sum(len(s.jobs) for s in run.sweeps)} realization(s) in {len(run.sweeps)} sweep(s)",
                   file=sys.stderr)
         try:
-            run.wall = tabulate(run.sweeps) if args.tables_only else run_groups(run.sweeps, scheduler=args.scheduler, workers=args.workers,
-                                  progress=not args.quiet, ledger=ledger_path(output))
+            if args.tables_only:
+                run.wall = tabulate(run.sweeps)
+            else:
+                run.wall = run_groups(run.sweeps, scheduler=args.scheduler, workers=args.workers,
+                                      progress=not args.quiet, ledger=ledger_path(output))
         except KeyboardInterrupt:        # SIGINT, or SIGTERM (the sweeps stop their workers)
             print(f"{name}: interrupted; the finished realizations are kept in demos/runs/figures/ "
                   "and the same command goes on from them", file=sys.stderr)
