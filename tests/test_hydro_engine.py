@@ -478,18 +478,9 @@ def test_the_hydrodynamic_single_encounter_demo_moves_as_the_engines_mobility_wi
     """demos/hydro_encounter.py writes the one-sphere-one-fibre motion out from the
     sphere-fibre integrals; under the weight and a contact force (side, lambda = 0.2, and an
     end, lambda = 0.5) it gives the velocities of hydro.Hydrodynamic with one fibre."""
-    import importlib.util
-    import pathlib
-    import sys
+    from demo_loader import demo_module
 
-    demos = pathlib.Path(__file__).resolve().parents[1] / "demos"
-    sys.path.insert(0, str(demos))
-    try:
-        spec = importlib.util.spec_from_file_location("hydro_encounter", demos / "hydro_encounter.py")
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-    finally:
-        sys.path.remove(str(demos))
+    module = demo_module("hydro_encounter")
     encounter = module.HydroEncounter(SIGMA, ASPECT)
     direction = _unit([0.3, -0.5, 0.8])
     centre = np.array([0.1, 0.2, -0.3])

@@ -452,14 +452,9 @@ def test_links_the_mixed_solve_cannot_hold_end_and_the_step_is_solved_without_th
 def _single_encounter_demo():
     """demos/single_encounter.py: one sphere and one fibre integrated by solve_ivp from the paper's
     equations, written out there independently of tfibre's engine."""
-    import importlib.util
-    import pathlib
+    from demo_loader import demo_module
 
-    path = pathlib.Path(__file__).resolve().parents[1] / "demos" / "single_encounter.py"
-    spec = importlib.util.spec_from_file_location("single_encounter_demo", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return demo_module("single_encounter")
 
 
 @pytest.mark.parametrize("pinned, index", [(False, 0), (False, 3), (True, 1)])

@@ -86,11 +86,9 @@ def test_seeds_are_reproducible_distinct_and_independent_of_the_rest_of_the_file
 def test_demo_restriction_splits_a_points_realizations_between_processes_keeping_their_seeds(tmp_path):
     """demos/sweeplib.restrict: realizations [first, count) of the kept points, each job the
     full sweep's own (so two processes given [0, k) and [k, n) run every job once)."""
-    import importlib.util
+    from demo_loader import demo_module
 
-    spec = importlib.util.spec_from_file_location("sweeplib", Path(__file__).resolve().parents[1] / "demos" / "sweeplib.py")
-    sweeplib = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(sweeplib)
+    sweeplib = demo_module("sweeplib")
     full = load_sweep(_sweep_file(tmp_path, "split", SWEEP.replace("realizations = 2", "realizations = 5")))
     dense = lambda values: values["fibres.concentration"] == 1.0
     head, points = sweeplib.restrict(full, 3, dense)
