@@ -1,6 +1,7 @@
 """Coulomb friction (section 6): the frictional solve, its invariants, and exact single-contact answers."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -170,12 +171,53 @@ def test_summary_reports_friction_only_when_the_scene_has_it():
 
 def test_a_frictional_solve_that_does_not_converge_stops_the_run(monkeypatch):
     monkeypatch.setattr(fr, "GAUSS_SEIDEL_SWEEPS", 1)
+    monkeypatch.setattr(fr, "PROXIMAL_ITERATIONS", 1)
     scene = load_scene("default", ["column.height=16", "fibres.concentration=5", "physics.friction=0.4",
                                    "numerics.friction_iterations=1"])
     summary = Simulation(scene).run()
     assert summary["status"] == "solver_failed"
     assert "frictional contact solve did not converge" in summary["message"]
     assert summary["drag_coefficient"] is None
+
+
+NEARLY_INDETERMINATE_LOOP = Path(__file__).parent / "data" / "friction-loop-n24.npz"
+"""The contact system at which `tfibre run` of an 8 x 8 x 32 column at nL^3 = 24, sigma = 0.5,
+chi = 0.4, scene.seed = 3 stopped solver_failed at t = 51.92 before the proximal point fallback:
+10 contacts, three of them a triangle of fibres whose 9 rows span three modes of A with
+eigenvalues 2e-13 to 2.4e-12 (A's largest: 3.7)."""
+
+
+def test_a_nearly_indeterminate_loop_that_newton_cannot_solve_is_solved_by_the_proximal_fallback(monkeypatch):
+    data = np.load(NEARLY_INDETERMINATE_LOOP)
+    A, q, chi = data["matrix"], data["free_rate"], data["friction"]
+    options = dict(tolerance=0.1 * float(data["tolerance"]), regularization=float(data["regularization"]),
+                   initial=data["initial"])           # a tenth of the run's tolerance (1e-7)
+    assert np.sum(np.linalg.eigvalsh(A) < 1e-12 * np.linalg.eigvalsh(A).max()) == 3
+    with monkeypatch.context() as without:
+        without.setattr(fr, "PROXIMAL_ITERATIONS", 0)
+        with pytest.raises(fr.FrictionError, match="did not converge"):
+            fr.solve_coulomb(A, q, chi, **options)
+    result = fr.solve_coulomb(A, q, chi, **options)
+    assert result.proximal and result.fallback
+    assert result.residual <= options["tolerance"]
+    # (6.1)-(6.4) to the solve's tolerance: the triangle slides at ~5e-7 U0, so its sliding
+    # direction is fixed only to tolerance / slip (the residual of (6.4) is the slip across T)
+    tolerance, force, rate = options["tolerance"], result.force, result.rate
+    normal, tangent, slip = force[:, 0], force[:, 1:], rate[:, 1:]
+    speed = np.linalg.norm(slip, axis=1)
+    assert np.all(normal >= 0.0) and np.all(rate[:, 0] >= -tolerance)
+    assert np.all(np.abs(normal * rate[:, 0]) <= tolerance * max(1.0, normal.max()))
+    assert np.all(np.linalg.norm(tangent, axis=1) <= chi * normal * (1 + 1e-14))              # (6.3), exactly
+    sticking = (normal > 0.0) & ~result.sliding
+    assert np.all(speed[sticking] <= math.sqrt(2.0) * tolerance)                               # (6.2)
+    sliding = result.sliding
+    assert np.linalg.norm(tangent[sliding], axis=1) == pytest.approx(chi[sliding] * normal[sliding], rel=1e-9)
+    across = slip[sliding] - np.einsum("ij,ij->i", slip[sliding], tangent[sliding])[:, None] * tangent[sliding] \
+        / np.einsum("ij,ij->i", tangent[sliding], tangent[sliding])[:, None]
+    assert np.all(np.linalg.norm(across, axis=1) <= math.sqrt(2.0) * tolerance)                # (6.4)
+    assert np.all(np.einsum("ij,ij->i", tangent, slip) <= 0.0)                                 # dissipates
+    loop = [3, 5, 6]                     # the triangle: all three slide, at rates near the run's tolerance
+    assert np.all(sliding[loop]) and np.all(speed[loop] < 1e-5)
 
 
 # ---------------------------------------------------------------- exact single-contact answers

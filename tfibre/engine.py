@@ -64,6 +64,7 @@ class Counters:
     friction_solves: int = 0          # frictional contact solves
     friction_iterations_max: int = 0  # most Newton iterations of one solve
     friction_fallbacks: int = 0       # solves that needed the Gauss-Seidel fallback
+    friction_proximal: int = 0        # solves that the proximal point fallback found
     friction_residual_max: float = 0.0  # largest residual accepted (rates / max(|q|, 1))
     stick_to_slip: int = 0            # held contacts that went from sticking to sliding
     slip_to_stick: int = 0            # and back
@@ -84,7 +85,8 @@ class Counters:
 
     def friction_dict(self) -> dict:
         return {"solves": self.friction_solves, "newton_iterations_max": self.friction_iterations_max,
-                "gauss_seidel_fallbacks": self.friction_fallbacks, "residual_max": self.friction_residual_max,
+                "gauss_seidel_fallbacks": self.friction_fallbacks, "proximal_fallbacks": self.friction_proximal,
+                "residual_max": self.friction_residual_max,
                 "stick_to_slip": self.stick_to_slip, "slip_to_stick": self.slip_to_stick}
 
 

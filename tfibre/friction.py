@@ -46,25 +46,43 @@ solve of the 3K system, as the frictionless pivoting is. The paper's fixed/slidi
 previous iterate and needs an outer loop on them; here the stick, slide and separation
 branches and the directions are all Newton unknowns. Where Newton fails (a line search
 that stalls, or the iteration budget), projected Gauss-Seidel on the cone (with De
-Saxce's modified velocity) takes over and Newton polishes its result; a solve that still
-misses numerics.friction_tolerance raises FrictionError, which stops the run with status
-`solver_failed`. That tolerance (1e-7 of the rate scale by default, against the LCP's
+Saxce's modified velocity) takes over and Newton polishes its result. Where that too
+misses the tolerance, the proximal point method (_proximal, below) solves it; a solve that
+still misses numerics.friction_tolerance raises FrictionError, which stops the run with
+status `solver_failed`. That tolerance (1e-7 of the rate scale by default, against the LCP's
 1e-10) is looser because of statically indeterminate loops: sticking contacts that close
 a loop of fibres carry internal forces that move nothing (the null space of A), fixed
 only by the regularization's compliance; where such a loop has a contact on the
 stick-slip boundary, Newton and Gauss-Seidel (at a rate of eps per sweep) resolve it
 slowly. Dense runs (nL^3 = 12) need about 1e-7 (benchmarks/friction.md); the rates are
-then right to 1e-7 U0. The gap term that lets positive gaps close over a maximum step
-enters only through its part in the range of A (`_in_range`): its part along a loop's
-null space no force can meet, and it would force the loop to slip at a rate set by the
-gaps' rounding. Starting guess: the last step's forces of the contacts that persist,
+then right to 1e-7 U0.
+
+The gap term that lets positive gaps close over a maximum step enters only through its
+part in the range of A (`_in_range`): its part along a loop's null space no force can meet,
+and it would force the loop to slip at a rate set by the gaps' rounding. Starting guess: the last step's forces of the contacts that persist,
 else the frictionless LCP's normal forces. As in the frictionless solve the matrix is
 regularized by eps I (numerics.lcp_regularization of the mean diagonal): a contact
 compliance that makes redundant contacts harmless.
+
+Where the contacts close a loop that is nearly, but not exactly, statically indeterminate
+(eigenvalues of A from 5e-14 to 6e-6 of its largest besides exact null modes; at nL^3 = 24,
+three fibres pressed together in a triangle, say), the free motion strains the loop at
+some 1e-7 U0 that no force within the friction cones can stop, so the loop slides that
+slowly, and Newton's tangential rows along it are nearly singular: it stalls on a stick-slip
+assignment that is not the solution (9 of 10 nL^3 = 24 realizations stopped there,
+residual 1e-7 to 7e-6, before _proximal; in another, Newton's line search stalled at 5e-5
+on the problem and on its proximal subproblems up to c = 1e-3 of the mean diagonal). The
+last fallback, the proximal point method (Rockafellar 1976), solves the problem as the
+limit of the problems w = (A + c I) F + (q - c F_k) from F_k, each with a compliance c added
+to every contact, so that Newton meets a matrix whose near-null modes have eigenvalue c: a
+fixed point solves the original problem, and each iteration moves the loop's internal
+forces by its strain over c until the friction cones stop them. c adapts (_proximal): it
+shrinks while Newton solves the subproblems, and grows where Newton cannot.
 """
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 
@@ -79,6 +97,9 @@ NEWTON_ITERATIONS = 60        # per solve, before the Gauss-Seidel fallback
 WARM_ITERATIONS = 12          # from the last step's forces, before starting again from the LCP's
 GAUSS_SEIDEL_SWEEPS = 500     # of the fallback (it reaches about 1e-8 of the rate scale in a few hundred)
 ARMIJO = 1e-4
+PROXIMAL_COMPLIANCE = (1e-3, 0.7, 10.0, 1e-7, 1.0)  # the proximal point fallback's c relative to A's mean
+                              # diagonal: first, shrink and growth factors, least, largest (_proximal)
+PROXIMAL_ITERATIONS = 6000    # Newton iterations of one proximal point attempt, all its subproblems together
 
 
 class FrictionError(LCPError):
@@ -93,6 +114,7 @@ class CoulombResult:
     iterations: int         # Newton iterations (plus Gauss-Seidel sweeps where it fell back)
     residual: float         # max |Phi / rho| / max(|q|, 1)
     fallback: bool          # the Gauss-Seidel fallback ran
+    proximal: bool = False  # the proximal point fallback found it
 
 
 # ---------------------------------------------------------------- the Coulomb problem w = A F + q
@@ -236,6 +258,40 @@ def _gauss_seidel(A, q, friction, force, sweeps):
     return flat.reshape(count, 3)
 
 
+def _proximal(A_reg, q, rho, friction, force, tolerance, scale, limit, budget):
+    """The proximal point method on w = A_reg F + q (module docstring): Newton (at most `limit`
+    iterations) on w = (A_reg + c I) F + (q - c F_k) from F_k for F_{k+1}, c = c_rel x A_reg's
+    mean diagonal, until the original problem's residual meets `tolerance` or the `budget` of
+    Newton iterations is spent; (force, iterations, residual, ok).
+
+    c_rel adapts (PROXIMAL_COMPLIANCE): after a subproblem Newton solved it shrinks (each
+    iteration moves a mode of eigenvalue lambda by c / (c + lambda) of its distance to the
+    fixed point, so a small c converges fast), after one Newton did not solve it grows tenfold
+    and the iteration goes on from F_k (a large c makes the subproblem easy: its near-null
+    modes get eigenvalue c)."""
+    count = len(rho)
+    mean = float(np.mean(np.diag(A_reg)))
+    compliance, shrink, grow, floor, ceiling = PROXIMAL_COMPLIANCE
+    iterations, residual = 0, math.inf
+    while iterations < budget:
+        c = compliance * mean
+        shifted = A_reg + c * np.eye(3 * count)
+        rho_shifted = 1.0 / np.diag(shifted).reshape(count, 3).mean(axis=1)
+        solved, used, _, ok = _newton(shifted, q - c * force.ravel(), rho_shifted, friction, force,
+                                      1e-3 * tolerance, scale, limit)
+        iterations += max(used, 1)
+        if not ok or not np.all(np.isfinite(solved)):
+            compliance = min(compliance * grow, ceiling)
+            continue
+        force = solved
+        phi, _ = _alart_curnier(force, (A_reg @ force.ravel() + q).reshape(-1, 3), rho, friction)
+        residual = _residual(phi, rho, scale)
+        if residual <= tolerance:
+            return force, iterations, residual, True
+        compliance = max(compliance * shrink, floor)
+    return force, iterations, residual, False
+
+
 def solve_coulomb(matrix: np.ndarray, free_rate: np.ndarray, friction, *,
                   tolerance: float, regularization: float, initial: np.ndarray | None = None,
                   max_iterations: int = NEWTON_ITERATIONS) -> CoulombResult:
@@ -289,13 +345,22 @@ def solve_coulomb(matrix: np.ndarray, free_rate: np.ndarray, friction, *,
                                                    max_iterations)
         iterations += GAUSS_SEIDEL_SWEEPS + used
         attempts.append((residual, force))
+    proximal = False
+    if not any(r <= tolerance for r, _ in attempts):      # a nearly indeterminate loop: see _proximal
+        for begin in (start, project_on_cone(min(attempts, key=lambda a: a[0])[1], friction)):
+            force, used, residual, proximal = _proximal(A_reg, q, rho, friction, begin.copy(), tolerance, scale,
+                                                        max_iterations, PROXIMAL_ITERATIONS)
+            iterations += used
+            attempts.append((residual, force))
+            if proximal:
+                break
     residual, force = min(attempts, key=lambda a: a[0])
     force = force.copy()
     if not residual <= tolerance or not np.all(np.isfinite(force)):
         raise FrictionError(
             f"frictional contact solve did not converge: residual {residual:.3e} > "
             f"numerics.friction_tolerance {tolerance:.1e} after {iterations} iterations and the "
-            f"Gauss-Seidel fallback ({count} contacts, friction up to {friction.max():g})")
+            f"Gauss-Seidel and proximal point fallbacks ({count} contacts, friction up to {friction.max():g})")
     # round onto the cone: N >= 0 and |T| <= chi N hold exactly, not to the tolerance
     force[:, 0] = np.maximum(force[:, 0], 0.0)
     size = np.linalg.norm(force[:, 1:], axis=1)
@@ -309,7 +374,7 @@ def solve_coulomb(matrix: np.ndarray, free_rate: np.ndarray, friction, *,
     if violation > 1e-6 * scale:
         raise FrictionError(f"frictional contact problem is infeasible: the contacts cannot all be held "
                             f"apart (closing rate {violation:.3e} remains; {count} contacts)")
-    return CoulombResult(force, rate, sliding, iterations, residual, fallback)
+    return CoulombResult(force, rate, sliding, iterations, residual, fallback, proximal)
 
 
 # ---------------------------------------------------------------- contact frames and the system
@@ -437,6 +502,7 @@ def solve_frictional_contacts(model, state, mobility, numerics, counters, warm_s
             counters.friction_solves += 1
             counters.friction_iterations_max = max(counters.friction_iterations_max, result.iterations)
             counters.friction_fallbacks += int(result.fallback)
+            counters.friction_proximal += int(result.proximal)
             counters.friction_residual_max = max(counters.friction_residual_max, result.residual)
             broken = (result.force[:, 0] <= 0.0) & (result.rate[:, 0] > numerics.break_rate)
             parallel = system.cross_norm < numerics.parallel_limit
