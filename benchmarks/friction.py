@@ -7,6 +7,7 @@ functions, and reports its peak resident memory.
 
     python benchmarks/friction.py --scenes paper-n1,paper-n12 --seeds 3 --out benchmarks/friction.md
     python benchmarks/friction.py --scenes n120 --seeds 1 --budget 1800     # nL^3 = 120, 8 x 8 x 32
+    python benchmarks/friction.py --scenes n120 --seeds 1 --frictions 0 --out F.md   # one chi only
 
 Scenes: built-in names, or nC for nL^3 = C in an 8 x 8 x 32 column (Fig. 14's dense points).
 """
@@ -75,13 +76,19 @@ def main() -> int:
     parser.add_argument("--scenes", default="paper-n1,paper-n12")
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--friction", type=float, default=0.4)
+    parser.add_argument("--frictions", default="", help="the chi values to run, comma-separated "
+                        "(default: 0 and --friction)")
     parser.add_argument("--budget", type=float, default=0.0, help="numerics.max_wall_seconds per realization")
     parser.add_argument("--out", default="")
     args = parser.parse_args()
+    try:
+        frictions = [float(v) for v in args.frictions.split(",")] if args.frictions else [0.0, args.friction]
+    except ValueError:
+        parser.error(f"--frictions {args.frictions!r}: expected comma-separated numbers")
     rows = []
     for name in args.scenes.split(","):
         for seed in range(1, args.seeds + 1):
-            for chi in (0.0, args.friction):
+            for chi in frictions:
                 result = run_one(name, chi, seed, args.budget)
                 result.update(scene=name, chi=chi, seed=seed)
                 rows.append(result)
@@ -89,7 +96,8 @@ def main() -> int:
     lines = [f"# Friction benchmark ({platform.machine()}, {os.cpu_count()} cores, load average "
              f"{os.getloadavg()[0]:.1f} at the end)", "",
              f"Command: `python benchmarks/friction.py --scenes {args.scenes} --seeds {args.seeds}"
-             f"{f' --budget {args.budget:g}' if args.budget else ''}`", "",
+             f"{f' --budget {args.budget:g}' if args.budget else ''}"
+             f"{f' --frictions {args.frictions}' if args.frictions else ''}`", "",
              "One process per realization, interleaved by seed (chi = 0, then chi = "
              f"{args.friction:g}); the event loop's wall time and its parts (solve: contact forces and "
              "velocities; events: the event search; projection: the drift projection), peak resident memory.", "",

@@ -2,12 +2,13 @@
 
     python demos/hydro_encounter.py [--sigma 0.5] [--aspect-ratio 20] [--samples 1200 500 300 200]
                                     [--half-widths 0.75 1.5 3 6] [--reach 4] [--workers 2]
+                                    [--orientation isotropic|vertical]
 
 At small nL^3 every first-order statistic is an integral over encounters with one
 fibre at a time. With hydrodynamic interactions a fibre disturbs the sphere also
 when they never touch, so the average runs over every fibre the sphere passes: a
-free (neutrally buoyant) fibre of isotropic orientation centred at a horizontal
-offset from the sphere's path, the sphere starting `reach` above the fibre's
+free (neutrally buoyant) fibre of isotropic orientation (or, `--orientation vertical`,
+aligned with gravity: Fig. 8's fibres) centred at a horizontal offset from the sphere's path, the sphere starting `reach` above the fibre's
 centre and followed until it is `reach` below it. Per nL^3 (U_s = U0 = 1):
 
     C_d - 1            = sum over strata k of A_k <w delay>_k
@@ -173,12 +174,18 @@ class HydroEncounter:
         return weight, t - (reach - y[2]), contact_time, contacts
 
 
-def draw(seed: int, stratum: int, index: int, inner: float, outer: float):
-    """Encounter `index` of a stratum: an isotropic direction and an offset uniform over the
-    square annulus inner < max(|x|, |y|) <= outer (inner = 0: the square)."""
+ORIENTATIONS = ("isotropic", "vertical")
+
+
+def draw(seed: int, stratum: int, index: int, inner: float, outer: float, orientation: str = "isotropic"):
+    """Encounter `index` of a stratum: an isotropic direction (`orientation` "vertical": the
+    z axis, the same offsets) and an offset uniform over the square annulus
+    inner < max(|x|, |y|) <= outer (inner = 0: the square)."""
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(stratum, index)))
     direction = rng.normal(size=3)
     direction /= np.linalg.norm(direction)
+    if orientation == "vertical":
+        direction = np.array([0.0, 0.0, 1.0])
     while True:
         offset = rng.uniform(-outer, outer, 2)
         if np.max(np.abs(offset)) > inner:
@@ -186,16 +193,17 @@ def draw(seed: int, stratum: int, index: int, inner: float, outer: float):
 
 
 def sample(task):
-    sigma, aspect_ratio, reach, seed, stratum, index, inner, outer = task
-    offset, direction = draw(seed, stratum, index, inner, outer)
+    sigma, aspect_ratio, reach, seed, stratum, index, inner, outer, orientation = task
+    offset, direction = draw(seed, stratum, index, inner, outer, orientation)
     return HydroEncounter(sigma, aspect_ratio).run(offset, direction, reach)
 
 
-def strata_statistics(sigma, aspect_ratio, reach, seed, half_widths, samples, pool) -> list:
+def strata_statistics(sigma, aspect_ratio, reach, seed, half_widths, samples, pool,
+                      orientation: str = "isotropic") -> list:
     """Per stratum: (outer half-width, area, (mean delay, half), (mean contact time, half), hits fraction)."""
     rows, inner = [], 0.0
     for k, (outer, count) in enumerate(zip(half_widths, samples)):
-        tasks = [(sigma, aspect_ratio, reach, seed, k, i, inner, outer) for i in range(count)]
+        tasks = [(sigma, aspect_ratio, reach, seed, k, i, inner, outer, orientation) for i in range(count)]
         out = np.array(pool.map(sample, tasks, chunksize=max(1, count // 64)))
         weight, delay, contact, contacts = out.T
         delay, contact = weight * delay, weight * contact
@@ -218,6 +226,8 @@ def main(argv=None) -> int:
     parser.add_argument("--reach", type=float, default=4.0, help="start and end heights about the fibre [L]")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--workers", type=int, default=os.cpu_count())
+    parser.add_argument("--orientation", choices=ORIENTATIONS, default="isotropic",
+                        help="the fibres' orientation: isotropic (Figs. 5, 7) or vertical (Fig. 8)")
     args = parser.parse_args(argv)
     if len(args.samples) != len(args.half_widths):
         parser.error("--samples: one count per --half-widths stratum")
@@ -234,14 +244,15 @@ def main(argv=None) -> int:
     with Pool(args.workers) as pool:
         for sigma in args.sigma:
             rows = strata_statistics(sigma, args.aspect_ratio, args.reach, args.seed, args.half_widths,
-                                     args.samples, pool)
+                                     args.samples, pool, args.orientation)
             results.append((sigma, rows))
             print(f"sigma={sigma:g}: " + ", ".join(f"{r['area'] * r['delay'][0]:.4g}" for r in rows), file=sys.stderr)
     wall = time.perf_counter() - started
     command = " ".join(["python demos/hydro_encounter.py", *(argv if argv is not None else sys.argv[1:])])
-    lines = ["# Single encounters with hydrodynamic interactions: the dilute limit of Figs. 5 and 7", "",
+    figures = "Figs. 5 and 7" if args.orientation == "isotropic" else "Fig. 8 (vertical fibres)"
+    lines = [f"# Single encounters with hydrodynamic interactions: the dilute limit of {figures}", "",
              f"Command: `{command}` ({wall:.0f} s on {args.workers} worker(s)). r = {args.aspect_ratio:g}, free "
-             f"isotropic fibres, the sphere from {args.reach:g} L above a fibre's centre to {args.reach:g} L below it; "
+             f"{args.orientation} fibres, the sphere from {args.reach:g} L above a fibre's centre to {args.reach:g} L below it; "
              "per nL^3 (first order in n, U0 = 1), 90 % intervals. Strata: square annuli of offsets about the path, "
              "each row the sum over the strata out to its half-width (3 L: the 6 x 6 L column of Figs. 5, 7).", "",
              "| sigma/L | offsets out to half-width [L] | encounters | hits in the last stratum | (C_d - 1)/nL^3 "

@@ -499,3 +499,20 @@ def test_the_hydrodynamic_single_encounter_demo_moves_as_the_engines_mobility_wi
         got = np.concatenate(encounter.motion(coupling, direction, sphere_force, fibre_force, torque))
         np.testing.assert_allclose(got, expected[:, column], rtol=1e-11, atol=1e-13 * np.max(np.abs(expected)))
     assert abs(expected[2, 0] + 1.0) > 1e-3        # the fibre changes the sphere's fall: the coupling is tested
+
+
+def test_the_hydrodynamic_single_encounter_demo_draws_vertical_fibres_at_the_isotropic_offsets():
+    """`--orientation vertical` (Fig. 8's fibres) keeps each encounter's offset and gives the
+    z axis; an encounter whose vertical fibre sits inside the sphere's path touches it
+    and delays the sphere."""
+    from demo_loader import demo_module
+
+    module = demo_module("hydro_encounter")
+    for index in range(5):
+        offset, direction = module.draw(7, 0, index, 0.0, 0.75)
+        vertical_offset, vertical = module.draw(7, 0, index, 0.0, 0.75, "vertical")
+        assert np.array_equal(offset, vertical_offset)
+        assert np.array_equal(vertical, [0.0, 0.0, 1.0]) and not np.array_equal(direction, vertical)
+    weight, delay, contact_time, contacts = module.HydroEncounter(SIGMA, ASPECT).run(
+        np.array([0.05, 0.0]), np.array([0.0, 0.0, 1.0]), 2.0)
+    assert contacts >= 1 and contact_time > 0.0 and delay > 0.0 and weight > 0.0
