@@ -388,3 +388,36 @@ def test_friction_can_act_at_fibre_contacts_only_or_at_the_sphere_only():
     assert load_scene("default", ["physics.friction=0.3"]).physics.sphere_contact_friction == 0.3
     with pytest.raises(Exception, match="physics.sphere_friction"):
         load_scene("default", ["physics.sphere_friction=-1"])
+
+
+def test_a_large_frictional_system_held_as_blocks_gives_the_dense_products():
+    """From SPARSE_FROM contacts the frictional system keeps J and M J^T as the frictionless
+    engine's blocks (three rows a contact): its Delassus matrix, J v and M J^T f are the
+    dense route's to rounding, and systems below SPARSE_FROM stay dense."""
+    from tfibre.constraints import ContactBlocks, rows_on
+
+    scene = load_scene("default", ["column.height=16", "column.width=4", "column.depth=4",
+                                   "fibres.concentration=40", "physics.friction=0.4"])
+    simulation = Simulation(scene)
+    for _ in range(2000):
+        simulation.step()
+        state = simulation.state
+        movers = simulation.mobility.movers(state, state.contacts.sphere_cluster())
+        rows = rows_on(state, movers)
+        if len(rows) >= fr.SPARSE_FROM:
+            break
+    else:
+        raise AssertionError("no step with SPARSE_FROM contacts")
+    blocks = fr.assemble_frictional(simulation.model, state, rows, movers, simulation.mobility)
+    dense = fr.assemble_frictional(simulation.model, state, rows[:fr.SPARSE_FROM - 1], movers, simulation.mobility)
+    assert isinstance(blocks.jacobian, ContactBlocks) and isinstance(dense.jacobian, np.ndarray)
+    expanded = fr.FrictionalSystem(blocks.rows, blocks.bodies, blocks.gap, blocks.frames, blocks.cross_norm,
+                                   blocks.jacobian.toarray(), blocks.spin_jacobian,
+                                   blocks.mobility_jt.toarray(), blocks.spin_jt)
+    reference = expanded.delassus
+    assert np.allclose(blocks.delassus, reference, rtol=0, atol=1e-14 * np.max(np.abs(reference)))
+    assert np.allclose(blocks.delassus, blocks.delassus.T, rtol=0, atol=1e-14 * np.max(np.abs(reference)))
+    free = simulation.mobility.free_velocity(state, movers)
+    assert np.allclose(blocks.jacobian @ free, expanded.jacobian @ free, rtol=0, atol=1e-13)
+    force = np.random.default_rng(3).normal(size=3 * len(rows))
+    assert np.allclose(blocks.mobility_jt @ force, expanded.mobility_jt @ force, rtol=0, atol=1e-13)

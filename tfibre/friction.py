@@ -89,7 +89,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from .constraints import contact_geometry, jacobian
+from .constraints import _ALL_NORMAL_POINT, SPARSE_FROM, ContactBlocks, MobilityBlocks, contact_geometry, jacobian
 from .solver import LCPError, single_threaded_blas, solve_lcp
 from .state import SPHERE, pair_keys
 
@@ -402,15 +402,22 @@ class FrictionalSystem:
     gap: np.ndarray          # (K,) [L]
     frames: np.ndarray       # (K, 3, 3): n, t1, t2 of each contact (rows of the 3 x 3)
     cross_norm: np.ndarray   # (K,)
-    jacobian: np.ndarray     # (3K, 3 + 6 m): rates from the sphere's U and the fibres
+    jacobian: object         # (3K, 3 + 6 m): rates from the sphere's U and the fibres (an ndarray,
+                             # or from SPARSE_FROM contacts a constraints.ContactBlocks)
     spin_jacobian: np.ndarray  # (3K, 3): rates from the sphere's omega
-    mobility_jt: np.ndarray  # (3 + 6 m, 3K)
+    mobility_jt: object      # (3 + 6 m, 3K) (an ndarray, or a constraints.MobilityBlocks)
     spin_jt: np.ndarray      # (3, 3K): omega per unit force of each row
 
     @property
     def delassus(self) -> np.ndarray:
-        """A = J M J^T + J_omega M_omega J_omega^T (3K, 3K) [1/L]."""
-        return self.jacobian @ self.mobility_jt + self.spin_jacobian @ self.spin_jt
+        """A = J M J^T + J_omega M_omega J_omega^T (3K, 3K) [1/L]; J M J^T block by block
+        where J is held as its blocks (each row touches at most two bodies: the dense
+        product's (3K)^2 (3 + 6 m) flops were an eighth of a step at nL^3 = 120)."""
+        if isinstance(self.mobility_jt, MobilityBlocks):
+            translation = self.mobility_jt.delassus()
+        else:
+            translation = self.jacobian @ self.mobility_jt
+        return translation + self.spin_jacobian @ self.spin_jt
 
 
 def assemble_frictional(model, state, rows, bodies, mobility) -> FrictionalSystem:
@@ -420,14 +427,21 @@ def assemble_frictional(model, state, rows, bodies, mobility) -> FrictionalSyste
     t1, t2 = tangent_frames(normal, state.directions[pairs[:, 1]]) if len(rows) else (normal, normal)
     frames = np.stack([normal, t1, t2], axis=1)                      # (K, 3, 3)
     directions = frames.reshape(-1, 3)
-    matrix = jacobian(np.repeat(pairs, 3, axis=0), np.repeat(lam, 3, axis=0), directions, bodies,
-                      model.fibre_count)
+    row_pairs, row_lam = np.repeat(pairs, 3, axis=0), np.repeat(lam, 3, axis=0)
+    if len(rows) >= SPARSE_FROM and _ALL_NORMAL_POINT and getattr(mobility, "takes_blocks", False):
+        # three normal point rows a contact (n, t1, t2): the frictionless engine's blocks
+        slot = np.full(model.fibre_count, -1, np.int64)
+        slot[bodies] = np.arange(len(bodies))
+        matrix = ContactBlocks(row_pairs, row_lam, directions, slot, len(bodies))
+        mobility_jt = matrix.mobility_jt(state, bodies, mobility)
+    else:
+        matrix = jacobian(row_pairs, row_lam, directions, bodies, model.fibre_count)
+        mobility_jt = mobility.apply(state, bodies, matrix.T)
     # the sphere's contact point -a n turns with omega: d.(omega ^ (-a n)) = -a (n ^ d).omega
     spin = np.zeros((3 * len(rows), 3))
     with_sphere = np.repeat(pairs[:, 0] == SPHERE, 3)
     radius = 0.5 * model.sphere_diameter
     spin[with_sphere] = -radius * np.cross(np.repeat(normal, 3, axis=0)[with_sphere], directions[with_sphere])
-    mobility_jt = mobility.apply(state, bodies, matrix.T)
     spin_jt = mobility.sphere_rotational * spin.T
     return FrictionalSystem(rows, bodies, gap, frames, cross_norm, matrix, spin, mobility_jt, spin_jt)
 
