@@ -1020,13 +1020,15 @@ def fig5(args, run, rows):
            f"{PAPER_FIG7} nL^3 (Fig. 7); vertical fibres {PAPER_FIG8} nL^3 (Fig. 8)."]
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.5))
     grid = np.linspace(0, 1.1, 20)
-    styles = {(0.5, False): ("tab:blue", "o"), (0.5, True): ("tab:red", "s"),
-              (1.0, False): ("tab:cyan", "^"), (1.0, True): ("tab:orange", "v")}
-    for (sigma, hi), (colour, marker) in styles.items():
-        mine = [x for x in d if x["sigma"] == sigma and x["hi"] == hi and x["orientation"] == "isotropic"]
+    styles = {(0.5, False, "isotropic"): ("tab:blue", "o"), (0.5, True, "isotropic"): ("tab:red", "s"),
+              (1.0, False, "isotropic"): ("tab:cyan", "^"), (1.0, True, "isotropic"): ("tab:orange", "v"),
+              (0.5, False, "vertical"): ("tab:green", "D"), (0.5, True, "vertical"): ("tab:purple", "P"),
+              (1.0, False, "vertical"): ("tab:olive", "<"), (1.0, True, "vertical"): ("tab:brown", ">")}
+    for (sigma, hi, orientation), (colour, marker) in styles.items():
+        mine = [x for x in d if x["sigma"] == sigma and x["hi"] == hi and x["orientation"] == orientation]
         if not mine:
             continue
-        label = f"σ = {sigma:g}, {'with' if hi else 'no'} HI"
+        label = f"σ = {sigma:g}, {orientation}, {'with' if hi else 'no'} HI"
         errorbar(left, [x["nL3"] for x in mine], [x["cd1"] for x in mine], [x["cd1_ci"] for x in mine],
                  color=colour, fmt=marker, label=label)
         errorbar(right, [x["nL3"] for x in mine], [x["contacting"] for x in mine],
@@ -1034,13 +1036,18 @@ def fig5(args, run, rows):
     left.plot(grid, PAPER_FIG5 * grid, ":", color="k", label=f"paper Fig. 5: {PAPER_FIG5} nL$^3$ (HI)")
     left.plot(grid, PAPER_SLOPE_FIG6 * grid, "--", color="gray", lw=1, label=f"paper: {PAPER_SLOPE_FIG6} nL$^3$ (no HI)")
     right.plot(grid, PAPER_FIG7 * grid, ":", color="k", label=f"paper Fig. 7: {PAPER_FIG7} nL$^3$ (HI)")
+    orientations = sorted({x["orientation"] for x in d})
+    if "vertical" in orientations:
+        left.plot(grid, PAPER_FIG8 * grid, "-.", color="tab:purple", lw=1,
+                  label=f"paper Fig. 8: {PAPER_FIG8} nL$^3$ (vertical, HI)")
     for ax, ylabel in ((left, "C$_d$ − 1"), (right, "contacting fibres")):
         ax.set_xlabel("nL$^3$")
         ax.set_ylabel(ylabel)
         ax.set_xlim(0, 1.1)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="upper left")
-    fig.suptitle("Figs. 5, 7: r = 20, 6 × 6 × 64, isotropic" + suffix(args, rows))
+    figures = "Figs. 5, 7, 8" if "vertical" in orientations else "Figs. 5, 7"
+    fig.suptitle(f"{figures}: r = 20, 6 × 6 × 64, {' and '.join(orientations) or 'isotropic'} fibres" + suffix(args, rows))
     fig.tight_layout()
     csv_rows = [[x["orientation"], int(x["hi"]), *drag_csv(x)] for x in d]
     return md, ["orientation", "hydrodynamics", *DRAG_CSV], csv_rows, fig
