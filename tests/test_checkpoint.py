@@ -77,6 +77,27 @@ def test_a_run_stopped_and_resumed_gives_the_summary_and_recording_of_one_never_
     assert checker.steps > 0 and checker.crossings == 0 and checker.negative_forces == 0 and not checker.nan
 
 
+def test_a_signal_that_arrives_while_a_checkpoint_is_written_still_stops_the_run(tmp_path, monkeypatch):
+    """save() clears stop_request while it pickles the simulation; a SIGTERM whose handler set
+    it meanwhile must survive the save, or the run ignores the user's stop (seen in CI: a
+    CLI run sent SIGTERM during one of its frequent checkpoints went on to exit 0)."""
+    scene = api.load_scene("default", SCENE)
+    sim = api.simulation(scene, checkpoint=str(tmp_path / "run.ckpt"))
+    dumps = pickle.dumps
+
+    def signal_during_pickling(*args, **kwargs):
+        out = dumps(*args, **kwargs)
+        sim.stop_request = signal.SIGTERM            # what api's handler does on SIGTERM
+        return out
+
+    monkeypatch.setattr(checkpoint.pickle, "dumps", signal_during_pickling)
+    checkpoint.save(str(tmp_path / "run.ckpt"), sim)
+    assert sim.stop_request == signal.SIGTERM
+    monkeypatch.setattr(checkpoint.pickle, "dumps", dumps)
+    summary = api.finish(sim)
+    assert summary.status == "interrupted" and "SIGTERM" in summary.message
+
+
 def test_resuming_twice_from_the_same_checkpoint_gives_the_same_result(uninterrupted, tmp_path):
     scene, whole, _ = uninterrupted
     _stopped_at_step(scene, tmp_path, 250, record=False)

@@ -114,7 +114,11 @@ def save(path: str, simulation, summary_path: str = "") -> None:
     try:
         body = pickle.dumps({"simulation": simulation, "recorder": recorder}, pickle.HIGHEST_PROTOCOL)
     finally:
-        simulation.observers, simulation.checkpoint, simulation.stop_request = observers, checkpointer, stop
+        # a SIGINT or SIGTERM that arrived while pickling set stop_request: keep it (restoring
+        # the old None would lose the user's stop, and the run would go on to its end)
+        arrived = simulation.stop_request
+        simulation.observers, simulation.checkpoint = observers, checkpointer
+        simulation.stop_request = stop if arrived is None else arrived
     header = {"magic": MAGIC, "format": FORMAT, "version": __version__, "source": source_digest(),
               "scene": scene_identity(simulation.scene), "scene_toml": simulation.scene.to_toml(),
               "time": float(simulation.state.time), "steps": simulation.steps,
