@@ -394,7 +394,7 @@ def test_a_large_frictional_system_held_as_blocks_gives_the_dense_products():
     """From SPARSE_FROM contacts the frictional system keeps J and M J^T as the frictionless
     engine's blocks (three rows a contact): its Delassus matrix, J v and M J^T f are the
     dense route's to rounding, and systems below SPARSE_FROM stay dense."""
-    from tfibre.constraints import ContactBlocks, rows_on
+    from tfibre.constraints import SPARSE_FROM, ContactBlocks, rows_on
 
     scene = load_scene("default", ["column.height=16", "column.width=4", "column.depth=4",
                                    "fibres.concentration=40", "physics.friction=0.4"])
@@ -404,12 +404,12 @@ def test_a_large_frictional_system_held_as_blocks_gives_the_dense_products():
         state = simulation.state
         movers = simulation.mobility.movers(state, state.contacts.sphere_cluster())
         rows = rows_on(state, movers)
-        if len(rows) >= fr.SPARSE_FROM:
+        if len(rows) >= SPARSE_FROM:
             break
     else:
         raise AssertionError("no step with SPARSE_FROM contacts")
     blocks = fr.assemble_frictional(simulation.model, state, rows, movers, simulation.mobility)
-    dense = fr.assemble_frictional(simulation.model, state, rows[:fr.SPARSE_FROM - 1], movers, simulation.mobility)
+    dense = fr.assemble_frictional(simulation.model, state, rows[:SPARSE_FROM - 1], movers, simulation.mobility)
     assert isinstance(blocks.jacobian, ContactBlocks) and isinstance(dense.jacobian, np.ndarray)
     expanded = fr.FrictionalSystem(blocks.rows, blocks.bodies, blocks.gap, blocks.frames, blocks.cross_norm,
                                    blocks.jacobian.toarray(), blocks.spin_jacobian,

@@ -372,8 +372,7 @@ def jacobian(pairs: np.ndarray, lam: np.ndarray, normal: np.ndarray, bodies: np.
     type of today has), the same numbers.
     """
     count = len(pairs)
-    slot = np.full(fibre_count, -1, np.int64)
-    slot[bodies] = np.arange(len(bodies))
+    slot = body_slots(fibre_count, bodies)
     shape = (count, 3 + 6 * len(bodies))
     index = np.arange(count)
     if sparse:
@@ -389,6 +388,21 @@ def jacobian(pairs: np.ndarray, lam: np.ndarray, normal: np.ndarray, bodies: np.
         if np.any(mine):
             constraint.jacobian_rows(matrix, index[mine], pairs[mine], lam[mine], normal[mine], slot)
     return matrix
+
+
+def body_slots(fibre_count: int, bodies: np.ndarray) -> np.ndarray:
+    """(fibre_count,) int64: each fibre's place in `bodies` (its 6 columns at 3 + 6 slot of a
+    Jacobian), -1 for a fibre that does not move."""
+    slot = np.full(fibre_count, -1, np.int64)
+    slot[bodies] = np.arange(len(bodies))
+    return slot
+
+
+def takes_blocks(count: int, mobility) -> bool:
+    """True where a system of `count` contacts is held as ContactBlocks (assemble and the
+    frictional friction.assemble_frictional): from SPARSE_FROM contacts, every type with normal
+    point rows, and a block-diagonal mobility."""
+    return count >= SPARSE_FROM and _ALL_NORMAL_POINT and getattr(mobility, "takes_blocks", False)
 
 
 def csr(row, column, value, shape):
@@ -592,10 +606,8 @@ def assemble(model, state, rows: np.ndarray, bodies: np.ndarray, mobility, geome
     contact_geometry of `rows` in this state, where the caller has it."""
     gap, lam, normal, cross_norm = contact_geometry(model, state, rows) if geometry is None else geometry
     pairs = state.contacts.pairs[rows]
-    if len(rows) >= SPARSE_FROM and _ALL_NORMAL_POINT and getattr(mobility, "takes_blocks", False):
-        slot = np.full(model.fibre_count, -1, np.int64)
-        slot[bodies] = np.arange(len(bodies))
-        blocks = ContactBlocks(pairs, lam, normal, slot, len(bodies))
+    if takes_blocks(len(rows), mobility):
+        blocks = ContactBlocks(pairs, lam, normal, body_slots(model.fibre_count, bodies), len(bodies))
         return ContactSystem(rows, bodies, gap, lam, normal, blocks, blocks.mobility_jt(state, bodies, mobility),
                              cross_norm)
     if len(rows) >= SPARSE_FROM and _ALL_NORMAL_POINT:

@@ -89,7 +89,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from .constraints import _ALL_NORMAL_POINT, SPARSE_FROM, ContactBlocks, MobilityBlocks, contact_geometry, jacobian
+from .constraints import ContactBlocks, MobilityBlocks, body_slots, contact_geometry, jacobian, takes_blocks
 from .solver import LCPError, single_threaded_blas, solve_lcp
 from .state import SPHERE, pair_keys
 
@@ -428,11 +428,9 @@ def assemble_frictional(model, state, rows, bodies, mobility) -> FrictionalSyste
     frames = np.stack([normal, t1, t2], axis=1)                      # (K, 3, 3)
     directions = frames.reshape(-1, 3)
     row_pairs, row_lam = np.repeat(pairs, 3, axis=0), np.repeat(lam, 3, axis=0)
-    if len(rows) >= SPARSE_FROM and _ALL_NORMAL_POINT and getattr(mobility, "takes_blocks", False):
+    if takes_blocks(len(rows), mobility):
         # three normal point rows a contact (n, t1, t2): the frictionless engine's blocks
-        slot = np.full(model.fibre_count, -1, np.int64)
-        slot[bodies] = np.arange(len(bodies))
-        matrix = ContactBlocks(row_pairs, row_lam, directions, slot, len(bodies))
+        matrix = ContactBlocks(row_pairs, row_lam, directions, body_slots(model.fibre_count, bodies), len(bodies))
         mobility_jt = matrix.mobility_jt(state, bodies, mobility)
     else:
         matrix = jacobian(row_pairs, row_lam, directions, bodies, model.fibre_count)

@@ -272,7 +272,7 @@ class Lubrication:
     # -- the solve
     def system(self, model, state, mobility, rows: np.ndarray, bodies: np.ndarray):
         """The LinkSystem of the links whose s = 0 contact is among the solve's `rows`, or None."""
-        from .constraints import normal_point_rows
+        from .constraints import body_slots, normal_point_rows
 
         links = state.links
         if links is None or len(links) == 0:
@@ -288,8 +288,7 @@ class Lubrication:
         geometry = wedge_geometry(state, links.end_fibre[used], links.side_fibre[used], links.sign[used],
                                   state.contacts.reference[contact_row[used]])
         count = used.size
-        slot = np.full(model.fibre_count, -1, np.int64)
-        slot[bodies] = np.arange(len(bodies))
+        slot = body_slots(model.fibre_count, bodies)
         pairs = np.column_stack([links.end_fibre[used], links.side_fibre[used]])
         jacobian = np.zeros((2 * count, 3 + 6 * len(bodies)))
         normal_point_rows(jacobian, np.arange(count), pairs, geometry.lam, geometry.normal, slot)
