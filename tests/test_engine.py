@@ -359,3 +359,43 @@ def test_touch_curvature_in_3d_keeps_the_invariants_and_stops_cutting_steps_at_g
     assert curved["steps"] < linear["steps"]
     # only where steps end changes: C_d 1.39859 against 1.39871
     assert abs(curved["drag_coefficient"] - linear["drag_coefficient"]) < 0.01 * (linear["drag_coefficient"] - 1)
+
+
+def test_a_run_whose_large_lcps_are_solved_sparse_follows_the_dense_run(monkeypatch):
+    """From constraints.SPARSE_LCP_FROM contacts the velocity and projection LCPs take A
+    sparse (MobilityBlocks.sparse_delassus, SuperLU blocks). With the threshold lowered to
+    32 a dense contact-only run solves its large clusters that way, and follows the run that
+    solves them dense: the same steps and contacts, the bodies within rounding of it."""
+    import scipy.sparse
+
+    from tfibre import constraints, solver
+
+    scene = load_scene("default", ["column.height=16", "column.width=4", "column.depth=4",
+                                   "fibres.concentration=40"])
+    steps = 600
+
+    def run():
+        simulation = Simulation(scene)
+        for _ in range(steps):
+            simulation.step()
+        return simulation.state
+
+    dense = run()
+    monkeypatch.setattr(constraints, "SPARSE_LCP_FROM", 32)
+    sparse_sizes = []
+    solve = solver.solve_lcp
+
+    def counting(matrix, rates, **options):
+        if scipy.sparse.issparse(matrix):
+            sparse_sizes.append(rates.size)
+        return solve(matrix, rates, **options)
+
+    monkeypatch.setattr(solver, "solve_lcp", counting)
+    monkeypatch.setattr("tfibre.confinement.solve_lcp", counting)
+    sparse = run()
+    assert len(sparse_sizes) > 50 and min(sparse_sizes) >= 32
+    assert sparse.time == pytest.approx(dense.time, rel=1e-12)
+    assert len(sparse.contacts) == len(dense.contacts) > 32
+    np.testing.assert_array_equal(sparse.contacts.pairs, dense.contacts.pairs)
+    np.testing.assert_allclose(sparse.sphere_position, dense.sphere_position, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(sparse.centres, dense.centres, rtol=0, atol=1e-9)

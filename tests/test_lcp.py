@@ -7,9 +7,11 @@ the velocity u = y + B^T N (the projection of y onto {u: B u + s >= 0}) and the 
 """
 
 import itertools
+from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.sparse
 from hypothesis import given, settings, strategies as st
 
 from tfibre.solver import LCPError, LCPResult, complementarity_residual, solve_lcp
@@ -335,3 +337,96 @@ def test_closing_contacts_with_zero_mobility_raise_lcp_error():
     with pytest.raises(LCPError, match="infeasible"):
         solve_lcp(np.zeros((2, 2)), np.array([-1.0, 0.5]))
     assert np.all(solve_lcp(np.zeros((2, 2)), np.array([1.0, 0.5])).force == 0.0)
+
+
+# ------------------------------------------------------------------ sparse A (large clusters)
+
+CLUSTER_LCP = Path(__file__).parent / "data" / "cluster-lcp-n120.npz"
+
+
+def cluster_lcp(name):
+    """(A sparse, q, initial active set or None) of the sphere's cluster at nL^3 = 120 (8 x 8 x
+    32, seed 1, 3.1 L into the column, 1,086 contacts on 758 fibres): the step's velocity LCP
+    (with its warm start, the contacts that carried force the step before) or its drift
+    projection's (cold)."""
+    data = np.load(CLUSTER_LCP)
+    q = data[f"{name}_q"]
+    A = scipy.sparse.csr_matrix((data[f"{name}_value"], (data[f"{name}_row"], data[f"{name}_col"])),
+                                shape=(q.size, q.size))
+    return A, q, data[f"{name}_initial_active"] if f"{name}_initial_active" in data else None
+
+
+def sparse_delassus_problem(rng, K, bodies, duplicates=0):
+    """A = B B^T, q = B y + s as in delassus_problem, B's rows each on two of `bodies` bodies
+    (6 columns each), as a contact Jacobian is: A sparse."""
+    B = np.zeros((K, 6 * bodies))
+    for k in range(K):
+        for body in rng.choice(bodies, 2, replace=False):
+            B[k, 6 * body:6 * body + 6] = rng.normal(size=6)
+    for k in range(duplicates):
+        B[K - 1 - k] = B[k]
+    y = rng.normal(size=6 * bodies)
+    s = rng.uniform(0.0, 1.0, K) * (rng.random(K) > 0.3)
+    return B @ B.T, B @ y + s
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_sparse_matrix_gives_the_dense_solve_to_rounding(seed):
+    """The same pivoting on a scipy.sparse A (its blocks by SuperLU) ends on the dense solve's
+    active set, with the forces to rounding: cold, warm-started and mixed (bilateral rows)."""
+    rng = np.random.default_rng(seed)
+    A, q = sparse_delassus_problem(rng, 150, 60, duplicates=seed % 3)
+    q = q - rng.uniform(0.0, 1.0, q.size)
+    sparse = scipy.sparse.csr_matrix(A)
+    assert sparse.nnz < 0.2 * A.size
+    bilateral = np.zeros(q.size, bool)
+    bilateral[rng.choice(q.size, 5, replace=False)] = True
+    for options in ({}, {"initial_active": rng.random(q.size) < 0.5}, {"bilateral": bilateral}):
+        dense, by_sparse = solve_lcp(A, q, **options), solve_lcp(sparse, q, **options)
+        assert by_sparse.iterations == dense.iterations
+        assert np.array_equal(by_sparse.force > 0, dense.force > 0)
+        scale = np.abs(dense.force).max()
+        np.testing.assert_allclose(by_sparse.force, dense.force, rtol=0, atol=1e-9 * scale)
+        if "bilateral" not in options:
+            assert_complementary(by_sparse, A, q)
+
+
+@pytest.mark.parametrize("name", ["velocity", "projection"])
+def test_the_cluster_lcps_at_nl3_120_are_solved_sparse_as_dense(name):
+    """A real large cluster (a contact shares a body with some 7 others): sparse and dense
+    take the same pivots to one active set and the forces to 1e-12 of the largest; the
+    projection's rates are gaps (~1e-7), so its forces are small and its residual absolute."""
+    A, q, initial = cluster_lcp(name)
+    dense, by_sparse = solve_lcp(A.toarray(), q, initial_active=initial), solve_lcp(A, q, initial_active=initial)
+    assert by_sparse.iterations == dense.iterations
+    assert np.array_equal(by_sparse.force > 0, dense.force > 0)
+    np.testing.assert_allclose(by_sparse.force, dense.force, rtol=0, atol=1e-12 * np.abs(dense.force).max())
+    assert_complementary(by_sparse, A.toarray(), q)
+
+
+def test_a_sparse_lcp_cut_short_goes_to_the_dense_least_squares_fallback():
+    A, q = sparse_delassus_problem(np.random.default_rng(3), 60, 25)
+    q = q - np.random.default_rng(4).uniform(0.0, 1.0, q.size)
+    full = solve_lcp(A, q)
+    assert full.iterations > 1
+    cut_short = solve_lcp(scipy.sparse.csr_matrix(A), q, max_iterations=1)
+    assert_complementary(cut_short, A, q)
+    np.testing.assert_allclose(cut_short.force, full.force, atol=1e-7)
+
+
+def test_a_sparse_infeasible_lcp_is_not_reported_as_converged():
+    A = scipy.sparse.csr_matrix(np.array([[1.0, -1.0], [-1.0, 1.0]]))
+    with pytest.raises(LCPError, match="infeasible"):
+        solve_lcp(A, np.array([-1.0, -1.0]))
+
+
+def test_a_sparse_block_that_superlu_cannot_factor_is_solved_dense():
+    """An exactly singular block (two identical contacts, no regularization reaching it):
+    SuperLU stops; the dense route (Cholesky fails, least squares) solves it instead."""
+    from tfibre.solver import _solve_free, _solve_free_sparse
+
+    block = np.array([[2.0, 2.0, 0.0], [2.0, 2.0, 0.0], [0.0, 0.0, 1.0]])
+    rhs = np.array([1.0, 1.0, 3.0])
+    solution = _solve_free_sparse(scipy.sparse.csr_matrix(block), rhs, symmetric=True)
+    np.testing.assert_allclose(solution, _solve_free(block, rhs), rtol=0, atol=1e-14)
+    np.testing.assert_allclose(block @ solution, rhs, atol=1e-12)

@@ -176,7 +176,8 @@ def test_contact_blocks_are_the_sparse_route_bit_for_bit(contacts, fibres):
     J v, M J^T f and J M J^T equal the CSR route's bit for bit (signs of zeros too; a normal
     with a zero component gives -0 entries), on systems from one contact to 400, with few
     bodies (many contacts on each: long sums; of 400 on the sphere and two fibres about 130
-    are on the sphere, its block summed apart) and many."""
+    are on the sphere, its block summed apart) and many; and the sparse J M J^T (the large
+    LCP's, MobilityBlocks.sparse_delassus) stores the dense one's entries bit for bit."""
     from tfibre.constraints import ContactBlocks, jacobian
 
     rng, operator, state, bodies, pairs, normal, lam = _random_contacts(contacts, fibres, distinct=True)
@@ -191,6 +192,7 @@ def test_contact_blocks_are_the_sparse_route_bit_for_bit(contacts, fibres):
     force[::3] = 0.0
     for got, expected in ((blocks.toarray(), sparse_J.toarray()), (W.toarray(), sparse_W.toarray()),
                           (blocks @ velocity, sparse_J @ velocity), (W @ force, sparse_W @ force),
-                          (W.delassus(), (sparse_J @ sparse_W).toarray())):
+                          (W.delassus(), (sparse_J @ sparse_W).toarray()),
+                          (W.sparse_delassus().toarray(), W.delassus())):
         assert got.shape == expected.shape
         assert np.array_equal(got.view(np.int64), expected.view(np.int64))

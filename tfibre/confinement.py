@@ -116,7 +116,7 @@ class Free3D:
                 touched = state.contacts.pairs[rows].ravel()
                 bodies = mobility.coupled(movers, touched[touched >= 0])
                 system = assemble(model, state, rows, bodies, mobility, geometry)
-                result = solve_lcp(system.delassus, system.gap - eps, tolerance=numerics.lcp_tolerance,
+                result = solve_lcp(system.lcp_matrix, system.gap - eps, tolerance=numerics.lcp_tolerance,
                                    regularization=numerics.lcp_regularization, bilateral=held)
                 shift = system.mobility_jt @ result.force
                 largest = max(largest, float(np.max(np.abs(shift))))

@@ -528,8 +528,50 @@ class MobilityBlocks:
         incidence is its first), so its K_s^2 entries are three outer products summed in
         column order, onto zeros, as the pair-by-pair sum below forms them (whose gathers of
         K_s^2 rows were most of a large sphere's step); the fibres' blocks are added after."""
+        contacts, block, passes = self._delassus_terms()
+        out = np.zeros((self.shape[1], self.shape[1]))
+        if contacts is not None:
+            out[contacts[:, None], contacts[None, :]] = block
+        for i, j, products in passes:
+            out[i, j] = sequential_sums(products, out[i, j])
+        return out
+
+    def sparse_delassus(self):
+        """J M J^T as a scipy.sparse CSR matrix of the entries `delassus` forms, each the same
+        number bit for bit (the same terms summed in the same order), without the K^2 zeros:
+        a contact shares a body with a few others only (some 8 entries a row in the sphere's
+        cluster at nL^3 = 120, against 1,086 dense)."""
+        import scipy.sparse
+
+        count = self.shape[1]
+        contacts, block, passes = self._delassus_terms()
+        keys, values = np.zeros(0, np.int64), np.zeros(0)
+        if contacts is not None:
+            keys = (contacts[:, None] * count + contacts[None, :]).ravel()
+            order = np.argsort(keys)
+            keys, values = keys[order], block.ravel()[order]
+        for i, j, products in passes:          # each pass has every (i, j) at most once
+            new = i * count + j
+            start = np.zeros(len(new))
+            if len(keys):                      # the entry so far, where the block or pass 1 has it
+                place = np.minimum(np.searchsorted(keys, new), len(keys) - 1)
+                start = np.where(keys[place] == new, values[place], 0.0)
+            sums = sequential_sums(products, start)
+            kept = ~members(keys, new)
+            keys, values = np.concatenate([keys[kept], new]), np.concatenate([values[kept], sums])
+            order = np.argsort(keys)
+            keys, values = keys[order], values[order]
+        pointer = np.zeros(count + 1, np.int64)
+        np.cumsum(np.bincount(keys // count, minlength=count), out=pointer[1:])
+        return scipy.sparse.csr_matrix((values, keys % count, pointer), shape=(count, count))
+
+    def _delassus_terms(self):
+        """The terms of J M J^T: (contacts, block) of the sphere's contacts (None without any)
+        and its K_s x K_s block, then two passes (i, j, products) over the ordered pairs of
+        incidences on a fibre, the contact i's first block then its second; the entry (i, j)
+        is the block plus each pass's products (rows) added in order."""
         J, order = self.jacobian, self.by_body
-        out = np.zeros((J.shape[0], J.shape[0]))
+        contacts = block = None
         sphere = self._sphere_incidences()
         if sphere:
             mine = order[:sphere]
@@ -538,17 +580,16 @@ class MobilityBlocks:
             for column in range(3):
                 block = block + np.multiply.outer(values[:, column], w[:, column])
             contacts = J.contact[mine]
-            out[contacts[:, None], contacts[None, :]] = block
         size = self.counts[self.body_of[sphere:]]                     # incidences on each one's body
         one = np.repeat(order[sphere:], size)                         # every ordered pair on a fibre
         local = np.arange(len(one)) - np.repeat(np.cumsum(size) - size, size)
         other = order[np.repeat(self.first[self.body_of[sphere:]], size) + local]
         products = geo.take_rows(J.values, one) * geo.take_rows(self.w, other)
+        passes = []
         for second in (False, True):                                 # block by block, in column order
             mine = J.second[one] == second
-            i, j = J.contact[one[mine]], J.contact[other[mine]]
-            out[i, j] = sequential_sums(products[mine], out[i, j])
-        return out
+            passes.append((J.contact[one[mine]], J.contact[other[mine]], products[mine]))
+        return contacts, block, passes
 
     def toarray(self) -> np.ndarray:
         """M J^T as an ndarray, as the CSR route's toarray gives it."""
@@ -566,6 +607,8 @@ def dense(matrix) -> np.ndarray:
 
 
 SPARSE_FROM = 32    # contacts from which assemble keeps J (and M J^T) sparse
+SPARSE_LCP_FROM = 256   # contacts from which a ContactBlocks system gives the LCP its A sparse (about
+                        # where SuperLU overtakes dense Cholesky: benchmarks/lcp.py)
 
 
 @dataclass
@@ -596,6 +639,16 @@ class ContactSystem:
         if hasattr(self.mobility_jt, "left_product"):           # an operator (apply_operator)
             return self.mobility_jt.left_product(self.jacobian)
         return dense(self.jacobian @ self.mobility_jt)
+
+    @property
+    def lcp_matrix(self):
+        """A for the complementarity solve (solver.solve_lcp): the same entries as `delassus`,
+        held sparse (MobilityBlocks.sparse_delassus) from SPARSE_LCP_FROM contacts of a
+        ContactBlocks system, where a contact shares a body with a few others only and the
+        dense K x K matrix and its factorizations were most of a step (nL^3 = 120)."""
+        if isinstance(self.mobility_jt, MobilityBlocks) and len(self.gap) >= SPARSE_LCP_FROM:
+            return self.mobility_jt.sparse_delassus()
+        return self.delassus
 
 
 def assemble(model, state, rows: np.ndarray, bodies: np.ndarray, mobility, geometry=None) -> ContactSystem:

@@ -31,6 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 import scipy.optimize
+import scipy.sparse
+import scipy.sparse.linalg
 
 from .constraints import assemble, dense, rows_on
 from .scene import Numerics
@@ -108,21 +110,60 @@ def _solve_free(matrix: np.ndarray, rhs: np.ndarray, symmetric: bool = True) -> 
     return solution
 
 
+SPARSE_BACKWARD_ERROR = 1e-10   # a sparse block solve with more than this backward error is redone dense
+
+
+def _solve_free_sparse(matrix, rhs: np.ndarray, symmetric: bool) -> np.ndarray:
+    """The principal block solve of a sparse A (scipy.sparse): SuperLU, for a symmetric block
+    without pivoting on a fill-reducing symmetric ordering (the block, of A + eps I, is
+    positive definite: Cholesky in LU's form, whose factors keep the sparsity), else with
+    partial pivoting. Where the factorization fails, or its solution is not finite or has a
+    backward error |B x - b| / (|B| |x| + |b|) (max norms) above SPARSE_BACKWARD_ERROR, the
+    dense solve (_solve_free) of the same block."""
+    if rhs.size == 0:
+        return rhs.copy()
+    block = matrix.tocsc()
+    try:
+        if symmetric:
+            factor = scipy.sparse.linalg.splu(block, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                                              options={"SymmetricMode": True})
+        else:
+            factor = scipy.sparse.linalg.splu(block)
+        solution = factor.solve(rhs)
+    except RuntimeError:                 # SuperLU: the factor is exactly singular
+        solution = None
+    if solution is not None and np.all(np.isfinite(solution)):
+        norm = float(abs(block).sum(axis=1).max())
+        error = float(np.max(np.abs(block @ solution - rhs)))
+        if error <= SPARSE_BACKWARD_ERROR * (norm * float(np.max(np.abs(solution))) + float(np.max(np.abs(rhs)))):
+            return solution
+    return _solve_free(block.toarray(), rhs, symmetric)
+
+
 def _block_principal_pivoting(A_reg, q, active, tolerance, limit, bilateral=None):
     """Judice-Pires block pivoting with Murty's fallback; None if `limit` pivots do not suffice.
     `bilateral` (bool mask or None): rows whose force has either sign and rate is zero.
     A matrix that is not symmetric to 1e-12 of its largest entry (the hydrodynamic Delassus
-    matrix, symmetric to the quadrature error) has its principal blocks solved by LU."""
+    matrix, symmetric to the quadrature error) has its principal blocks solved by LU.
+    A_reg dense (ndarray) or sparse (scipy.sparse CSR: its blocks by _solve_free_sparse)."""
     size = q.size
-    symmetric = bool(np.max(np.abs(A_reg - A_reg.T)) <= 1e-12 * np.max(np.abs(A_reg)))
+    sparse = scipy.sparse.issparse(A_reg)
+    if sparse:
+        entry = float(abs(A_reg).max())
+        symmetric = bool(abs(A_reg - A_reg.T).max() <= 1e-12 * entry)
+    else:
+        symmetric = bool(np.max(np.abs(A_reg - A_reg.T)) <= 1e-12 * np.max(np.abs(A_reg)))
+        entry = float(np.max(np.abs(A_reg)))
     scale = max(float(np.max(np.abs(q))), 1.0)
-    entry = float(np.max(np.abs(A_reg)))
     best_infeasible = size + 1
     backup_budget = 3
     for iteration in range(1, limit + 1):
         force = np.zeros(size)
         free = np.flatnonzero(active)
-        force[free] = _solve_free(A_reg.take(free, axis=0).take(free, axis=1), -q[free], symmetric)
+        if sparse:
+            force[free] = _solve_free_sparse(A_reg[free][:, free], -q[free], symmetric)
+        else:
+            force[free] = _solve_free(A_reg.take(free, axis=0).take(free, axis=1), -q[free], symmetric)
         if not np.all(np.isfinite(force)):
             return None, iteration
         rate = A_reg @ force + q
@@ -178,7 +219,9 @@ def solve_lcp(
 ) -> LCPResult:
     """Solve w = A N + q, 0 <= N  perp  w >= 0 for symmetric PSD A.
 
-    matrix: (K, K) Delassus matrix A [L^-1]; free_rate: (K,) q [L / (L/U0)].
+    matrix: (K, K) Delassus matrix A [L^-1], an ndarray or a scipy.sparse matrix (a large
+    cluster's: its principal blocks factored sparse, the same pivoting); free_rate: (K,) q
+    [L / (L/U0)].
     Block principal pivoting first; if it has not converged within
     `max_iterations` pivots (default 10 K + 50: degenerate, redundant
     contacts), the same regularized problem is solved as a non-negative least
@@ -189,19 +232,20 @@ def solve_lcp(
     `bilateral` (K,) bool: rows that are equalities instead (w = 0, N of either sign: a
     mixed LCP; the frictional drift projection holds pressed contacts at their gap).
     """
-    A = np.asarray(matrix, dtype=np.float64)
+    sparse = scipy.sparse.issparse(matrix)
+    A = scipy.sparse.csr_matrix(matrix, dtype=np.float64) if sparse else np.asarray(matrix, dtype=np.float64)
     q = np.asarray(free_rate, dtype=np.float64)
     size = q.size
     if size == 0:
         return LCPResult(q.copy(), q.copy(), 0, 0.0)
     scale = max(float(np.max(np.abs(q))), 1.0)
-    diagonal_mean = float(np.mean(np.diag(A)))
+    diagonal_mean = float(np.mean(A.diagonal() if sparse else np.diag(A)))
     if not diagonal_mean > 0.0:
         if np.all(q >= -tolerance * scale):
             return LCPResult(np.zeros(size), q.copy(), 0, 0.0)
         raise LCPError("contact LCP is infeasible: contacts with zero mobility are closing")
     epsilon = regularization * diagonal_mean
-    A_reg = A + epsilon * np.eye(size)
+    A_reg = A + epsilon * (scipy.sparse.identity(size, format="csr") if sparse else np.eye(size))
     active = (q < 0) if initial_active is None else np.asarray(initial_active, bool).copy()
     limit = max_iterations if max_iterations is not None else 10 * size + 50
     if bilateral is not None:
@@ -222,7 +266,7 @@ def solve_lcp(
         return LCPResult(force, rate, iterations, residual)
     force, iterations = _block_principal_pivoting(A_reg, q, active, tolerance, limit)
     if force is None:
-        force = _nonnegative_least_squares(A, q, epsilon)
+        force = _nonnegative_least_squares(A.toarray() if sparse else A, q, epsilon)
     force = np.maximum(force, 0.0)
     rate = A @ force + q
     residual = complementarity_residual(force, A_reg @ force + q, scale)
@@ -315,7 +359,7 @@ def solve_contacts(model, state, mobility, numerics, counters, warm_start=None,
                 initial = members(pair_keys(contacts.pairs[rows], model.fibre_count), warm_start) | (q < 0)
             links = None if lubrication is None else lubrication.system(model, state, mobility, rows, bodies)
             if links is None:
-                result = solve_lcp(system.delassus, q, tolerance=numerics.lcp_tolerance,
+                result = solve_lcp(system.lcp_matrix, q, tolerance=numerics.lcp_tolerance,
                                    regularization=numerics.lcp_regularization, initial_active=initial)
                 held = np.zeros(len(rows), bool)
             else:                            # lubricating links (section 7.1): bilateral rows

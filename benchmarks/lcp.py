@@ -1,0 +1,187 @@
+"""Benchmark: the contact LCP of a large cluster with A dense against A sparse, side by side.
+
+Two parts, each timing both routes in one run:
+
+* systems: the two LCPs of tests/data/cluster-lcp-n120.npz (the sphere's cluster at
+  nL^3 = 120, 1,086 contacts: a step's velocity solve, warm-started, and its drift
+  projection), solved by solver.solve_lcp from the dense ndarray and from the scipy.sparse
+  matrix, best of `--repeat`, BLAS on one thread (as the engine solves them); and the
+  projection LCP's leading sub-systems of 64 to 512 contacts, for the crossover.
+* steps (with --checkpoint FILE): `--steps` engine steps from a checkpoint, once with the
+  large LCPs dense (constraints.SPARSE_LCP_FROM set out of reach) and once as the engine
+  takes them (sparse from SPARSE_LCP_FROM contacts), each in its own process from the same
+  saved state, alternating `--rounds` times; the first step of each (Taichi's kernel
+  compilation) is left out.
+
+    python benchmarks/lcp.py --out benchmarks/lcp.md
+    python benchmarks/lcp.py --checkpoint n120.ckpt --steps 40 --out benchmarks/lcp.md
+
+A checkpoint of the dense case: `tfibre run default --set fibres.concentration=120 --set
+column.width=8 --set column.depth=8 --set column.height=32 --set output.checkpoint_interval=0.25
+--checkpoint n120.ckpt`, stopped (Ctrl-C) once the sphere is a few L into the column (some
+30 minutes here).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse
+
+DATA = Path(__file__).resolve().parent.parent / "tests" / "data" / "cluster-lcp-n120.npz"
+
+CHILD = r"""
+import json, sys, time
+import tfibre.constraints as constraints
+import tfibre.solver as solver
+import tfibre.confinement as confinement
+from tfibre import checkpoint
+if sys.argv[2] == "dense":
+    constraints.SPARSE_LCP_FROM = 10 ** 9
+spent = [0.0, 0]
+def timed(function):
+    def wrapper(*args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return function(*args, **kwargs)
+        finally:
+            spent[0] += time.perf_counter() - start
+            spent[1] += 1
+    return wrapper
+solver.solve_lcp = confinement.solve_lcp = timed(solver.solve_lcp)
+with open(sys.argv[1], "rb") as stream:     # a checkpoint of another build is fine here: the
+    written_by = checkpoint._load(stream, sys.argv[1])["source"]   # routes are compared on one state
+checkpoint.source_digest = lambda: written_by
+_, simulation = checkpoint.load(sys.argv[1])
+simulation.checkpoint = None
+simulation.step()                                    # Taichi compiles its kernels here
+spent[:] = [0.0, 0]
+start = time.perf_counter()
+for _ in range(int(sys.argv[3])):
+    simulation.step()
+wall = time.perf_counter() - start
+state = simulation.state
+print(json.dumps({"wall": wall, "lcp": spent[0], "lcps": spent[1], "contacts": len(state.contacts),
+                  "time": state.time}))
+"""
+
+
+def cluster_systems() -> dict:
+    data = np.load(DATA)
+    systems = {}
+    for name in ("velocity", "projection"):
+        q = data[f"{name}_q"]
+        A = scipy.sparse.csr_matrix((data[f"{name}_value"], (data[f"{name}_row"], data[f"{name}_col"])),
+                                    shape=(q.size, q.size))
+        initial = data[f"{name}_initial_active"] if f"{name}_initial_active" in data else None
+        systems[name] = (A, q, initial)
+    return systems
+
+
+def time_systems(repeat: int) -> list[dict]:
+    from tfibre.solver import one_blas_thread, solve_lcp
+
+    rows = []
+    with one_blas_thread():
+        for name, (A, q, initial) in cluster_systems().items():
+            dense = A.toarray()
+            best = {"dense": np.inf, "sparse": np.inf}
+            for _ in range(repeat):                    # alternate, so that load hits both alike
+                for route, matrix in (("dense", dense), ("sparse", A)):
+                    start = time.perf_counter()
+                    result = solve_lcp(matrix, q, initial_active=initial)
+                    best[route] = min(best[route], time.perf_counter() - start)
+            rows.append({"system": name, "contacts": q.size, "stored": A.nnz, "pivots": result.iterations,
+                         "carrying": int(np.count_nonzero(result.force > 0)), **best})
+    return rows
+
+
+def time_sizes(repeat: int, sizes=(64, 128, 192, 256, 384, 512)) -> list[dict]:
+    """The projection LCP's leading K x K sub-systems, dense against sparse: where the
+    sparse route starts to pay (constraints.SPARSE_LCP_FROM)."""
+    from tfibre.solver import one_blas_thread, solve_lcp
+
+    A, q, _ = cluster_systems()["projection"]
+    rows = []
+    with one_blas_thread():
+        for size in sizes:
+            sub, rates = A[:size][:, :size].tocsr(), q[:size]
+            best = {"dense": np.inf, "sparse": np.inf}
+            for _ in range(repeat):
+                for route, matrix in (("dense", sub.toarray()), ("sparse", sub)):
+                    start = time.perf_counter()
+                    result = solve_lcp(matrix, rates)
+                    best[route] = min(best[route], time.perf_counter() - start)
+            rows.append({"contacts": size, "pivots": result.iterations, **best})
+    return rows
+
+
+def time_steps(path: str, steps: int, rounds: int) -> dict:
+    runs = {"dense": [], "sparse": []}
+    for _ in range(rounds):
+        for route in ("dense", "sparse"):
+            process = subprocess.run([sys.executable, "-c", CHILD, path, route, str(steps)], capture_output=True,
+                                     text=True, env={**os.environ, "TI_LOG_LEVEL": "error"})
+            if process.returncode != 0:
+                raise SystemExit(f"{route} steps failed:\n{process.stderr[-2000:]}")
+            runs[route].append(json.loads(process.stdout.strip().splitlines()[-1]))
+    return runs
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=5, help="solves of each system on each route (best kept)")
+    parser.add_argument("--checkpoint", help="a checkpoint to time engine steps from (see the docstring)")
+    parser.add_argument("--steps", type=int, default=40, help="steps timed from the checkpoint, each route")
+    parser.add_argument("--rounds", type=int, default=2, help="dense and sparse runs from the checkpoint, each")
+    parser.add_argument("--out", help="write the Markdown table here (else print it)")
+    args = parser.parse_args()
+
+    load = os.getloadavg()[0]
+    lines = [f"# Contact LCP of a large cluster: A dense against A sparse ({platform.machine()}, "
+             f"{os.cpu_count()} cores, load average {load:.1f} at the start)", "",
+             "Command: `python " + " ".join(["benchmarks/lcp.py"] + sys.argv[1:]) + "`", "",
+             "The LCPs of tests/data/cluster-lcp-n120.npz (nL^3 = 120, 8 x 8 x 32, seed 1, the sphere 3.1 L "
+             "into the column), `solver.solve_lcp` on the dense ndarray and on the scipy.sparse matrix, "
+             f"best of {args.repeat}, BLAS on one thread:", "",
+             "| system | contacts | stored entries | pivots | carrying force | dense [ms] | sparse [ms] | dense / sparse |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for row in time_systems(args.repeat):
+        lines.append(f"| {row['system']} | {row['contacts']:,} | {row['stored']:,} | {row['pivots']} | "
+                     f"{row['carrying']:,} | {1e3 * row['dense']:.1f} | {1e3 * row['sparse']:.1f} | "
+                     f"{row['dense'] / row['sparse']:.1f} |")
+    lines += ["", "Its leading K x K sub-systems (the projection's), the same way:", "",
+              "| contacts | pivots | dense [ms] | sparse [ms] | dense / sparse |", "|---:|---:|---:|---:|---:|"]
+    for row in time_sizes(args.repeat):
+        lines.append(f"| {row['contacts']} | {row['pivots']} | {1e3 * row['dense']:.2f} | {1e3 * row['sparse']:.2f} | "
+                     f"{row['dense'] / row['sparse']:.2f} |")
+    if args.checkpoint:
+        runs = time_steps(args.checkpoint, args.steps, args.rounds)
+        lines += ["", f"Engine steps from `{args.checkpoint}`: {args.steps} steps a run after one untimed, "
+                  f"{args.rounds} runs a route, alternating (each its own process):", "",
+                  "| route | s / step (each run) | LCP s / step | LCPs / step | contacts at the end |",
+                  "|---|---|---:|---:|---:|"]
+        for route, results in runs.items():
+            per_step = ", ".join(f"{r['wall'] / args.steps:.3f}" for r in results)
+            lcp = np.mean([r["lcp"] for r in results]) / args.steps
+            lcps = np.mean([r["lcps"] for r in results]) / args.steps
+            lines.append(f"| {route} | {per_step} | {lcp:.3f} | {lcps:.2f} | {results[-1]['contacts']:,} |")
+        ratio = np.mean([r["wall"] for r in runs["dense"]]) / np.mean([r["wall"] for r in runs["sparse"]])
+        lines += ["", f"Step time, dense over sparse (mean of the runs): {ratio:.2f}"]
+    text = "\n".join(lines) + "\n"
+    if args.out:
+        Path(args.out).write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
