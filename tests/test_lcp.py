@@ -346,9 +346,10 @@ CLUSTER_LCP = Path(__file__).parent / "data" / "cluster-lcp-n120.npz"
 
 def cluster_lcp(name):
     """(A sparse, q, initial active set or None) of the sphere's cluster at nL^3 = 120 (8 x 8 x
-    32, seed 1, 3.1 L into the column, 1,086 contacts on 758 fibres): the step's velocity LCP
+    32, seed 1): 3.1 L into the column (1,086 contacts on 758 fibres) the step's velocity LCP
     (with its warm start, the contacts that carried force the step before) or its drift
-    projection's (cold)."""
+    projection's (cold); "jammed": the velocity LCP 6.8 L into the column (1,012 contacts,
+    warm start) on which that run stopped solver_failed before the by-row polish."""
     data = np.load(CLUSTER_LCP)
     q = data[f"{name}_q"]
     A = scipy.sparse.csr_matrix((data[f"{name}_value"], (data[f"{name}_row"], data[f"{name}_col"])),
@@ -402,6 +403,52 @@ def test_the_cluster_lcps_at_nl3_120_are_solved_sparse_as_dense(name):
     assert np.array_equal(by_sparse.force > 0, dense.force > 0)
     np.testing.assert_allclose(by_sparse.force, dense.force, rtol=0, atol=1e-12 * np.abs(dense.force).max())
     assert_complementary(by_sparse, A.toarray(), q)
+
+
+def jammed_loop_lcp(closing=1e-7, lone=-1.2e-10):
+    """Three contacts in a loop (rows e1, e2, -(e1 + e2): their forces balance, A n = 0 for
+    n = (1, 1, 1)) all closing at `closing`, which no motion opens: the regularization's
+    compliance holds them, with forces closing / eps ~ 800; a fourth contact on a body of
+    its own closes at `lone` (~1e-10), out of the warm start's active set."""
+    B = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, -1.0, 0.0], [0.0, 0.0, 1.0]])
+    q = np.array([-closing, -closing, -closing, lone])
+    return B @ B.T, q, np.array([True, True, True, False])
+
+
+@pytest.mark.parametrize("as_sparse", [False, True])
+def test_a_small_closing_contact_beside_a_jammed_loop_is_found_by_the_by_row_polish(as_sparse):
+    """The loop's ~800 forces raise the one pivot threshold for all rows (1e-13 of the largest
+    entry times the largest force) above the lone contact's 1.2e-10, so the pivoting stops
+    with it closing, over the 1e-10 tolerance; the polish, each row against its own rounding
+    bound, takes it in. Without the polish (by_row never tried) the same LCP fails."""
+    from tfibre.solver import _block_principal_pivoting
+
+    A, q, initial = jammed_loop_lcp()
+    matrix = scipy.sparse.csr_matrix(A) if as_sparse else A
+    A_reg = regularized(A)
+    first, _ = _block_principal_pivoting(scipy.sparse.csr_matrix(A_reg) if as_sparse else A_reg, q,
+                                         initial.copy(), 1e-10, 100)
+    assert first is not None and first[3] == 0.0 and first[:3].min() > 700.0      # stopped, lone one open
+    assert complementarity_residual(first, A_reg @ first + q) > 1e-10
+    result = solve_lcp(matrix, q, initial_active=initial)
+    assert result.residual <= 1e-10
+    assert result.force[3] == pytest.approx(1.2e-10, rel=1e-6)
+    np.testing.assert_allclose(result.force[:3], first[:3], rtol=1e-9)
+
+
+@pytest.mark.parametrize("as_sparse", [False, True])
+def test_the_jammed_cluster_lcp_at_nl3_120_meets_the_tolerance(as_sparse):
+    """The LCP that stopped an nL^3 = 120 run (residual 1.48e-10 > 1e-10 after 22 pivots:
+    contacts closing at 1.5e-10 beside a jammed loop carrying some 650): solved to 1e-12."""
+    A, q, initial = cluster_lcp("jammed")
+    dense = A.toarray()
+    result = solve_lcp(A if as_sparse else dense, q, initial_active=initial)
+    assert result.residual <= 1e-12
+    assert np.all(result.force >= 0.0) and result.force.max() > 600.0
+    # recomputed densely (the sparse product rounds otherwise: its terms are ~1e3, an ulp 2e-13)
+    assert complementarity_residual(result.force, regularized(dense) @ result.force + q) <= 1e-12
+    compliance = REGULARIZATION * float(np.mean(np.diag(dense))) * result.force
+    assert np.all(dense @ result.force + q >= -1e-12 - 1.01 * compliance)
 
 
 def test_a_sparse_lcp_cut_short_goes_to_the_dense_least_squares_fallback():

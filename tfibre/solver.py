@@ -140,12 +140,19 @@ def _solve_free_sparse(matrix, rhs: np.ndarray, symmetric: bool) -> np.ndarray:
     return _solve_free(block.toarray(), rhs, symmetric)
 
 
-def _block_principal_pivoting(A_reg, q, active, tolerance, limit, bilateral=None):
+ROW_NOISE = 64.0    # the by-row pivot threshold: this many units of rounding of |A| |N| + |q|
+
+
+def _block_principal_pivoting(A_reg, q, active, tolerance, limit, bilateral=None, by_row=False):
     """Judice-Pires block pivoting with Murty's fallback; None if `limit` pivots do not suffice.
     `bilateral` (bool mask or None): rows whose force has either sign and rate is zero.
     A matrix that is not symmetric to 1e-12 of its largest entry (the hydrodynamic Delassus
     matrix, symmetric to the quadrature error) has its principal blocks solved by LU.
-    A_reg dense (ndarray) or sparse (scipy.sparse CSR: its blocks by _solve_free_sparse)."""
+    A_reg dense (ndarray) or sparse (scipy.sparse CSR: its blocks by _solve_free_sparse).
+    A violation is pivoted on above the rounding noise of A N: by default one bound for all
+    rows, 1e-13 of the largest entry times the largest force; `by_row`, each row's own,
+    ROW_NOISE ulps of (|A| |N| + |q|)_k (the polish of solve_lcp: a large force on a few
+    rows then no longer hides a small violation on rows that do not carry it)."""
     size = q.size
     sparse = scipy.sparse.issparse(A_reg)
     if sparse:
@@ -168,8 +175,12 @@ def _block_principal_pivoting(A_reg, q, active, tolerance, limit, bilateral=None
             return None, iteration
         rate = A_reg @ force + q
         # pivot only on violations above the rounding noise of A N
-        noise = 1e-13 * entry * float(np.max(np.abs(force), initial=0.0))
-        threshold = max(tolerance * scale * 1e-3, noise)
+        if by_row:
+            noise = ROW_NOISE * np.finfo(float).eps * (abs(A_reg) @ np.abs(force) + np.abs(q))
+            threshold = np.maximum(tolerance * scale * 1e-3, noise)
+        else:
+            noise = 1e-13 * entry * float(np.max(np.abs(force), initial=0.0))
+            threshold = max(tolerance * scale * 1e-3, noise)
         infeasible = (active & (force < -threshold)) | (~active & (rate < -threshold))
         if bilateral is not None:
             infeasible &= ~bilateral
@@ -265,15 +276,29 @@ def solve_lcp(
                            f"{tolerance:.1e} after {iterations} pivots ({size} contacts)")
         return LCPResult(force, rate, iterations, residual)
     force, iterations = _block_principal_pivoting(A_reg, q, active, tolerance, limit)
+    route = f"{iterations} pivots"
     if force is None:
         force = _nonnegative_least_squares(A.toarray() if sparse else A, q, epsilon)
+        route += " and the least-squares fallback"
     force = np.maximum(force, 0.0)
-    rate = A @ force + q
     residual = complementarity_residual(force, A_reg @ force + q, scale)
+    if residual > tolerance and np.all(np.isfinite(force)):
+        # Polish: pivot again from this active set, each row against its own rounding bound.
+        # Where a few contacts carry large forces (a jammed loop's self-balanced forces, set by
+        # the regularization: some 650 against 5 at nL^3 = 120), the one bound for all rows
+        # exceeds the tolerance and hides a contact closing at 1e-10 that touches none of them.
+        polished, more = _block_principal_pivoting(A_reg, q, force > 0, tolerance, limit, by_row=True)
+        route += f", then {more} by-row pivots"
+        if polished is not None:
+            polished = np.maximum(polished, 0.0)
+            polished_residual = complementarity_residual(polished, A_reg @ polished + q, scale)
+            if polished_residual < residual:
+                force, residual, iterations = polished, polished_residual, iterations + more
+    rate = A @ force + q
     if residual > tolerance or not np.all(np.isfinite(force)):
         raise LCPError(
             f"contact LCP did not converge: residual {residual:.3e} > tolerance {tolerance:.1e} "
-            f"after {iterations} pivots and the least-squares fallback ({size} contacts)"
+            f"after {route} ({size} contacts)"
         )
     violation = -float(np.min(rate))
     if violation > 1e-6 * scale:
