@@ -607,7 +607,7 @@ def dense(matrix) -> np.ndarray:
 
 
 SPARSE_FROM = 32    # contacts from which assemble keeps J (and M J^T) sparse
-SPARSE_LCP_FROM = 256   # contacts from which a ContactBlocks system gives the LCP its A sparse (about
+SPARSE_LCP_FROM = 512   # contacts from which a ContactBlocks system gives the LCP its A sparse (about
                         # where SuperLU overtakes dense Cholesky: benchmarks/lcp.py)
 
 
