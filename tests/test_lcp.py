@@ -436,6 +436,24 @@ def test_a_small_closing_contact_beside_a_jammed_loop_is_found_by_the_by_row_pol
     np.testing.assert_allclose(result.force[:3], first[:3], rtol=1e-9)
 
 
+def test_the_by_row_polish_also_serves_the_mixed_lcp():
+    """The same loop and lone contact with a bilateral row besides (a contact held at its gap,
+    separating at 0.3: its force pulls): the mixed LCP's pivoting stops as the plain one's
+    does, and the polish takes the lone contact in; the bilateral row keeps its rate at 0
+    (to the regularization's compliance)."""
+    A4, q4, initial4 = jammed_loop_lcp()
+    A = np.zeros((5, 5))
+    A[:4, :4], A[4, 4] = A4, 1.0
+    q, initial = np.append(q4, 0.3), np.append(initial4, True)
+    bilateral = np.array([False, False, False, False, True])
+    result = solve_lcp(A, q, initial_active=initial, bilateral=bilateral)
+    assert result.residual <= 1e-10
+    assert result.force[3] == pytest.approx(1.2e-10, rel=1e-6)
+    assert result.force[4] == pytest.approx(-0.3, rel=1e-9)
+    compliance = REGULARIZATION * float(np.mean(np.diag(A))) * abs(result.force[4])
+    assert abs(result.rate[4]) <= 1.01 * compliance          # held at its gap, to the compliance
+
+
 @pytest.mark.parametrize("as_sparse", [False, True])
 def test_the_jammed_cluster_lcp_at_nl3_120_meets_the_tolerance(as_sparse):
     """The LCP that stopped an nL^3 = 120 run (residual 1.48e-10 > 1e-10 after 22 pivots:

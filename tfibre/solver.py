@@ -259,47 +259,40 @@ def solve_lcp(
     A_reg = A + epsilon * (scipy.sparse.identity(size, format="csr") if sparse else np.eye(size))
     active = (q < 0) if initial_active is None else np.asarray(initial_active, bool).copy()
     limit = max_iterations if max_iterations is not None else 10 * size + 50
-    if bilateral is not None:
+    mixed = bilateral is not None
+    if mixed:
         bilateral = np.asarray(bilateral, bool)
         active |= bilateral
-        force, iterations = _block_principal_pivoting(A_reg, q, active, tolerance, limit, bilateral)
-        if force is None:
-            raise LCPError(f"mixed contact LCP did not converge after {iterations} pivots ({size} contacts)")
-        held = force.copy()
-        force = np.where(bilateral, held, np.maximum(force, 0.0))
-        rate = A @ force + q
-        regular = A_reg @ force + q
-        residual = max(complementarity_residual(force[~bilateral], regular[~bilateral], scale),
-                       float(np.max(np.abs(regular[bilateral]), initial=0.0)) / scale)
-        if residual > tolerance or not np.all(np.isfinite(force)):
-            raise LCPError(f"mixed contact LCP did not converge: residual {residual:.3e} > tolerance "
-                           f"{tolerance:.1e} after {iterations} pivots ({size} contacts)")
-        return LCPResult(force, rate, iterations, residual)
-    force, iterations = _block_principal_pivoting(A_reg, q, active, tolerance, limit)
+    force, iterations = _block_principal_pivoting(A_reg, q, active, tolerance, limit, bilateral)
     route = f"{iterations} pivots"
     if force is None:
+        if mixed:
+            raise LCPError(f"mixed contact LCP did not converge after {iterations} pivots ({size} contacts)")
         force = _nonnegative_least_squares(A.toarray() if sparse else A, q, epsilon)
         route += " and the least-squares fallback"
-    force = np.maximum(force, 0.0)
-    residual = complementarity_residual(force, A_reg @ force + q, scale)
+    force = _signed(force, bilateral)
+    residual = _mixed_residual(force, A_reg, q, scale, bilateral)
     if residual > tolerance and np.all(np.isfinite(force)):
         # Polish: pivot again from this active set, each row against its own rounding bound.
         # Where a few contacts carry large forces (a jammed loop's self-balanced forces, set by
         # the regularization: some 650 against 5 at nL^3 = 120), the one bound for all rows
         # exceeds the tolerance and hides a contact closing at 1e-10 that touches none of them.
-        polished, more = _block_principal_pivoting(A_reg, q, force > 0, tolerance, limit, by_row=True)
+        start = (force > 0) | bilateral if mixed else force > 0
+        polished, more = _block_principal_pivoting(A_reg, q, start, tolerance, limit, bilateral, by_row=True)
         route += f", then {more} by-row pivots"
         if polished is not None:
-            polished = np.maximum(polished, 0.0)
-            polished_residual = complementarity_residual(polished, A_reg @ polished + q, scale)
+            polished = _signed(polished, bilateral)
+            polished_residual = _mixed_residual(polished, A_reg, q, scale, bilateral)
             if polished_residual < residual:
                 force, residual, iterations = polished, polished_residual, iterations + more
     rate = A @ force + q
     if residual > tolerance or not np.all(np.isfinite(force)):
         raise LCPError(
-            f"contact LCP did not converge: residual {residual:.3e} > tolerance {tolerance:.1e} "
-            f"after {route} ({size} contacts)"
+            f"{'mixed ' if mixed else ''}contact LCP did not converge: residual {residual:.3e} > tolerance "
+            f"{tolerance:.1e} after {route} ({size} contacts)"
         )
+    if mixed:
+        return LCPResult(force, rate, iterations, residual)
     violation = -float(np.min(rate))
     if violation > 1e-6 * scale:
         raise LCPError(
@@ -307,6 +300,22 @@ def solve_lcp(
             f"(closing rate {violation:.3e} remains; {size} contacts)"
         )
     return LCPResult(force, rate, iterations, residual)
+
+
+def _signed(force: np.ndarray, bilateral: np.ndarray | None) -> np.ndarray:
+    """The pivoting's forces as the LCP's: N >= 0, a bilateral row's of either sign."""
+    clipped = np.maximum(force, 0.0)
+    return clipped if bilateral is None else np.where(bilateral, force, clipped)
+
+
+def _mixed_residual(force, A_reg, q, scale: float, bilateral: np.ndarray | None) -> float:
+    """The complementarity residual of the regularized (mixed) LCP: max |min(N, w)| over the
+    contact rows and max |w| over the bilateral rows, over `scale`."""
+    regular = A_reg @ force + q
+    if bilateral is None:
+        return complementarity_residual(force, regular, scale)
+    return max(complementarity_residual(force[~bilateral], regular[~bilateral], scale),
+               float(np.max(np.abs(regular[bilateral]), initial=0.0)) / scale)
 
 
 # ---------------------------------------------------------------- the velocity solve of a step
