@@ -20,7 +20,13 @@ contacts, rounding can make pivoting cycle; after a bounded number of pivots
 the same regularized problem is solved as non-negative least squares
 (Lawson-Hanson), which terminates. Convergence is checked, not assumed: the
 returned `residual` is max_k |min(N_k, w_k)| / scale, and `solve_lcp` raises
-`LCPError` when it exceeds the tolerance or the problem is infeasible.
+`LCPError` when it exceeds the tolerance or the problem is infeasible. A result
+over the tolerance is first polished: pivoted again from its own active set,
+each row's violation weighed against that row's own rounding bound (a few large
+forces elsewhere, a jammed loop's, otherwise hide a small one).
+
+A large cluster's A (constraints.SPARSE_LCP_FROM contacts) comes as a
+scipy.sparse matrix: the same pivoting, its principal blocks factored by SuperLU.
 """
 
 from __future__ import annotations
