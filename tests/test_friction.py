@@ -421,3 +421,36 @@ def test_a_large_frictional_system_held_as_blocks_gives_the_dense_products():
     assert np.allclose(blocks.jacobian @ free, expanded.jacobian @ free, rtol=0, atol=1e-13)
     force = np.random.default_rng(3).normal(size=3 * len(rows))
     assert np.allclose(blocks.mobility_jt @ force, expanded.mobility_jt @ force, rtol=0, atol=1e-13)
+
+
+def test_the_one_contact_cone_projection_is_project_on_cone_bit_for_bit():
+    """friction._project_one (Gauss-Seidel's, in Python floats) against the vectorized
+    projection: inside, outside, at the apex, on the rim, with chi = 0, zero tangents and -0."""
+    rng = np.random.default_rng(11)
+    vectors = rng.normal(size=(4000, 3)) * rng.choice([1e-8, 1.0, 1e3], size=(4000, 1))
+    vectors[:50, 1:] = 0.0
+    vectors[50:100, 0] = -0.0
+    chi = rng.choice([0.0, 0.1, 0.4, 1.0, 3.0], size=4000)
+    rim = np.arange(100, 150)                          # |t| = chi n exactly (as rounding gives it)
+    vectors[rim, 0] = np.abs(vectors[rim, 0])
+    vectors[rim, 1:] *= (chi[rim] * vectors[rim, 0] / np.linalg.norm(vectors[rim, 1:], axis=1))[:, None]
+    expected = fr.project_on_cone(vectors, chi)
+    got = np.array([fr._project_one(*vector, mu) for vector, mu in zip(vectors.tolist(), chi.tolist())])
+    assert np.array_equal(got.view(np.int64), expected.view(np.int64))
+
+
+def test_gauss_seidel_is_the_vectorized_sweep_bit_for_bit():
+    """The Gauss-Seidel fallback in Python floats gives the forces of the sweep written with
+    NumPy per contact (its form before; benchmarks/coulomb.py keeps it), bit for bit, with a
+    friction coefficient per contact."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "coulomb.py"
+    spec = importlib.util.spec_from_file_location("coulomb_benchmark", path)
+    benchmark = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(benchmark)
+    A, q, force = benchmark.problem(12, seed=5)
+    chi = np.random.default_rng(7).choice([0.0, 0.4, 1.0], size=12)
+    expected = benchmark.numpy_sweep(A, q, chi, force, 7)
+    got = fr._gauss_seidel(A, q, chi, force, 7)
+    assert np.array_equal(got.view(np.int64), expected.view(np.int64))

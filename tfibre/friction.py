@@ -241,20 +241,35 @@ def _newton(A, q, rho, friction, force, tolerance, scale, limit):
     return force, limit, _residual(phi, rho, scale), False
 
 
+def _project_one(normal: float, t1: float, t2: float, friction: float) -> tuple[float, float, float]:
+    """project_on_cone of one vector (n, t1, t2) in Python floats: the same operations in the
+    same order, so the same numbers bit for bit (tested), without NumPy's cost per call, which
+    was half of a Gauss-Seidel sweep (one contact at a time; nL^3 = 48 with friction)."""
+    size = math.sqrt(t1 * t1 + t2 * t2)                  # np.linalg.norm's sum of the squares
+    if friction * size <= -normal:                       # projects to the apex
+        return 0.0, 0.0, 0.0
+    if size > friction * normal:
+        scale = (normal + friction * size) / (1.0 + friction * friction)
+        factor = friction * scale / size
+        return scale, factor * t1, factor * t2
+    return normal, t1, t2
+
+
 def _gauss_seidel(A, q, friction, force, sweeps):
     """Projected block Gauss-Seidel on the cone with De Saxce's modified velocity."""
     count = len(force)
-    friction = np.broadcast_to(np.asarray(friction, np.float64), (count,))
+    friction = np.broadcast_to(np.asarray(friction, np.float64), (count,)).tolist()
     blocks = A.reshape(count, 3, count, 3)
-    step = np.array([1.0 / np.linalg.eigvalsh(blocks[k, :, k, :]).max() for k in range(count)])
+    step = [1.0 / float(np.linalg.eigvalsh(blocks[k, :, k, :]).max()) for k in range(count)]
     flat = force.ravel().copy()
     for _ in range(sweeps):
         for k in range(count):
             rows = slice(3 * k, 3 * k + 3)
-            rate = A[rows] @ flat + q[rows]
-            modified = rate.copy()
-            modified[0] += friction[k] * np.hypot(rate[1], rate[2])
-            flat[rows] = project_on_cone((flat[rows] - step[k] * modified)[None], friction[k])[0]
+            r0, r1, r2 = (A[rows] @ flat + q[rows]).tolist()
+            m0 = r0 + friction[k] * float(np.hypot(r1, r2))          # the modified normal rate
+            f0, f1, f2 = flat[rows].tolist()
+            h = step[k]
+            flat[rows] = _project_one(f0 - h * m0, f1 - h * r1, f2 - h * r2, friction[k])
     return flat.reshape(count, 3)
 
 
