@@ -1,6 +1,7 @@
-"""Benchmark: the contact LCP of a large cluster with A dense against A sparse, side by side.
+"""Benchmark: the contact solves of a large cluster, side by side: the LCP with A dense against
+A sparse, and the frictional solve's Gauss-Seidel fallback in NumPy against Python floats.
 
-Two parts, each timing both routes in one run:
+The LCP (default), two parts, each timing both routes in one run:
 
 * systems: the two LCPs of tests/data/cluster-lcp-n120.npz (the sphere's cluster at
   nL^3 = 120, 1,086 contacts: a step's velocity solve, warm-started, and its drift
@@ -15,6 +16,14 @@ Two parts, each timing both routes in one run:
 
     python benchmarks/lcp.py --out benchmarks/lcp.md
     python benchmarks/lcp.py --checkpoint n120.ckpt --steps 40 --out benchmarks/lcp.md
+    python benchmarks/lcp.py --gauss-seidel --out benchmarks/gauss-seidel.md
+
+The Gauss-Seidel fallback (--gauss-seidel): `friction._gauss_seidel`, one contact at a time in
+Python floats, against the same sweep written with NumPy per contact (its form before session
+25, `numpy_sweep`), on random problems of 30-300 contacts. At nL^3 = 48 with friction
+(Fig. 14) the fallback was 70 % of a realization (py-spy), half of it NumPy's cost per call
+on one contact's three numbers. Both give the same forces bit for bit (tests/test_friction.py
+checks it with `numpy_sweep`).
 
 A checkpoint of the dense case: `tfibre run default --set fibres.concentration=120 --set
 column.width=8 --set column.depth=8 --set column.height=32 --set output.checkpoint_interval=0.25
@@ -136,14 +145,82 @@ def time_steps(path: str, steps: int, rounds: int) -> dict:
     return runs
 
 
+def numpy_sweep(A, q, friction, force, sweeps):
+    """Projected block Gauss-Seidel as friction._gauss_seidel computed it before: NumPy calls
+    on each contact's 3-vectors (the reference of its bit-for-bit test)."""
+    from tfibre.friction import project_on_cone
+
+    count = len(force)
+    friction = np.broadcast_to(np.asarray(friction, np.float64), (count,))
+    blocks = A.reshape(count, 3, count, 3)
+    step = np.array([1.0 / np.linalg.eigvalsh(blocks[k, :, k, :]).max() for k in range(count)])
+    flat = force.ravel().copy()
+    for _ in range(sweeps):
+        for k in range(count):
+            rows = slice(3 * k, 3 * k + 3)
+            rate = A[rows] @ flat + q[rows]
+            modified = rate.copy()
+            modified[0] += friction[k] * np.hypot(rate[1], rate[2])
+            flat[rows] = project_on_cone((flat[rows] - step[k] * modified)[None], friction[k])[0]
+    return flat.reshape(count, 3)
+
+
+def problem(contacts: int, seed: int = 1):
+    """A random Coulomb problem (A = B B^T / 3K + 0.05 I, most contacts closing) and a start."""
+    from tfibre.friction import project_on_cone
+
+    rng = np.random.default_rng(seed)
+    B = rng.normal(size=(3 * contacts, 3 * contacts + 4))
+    A = B @ B.T / (3 * contacts) + 0.05 * np.eye(3 * contacts)
+    q = rng.normal(size=3 * contacts)
+    q[0::3] -= 0.5
+    return A, q, project_on_cone(rng.normal(size=(contacts, 3)), 0.4)
+
+
+def gauss_seidel_lines(args) -> list[str]:
+    from tfibre.friction import _gauss_seidel
+
+    lines = [f"# Gauss-Seidel fallback of the frictional solve ({platform.machine()}, {os.cpu_count()} cores, "
+             f"load average {os.getloadavg()[0]:.1f} at the start)", "",
+             "Command: `python " + " ".join(["benchmarks/lcp.py"] + sys.argv[1:]) + "`", "",
+             f"{args.sweeps} sweeps on a random problem, chi = 0.4, best of {args.repeat}:", "",
+             "| contacts | NumPy per contact [s] | Python floats [s] | ratio | same forces |", "|---:|---:|---:|---:|---|"]
+    for contacts in (30, 120, 300):
+        A, q, force = problem(contacts)
+        best = {"numpy": np.inf, "floats": np.inf}
+        for _ in range(args.repeat):
+            for name, sweep in (("numpy", numpy_sweep), ("floats", _gauss_seidel)):
+                start = time.perf_counter()
+                result = sweep(A, q, 0.4, force, args.sweeps)
+                best[name] = min(best[name], time.perf_counter() - start)
+                if name == "numpy":
+                    reference = result
+        same = np.array_equal(result.view(np.int64), reference.view(np.int64))
+        lines.append(f"| {contacts} | {best['numpy']:.3f} | {best['floats']:.3f} | "
+                     f"{best['numpy'] / best['floats']:.1f} | {'bit for bit' if same else 'NO'} |")
+    return lines
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5, help="solves of each system on each route (best kept)")
     parser.add_argument("--checkpoint", help="a checkpoint to time engine steps from (see the docstring)")
     parser.add_argument("--steps", type=int, default=40, help="steps timed from the checkpoint, each route")
     parser.add_argument("--rounds", type=int, default=2, help="dense and sparse runs from the checkpoint, each")
+    parser.add_argument("--gauss-seidel", action="store_true",
+                        help="time the frictional Gauss-Seidel fallback instead (see the docstring)")
+    parser.add_argument("--sweeps", type=int, default=20, help="Gauss-Seidel sweeps a run")
     parser.add_argument("--out", help="write the Markdown table here (else print it)")
     args = parser.parse_args()
+    lines = gauss_seidel_lines(args) if args.gauss_seidel else lcp_lines(args)
+    text = "\n".join(lines) + "\n"
+    if args.out:
+        Path(args.out).write_text(text)
+    print(text)
+    return 0
+
+
+def lcp_lines(args) -> list[str]:
 
     load = os.getloadavg()[0]
     lines = [f"# Contact LCP of a large cluster: A dense against A sparse ({platform.machine()}, "
@@ -176,11 +253,7 @@ def main() -> int:
             lines.append(f"| {route} | {per_step} | {lcp:.3f} | {lcps:.2f} | {results[-1]['contacts']:,} |")
         ratio = np.mean([r["wall"] for r in runs["dense"]]) / np.mean([r["wall"] for r in runs["sparse"]])
         lines += ["", f"Step time, dense over sparse (mean of the runs): {ratio:.2f}"]
-    text = "\n".join(lines) + "\n"
-    if args.out:
-        Path(args.out).write_text(text)
-    print(text)
-    return 0
+    return lines
 
 
 if __name__ == "__main__":

@@ -441,12 +441,12 @@ def test_the_one_contact_cone_projection_is_project_on_cone_bit_for_bit():
 
 def test_gauss_seidel_is_the_vectorized_sweep_bit_for_bit():
     """The Gauss-Seidel fallback in Python floats gives the forces of the sweep written with
-    NumPy per contact (its form before; benchmarks/coulomb.py keeps it), bit for bit, with a
+    NumPy per contact (its form before; benchmarks/lcp.py keeps it), bit for bit, with a
     friction coefficient per contact."""
     import importlib.util
 
-    path = Path(__file__).resolve().parent.parent / "benchmarks" / "coulomb.py"
-    spec = importlib.util.spec_from_file_location("coulomb_benchmark", path)
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "lcp.py"
+    spec = importlib.util.spec_from_file_location("lcp_benchmark", path)
     benchmark = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(benchmark)
     A, q, force = benchmark.problem(12, seed=5)
