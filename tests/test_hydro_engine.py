@@ -11,6 +11,7 @@ import math
 from types import SimpleNamespace
 
 import numpy as np
+import scipy.linalg
 import pytest
 from scipy.integrate import quad_vec
 
@@ -245,18 +246,58 @@ def test_stresslets_refined_on_the_single_precision_lu_meet_the_tolerance_in_flo
 
 
 def test_a_block_too_ill_conditioned_for_a_single_precision_lu_is_solved_on_a_float64_one():
-    """Condition number 1e9: refinement on a float32 LU diverges (rate ~ 6e-8 x 1e9), so the
-    solve factors in float64 and meets a loose tolerance (1e-3; its residual ~ 1e-16 x 1e9)."""
+    """Condition number 1e12 over 60 directions: on a float32 LU (rounding ~ 6e-8 x 1e12)
+    some 24 eigenvalues of A_SS LU^-1 are far from 1, more than the GMRES iterations allowed,
+    so the solve factors in float64 and meets a loose tolerance (1e-3; its residual ~ 1e-16
+    x 1e12). (At 8 fibres and 1e9 GMRES would converge on the float32 LU: 8 iterations are
+    exact.)"""
     rng = np.random.default_rng(12)
-    basis, _ = np.linalg.qr(rng.standard_normal((8, 8)))
-    mobility = hydro.Hydrodynamic(ASPECT, SIGMA, 8, kernel=False, tolerance=1e-3)
-    mobility._stresslet_matrix = basis @ np.diag(np.logspace(0, -9, 8)) @ basis.T
+    basis, _ = np.linalg.qr(rng.standard_normal((60, 60)))
+    mobility = hydro.Hydrodynamic(ASPECT, SIGMA, 60, kernel=False, tolerance=1e-3)
+    mobility._stresslet_matrix = basis @ np.diag(np.logspace(0, -12, 60)) @ basis.T
     mobility._factor()
-    stretching = rng.standard_normal((8, 2))
+    stretching = rng.standard_normal((60, 2))
     solution = mobility._stresslets(stretching)
     assert mobility._stresslet_factor[0].dtype == np.float64 and mobility.factorizations == 3
     residual = np.max(np.abs(mobility._stresslet_matrix @ solution + stretching))
     assert residual <= 1e-3 * np.max(np.abs(stretching))
+
+
+def _refinement_products(matrix: np.ndarray, factor, rhs: np.ndarray, tolerance: float) -> int:
+    """Products with `matrix` that iterative refinement on the LU `factor` needs to bring every
+    column of `rhs` to `tolerance` (max norm): the stresslet solve before session 26."""
+    solution = scipy.linalg.lu_solve(factor, rhs.astype(factor[0].dtype)).astype(np.float64)
+    for products in range(1, 100):
+        residual = rhs - matrix @ solution
+        if np.max(np.abs(residual)) <= tolerance:
+            return products
+        solution += scipy.linalg.lu_solve(factor, residual.astype(factor[0].dtype)).astype(np.float64)
+    raise AssertionError("refinement did not converge")
+
+
+def test_gmres_on_a_stale_lu_needs_no_more_products_than_refinement_and_meets_the_tolerance():
+    """A stale LU (the block's 64 fibres moved 0.05 L since it was made): GMRES's iterations,
+    one product each, are no more than refinement's products to the same tolerance (GMRES
+    searches a space that holds every refined iterate), and its residual, formed from the
+    Arnoldi relation, is the true one's: A_SS S + E checked directly."""
+    state = _cluster(64, seed=21)
+    mobility = hydro.Hydrodynamic(ASPECT, SIGMA, 64, refresh=1e-3, kernel=False, tolerance=1e-12)
+    mobility.free_velocity(state, np.arange(64))
+    stale = mobility._stresslet_factor
+    rng = np.random.default_rng(22)
+    state.centres += rng.uniform(-0.05, 0.05, state.centres.shape)
+    mobility.free_velocity(state, np.arange(64))           # new pair integrals
+    mobility._stresslet_factor, mobility._fresh_sweeps = stale, None      # on the old LU, as a baseline
+    stretching = rng.standard_normal((64, 3))
+    matrix = mobility._stresslet_matrix
+    tolerance = 1e-12 * np.max(np.abs(stretching))
+    refined = _refinement_products(matrix, stale, -stretching, tolerance)
+    mobility.refinement_sweeps = 0
+    solution = mobility._stresslets(stretching)
+    assert mobility._stresslet_factor is stale                # converged on it
+    assert np.max(np.abs(matrix @ solution + stretching)) <= tolerance
+    assert 1 <= mobility.refinement_sweeps <= refined
+    print("GMRES iterations", mobility.refinement_sweeps, "refinement products", refined)
 
 
 def test_refresh_recomputes_the_pairs_of_fibres_that_moved_past_it_and_keeps_the_rest():
@@ -279,6 +320,60 @@ def test_refresh_recomputes_the_pairs_of_fibres_that_moved_past_it_and_keeps_the
     assert mobility.pair_computations == 2
     difference = np.max(np.abs(stale - fresh)) / np.max(np.abs(fresh))
     assert 1e-9 < difference < 5e-3
+
+
+def test_the_step_velocity_in_one_pass_is_the_free_velocity_plus_the_contact_forces_velocities():
+    """free_operator(...).plus(M J^T, N): one pass over the stresslet rates for the step's
+    velocity, equal to free_velocity + (M J^T) @ N to rounding; the contact rows of the free
+    operator (left_product) are J @ free_velocity."""
+    state = _cluster(9, seed=17, box=2.0)
+    rng = np.random.default_rng(18)
+    forces = rng.standard_normal((3 + 54, 4))
+    mobility = hydro.Hydrodynamic(ASPECT, SIGMA, 9, refresh=1e-3, kernel=False)
+    columns = mobility.apply_operator(state, np.arange(9), forces)
+    free = mobility.free_velocity(state, np.arange(9))
+    operator = mobility.free_operator(state, np.arange(9))
+    force = rng.uniform(0.0, 2.0, 4)
+    expected = free + columns @ force
+    np.testing.assert_allclose(operator.plus(columns, force), expected, rtol=0, atol=1e-14 * np.max(np.abs(expected)))
+    jacobian = rng.standard_normal((5, 3 + 54))
+    np.testing.assert_allclose(operator.left_product(jacobian)[:, 0], jacobian @ free, rtol=1e-13)
+    state.centres[0] += [0.01, 0.0, 0.0]                      # a new configuration: new free velocity
+    assert not np.array_equal(mobility.free_velocity(state, np.arange(9)), free)
+
+
+def test_force_columns_are_kept_under_refresh_and_recomputed_where_a_fibre_moved_past_it():
+    """With refresh 1e-3 L the force columns of the contact sources (fibres 1 and 4) are kept
+    from one configuration to the next as the stresslet columns are: the row of a fibre moved
+    2e-3 is computed again (equal to a fresh column), the row of one moved 5e-4 is not, a
+    source moved past the refresh gets its whole column again, and a source no longer used
+    is dropped."""
+    state = _cluster(8, seed=15)
+    forces = np.zeros((3 + 48, 2))
+    rng = np.random.default_rng(16)
+    for fibre in (1, 4):
+        forces[3 + 6 * fibre:9 + 6 * fibre] = rng.standard_normal((6, 2))
+    mobility = hydro.Hydrodynamic(ASPECT, SIGMA, 8, refresh=1e-3, kernel=False)
+    mobility.apply(state, np.arange(8), forces)
+    before = {beta: column.copy() for beta, column in mobility._force_cache.items()}
+    assert set(before) == {1, 4}
+    state.centres[2] += [2e-3, 0.0, 0.0]                  # past the refresh
+    state.centres[6] += [5e-4, 0.0, 0.0]                  # not
+    state.centres[4] += [0.0, 0.0, -3e-3]                 # a source, past it
+    mobility.apply(state, np.arange(8), forces)
+    fresh = hydro.Hydrodynamic(ASPECT, SIGMA, 8, kernel=False)
+    fresh.apply(state, np.arange(8), forces)
+    kept = mobility._force_cache[1]
+    assert np.array_equal(kept[2], fresh._force_cache[1][2]) and not np.array_equal(kept[2], before[1][2])
+    assert np.array_equal(kept[6], before[1][6]) and not np.array_equal(kept[6], fresh._force_cache[1][6])
+    assert np.array_equal(mobility._force_cache[4], fresh._force_cache[4])
+    only_one = forces.copy()
+    only_one[3 + 6 * 4:9 + 6 * 4] = 0.0
+    state.centres[0] += [2e-3, 0.0, 0.0]
+    mobility.apply(state, np.arange(8), only_one)
+    state.centres[0] += [2e-3, 0.0, 0.0]
+    mobility.apply(state, np.arange(8), only_one)
+    assert set(mobility._force_cache) == {1}
 
 
 @pytest.mark.parametrize("far_distance, bands", [(0.0, 0), (2.0, 0), (0.0, 2)])

@@ -1038,6 +1038,17 @@ class HydrodynamicColumns:
             rates = self.direct @ f + (self.flow.reshape(6 * n, n) @ (self.stresslets @ f)).reshape(n, 6)
         return _generalized(self.sphere @ f, rates, self.directions)
 
+    def plus(self, other: "HydrodynamicColumns", force: np.ndarray) -> np.ndarray:
+        """(3 + 6 N,) this one-column operator (the free velocity) plus `other` @ `force` (the
+        contact forces' velocities at the same configuration), in one pass over the rates:
+        the step's velocity, which the two products apart would read them twice for."""
+        n = len(self.stresslets)
+        f = np.asarray(force, np.float64)
+        with one_blas_thread():
+            stresslets = self.stresslets[:, 0] + other.stresslets @ f
+            rates = self.direct[:, :, 0] + other.direct @ f + (self.flow.reshape(6 * n, n) @ stresslets).reshape(n, 6)
+        return _generalized(self.sphere[:, 0] + other.sphere @ f, rates, self.directions)
+
     def rows(self, fibres: np.ndarray) -> np.ndarray:
         """(3 + 6 m, k): the sphere's rows and those of `fibres` (m,), in that order."""
         with one_blas_thread():
@@ -1123,8 +1134,10 @@ class Hydrodynamic:
         self._stresslet_factor = None
         self._fresh_sweeps = None          # refinement sweeps of the first solve on the last LU
         self._stale_sweeps = 0             # sweeps beyond those since (_age)
-        self._force_cache = {}
-        self._free = None                  # the free velocity at the cached configuration
+        self._force_cache = {}             # source fibre -> its (N, 7, 6) force columns (see _update)
+        self._force_used = set()           # sources whose columns were used at this configuration
+        self._free_columns = None          # the free velocity's parts at the cached configuration
+        self._free = None                  # and the vector (free_velocity)
         self.pair_computations = 0         # how often pair integrals were computed (all or some fibres)
         self.pair_blocks = 0               # pair blocks computed in all
         self.factorizations = 0            # LU factorizations of the stresslet block
@@ -1144,13 +1157,24 @@ class Hydrodynamic:
         """(3 + 6 N,) the motion under the sphere's weight alone: the sphere falls, the fibres
         move in its disturbance and their stresslets' flows (computed with the configuration's
         first `apply`, see there)."""
+        free = self.free_operator(state, bodies)
+        if self._free is None:
+            with one_blas_thread():                # as in apply
+                self._free = free @ np.ones(1)
+        return self._free.copy()
+
+    def free_operator(self, state, bodies: np.ndarray) -> HydrodynamicColumns:
+        """The free velocity as a one-column HydrodynamicColumns: the contact solve takes the
+        contact bodies' rows of it (`left_product`) and the step's velocity in one pass over
+        the stresslet rates with the contact forces' (`plus`), where the full vector
+        (free_velocity) would cost a pass of its own (9 GB at N = 13,824)."""
         if len(bodies) != self.fibre_count:
             raise ValueError("the hydrodynamic mobility acts on all fibres at once")
         with one_blas_thread():                    # as in apply
             self._update(state)
-        if self._free is None:
+        if self._free_columns is None:
             self.apply_operator(state, bodies, np.zeros((3 + 6 * len(bodies), 0)))
-        return self._free.copy()
+        return self._free_columns
 
     def apply(self, state, bodies: np.ndarray, forces: np.ndarray) -> np.ndarray:
         """M F for generalized forces F (3 + 6 N, k) = (F_sph; per fibre sum N, sum lambda N),
@@ -1176,12 +1200,13 @@ class Hydrodynamic:
             raise ValueError("the hydrodynamic mobility acts on all fibres at once")
         with one_blas_thread():
             self._update(state)
-            if self._free is None:
+            if self._free_columns is None:
                 weight = np.zeros((3 + 6 * self.fibre_count, 1))
                 weight[2, 0] = -self.weight
                 both = self._columns(state, np.concatenate([np.asarray(forces, np.float64), weight], axis=1))
                 k = both.shape[1] - 1
-                self._free = both @ np.eye(k + 1)[k]
+                self._free_columns = HydrodynamicColumns(both.sphere[:, k:], both.direct[:, :, k:],
+                                                         both.stresslets[:, k:], both.flow, both.directions)
                 self.last_stresslets = both.stresslets[:, :k]
                 return HydrodynamicColumns(both.sphere[:, :k], both.direct[:, :, :k], both.stresslets[:, :k],
                                            both.flow, both.directions)
@@ -1200,8 +1225,9 @@ class Hydrodynamic:
         sphere = self.sphere * sphere_force
         ft = np.concatenate([force, torque], axis=1)                     # (N, 6, k)
         self._compute_force_columns(sources)
-        for beta in sources:
-            rates += np.einsum("nij,jk->nik", self._force_cache[int(beta)], ft[beta])
+        for beta in sources:              # a gemm over the columns that load beta (a contact's: one or two)
+            loads = np.flatnonzero(np.any(ft[beta] != 0.0, axis=0))
+            rates[:, :, loads] += (self._force_cache[int(beta)].reshape(7 * n, 6) @ ft[beta][:, loads]).reshape(n, 7, -1)
             sphere += self._fibre_to_sphere[beta][:, :6] @ ft[beta]
         pp = p[sources, :, None] * p[sources, None, :]
         rates[sources, 0:3] += self.translational * (force[sources] + pp @ force[sources])
@@ -1214,8 +1240,8 @@ class Hydrodynamic:
 
     def __getstate__(self) -> dict:
         """What a checkpoint keeps: no cached integrals that the next configuration recomputes
-        anyway (all of them at refresh 0; at refresh > 0 the pair integrals and the LU they are
-        refined on stay, since later steps depend on them), so a resumed run is the same bit for
+        anyway (all of them at refresh 0; at refresh > 0 the pair integrals, the force columns
+        kept and the LU they are refined on stay, since later steps depend on them), so a resumed run is the same bit for
         bit and its checkpoint small.
 
         This object forgets its configuration too (its next call recomputes that
@@ -1227,7 +1253,9 @@ class Hydrodynamic:
         So a run that goes on after a checkpoint and one resumed from it stay the same bit for
         bit. (A checkpoint falls after a step that moved the sphere, whose configuration is new
         to both, except one written on SIGINT or SIGTERM after a zero-length step.)"""
-        self._configuration, self._force_cache, self._free = None, {}, None
+        self._configuration, self._free_columns, self._free = None, None, None
+        if self.refresh == 0.0:
+            self._force_cache, self._force_used = {}, set()
         state = dict(self.__dict__)
         for name in ("_sphere_to_fibre", "_fibre_to_sphere"):
             state.pop(name, None)
@@ -1251,11 +1279,11 @@ class Hydrodynamic:
         if self._configuration is not None and all(np.array_equal(a, b) for a, b in zip(current, self._configuration)):
             return
         self._configuration = tuple(np.array(v, dtype=np.float64) for v in current)
-        self._free = None
+        self._free_columns, self._free = None, None
         x, p = self._configuration[1], self._configuration[2]
         self._sphere_blocks(self._configuration[0], x, p)
-        self._force_cache = {}
         if self._pairs_at is None or self.refresh == 0.0:
+            self._force_cache, self._force_used = {}, set()
             self._pair_integrals(x, p, np.arange(len(x)))
             return
         # band k is due once the fibre's centre moved refresh 2^k, or it turned refresh, since
@@ -1265,8 +1293,27 @@ class Hydrodynamic:
                | (np.max(np.abs(p[None] - self._pairs_at[1]), axis=2) > self.refresh))
         masks = np.sum(due * (1 << np.arange(self.refresh_bands + 1))[:, None], axis=0)
         moved = np.flatnonzero(masks)
+        self._refresh_force_columns(x, p, moved)
         if moved.size:
             self._pair_integrals(x, p, moved, masks[moved])
+
+    def _refresh_force_columns(self, x, p, moved: np.ndarray) -> None:
+        """Keep the force columns of the sources used at the last configuration, under the
+        refresh rule of the stresslet columns (they are the same pair integrals): a source
+        due in any band is computed again in full when next used, and in a kept column the
+        rows of the fibres due in any band are computed again now (every band: as often as
+        the stresslet columns or more). Columns not used at the last configuration are
+        dropped (4.6 MB each at N = 13,824)."""
+        due = set(moved.tolist())
+        kept = {beta: column for beta, column in self._force_cache.items()
+                if beta in self._force_used and beta not in due}
+        self._force_cache, self._force_used = kept, set()
+        if not kept or not moved.size:
+            return
+        sources = np.fromiter(kept, np.int64)
+        blocks = self._force_blocks(x, p, np.tile(moved, len(sources)), np.repeat(sources, len(moved)))
+        for slot, beta in enumerate(sources.tolist()):
+            kept[beta][moved] = blocks[slot * len(moved):(slot + 1) * len(moved)]
 
     def _sphere_blocks(self, sphere, x, p) -> None:
         """K, L of (2.13) as (N, 7, 3) rows (U, omega, E) per unit sphere force, and their
@@ -1423,45 +1470,100 @@ class Hydrodynamic:
 
     def _stresslets(self, stretching: np.ndarray) -> np.ndarray:
         """S (N, k) with A_SS S = -stretching, to `tolerance` (numerics.hydro_tolerance) of |b|:
-        iterative refinement in float64, each sweep S += LU^-1 (b - A_SS S) with the last LU,
-        which is single precision (_factor) and, while pair integrals are refreshed fibre by
-        fibre, of an older A_SS. Either way the residual is computed in float64 from the current
-        A_SS, so only the number of sweeps depends on the LU (about 3 after a fresh one: its
-        rounding, 6e-8 times the block's condition number, sets the rate); a column is swept
-        until its own residual meets the tolerance (of the largest |b|), so the later sweeps read
-        A_SS for fewer columns (one or two: a gemv each). The LU is made again
-        when a solve does not converge in STRESSLET_SWEEPS sweeps (or diverges), and for the
-        next solve once the sweeps its age has cost, beyond those of its first solve, add up to
-        the price of a new one (_stale_budget: the ski-rental rule, at most twice the best
-        schedule's cost); a block too ill-conditioned for a single-precision LU (6e-8 times
-        its condition number near 1: no convergence after a fresh one) is solved on a float64 LU."""
+        flexible GMRES in float64 (_krylov), right-preconditioned by the last LU, which is
+        single precision (_factor) and, while pair integrals are refreshed fibre by fibre, of
+        an older A_SS. An iteration is one back-substitution and one float64 product with the
+        current A_SS, as a sweep of iterative refinement (S += LU^-1 (b - A_SS S), this solve
+        until session 26) is; refinement keeps only the last correction, GMRES the best
+        combination of all of them, so it never needs more products for the same residual
+        (the refined S lies in the space GMRES searches) and needs fewer on a stale LU. Only
+        the number of iterations depends on the LU (2-3 after a fresh one). A column is
+        iterated until its own residual meets the tolerance (of the largest |b|), so the later
+        products read A_SS for fewer columns (one or two: a gemv each). The LU is made again
+        when a solve does not converge in STRESSLET_SWEEPS iterations (or stagnates), and for
+        the next solve once the iterations its age has cost, beyond those of its first solve,
+        add up to the price of a new one (_stale_budget: the ski-rental rule, at most twice
+        the best schedule's cost); a block too ill-conditioned for a single-precision LU (no
+        convergence after a fresh one) is solved on a float64 LU."""
         rhs = -stretching
         if rhs.size == 0:
             return np.zeros_like(rhs)
         scale = max(float(np.max(np.abs(rhs))), np.finfo(float).tiny)
+        solution = np.zeros_like(rhs)
+        residual = rhs
         for attempt in range(3):                  # the last LU; a fresh one; a fresh float64 one
-            solution = self._lu_solve(rhs)
-            active = np.arange(rhs.shape[1])      # the columns still above the tolerance
-            last = math.inf
-            for sweep in range(STRESSLET_SWEEPS + 1):
-                residual = rhs[:, active] - narrow_product(self._stresslet_matrix, solution[:, active])
-                column_error = np.max(np.abs(residual), axis=0)
-                error = float(np.max(column_error))
-                done = column_error <= self.tolerance * scale
-                if np.all(done):
-                    self.refinement_sweeps = max(self.refinement_sweeps, sweep)
-                    self._age(sweep)
-                    return solution
-                if sweep == STRESSLET_SWEEPS or not error < last:      # out of sweeps, or diverging
-                    break
-                last = float(np.max(column_error[~done]))
-                active, residual = active[~done], residual[:, ~done]   # a converged column is left as it is
-                solution[:, active] += self._lu_solve(residual)
+            iterations, error = self._krylov(residual, solution, self.tolerance * scale)
+            if error <= self.tolerance * scale:
+                self.refinement_sweeps = max(self.refinement_sweeps, iterations)
+                self._age(iterations)
+                return solution
+            residual = rhs - narrow_product(self._stresslet_matrix, solution)   # go on from the best so far
             if attempt < 2:
                 self._factor(np.float32 if attempt == 0 else np.float64)
         raise HydrodynamicError(f"the stresslet system (2.11) is singular or ill-conditioned: residual "
                                 f"{error / scale:.2e} of the right-hand side after a fresh float64 LU and "
-                                f"{STRESSLET_SWEEPS} refinement sweeps ({len(rhs)} fibres)")
+                                f"{STRESSLET_SWEEPS} GMRES iterations ({len(rhs)} fibres)")
+
+    def _krylov(self, residual: np.ndarray, solution: np.ndarray, tolerance: float) -> tuple[int, float]:
+        """Flexible GMRES (Saad 1993) for A_SS d = `residual` (N, k), its columns in lockstep,
+        preconditioned on the right by the LU; adds d to `solution` (N, k) in place and returns
+        (iterations, the largest max-norm residual of a column that did not meet `tolerance`,
+        0 if all did).
+
+        A column after j iterations: Z_j = LU^-1 V_j, A_SS Z_j = V_{j+1} H_j (Arnoldi, modified
+        Gram-Schmidt), d = Z_j y with y minimizing |beta e_1 - H_j y| (beta = |r|). Its residual
+        r - A_SS d = V_{j+1} (beta e_1 - H_j y) is formed from that relation, without another
+        product: the relation holds to the rounding of the float64 products and projections
+        (some j 1e-16 |r|, far below any tolerance), so the max norm tested is the true
+        residual's (the tests check A_SS S + E directly). A column leaves once that meets
+        `tolerance`; the others go on until all have, or until STRESSLET_SWEEPS iterations, or
+        until one stagnates (its residual's 2-norm, which GMRES never raises, did not fall),
+        and then each takes its best d so far."""
+        n = residual.shape[0]
+        live = np.flatnonzero(np.max(np.abs(residual), axis=0) > tolerance)   # columns above the tolerance
+        if live.size == 0:
+            return 0, 0.0
+        m = STRESSLET_SWEEPS
+        beta = np.linalg.norm(residual[:, live], axis=0)
+        # V and Z of every live column, by slot (n, slots) an iteration, allocated as the
+        # iterations go (a step with hundreds of contact columns: 0.1 GB each at N = 13,824)
+        basis = [residual[:, live] / beta]
+        steps = []
+        hessenberg = np.zeros((m + 1, m, len(live)))
+        slots = np.arange(len(live))                       # the slots still iterating
+        last = beta.copy()                                 # 2-norm of each slot's residual
+        for j in range(m):
+            z = self._lu_solve(basis[j][:, slots])
+            steps.append(np.zeros((n, len(live))))
+            steps[j][:, slots] = z
+            w = narrow_product(self._stresslet_matrix, z)
+            del z
+            for i in range(j + 1):
+                h = np.einsum("ns,ns->s", basis[i][:, slots], w)
+                hessenberg[i, j, slots] = h
+                w -= basis[i][:, slots] * h
+            h = np.linalg.norm(w, axis=0)
+            hessenberg[j + 1, j, slots] = h
+            basis.append(np.zeros((n, len(live))))
+            basis[j + 1][:, slots] = w / np.where(h > 0.0, h, 1.0)      # h = 0: d is exact
+            # the least-squares fits of all slots at once (tiny (j + 2) x (j + 1) problems)
+            small = np.moveaxis(hessenberg[:j + 2, :j + 1, slots], 2, 0)
+            target = np.zeros((len(slots), j + 2))
+            target[:, 0] = beta[slots]
+            fit = np.einsum("sij,sj->si", np.linalg.pinv(small), target)
+            left = target - np.einsum("sij,sj->si", small, fit)
+            sizes = np.linalg.norm(left, axis=1)
+            errors = np.max(np.abs(sum(basis[i][:, slots] * left[:, i] for i in range(j + 2))), axis=0)
+            done = errors <= tolerance
+            stop = j == m - 1 or not np.all(sizes[~done] < last[slots[~done]])
+            take = np.flatnonzero(done | stop)
+            if take.size:
+                solution[:, live[slots[take]]] += sum(steps[i][:, slots[take]] * fit[take, i] for i in range(j + 1))
+            if stop or np.all(done):
+                return j + 1, float(np.max(errors[~done], initial=0.0))
+            last[slots] = sizes
+            slots = slots[~done]
+        return m, 0.0                                      # not reached: the last iteration stops
 
     def _age(self, sweeps: int) -> None:
         """Count a converged solve's sweeps against the LU; factor again for the next solve once
@@ -1474,16 +1576,23 @@ class Hydrodynamic:
             self._factor()
 
     def _compute_force_columns(self, sources: np.ndarray) -> None:
-        """The (F, T) columns of the fibres `sources` not yet computed at this configuration,
-        in one batch: (N, 7, 6) rates of every fibre per unit force and torque on the source
-        (its own row zero: `apply` adds the self terms)."""
+        """The (F, T) columns of the fibres `sources` not yet computed (at this configuration,
+        or, with refresh > 0, kept from earlier ones: _refresh_force_columns), in one batch:
+        (N, 7, 6) rates of every fibre per unit force and torque on the source (its own row
+        zero: `apply` adds the self terms)."""
+        self._force_used.update(int(b) for b in sources)
         missing = [int(b) for b in sources if int(b) not in self._force_cache]
         if not missing:
             return
         x, p = self._configuration[1], self._configuration[2]
         n = len(x)
-        a = np.tile(np.arange(n), len(missing))
-        b = np.repeat(missing, n)
+        blocks = self._force_blocks(x, p, np.tile(np.arange(n), len(missing)), np.repeat(missing, n))
+        for slot, beta in enumerate(missing):
+            self._force_cache[beta] = blocks[slot * n:(slot + 1) * n].copy()
+
+    def _force_blocks(self, x, p, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """(len(a), 7, 6): the rates (U, omega, E) of fibre a per unit force and torque on
+        fibre b, pair by pair (zero where a = b: `apply` adds the self terms)."""
         off = a != b
         blocks = np.zeros((len(a), 7, 7))
         started = time.perf_counter()
@@ -1491,8 +1600,7 @@ class Hydrodynamic:
                                         self.near_distance, self.outer, self.kernel, self.far_distance)
         self.pair_seconds += time.perf_counter() - started
         self.pair_blocks += int(np.count_nonzero(off))
-        for slot, beta in enumerate(missing):
-            self._force_cache[beta] = blocks[slot * n:(slot + 1) * n, :, :6].copy()
+        return blocks[:, :, :6].copy()
 
 
 STRESSLET_TOLERANCE = 1e-12
@@ -1500,7 +1608,7 @@ STRESSLET_TOLERANCE = 1e-12
 (numerics.hydro_tolerance)."""
 
 STRESSLET_SWEEPS = 10
-"""Refinement sweeps with the last LU before the stresslet block is factored again."""
+"""GMRES iterations on the last LU before the stresslet block is factored again."""
 
 MULTIPLE_RHS_FROM = 3
 """Right-hand sides from which _lu_solve makes one getrs call for all (fewer: one each)."""

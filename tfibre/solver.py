@@ -391,9 +391,10 @@ def solve_contacts(model, state, mobility, numerics, counters, warm_start=None,
         while True:
             cluster, movers, rows, bodies = contact_bodies(state, mobility)
             system = assemble(model, state, rows, bodies, mobility)
-            free = mobility.free_velocity(state, bodies)
+            operator = getattr(mobility, "free_operator", None) if lubrication is None else None
+            free = mobility.free_velocity(state, bodies) if operator is None else operator(state, bodies)
             baumgarte = np.maximum(system.gap - numerics.gap_tolerance, 0.0) / numerics.max_step
-            q = system.jacobian @ free + baumgarte
+            q = (system.jacobian @ free if operator is None else free.left_product(system.jacobian)[:, 0]) + baumgarte
             initial = None
             if numerics.lcp_warm_start and warm_start is not None and len(rows):
                 initial = members(pair_keys(contacts.pairs[rows], model.fibre_count), warm_start) | (q < 0)
@@ -433,7 +434,10 @@ def solve_contacts(model, state, mobility, numerics, counters, warm_start=None,
             cluster = contacts.sphere_cluster()
             movers_after = mobility.movers(state, cluster)
             break
-        generalized = free + system.mobility_jt @ result.force
+        if operator is None:
+            generalized = free + system.mobility_jt @ result.force
+        else:                                # the hydrodynamic mobility: free + M J^T N in one pass
+            generalized = free.plus(system.mobility_jt, result.force)
         extra = {}
         if links is not None:
             generalized = generalized + links.mobility_jt @ link_force
