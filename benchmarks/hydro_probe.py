@@ -6,7 +6,7 @@
 The Fig. 5 column of benchmarks/engine.py's hydro-nC scene (6 x 6, sigma = 0.5 L, r = 20,
 refresh 3e-2 L) at nL^3 = `--concentration` and height `--height` L, with 3 refresh bands
 and point multipoles beyond 4 L unless --set says otherwise; prints every tenth step's wall
-time and the sphere's height, then the steps, the first step's time (every pair integral
+time, the sphere's height, the contacts and how many carry force, then the steps, the first step's time (every pair integral
 and the first LU), the mean after it, the LUs, pair blocks and peak memory, and with
 --breakdown the mean seconds a step (after the first) in each part of the hydrodynamic
 mobility (the parts nest: _stresslets holds _factor, _lu_solve and narrow_product). For
@@ -57,7 +57,8 @@ def main():
             parts.append({name: seconds[name] - before.get(name, 0.0) for name in seconds})
         if len(times) <= 3 or len(times) % 10 == 0:
             print("step", len(times), f"{times[-1]:.2f} s", "sphere z", f"{simulation.state.sphere_position[2]:.3f}",
-                  flush=True)
+                  "contacts", len(simulation.state.contacts), "carrying force",
+                  int(np.count_nonzero(np.asarray(report.forces) > 0.0)), flush=True)
         return report
 
     simulation.step = timed_step
