@@ -1089,7 +1089,7 @@ class Hydrodynamic:
     are computed when a contact force acts on it. `refresh` > 0 [L]: a fibre's pair
     integrals (its row and column) are computed again only once its centre or direction
     has changed by more than that (max norm) since they last were, and the stresslets are
-    solved by refinement on the last LU (0: every pair at every configuration, the paper's
+    solved by GMRES on the last LU (0: every pair at every configuration, the paper's
     method). The sphere-fibre integrals are always current. `refresh_bands` B > 0 scales the
     centre threshold with distance: a fibre's pairs with centres 2^k to 2^(k+1) L apart (k < B;
     the first band from 0, the last beyond 2^B) are recomputed once it moved refresh 2^k (or
@@ -1132,8 +1132,8 @@ class Hydrodynamic:
         self._pairs_at = None              # (B + 1, N, 3) centres, directions at which each fibre's pairs of each
                                            # distance band were computed
         self._stresslet_factor = None
-        self._fresh_sweeps = None          # refinement sweeps of the first solve on the last LU
-        self._stale_sweeps = 0             # sweeps beyond those since (_age)
+        self._fresh_sweeps = None          # GMRES iterations of the first solve on the last LU
+        self._stale_sweeps = 0             # iterations beyond those since (_age)
         self._force_cache = {}             # source fibre -> its (N, 7, 6) force columns (see _update)
         self._force_used = set()           # sources whose columns were used at this configuration
         self._free_columns = None          # the free velocity's parts at the cached configuration
@@ -1141,7 +1141,7 @@ class Hydrodynamic:
         self.pair_computations = 0         # how often pair integrals were computed (all or some fibres)
         self.pair_blocks = 0               # pair blocks computed in all
         self.factorizations = 0            # LU factorizations of the stresslet block
-        self.refinement_sweeps = 0         # most refinement sweeps one stresslet solve took
+        self.refinement_sweeps = 0         # most GMRES iterations one stresslet solve took (the summary's name)
         self.pair_seconds = 0.0            # wall time in pair integrals [s]
 
     # -- the interface
@@ -1188,12 +1188,12 @@ class Hydrodynamic:
         velocity and for the velocities of its forces, one column each.
 
         The first call at a configuration also computes the free velocity (the weight's column)
-        and keeps it: the contact solve asks for both at every step, and one refinement over
-        k + 1 columns reads the N x N array once per sweep for all of them.
+        and keeps it: the contact solve asks for both at every step, and one GMRES over
+        k + 1 columns reads the N x N array once per iteration for all of them.
 
         BLAS and LAPACK run on one thread here (the products, solves and LU of the stresslet
         block): with the machine's second core busy (a sweep's other worker), OpenBLAS's
-        second thread made the N x N product of the refinement 5 times slower (13.8 against
+        second thread made the N x N product of the stresslet solve 5 times slower (13.8 against
         2.4 ms at N = 2,304), on an idle machine it halves it; one thread also keeps the
         rounding, and so the run, independent of the machine's core count."""
         if len(bodies) != self.fibre_count:
@@ -1246,7 +1246,7 @@ class Hydrodynamic:
 
         This object forgets its configuration too (its next call recomputes that
         configuration's arrays, as the restored copy's does): a recomputed column and a cached
-        one can differ in the last bit, since a refinement's rounding depends on the columns
+        one can differ in the last bit, since a GMRES solve's rounding depends on the columns
         solved with it (the first call at a configuration solves the weight's column with the
         forces', a later one only the forces'; measured with NumPy 2.4.6 and SciPy 1.17.1,
         whose OpenBLAS getrs gives other bits for 3 right-hand sides than for the first 3 of 4).
@@ -1268,7 +1268,7 @@ class Hydrodynamic:
     def summary(self) -> dict:
         """The summary's "hydrodynamics" section: how often pair integrals were computed
         (for all fibres or some), the pair blocks in all, LU factorizations of the stresslet
-        block, the most refinement sweeps of one stresslet solve, wall time in pair integrals."""
+        block, the most GMRES iterations of one stresslet solve, wall time in pair integrals."""
         return {"pair_computations": self.pair_computations, "pair_blocks": self.pair_blocks,
                 "stresslet_factorizations": self.factorizations,
                 "refinement_sweeps_max": self.refinement_sweeps, "pair_seconds": self.pair_seconds}
@@ -1445,16 +1445,16 @@ class Hydrodynamic:
 
     def _factor(self, dtype=np.float32) -> None:
         """LU of the stresslet block, in single precision unless `dtype` says otherwise: the
-        preconditioner of the float64 refinement in _stresslets (mixed-precision iterative
-        refinement, as LAPACK's dsgesv; half the memory and time of a float64 LU)."""
+        preconditioner of the float64 GMRES in _stresslets (mixed precision, as LAPACK's
+        dsgesv does it by refinement; half the memory and time of a float64 LU)."""
         n = len(self._stresslet_matrix)
-        with warnings.catch_warnings():          # a singular LU shows in the refinement's residual
+        with warnings.catch_warnings():          # a singular LU shows in the GMRES residual
             warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
             self._stresslet_factor = scipy.linalg.lu_factor(self._stresslet_matrix.astype(dtype), overwrite_a=True,
                                                             check_finite=False) if n else None
         self.factorizations += 1
-        self._fresh_sweeps = None                # the sweeps of the first solve on it (the baseline)
-        self._stale_sweeps = 0                   # sweeps beyond the baseline since it was made
+        self._fresh_sweeps = None                # the iterations of the first solve on it (the baseline)
+        self._stale_sweeps = 0                   # iterations beyond the baseline since it was made
 
     def _lu_solve(self, rhs: np.ndarray) -> np.ndarray:
         """(N, k) float64: the last LU applied to `rhs`, one getrs for all columns from
@@ -1566,8 +1566,8 @@ class Hydrodynamic:
         return m, 0.0                                      # not reached: the last iteration stops
 
     def _age(self, sweeps: int) -> None:
-        """Count a converged solve's sweeps against the LU; factor again for the next solve once
-        the sweeps beyond its first solve's add up to _stale_budget."""
+        """Count a converged solve's iterations (`sweeps`) against the LU; factor again for the
+        next solve once the iterations beyond its first solve's add up to _stale_budget."""
         if self._fresh_sweeps is None:
             self._fresh_sweeps, self._stale_sweeps = sweeps, 0
             return
@@ -1615,8 +1615,9 @@ MULTIPLE_RHS_FROM = 3
 
 
 def _stale_budget(fibre_count: int) -> float:
-    """The price of a stresslet LU in refinement sweeps (an N^2 product and back-substitutions,
-    a few columns): an LU is 2 N^3/3, a sweep some N^2, so the price grows with N, as
+    """The price of a stresslet LU in solve iterations (an N^2 product and back-substitutions,
+    a few columns; measured as refinement sweeps, which cost the same): an LU is 2 N^3/3, an
+    iteration some N^2, so the price grows with N, as
     N^0.7 / 13 over the sizes measured (one thread: 17 sweeps at N = 2,304, a 0.13 s LU against
     7.5 ms; 59 at 13,824, 27 s against 0.46 s); at least 2."""
     return max(2.0, fibre_count ** 0.7 / 13.0)
