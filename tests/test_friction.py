@@ -20,6 +20,7 @@ def _check_coulomb(A, q, chi, result, tolerance=1e-8):
     force, rate = result.force, result.rate
     scale = max(float(np.max(np.abs(q))), 1.0)
     normal, tangent = force[:, 0], force[:, 1:]
+    chi = np.broadcast_to(np.asarray(chi, np.float64), normal.shape)      # one for all, or per contact
     size = np.linalg.norm(tangent, axis=1)
     slip = np.linalg.norm(rate[:, 1:], axis=1)
     assert np.all(normal >= 0.0)
@@ -28,11 +29,17 @@ def _check_coulomb(A, q, chi, result, tolerance=1e-8):
     assert np.all(size <= chi * normal * (1 + 1e-14) + 1e-300)               # (6.3), exactly
     sticking = normal > 0.0
     sticking &= ~result.sliding
-    assert np.all(slip[sticking] <= 1e-7 * scale)                             # (6.2)
-    slides = result.sliding & (slip > 1e-9)
-    if np.any(slides):                                                         # (6.4)
-        assert size[slides] == pytest.approx(chi * normal[slides], rel=1e-9)
-        expected = -chi * normal[slides, None] * rate[slides, 1:] / slip[slides, None]
+    assert np.all(slip[sticking] <= max(1e-7, math.sqrt(2.0) * tolerance) * scale)   # (6.2): |Phi_t| per component
+    sliding = result.sliding
+    if np.any(sliding):                # (6.4) to the tolerance: the slip across T is |Phi_t|'s part
+        assert size[sliding] == pytest.approx(chi[sliding] * normal[sliding], rel=1e-9)
+        along = np.einsum("ij,ij->i", rate[sliding, 1:], tangent[sliding]) / size[sliding] ** 2
+        across = rate[sliding, 1:] - along[:, None] * tangent[sliding]
+        assert np.all(np.linalg.norm(across, axis=1) <= math.sqrt(2.0) * tolerance * scale)
+    # where the slip fixes the direction to 1e-7 (tolerance / slip), the friction is along it exactly
+    slides = sliding & (slip > 1e-9) & (1e-7 * slip > math.sqrt(2.0) * tolerance * scale)
+    if np.any(slides):
+        expected = -chi[slides, None] * normal[slides, None] * rate[slides, 1:] / slip[slides, None]
         assert np.allclose(tangent[slides], expected, rtol=1e-7, atol=1e-9 * scale)
     assert np.all(-np.einsum("ij,ij->i", tangent, rate[:, 1:]) >= -1e-9 * scale)   # dissipates
 
@@ -195,10 +202,11 @@ def test_a_nearly_indeterminate_loop_that_newton_cannot_solve_is_solved_by_the_p
     assert np.sum(np.linalg.eigvalsh(A) < 1e-12 * np.linalg.eigvalsh(A).max()) == 3
     with monkeypatch.context() as without:
         without.setattr(fr, "PROXIMAL_ITERATIONS", 0)
+        without.setattr(fr, "WARM_PROXIMAL_ITERATIONS", 0)
         with pytest.raises(fr.FrictionError, match="did not converge"):
             fr.solve_coulomb(A, q, chi, **options)
     result = fr.solve_coulomb(A, q, chi, **options)
-    assert result.proximal and result.fallback
+    assert result.proximal
     assert result.residual <= options["tolerance"]
     # (6.1)-(6.4) to the solve's tolerance: the triangle slides at ~5e-7 U0, so its sliding
     # direction is fixed only to tolerance / slip (the residual of (6.4) is the slip across T)
@@ -218,6 +226,65 @@ def test_a_nearly_indeterminate_loop_that_newton_cannot_solve_is_solved_by_the_p
     assert np.all(np.einsum("ij,ij->i", tangent, slip) <= 0.0)                                 # dissipates
     loop = [3, 5, 6]                     # the triangle: all three slide, at rates near the run's tolerance
     assert np.all(sliding[loop]) and np.all(speed[loop] < 1e-5)
+
+
+JAMMED_CLUSTER = Path(__file__).parent / "data" / "friction-jam-n48.npz"
+"""A contact system of an 8 x 8 x 32 column at nL^3 = 48, sigma = 0.5, chi = 0.4, scene.seed = 1,
+with the step's warm start: 44 contacts, 35 sliding at the solution, A with 6 null modes
+(loops of fibres); the first minutes of that run were such systems, half of them solved only
+by Gauss-Seidel's 500 sweeps after Newton stalled (575 iterations a solve)."""
+
+
+def _jammed_cluster():
+    data = np.load(JAMMED_CLUSTER)
+    return data["matrix"], data["free_rate"], data["friction"], dict(
+        tolerance=float(data["tolerance"]), regularization=float(data["regularization"]), initial=data["initial"])
+
+
+def test_a_jam_that_newton_cannot_solve_from_the_last_forces_is_solved_by_the_proximal_point_from_them(monkeypatch):
+    A, q, chi, options = _jammed_cluster()
+    count = len(q) // 3
+    A_reg = A + options["regularization"] * np.mean(np.diag(A)) * np.eye(3 * count)
+    rho = 1.0 / np.diag(A).reshape(count, 3).mean(axis=1)
+    *_, converged = fr._newton(A_reg, q, rho, chi, options["initial"].copy(), options["tolerance"], 1.0,
+                               fr.WARM_ITERATIONS)
+    assert not converged                                       # Newton stalls on the loops' null modes
+    result = fr.solve_coulomb(A, q, chi, **options)
+    assert result.proximal and not result.fallback and result.iterations < 100
+    _check_coulomb(A, q, chi, result, tolerance=options["tolerance"])
+    with monkeypatch.context() as before:                      # the order before: LCP start, Gauss-Seidel
+        before.setattr(fr, "WARM_PROXIMAL_ITERATIONS", 0)
+        old = fr.solve_coulomb(A, q, chi, **options)
+    assert old.fallback and old.iterations > fr.GAUSS_SEIDEL_SWEEPS
+    # the same motion: rates within 4.2e-6 U0 of each other (the near-null modes' slow slip is
+    # fixed only to residual / eigenvalue); the loops' internal forces differ (they move nothing)
+    assert np.allclose(old.rate, result.rate, rtol=0, atol=1e-5)
+
+
+def test_the_sparse_coulomb_solve_is_the_dense_one():
+    """A held sparse (scipy.sparse): Newton's G has the dense one's entries, and the solve takes
+    the same iterations to the same rates, on the jammed cluster and on random problems."""
+    import scipy.sparse
+
+    problems = [_jammed_cluster()]
+    for seed in range(3):
+        A, q = _random_problem(seed, 30)
+        problems.append((A, q, np.full(30, 0.4), dict(tolerance=1e-10, regularization=1e-10)))
+    for A, q, chi, options in problems:
+        count = len(q) // 3
+        force = np.abs(np.random.default_rng(1).normal(size=(count, 3)))
+        rho = 1.0 / np.diag(A).reshape(count, 3).mean(axis=1)
+        _, pieces = fr._alart_curnier(force, (A @ force.ravel() + q).reshape(-1, 3), rho, chi)
+        dense_G = fr._newton_matrix(A, rho, chi, pieces)
+        sparse_G = fr._newton_matrix(scipy.sparse.csr_matrix(A), rho, chi, pieces)
+        assert scipy.sparse.issparse(sparse_G)
+        assert np.allclose(sparse_G.toarray(), dense_G, rtol=1e-14, atol=1e-15 * np.abs(dense_G).max())
+        dense = fr.solve_coulomb(A, q, chi, **options)
+        sparse = fr.solve_coulomb(scipy.sparse.csr_matrix(A), q, chi, **options)
+        assert sparse.iterations == dense.iterations and sparse.proximal == dense.proximal
+        assert np.allclose(sparse.rate, dense.rate, rtol=0, atol=1e-12)
+        assert np.array_equal(sparse.sliding, dense.sliding)
+        _check_coulomb(A, q, chi, sparse, tolerance=max(options["tolerance"], 1e-8))
 
 
 # ---------------------------------------------------------------- exact single-contact answers
@@ -394,6 +461,8 @@ def test_a_large_frictional_system_held_as_blocks_gives_the_dense_products():
     """From SPARSE_FROM contacts the frictional system keeps J and M J^T as the frictionless
     engine's blocks (three rows a contact): its Delassus matrix, J v and M J^T f are the
     dense route's to rounding, and systems below SPARSE_FROM stay dense."""
+    import scipy.sparse
+
     from tfibre.constraints import SPARSE_FROM, ContactBlocks, rows_on
 
     scene = load_scene("default", ["column.height=16", "column.width=4", "column.depth=4",
@@ -421,6 +490,14 @@ def test_a_large_frictional_system_held_as_blocks_gives_the_dense_products():
     assert np.allclose(blocks.jacobian @ free, expanded.jacobian @ free, rtol=0, atol=1e-13)
     force = np.random.default_rng(3).normal(size=3 * len(rows))
     assert np.allclose(blocks.mobility_jt @ force, expanded.mobility_jt @ force, rtol=0, atol=1e-13)
+    # from SPARSE_FRICTION_FROM contacts the solve gets A sparse: the same entries, bit for bit
+    assert blocks.coulomb_matrix is not None and dense.coulomb_matrix.shape == dense.delassus.shape
+    with pytest.MonkeyPatch.context() as lower:
+        lower.setattr(fr, "SPARSE_FRICTION_FROM", SPARSE_FROM)
+        sparse = blocks.coulomb_matrix
+    assert scipy.sparse.issparse(sparse)
+    assert np.array_equal(sparse.toarray(), blocks.delassus)
+    assert np.all(sparse.diagonal() > 0.0)
 
 
 def test_the_one_contact_cone_projection_is_project_on_cone_bit_for_bit():

@@ -40,14 +40,21 @@ starts again from the frictionless LCP's normal forces). At a contact near the r
 friction disk the function is not differentiable and both branches (stick and slide) are
 elements of its generalized Jacobian; where the line search fails on the iterate's
 branches, the other is tried (`_branch_choices`; without it one of three nL^3 = 12
-realizations of benchmarks/friction.py stops unconverged). Each iteration is one dense
-solve of the 3K system, as the frictionless pivoting is. The paper's fixed/sliding iteration
+realizations of benchmarks/friction.py stops unconverged). Each iteration is one solve of
+the 3K system: dense LU, or from SPARSE_FRICTION_FROM contacts (a contact shares a body with
+a few others: A some 5 % non-zero at 130 contacts) SuperLU on the sparse G, as the
+frictionless pivoting factors its large blocks. The paper's fixed/sliding iteration
 (all contacts fixed, switch violators, repeat) guesses the sliding directions from the
 previous iterate and needs an outer loop on them; here the stick, slide and separation
-branches and the directions are all Newton unknowns. Where Newton fails (a line search
-that stalls, or the iteration budget), projected Gauss-Seidel on the cone (with De
-Saxce's modified velocity) takes over and Newton polishes its result. Where that too
-misses the tolerance, the proximal point method (_proximal, below) solves it; a solve that
+branches and the directions are all Newton unknowns. Where Newton from the last step's
+forces fails, it is nearly always on a nearly indeterminate loop (below), and the proximal
+point method (_proximal) from those forces solves it, in some 15-50 Newton iterations
+(nL^3 = 48: half the solves of a jammed sphere's first minutes, which Gauss-Seidel's 500
+sweeps had solved; benchmarks/friction-sparse.md). Where that fails too, Newton starts from
+the frictionless LCP's normal forces; where that fails (a line search that stalls, or the
+iteration budget), projected Gauss-Seidel on the cone (with De Saxce's modified velocity)
+takes over and Newton polishes its result. Where that too misses the tolerance, the
+proximal point method solves it from the LCP's forces or the best so far; a solve that
 still misses numerics.friction_tolerance raises FrictionError, which stops the run with
 status `solver_failed`. That tolerance (1e-7 of the rate scale by default, against the LCP's
 1e-10) is looser because of statically indeterminate loops: sticking contacts that close
@@ -88,8 +95,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse
+import scipy.sparse.linalg
 
-from .constraints import ContactBlocks, MobilityBlocks, body_slots, contact_geometry, jacobian, takes_blocks
+from .constraints import (SPARSE_LCP_FROM, ContactBlocks, MobilityBlocks, body_slots, contact_geometry, dense,
+                          jacobian, takes_blocks)
 from .solver import LCPError, single_threaded_blas, solve_lcp
 from .state import SPHERE, pair_keys
 
@@ -100,6 +110,11 @@ ARMIJO = 1e-4
 PROXIMAL_COMPLIANCE = (1e-3, 0.7, 10.0, 1e-7, 1.0)  # the proximal point fallback's c relative to A's mean
                               # diagonal: first, shrink and growth factors, least, largest (_proximal)
 PROXIMAL_ITERATIONS = 6000    # Newton iterations of one proximal point attempt, all its subproblems together
+WARM_PROXIMAL_ITERATIONS = 400  # of the proximal point attempt from the last step's forces where Newton
+                              # from them fails (before the LCP's start and Gauss-Seidel)
+SPARSE_FRICTION_FROM = 100    # contacts from which a ContactBlocks system gives the solve its A sparse and
+                              # Newton factors G by SuperLU (nL^3 = 48: 1.0 against 2.4 ms a factorization
+                              # at 130 contacts, A 5 % non-zero; benchmarks/friction-sparse.md)
 
 
 class FrictionError(LCPError):
@@ -154,7 +169,9 @@ def _alart_curnier(force, rate, rho, friction):
 
 
 def _newton_matrix(A, rho, friction, pieces):
-    """G = B1 + B2 A, the generalized Jacobian of Phi(F) with w = A F + q (3K, 3K)."""
+    """G = B1 + B2 A, the generalized Jacobian of Phi(F) with w = A F + q (3K, 3K): an
+    ndarray, or a scipy.sparse CSC matrix where A is sparse (B1, B2 are 3 x 3 blocks on the
+    diagonal, so G has A's pattern and its diagonal)."""
     pressed, radius, trial, size, slide = pieces
     count = len(rho)
     friction = np.broadcast_to(np.asarray(friction, np.float64), (count,))
@@ -174,11 +191,42 @@ def _newton_matrix(A, rho, friction, pieces):
         B1[s, 1:, 0] = -tilt[:, None] * direction
         B2[s, 1:, 1:] = (rho[s] * ratio)[:, None, None] * across
         B2[s, 1:, 0] = (rho[s] * tilt)[:, None] * direction
+    if scipy.sparse.issparse(A):
+        diagonal = (np.arange(count), np.arange(count + 1))
+        B1, B2 = (scipy.sparse.bsr_matrix((B, *diagonal), shape=A.shape).tocsr() for B in (B1, B2))
+        return (B2 @ A + B1).tocsc()
     G = np.einsum("kij,kjm->kim", B2, A.reshape(count, 3, 3 * count)).reshape(3 * count, 3 * count)
     for i in range(3):
         for j in range(3):
             G[i::3, j::3][np.diag_indices(count)] += B1[:, i, j]
     return G
+
+
+def _newton_step(G, right: np.ndarray) -> np.ndarray:
+    """G^-1 right: dense LU, or SuperLU where G is sparse; least squares where G is singular
+    (an ill-conditioned G is met by the line search)."""
+    if scipy.sparse.issparse(G):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", scipy.sparse.linalg.MatrixRankWarning)
+                return scipy.sparse.linalg.splu(G).solve(right)
+        except RuntimeError:                       # exactly singular
+            G = G.toarray()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
+            return scipy.linalg.solve(G, right, check_finite=False)
+    except (np.linalg.LinAlgError, ValueError):
+        return np.linalg.lstsq(G, right, rcond=None)[0]
+
+
+def _diagonal(matrix) -> np.ndarray:
+    return matrix.diagonal() if scipy.sparse.issparse(matrix) else np.diag(matrix)
+
+
+def _identity(size: int, like):
+    """The identity of the kind of `like`: sparse CSR or an ndarray."""
+    return scipy.sparse.identity(size, format="csr") if scipy.sparse.issparse(like) else np.eye(size)
 
 
 def _branch_choices(pieces, near=1e-3):
@@ -213,13 +261,7 @@ def _newton(A, q, rho, friction, force, tolerance, scale, limit):
             break
         best = None
         for branches in _branch_choices(pieces):
-            G = _newton_matrix(A, rho, friction, branches)
-            try:
-                with warnings.catch_warnings():    # an ill-conditioned G is met by the line search
-                    warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
-                    step = scipy.linalg.solve(G, -phi.ravel(), check_finite=False).reshape(-1, 3)
-            except (np.linalg.LinAlgError, ValueError):
-                step = np.linalg.lstsq(G, -phi.ravel(), rcond=None)[0].reshape(-1, 3)
+            step = _newton_step(_newton_matrix(A, rho, friction, branches), -phi.ravel()).reshape(-1, 3)
             if not np.all(np.isfinite(step)):
                 continue
             length = 1.0
@@ -259,6 +301,7 @@ def _gauss_seidel(A, q, friction, force, sweeps):
     """Projected block Gauss-Seidel on the cone with De Saxce's modified velocity."""
     count = len(force)
     friction = np.broadcast_to(np.asarray(friction, np.float64), (count,)).tolist()
+    A = A.toarray() if scipy.sparse.issparse(A) else A       # a fallback: row slices dense
     blocks = A.reshape(count, 3, count, 3)
     step = [1.0 / float(np.linalg.eigvalsh(blocks[k, :, k, :]).max()) for k in range(count)]
     flat = force.ravel().copy()
@@ -285,13 +328,13 @@ def _proximal(A_reg, q, rho, friction, force, tolerance, scale, limit, budget):
     and the iteration goes on from F_k (a large c makes the subproblem easy: its near-null
     modes get eigenvalue c)."""
     count = len(rho)
-    mean = float(np.mean(np.diag(A_reg)))
+    mean = float(np.mean(_diagonal(A_reg)))
     compliance, shrink, grow, floor, ceiling = PROXIMAL_COMPLIANCE
     iterations, residual = 0, math.inf
     while iterations < budget:
         c = compliance * mean
-        shifted = A_reg + c * np.eye(3 * count)
-        rho_shifted = 1.0 / np.diag(shifted).reshape(count, 3).mean(axis=1)
+        shifted = A_reg + c * _identity(3 * count, A_reg)
+        rho_shifted = 1.0 / _diagonal(shifted).reshape(count, 3).mean(axis=1)
         solved, used, _, ok = _newton(shifted, q - c * force.ravel(), rho_shifted, friction, force,
                                       1e-3 * tolerance, scale, limit)
         iterations += max(used, 1)
@@ -312,13 +355,15 @@ def solve_coulomb(matrix: np.ndarray, free_rate: np.ndarray, friction, *,
                   max_iterations: int = NEWTON_ITERATIONS) -> CoulombResult:
     """Solve the Coulomb contact problem w = A F + q for K contacts (module docstring).
 
-    matrix: (3K, 3K) A = J M J^T over the rows (n, t1, t2) of each contact [1/L];
+    matrix: (3K, 3K) A = J M J^T over the rows (n, t1, t2) of each contact [1/L], an
+    ndarray or a scipy.sparse matrix (Newton's G then sparse too, factored by SuperLU);
     free_rate: (3K,) q [U0]; friction: chi >= 0, one for all or (K,) per contact; initial: (K, 3) starting forces, or None
     for the frictionless LCP's normal forces. Raises FrictionError when the residual
     (rates, relative to max(|q|, 1)) stays above `tolerance`, or when the contacts cannot
     all be held apart.
     """
-    A = np.asarray(matrix, np.float64)
+    sparse = scipy.sparse.issparse(matrix)
+    A = scipy.sparse.csr_matrix(matrix, dtype=np.float64) if sparse else np.asarray(matrix, np.float64)
     q = np.asarray(free_rate, np.float64)
     count = q.size // 3
     friction = np.broadcast_to(np.asarray(friction, np.float64), (count,)).copy()
@@ -326,24 +371,32 @@ def solve_coulomb(matrix: np.ndarray, free_rate: np.ndarray, friction, *,
         empty = np.zeros((0, 3))
         return CoulombResult(empty, empty.copy(), np.zeros(0, bool), 0, 0.0, False)
     scale = max(float(np.max(np.abs(q))), 1.0)
-    diagonal = np.diag(A)
+    diagonal = _diagonal(A)
     mean = float(np.mean(diagonal))
     if not mean > 0.0:
         if np.all(q[0::3] >= -tolerance * scale):
             zero = np.zeros((count, 3))
             return CoulombResult(zero, q.reshape(-1, 3).copy(), np.zeros(count, bool), 0, 0.0, False)
         raise FrictionError("frictional contact problem is infeasible: contacts with zero mobility are closing")
-    A_reg = A + regularization * mean * np.eye(3 * count)
+    A_reg = A + regularization * mean * _identity(3 * count, A)
     rho = 1.0 / np.maximum(diagonal.reshape(count, 3).mean(axis=1), 1e-300)
-    iterations, fallback = 0, False
+    iterations, fallback, proximal = 0, False, False
     attempts = []                              # (residual, force) of every attempt: the best is kept
     if initial is not None:                    # the last step's forces (a few iterations: near, or not)
         force, used, residual, converged = _newton(A_reg, q, rho, friction, np.asarray(initial, float).copy(),
                                                    tolerance, scale, min(max_iterations, WARM_ITERATIONS))
         iterations += used
         attempts.append((residual, force))
+        if not converged:                      # a nearly indeterminate loop, as a rule: see _proximal
+            force, used, residual, proximal = _proximal(A_reg, q, rho, friction, np.asarray(initial, float).copy(),
+                                                        tolerance, scale, max_iterations, WARM_PROXIMAL_ITERATIONS)
+            iterations += used
+            attempts.append((residual, force))
     if not any(r <= tolerance for r, _ in attempts):      # the frictionless LCP's normal forces
-        normal = solve_lcp(A[0::3, 0::3], q[0::3], tolerance=tolerance, regularization=regularization)
+        normal_block = A[0::3][:, 0::3] if sparse else A[0::3, 0::3]
+        if sparse and count < SPARSE_LCP_FROM:
+            normal_block = normal_block.toarray()
+        normal = solve_lcp(normal_block, q[0::3], tolerance=tolerance, regularization=regularization)
         start = np.zeros((count, 3))
         start[:, 0] = normal.force
         force, used, residual, converged = _newton(A_reg, q, rho, friction, start, tolerance, scale,
@@ -360,7 +413,6 @@ def solve_coulomb(matrix: np.ndarray, free_rate: np.ndarray, friction, *,
                                                    max_iterations)
         iterations += GAUSS_SEIDEL_SWEEPS + used
         attempts.append((residual, force))
-    proximal = False
     if not any(r <= tolerance for r, _ in attempts):      # a nearly indeterminate loop: see _proximal
         for begin in (start, project_on_cone(min(attempts, key=lambda a: a[0])[1], friction)):
             force, used, residual, proximal = _proximal(A_reg, q, rho, friction, begin.copy(), tolerance, scale,
@@ -434,6 +486,22 @@ class FrictionalSystem:
             translation = self.jacobian @ self.mobility_jt
         return translation + self.spin_jacobian @ self.spin_jt
 
+    @property
+    def coulomb_matrix(self):
+        """A for solve_coulomb: the entries of `delassus`, held sparse from SPARSE_FRICTION_FROM
+        contacts of a ContactBlocks system (MobilityBlocks.sparse_delassus; the sphere's
+        rotation adds to its contacts' rows only), where each contact shares a body with a
+        few others and the dense 3K x 3K factorizations were most of a step (nL^3 = 48)."""
+        if not isinstance(self.mobility_jt, MobilityBlocks) or len(self.rows) < SPARSE_FRICTION_FROM:
+            return self.delassus
+        on_sphere = np.flatnonzero(np.any(self.spin_jacobian != 0.0, axis=1))
+        spin = self.spin_jacobian[on_sphere] @ self.spin_jt[:, on_sphere]
+        rows = np.repeat(on_sphere, len(on_sphere))
+        columns = np.tile(on_sphere, len(on_sphere))
+        size = 3 * len(self.rows)
+        return (self.mobility_jt.sparse_delassus()
+                + scipy.sparse.csr_matrix((spin.ravel(), (rows, columns)), shape=(size, size)))
+
 
 def assemble_frictional(model, state, rows, bodies, mobility) -> FrictionalSystem:
     """The frictional contact system of the contacts `rows` acting on the sphere and `bodies`."""
@@ -468,7 +536,7 @@ def _in_range(A, vector):
     force slip at a rate set by the gaps' rounding, on the stick-slip boundary."""
     if not np.any(vector):
         return vector
-    values, vectors = np.linalg.eigh(A)
+    values, vectors = np.linalg.eigh(dense(A))
     keep = values > 1e-12 * max(float(values.max(initial=0.0)), np.finfo(float).tiny)
     if np.all(keep):
         return vector
@@ -514,15 +582,16 @@ def solve_frictional_contacts(model, state, mobility, numerics, counters, warm_s
             system = assemble_frictional(model, state, rows, bodies, mobility)
             free = mobility.free_velocity(state, bodies)
             q = (system.jacobian @ free).reshape(-1, 3)
+            matrix = system.coulomb_matrix
             if baumgarte:
                 closing = np.zeros((len(rows), 3))
                 closing[:, 0] = np.maximum(system.gap - numerics.gap_tolerance, 0.0) / numerics.max_step
-                q += _in_range(system.delassus, closing.ravel()).reshape(-1, 3)
+                q += _in_range(matrix, closing.ravel()).reshape(-1, 3)
             keys = pair_keys(contacts.pairs[rows], model.fibre_count)
             initial = _initial_forces(system.frames, keys, warm_start)
             with_sphere = contacts.pairs[rows, 0] == SPHERE
             friction = np.where(with_sphere, physics.sphere_contact_friction, physics.friction)
-            result = solve_coulomb(system.delassus, q.ravel(), friction, tolerance=numerics.friction_tolerance,
+            result = solve_coulomb(matrix, q.ravel(), friction, tolerance=numerics.friction_tolerance,
                                    regularization=numerics.lcp_regularization, initial=initial,
                                    max_iterations=numerics.friction_iterations)
             iterations += result.iterations
