@@ -3,7 +3,7 @@ the proximal point from the last step's forces against the fallback order before
 
 A frictional run (default: nL^3 = 48, 8 x 8 x 32, chi = 0.4, sigma = 0.5, numerics.touch_curvature
 on) goes for --seconds of wall time while every contact system it solves is kept (every
---every-th from --min-contacts contacts, at most --keep); then each kept system is solved again,
+--every-th from --min-contacts contacts, at most --keep per bin of the table); then each kept system is solved again,
 side by side in this process:
 
   dense    A an ndarray (Newton's G factored by dense LU), the route below SPARSE_FRICTION_FROM
@@ -11,7 +11,7 @@ side by side in this process:
   before   dense, without the proximal point from the last step's forces
            (WARM_PROXIMAL_ITERATIONS = 0: Newton from the LCP's forces, then Gauss-Seidel)
 
-    python benchmarks/friction_sparse.py --seconds 300 --out benchmarks/friction-sparse.md
+    python benchmarks/friction_sparse.py --seconds 540 --out benchmarks/friction-sparse.md
 """
 
 from __future__ import annotations
@@ -36,14 +36,16 @@ BINS = (0, 50, 100, 150, 200, 300, 500, 10**9)
 
 def capture(sets: list[str], seconds: float, min_contacts: int, every: int, keep: int):
     """Run the scene for `seconds` of wall time; (kept systems, run summary, solves seen)."""
-    kept, seen = [], [0]
+    kept, seen, per_bin = [], [0], {}
     solve = friction.solve_coulomb
 
     def keeping(matrix, free_rate, friction_coefficients, **options):
         count = len(free_rate) // 3
         if count >= min_contacts:
             seen[0] += 1
-            if seen[0] % every == 0 and len(kept) < keep:
+            bin_ = int(np.searchsorted(BINS, count, side="right"))
+            if seen[0] % every == 0 and per_bin.get(bin_, 0) < keep:
+                per_bin[bin_] = per_bin.get(bin_, 0) + 1
                 dense = matrix.toarray() if scipy.sparse.issparse(matrix) else np.array(matrix)
                 kept.append((dense, np.array(free_rate), np.array(friction_coefficients), dict(options)))
         return solve(matrix, free_rate, friction_coefficients, **options)
@@ -73,7 +75,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seconds", type=float, default=300.0, help="wall time of the capturing run")
     parser.add_argument("--min-contacts", type=int, default=30)
     parser.add_argument("--every", type=int, default=7)
-    parser.add_argument("--keep", type=int, default=120)
+    parser.add_argument("--keep", type=int, default=40, help="systems kept per contact-count bin")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
@@ -99,7 +101,7 @@ def main(argv=None) -> int:
              f"Command: `python benchmarks/friction_sparse.py {' '.join(sys.argv[1:] if argv is None else argv)}`", "",
              f"Run: `{' '.join(sets)}`, {args.seconds:g} s of wall time: {summary['steps']} steps to t = "
              f"{summary['sim_time']:.2f}, status {summary['status']}; {seen} solves from {args.min_contacts} "
-             f"contacts, {len(kept)} kept (every {args.every}th). Best of {args.repeats} per system; "
+             f"contacts, {len(kept)} kept (every {args.every}th, at most {args.keep} a bin). Best of {args.repeats} per system; "
              "`before`: the order before this change (no proximal point from the last forces; one run).", "",
              "| contacts | systems | A non-zero | dense ms | sparse ms | dense / sparse | before ms | before / dense "
              "| iterations (now, before) | proximal from last forces | Gauss-Seidel before | largest rate difference "
