@@ -531,3 +531,128 @@ def test_gauss_seidel_is_the_vectorized_sweep_bit_for_bit():
     expected = benchmark.numpy_sweep(A, q, chi, force, 7)
     got = fr._gauss_seidel(A, q, chi, force, 7)
     assert np.array_equal(got.view(np.int64), expected.view(np.int64))
+
+
+LARGE_JAM = Path(__file__).parent / "data" / "friction-jam-n48-262.npz"
+"""A contact system of the run of JAMMED_CLUSTER 820 s of wall time later (the sphere some 6 L
+into the column): 262 contacts, A held sparse (786 x 786, 22 entries a row) with 67 null modes and
+a slow mode near 2e-6 of its mean diagonal, with the step's warm start."""
+
+
+def _large_jam():
+    import scipy.sparse
+
+    data = np.load(LARGE_JAM)
+    A = scipy.sparse.csr_matrix((data["data"], data["indices"], data["indptr"]), shape=tuple(data["shape"]))
+    return A, data["free_rate"], data["friction"], dict(
+        tolerance=float(data["tolerance"]), regularization=float(data["regularization"]), initial=data["initial"])
+
+
+def test_a_large_jam_is_solved_by_the_proximal_point_from_the_last_forces_without_the_fallbacks(monkeypatch):
+    """Its proximal point from the last forces needs more than 400 Newton iterations (session 27's
+    budget, after which the fallbacks took 3,134 in all): within WARM_PROXIMAL_ITERATIONS now.
+    Skipping the warm Newton (newton_first=False) gives the same iterate, 12 iterations sooner.
+    Stopped by a small budget, the proximal point goes on after the fallbacks where it stopped
+    (its force and compliance), to the same iterate."""
+    A, q, chi, options = _large_jam()
+    result = fr.solve_coulomb(A, q, chi, **options)
+    assert result.proximal and not result.fallback
+    assert 400 < result.iterations <= fr.WARM_ITERATIONS + fr.WARM_PROXIMAL_ITERATIONS
+    _check_coulomb(A.toarray(), q, chi, result, tolerance=options["tolerance"])
+    skipped = fr.solve_coulomb(A, q, chi, newton_first=False, **options)
+    assert skipped.iterations == result.iterations - fr.WARM_ITERATIONS
+    assert np.array_equal(skipped.force, result.force)
+    monkeypatch.setattr(fr, "WARM_PROXIMAL_ITERATIONS", 200)
+    resumed = fr.solve_coulomb(A, q, chi, newton_first=False, **options)
+    assert resumed.proximal and resumed.fallback          # the LCP's start and Gauss-Seidel ran between
+    assert np.array_equal(resumed.force, result.force)
+
+
+def test_block_assembly_of_newtons_matrix_and_the_shift_match_the_dense_ones():
+    """G = B1 + B2 A block by block (BSR), as the dense G; with a diagonal block missing from A's
+    pattern, the general sparse product; A + c I keeps a BSR A's pattern."""
+    import scipy.sparse
+
+    A, q = _random_problem(4, 12)
+    A[9:12, :] = A[:, 9:12] = 0.0                   # contact 3 has no entries: no diagonal block
+    count = len(q) // 3
+    force = np.abs(np.random.default_rng(2).normal(size=(count, 3)))
+    rho = 1.0 / np.maximum(np.diag(A).reshape(count, 3).mean(axis=1), 1e-3)
+    _, pieces = fr._alart_curnier(force, (A @ force.ravel() + q).reshape(-1, 3), rho, 0.4)
+    dense_G = fr._newton_matrix(A, rho, 0.4, pieces)
+    for matrix in (A, A + np.eye(3 * count)):       # without and with every diagonal block
+        expected = dense_G if matrix is A else fr._newton_matrix(matrix, rho, 0.4, pieces)
+        blocks = fr._blocks(scipy.sparse.csr_matrix(matrix))
+        assert (fr._csr_layout(blocks)[1] is None) == (matrix is A)
+        G = fr._newton_matrix(blocks, rho, 0.4, pieces)
+        assert np.allclose(G.toarray(), expected, rtol=1e-14, atol=1e-15 * np.abs(expected).max())
+        shifted = fr._shift(blocks, 0.25)
+        assert np.array_equal(shifted.toarray(), matrix + 0.25 * np.eye(3 * count))
+    assert shifted.format == "bsr" and np.array_equal(shifted.indices, blocks.indices)
+    assert np.allclose(fr._newton_step(G, q), np.linalg.solve(G.toarray(), q), rtol=1e-10, atol=1e-12)
+
+
+def test_a_solve_that_needed_the_proximal_point_makes_the_next_one_skip_the_warm_newton(monkeypatch):
+    """The engine passes `jammed` (a step's solve needed the proximal point for more than
+    WARM_ITERATIONS Newton iterations) in its warm start to the next step's solves as
+    newton_first=False."""
+    from tfibre import solver
+
+    monkeypatch.setattr(fr, "WARM_ITERATIONS", 0)    # Newton from the last forces cannot converge
+    events = []
+    solve, warm_start = fr.solve_coulomb, solver.ContactSolve.warm_start
+
+    def watching(*args, **options):
+        result = solve(*args, **options)
+        events.append(("solve", options["newton_first"], options["initial"] is not None))
+        return result
+
+    def passing(self, fibre_count):
+        start = warm_start(self, fibre_count)
+        events.append(("warm start", start[2] if isinstance(start, tuple) else None))
+        return start
+
+    monkeypatch.setattr(fr, "solve_coulomb", watching)
+    monkeypatch.setattr(solver.ContactSolve, "warm_start", passing)
+    scene = load_scene("default", ["column.height=16", "fibres.concentration=5", "physics.friction=0.4",
+                                   "numerics.max_wall_seconds=20"])
+    Simulation(scene).run()
+    jammed, checked = None, []
+    for event in events:
+        if event[0] == "warm start":
+            jammed = event[1]
+        elif event[2] and jammed is not None:        # a solve from the last step's forces
+            assert event[1] == (not jammed)
+            checked.append(jammed)
+    assert len(checked) > 10 and any(checked) and not all(checked)
+
+
+def test_the_gap_terms_part_in_the_range_of_a_drops_the_modes_below_the_cut_and_keeps_the_rest():
+    """_in_range (the null space by MRRR) checked on the whole eigendecomposition. A constructed
+    PSD matrix with a null space of 6: the projection on the other 24. The jammed cluster: 4
+    exact null modes at 1e-16 of the largest eigenvalue and two loops at 1e-12 and 2e-12, the
+    rest above 1e-3; the cut (1e-12 of the largest eigenvalue) falls inside that cluster of six,
+    whose single eigenvectors are fixed only to 1e-16 / 1e-12 (any method's split of it is), so
+    there the part removed lies in the six modes' span and the rest is kept, as sparse as dense."""
+    import scipy.sparse
+
+    rng = np.random.default_rng(5)
+    B = rng.normal(size=(30, 24))
+    A, _, _, _ = _jammed_cluster()
+    for matrix, small in ((B @ B.T, 6), (A, 6)):
+        values, vectors = np.linalg.eigh(matrix)
+        relative = values / values.max()
+        assert np.sum(relative < 1e-10) == small and np.all(relative[small:] > 1e-3)
+        for _ in range(3):
+            vector = np.zeros(len(matrix))
+            vector[0::3] = rng.uniform(0.0, 0.1, len(matrix) // 3)
+            for held in (matrix, scipy.sparse.csr_matrix(matrix)):
+                projected = fr._in_range(held, vector)
+                along, original = vectors.T @ projected, vectors.T @ vector
+                assert np.allclose(along[small:], original[small:], rtol=0, atol=1e-12)     # kept
+                if matrix is not A:
+                    assert np.all(np.abs(along[:small]) <= 1e-12)                            # removed
+                assert np.linalg.norm(along[:small]) < np.linalg.norm(original[:small])
+                assert np.allclose(fr._in_range(held, projected), projected, rtol=0, atol=1e-12)
+    assert np.array_equal(fr._in_range(np.zeros((6, 6)), np.ones(6)), np.zeros(6))
+    assert np.array_equal(fr._in_range(np.eye(6), np.ones(6)), np.ones(6))

@@ -43,18 +43,31 @@ branches, the other is tried (`_branch_choices`; without it one of three nL^3 = 
 realizations of benchmarks/friction.py stops unconverged). Each iteration is one solve of
 the 3K system: dense LU, or from SPARSE_FRICTION_FROM contacts (a contact shares a body with
 a few others: A some 5 % non-zero at 130 contacts) SuperLU on the sparse G, as the
-frictionless pivoting factors its large blocks. The paper's fixed/sliding iteration
+frictionless pivoting factors its large blocks. There A is held as its 3 x 3 blocks (BSR),
+so that G = B1 + B2 A is one 3 x 3 product a block scattered into CSR arrays whose layout is
+kept for the solve, and SuperLU factors G^T (its CSC arrays are G's CSR) in minimum-degree
+order on G^T + G (A's pattern is symmetric): at 250-290 contacts 1.5 times faster than the
+column order, and the general sparse product took as long as the factorization. The paper's fixed/sliding iteration
 (all contacts fixed, switch violators, repeat) guesses the sliding directions from the
 previous iterate and needs an outer loop on them; here the stick, slide and separation
 branches and the directions are all Newton unknowns. Where Newton from the last step's
 forces fails, it is nearly always on a nearly indeterminate loop (below), and the proximal
 point method (_proximal) from those forces solves it, in some 15-50 Newton iterations
 (nL^3 = 48: half the solves of a jammed sphere's first minutes, which Gauss-Seidel's 500
-sweeps had solved; benchmarks/friction-sparse.md). Where that fails too, Newton starts from
+sweeps had solved; benchmarks/friction-sparse.md), up to some 1,000 in a cluster of 260
+contacts with a slow mode of A (eigenvalue 2e-6 of its mean diagonal: each proximal
+iteration moves it by c / (c + lambda)). Once a solve has needed it, the next step's solve
+(solve_frictional_contacts: ContactSolve.jammed in the warm start) goes straight to it
+(newton_first=False): on a jammed cluster Newton from the last forces failed at every step of
+the sphere's cluster from some 250 contacts on, and the proximal point starts from the same
+forces whether Newton ran first or not. Where that fails too, Newton starts from
 the frictionless LCP's normal forces; where that fails (a line search that stalls, or the
 iteration budget), projected Gauss-Seidel on the cone (with De Saxce's modified velocity)
 takes over and Newton polishes its result. Where that too misses the tolerance, the
-proximal point method solves it from the LCP's forces or the best so far; a solve that
+proximal point method goes on from where the one from the last forces stopped (a mode of A
+near 1e-8 of its mean diagonal moves by c / (c + lambda) an iteration: one system of 145
+contacts at nL^3 = 48 needed 7,730 iterations), else solves it from the LCP's forces or the
+best so far; a solve that
 still misses numerics.friction_tolerance raises FrictionError, which stops the run with
 status `solver_failed`. That tolerance (1e-7 of the rate scale by default, against the LCP's
 1e-10) is looser because of statically indeterminate loops: sticking contacts that close
@@ -109,12 +122,14 @@ GAUSS_SEIDEL_SWEEPS = 500     # of the fallback (it reaches about 1e-8 of the ra
 ARMIJO = 1e-4
 PROXIMAL_COMPLIANCE = (1e-3, 0.7, 10.0, 1e-7, 1.0)  # the proximal point fallback's c relative to A's mean
                               # diagonal: first, shrink and growth factors, least, largest (_proximal)
-PROXIMAL_ITERATIONS = 6000    # Newton iterations of one proximal point attempt, all its subproblems together
-WARM_PROXIMAL_ITERATIONS = 400  # of the proximal point attempt from the last step's forces where Newton
-                              # from them fails (before the LCP's start and Gauss-Seidel)
+PROXIMAL_ITERATIONS = 10000   # Newton iterations of one proximal point attempt, all its subproblems together
+WARM_PROXIMAL_ITERATIONS = 1500  # of the proximal point attempt from the last step's forces where Newton
+                              # from them fails (before the LCP's start and Gauss-Seidel; at 262 contacts
+                              # one needed 975, where 400 left it to the fallbacks: 3,134 iterations)
 SPARSE_FRICTION_FROM = 100    # contacts from which a ContactBlocks system gives the solve its A sparse and
                               # Newton factors G by SuperLU (nL^3 = 48: 1.0 against 2.4 ms a factorization
                               # at 130 contacts, A 5 % non-zero; benchmarks/friction-sparse.md)
+SPARSE_ORDERING = "MMD_AT_PLUS_A"
 
 
 class FrictionError(LCPError):
@@ -192,9 +207,7 @@ def _newton_matrix(A, rho, friction, pieces):
         B2[s, 1:, 1:] = (rho[s] * ratio)[:, None, None] * across
         B2[s, 1:, 0] = (rho[s] * tilt)[:, None] * direction
     if scipy.sparse.issparse(A):
-        diagonal = (np.arange(count), np.arange(count + 1))
-        B1, B2 = (scipy.sparse.bsr_matrix((B, *diagonal), shape=A.shape).tocsr() for B in (B1, B2))
-        return (B2 @ A + B1).tocsc()
+        return _block_newton_matrix(_blocks(A), B1, B2)
     G = np.einsum("kij,kjm->kim", B2, A.reshape(count, 3, 3 * count)).reshape(3 * count, 3 * count)
     for i in range(3):
         for j in range(3):
@@ -202,14 +215,82 @@ def _newton_matrix(A, rho, friction, pieces):
     return G
 
 
+def _blocks(A):
+    """A sparse 3K x 3K matrix as 3 x 3 blocks (BSR, sorted block columns)."""
+    A = A if A.format == "bsr" and A.blocksize == (3, 3) else scipy.sparse.bsr_matrix(A, blocksize=(3, 3))
+    A.sort_indices()
+    return A
+
+
+def _shift(A, c: float):
+    """A + c I, of A's kind (for a BSR A with all its diagonal blocks, the same pattern)."""
+    if not scipy.sparse.issparse(A):
+        return A + c * np.eye(len(A))
+    where = _csr_layout(A)[1] if A.format == "bsr" and A.blocksize == (3, 3) else None
+    if where is None:
+        return A + c * scipy.sparse.identity(A.shape[0], format="csr")
+    data = A.data.copy()
+    data[where, np.arange(3)[:, None], np.arange(3)[:, None]] += c
+    return scipy.sparse.bsr_matrix((data, A.indices, A.indptr), shape=A.shape)
+
+
+def _block_newton_matrix(A, B1, B2):
+    """G = B1 + B2 A for a BSR A and block-diagonal B1, B2 (K, 3, 3) as CSR: G has A's block
+    pattern plus the diagonal, so each block is one 3 x 3 product, and the CSR arrays are the
+    blocks' entries scattered row by row (the general sparse product and its conversions took
+    as long as SuperLU's factorization at 260 contacts)."""
+    rows, where, target, columns, pointer = _csr_layout(A)
+    if where is None:                              # a missing diagonal block: the general product
+        count = len(A.indptr) - 1
+        diagonal = (np.arange(count), np.arange(count + 1))
+        B1, B2 = (scipy.sparse.bsr_matrix((B, *diagonal), shape=A.shape).tocsr() for B in (B1, B2))
+        return (B2 @ A + B1).tocsr()
+    blocks = np.matmul(B2[rows], A.data)
+    blocks[where] += B1
+    data = np.empty(blocks.size)
+    data[target] = blocks.ravel()
+    return scipy.sparse.csr_matrix((data, columns, pointer), shape=A.shape)
+
+
+_LAYOUT: list = []                     # the last (indices, indptr, layout) of _csr_layout
+
+
+def _csr_layout(A):
+    """(block row of each block, the diagonal blocks (None if one is missing), CSR position of
+    each block entry, CSR column indices, CSR row pointer) of a BSR A's pattern. The entry
+    (i, c) of block b, the p-th of block row k, goes to 9 s_k + 3 n_k i + 3 p + c (s_k: the blocks before row k, n_k: the blocks in it). Kept for the
+    last pattern: a solve's shifted matrices have A's."""
+    if _LAYOUT and np.array_equal(_LAYOUT[1], A.indptr) and np.array_equal(_LAYOUT[0], A.indices):
+        return _LAYOUT[2]
+    count = len(A.indptr) - 1
+    per_row = np.diff(A.indptr)
+    rows = np.repeat(np.arange(count), per_row)
+    where = np.flatnonzero(A.indices == rows)
+    where = where if len(where) == count else None
+    first = 9 * A.indptr[rows] + 3 * (np.arange(len(rows)) - A.indptr[rows])
+    target = (first[:, None, None] + (3 * per_row[rows])[:, None, None] * np.arange(3)[None, :, None]
+              + np.arange(3)[None, None, :]).ravel()
+    columns = np.empty(9 * len(rows), np.int64)
+    columns[target] = np.broadcast_to(3 * A.indices[:, None, None] + np.arange(3)[None, None, :],
+                                      (len(rows), 3, 3)).ravel()
+    pointer = np.empty(3 * count + 1, np.int64)
+    pointer[:-1] = (9 * A.indptr[:-1, None] + 3 * per_row[:, None] * np.arange(3)[None, :]).ravel()
+    pointer[-1] = 9 * len(rows)
+    _LAYOUT[:] = [A.indices.copy(), A.indptr.copy(), (rows, where, target, columns, pointer)]
+    return _LAYOUT[2]
+
+
 def _newton_step(G, right: np.ndarray) -> np.ndarray:
-    """G^-1 right: dense LU, or SuperLU where G is sparse; least squares where G is singular
-    (an ill-conditioned G is met by the line search)."""
+    """G^-1 right: dense LU, or where G is sparse SuperLU (on G^T, whose CSC arrays are G's CSR,
+    in SPARSE_ORDERING: A's pattern is symmetric); least squares where G is singular (an
+    ill-conditioned G is met by the line search)."""
     if scipy.sparse.issparse(G):
+        G = G.tocsr()
+        transposed = scipy.sparse.csc_matrix((G.data, G.indices, G.indptr), shape=G.shape[::-1])
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", scipy.sparse.linalg.MatrixRankWarning)
-                return scipy.sparse.linalg.splu(G).solve(right)
+                return scipy.sparse.linalg.splu(transposed, permc_spec=SPARSE_ORDERING).solve(right, trans="T")
         except RuntimeError:                       # exactly singular
             G = G.toarray()
     try:
@@ -222,11 +303,6 @@ def _newton_step(G, right: np.ndarray) -> np.ndarray:
 
 def _diagonal(matrix) -> np.ndarray:
     return matrix.diagonal() if scipy.sparse.issparse(matrix) else np.diag(matrix)
-
-
-def _identity(size: int, like):
-    """The identity of the kind of `like`: sparse CSR or an ndarray."""
-    return scipy.sparse.identity(size, format="csr") if scipy.sparse.issparse(like) else np.eye(size)
 
 
 def _branch_choices(pieces, near=1e-3):
@@ -316,11 +392,13 @@ def _gauss_seidel(A, q, friction, force, sweeps):
     return flat.reshape(count, 3)
 
 
-def _proximal(A_reg, q, rho, friction, force, tolerance, scale, limit, budget):
+def _proximal(A_reg, q, rho, friction, force, tolerance, scale, limit, budget, compliance=None):
     """The proximal point method on w = A_reg F + q (module docstring): Newton (at most `limit`
     iterations) on w = (A_reg + c I) F + (q - c F_k) from F_k for F_{k+1}, c = c_rel x A_reg's
     mean diagonal, until the original problem's residual meets `tolerance` or the `budget` of
-    Newton iterations is spent; (force, iterations, residual, ok).
+    Newton iterations is spent; (force, iterations, residual, ok, c_rel at the end). c_rel
+    starts at `compliance`, else PROXIMAL_COMPLIANCE's first (a run that spent its budget goes
+    on where it stopped).
 
     c_rel adapts (PROXIMAL_COMPLIANCE): after a subproblem Newton solved it shrinks (each
     iteration moves a mode of eigenvalue lambda by c / (c + lambda) of its distance to the
@@ -329,11 +407,12 @@ def _proximal(A_reg, q, rho, friction, force, tolerance, scale, limit, budget):
     modes get eigenvalue c)."""
     count = len(rho)
     mean = float(np.mean(_diagonal(A_reg)))
-    compliance, shrink, grow, floor, ceiling = PROXIMAL_COMPLIANCE
+    first, shrink, grow, floor, ceiling = PROXIMAL_COMPLIANCE
+    compliance = first if compliance is None else compliance
     iterations, residual = 0, math.inf
     while iterations < budget:
         c = compliance * mean
-        shifted = A_reg + c * _identity(3 * count, A_reg)
+        shifted = _shift(A_reg, c)
         rho_shifted = 1.0 / _diagonal(shifted).reshape(count, 3).mean(axis=1)
         solved, used, _, ok = _newton(shifted, q - c * force.ravel(), rho_shifted, friction, force,
                                       1e-3 * tolerance, scale, limit)
@@ -345,20 +424,23 @@ def _proximal(A_reg, q, rho, friction, force, tolerance, scale, limit, budget):
         phi, _ = _alart_curnier(force, (A_reg @ force.ravel() + q).reshape(-1, 3), rho, friction)
         residual = _residual(phi, rho, scale)
         if residual <= tolerance:
-            return force, iterations, residual, True
+            return force, iterations, residual, True, compliance
         compliance = max(compliance * shrink, floor)
-    return force, iterations, residual, False
+    return force, iterations, residual, False, compliance
 
 
 def solve_coulomb(matrix: np.ndarray, free_rate: np.ndarray, friction, *,
                   tolerance: float, regularization: float, initial: np.ndarray | None = None,
-                  max_iterations: int = NEWTON_ITERATIONS) -> CoulombResult:
+                  max_iterations: int = NEWTON_ITERATIONS, newton_first: bool = True) -> CoulombResult:
     """Solve the Coulomb contact problem w = A F + q for K contacts (module docstring).
 
     matrix: (3K, 3K) A = J M J^T over the rows (n, t1, t2) of each contact [1/L], an
     ndarray or a scipy.sparse matrix (Newton's G then sparse too, factored by SuperLU);
     free_rate: (3K,) q [U0]; friction: chi >= 0, one for all or (K,) per contact; initial: (K, 3) starting forces, or None
-    for the frictionless LCP's normal forces. Raises FrictionError when the residual
+    for the frictionless LCP's normal forces; newton_first=False skips Newton from `initial` and
+    starts with the proximal point from it (the caller's last solve needed the proximal point:
+    on a jammed cluster Newton from the last forces fails at every step, and its iterations
+    were half to four fifths of a solve at 260 contacts). Raises FrictionError when the residual
     (rates, relative to max(|q|, 1)) stays above `tolerance`, or when the contacts cannot
     all be held apart.
     """
@@ -378,20 +460,28 @@ def solve_coulomb(matrix: np.ndarray, free_rate: np.ndarray, friction, *,
             zero = np.zeros((count, 3))
             return CoulombResult(zero, q.reshape(-1, 3).copy(), np.zeros(count, bool), 0, 0.0, False)
         raise FrictionError("frictional contact problem is infeasible: contacts with zero mobility are closing")
-    A_reg = A + regularization * mean * _identity(3 * count, A)
+    A_reg = _shift(A, regularization * mean)
+    if sparse:
+        A_reg = _blocks(A_reg)                 # Newton's G = B1 + B2 A block by block
     rho = 1.0 / np.maximum(diagonal.reshape(count, 3).mean(axis=1), 1e-300)
     iterations, fallback, proximal = 0, False, False
+    unfinished = None                          # (force, c_rel) where the warm proximal point stopped
     attempts = []                              # (residual, force) of every attempt: the best is kept
     if initial is not None:                    # the last step's forces (a few iterations: near, or not)
-        force, used, residual, converged = _newton(A_reg, q, rho, friction, np.asarray(initial, float).copy(),
-                                                   tolerance, scale, min(max_iterations, WARM_ITERATIONS))
-        iterations += used
-        attempts.append((residual, force))
-        if not converged:                      # a nearly indeterminate loop, as a rule: see _proximal
-            force, used, residual, proximal = _proximal(A_reg, q, rho, friction, np.asarray(initial, float).copy(),
-                                                        tolerance, scale, max_iterations, WARM_PROXIMAL_ITERATIONS)
+        converged = False
+        if newton_first:
+            force, used, residual, converged = _newton(A_reg, q, rho, friction, np.asarray(initial, float).copy(),
+                                                       tolerance, scale, min(max_iterations, WARM_ITERATIONS))
             iterations += used
             attempts.append((residual, force))
+        if not converged:                      # a nearly indeterminate loop, as a rule: see _proximal
+            force, used, residual, proximal, compliance = _proximal(
+                A_reg, q, rho, friction, np.asarray(initial, float).copy(), tolerance, scale, max_iterations,
+                WARM_PROXIMAL_ITERATIONS)
+            iterations += used
+            attempts.append((residual, force))
+            if not proximal and np.isfinite(residual):
+                unfinished = (force, compliance)
     if not any(r <= tolerance for r, _ in attempts):      # the frictionless LCP's normal forces
         normal_block = A[0::3][:, 0::3] if sparse else A[0::3, 0::3]
         if sparse and count < SPARSE_LCP_FROM:
@@ -414,9 +504,14 @@ def solve_coulomb(matrix: np.ndarray, free_rate: np.ndarray, friction, *,
         iterations += GAUSS_SEIDEL_SWEEPS + used
         attempts.append((residual, force))
     if not any(r <= tolerance for r, _ in attempts):      # a nearly indeterminate loop: see _proximal
-        for begin in (start, project_on_cone(min(attempts, key=lambda a: a[0])[1], friction)):
-            force, used, residual, proximal = _proximal(A_reg, q, rho, friction, begin.copy(), tolerance, scale,
-                                                        max_iterations, PROXIMAL_ITERATIONS)
+        # the proximal point from the last forces where it stopped (it converges, slowly, where a
+        # mode of A lies near 1e-8 of its mean diagonal: 7,730 iterations at 145 contacts), then
+        # from the LCP's forces and from the best so far
+        begins = [unfinished] if unfinished is not None else []
+        begins += [(start, None), (project_on_cone(min(attempts, key=lambda a: a[0])[1], friction), None)]
+        for begin, compliance in begins:
+            force, used, residual, proximal, _ = _proximal(A_reg, q, rho, friction, begin.copy(), tolerance, scale,
+                                                           max_iterations, PROXIMAL_ITERATIONS, compliance)
             iterations += used
             attempts.append((residual, force))
             if proximal:
@@ -529,19 +624,40 @@ def assemble_frictional(model, state, rows, bodies, mobility) -> FrictionalSyste
 
 # ---------------------------------------------------------------- the velocity solve of a step
 
+def _largest_eigenvalue(A) -> float:
+    """The largest eigenvalue of the symmetric A (an ndarray or scipy.sparse): Lanczos (ARPACK,
+    from a fixed start, to 1e-8) above 64 rows, else the dense eigenvalues."""
+    size = A.shape[0]
+    if size > 64:
+        try:
+            return float(scipy.sparse.linalg.eigsh(A, k=1, which="LA", tol=1e-8, v0=np.ones(size),
+                                                   return_eigenvectors=False)[0])
+        except scipy.sparse.linalg.ArpackNoConvergence:
+            pass
+    return float(np.linalg.eigvalsh(dense(A))[-1])
+
+
 def _in_range(A, vector):
     """The part of `vector` in the range of the symmetric PSD A (eigenvalues above 1e-12 of the
     largest): the gap term's part that contact forces can meet. Its part in the null space of
     A (a loop of sticking contacts whose gaps differ) no force can change, and left in it would
-    force slip at a rate set by the gaps' rounding, on the stick-slip boundary."""
+    force slip at a rate set by the gaps' rounding, on the stick-slip boundary. The null space
+    alone from LAPACK's MRRR (eigh's subset by value), the largest eigenvalue by Lanczos: 3.6
+    times faster than the whole eigendecomposition at 262 contacts, where that was some 0.17 s
+    of a step. (A pivoted Cholesky factorization was 7 times faster, but it cuts by pivots,
+    not eigenvalues.) Where eigenvalues lie within about 1e-12 of the largest of the cut, as
+    two loops of tests/data/friction-jam-n48.npz do, the split there is fixed only to some
+    1e-4 (the eigenvectors of such a cluster are), by any method."""
     if not np.any(vector):
         return vector
-    values, vectors = np.linalg.eigh(dense(A))
-    keep = values > 1e-12 * max(float(values.max(initial=0.0)), np.finfo(float).tiny)
-    if np.all(keep):
+    largest = _largest_eigenvalue(A)
+    if not largest > 0.0:
+        return np.zeros_like(vector)
+    values, null = scipy.linalg.eigh(dense(A), subset_by_value=(-np.inf, 1e-12 * largest), driver="evr",
+                                     check_finite=False)
+    if len(values) == 0:
         return vector
-    basis = vectors[:, keep]
-    return basis @ (basis.T @ vector)
+    return vector - null @ (null.T @ vector)
 
 
 def _initial_forces(frames, keys, warm_start):
@@ -549,7 +665,7 @@ def _initial_forces(frames, keys, warm_start):
     or None when no contact persists (then the frictionless LCP gives the start)."""
     if warm_start is None or len(warm_start[0]) == 0 or len(keys) == 0:
         return None
-    known, vectors = warm_start
+    known, vectors = warm_start[:2]
     slot = np.minimum(np.searchsorted(known, keys), len(known) - 1)
     hit = known[slot] == keys
     if not np.any(hit):
@@ -591,9 +707,10 @@ def solve_frictional_contacts(model, state, mobility, numerics, counters, warm_s
             initial = _initial_forces(system.frames, keys, warm_start)
             with_sphere = contacts.pairs[rows, 0] == SPHERE
             friction = np.where(with_sphere, physics.sphere_contact_friction, physics.friction)
+            jammed = warm_start is not None and len(warm_start) > 2 and warm_start[2]
             result = solve_coulomb(matrix, q.ravel(), friction, tolerance=numerics.friction_tolerance,
                                    regularization=numerics.lcp_regularization, initial=initial,
-                                   max_iterations=numerics.friction_iterations)
+                                   max_iterations=numerics.friction_iterations, newton_first=not jammed)
             iterations += result.iterations
             counters.friction_solves += 1
             counters.friction_iterations_max = max(counters.friction_iterations_max, result.iterations)
@@ -627,4 +744,5 @@ def solve_frictional_contacts(model, state, mobility, numerics, counters, warm_s
         velocities = step_velocities(state, mobility, movers, bodies, generalized, movers_after, sphere_spin=spin)
         return ContactSolve(velocities, cluster, result.force[kept, 0], pairs_active, iterations,
                             friction=tangential[kept], sliding=result.sliding[kept],
-                            force_vectors=world[kept], slip=slip[kept])
+                            force_vectors=world[kept], slip=slip[kept],
+                            jammed=result.proximal and result.iterations > WARM_ITERATIONS)

@@ -337,6 +337,8 @@ class ContactSolve:
     friction: np.ndarray | None = None       # (K, 3) tangential forces on body a (friction only)
     sliding: np.ndarray | None = None        # (K,) bool: sliding (True) or sticking (friction only)
     force_vectors: np.ndarray | None = None  # (K, 3) whole contact forces on body a (friction only)
+    jammed: bool = False                     # friction only: the solve needed the proximal point for
+                                             # more than friction.WARM_ITERATIONS Newton iterations
     slip: np.ndarray | None = None           # (K, 3) tangential velocity of a's contact point
                                              # relative to b's (friction only) [U0]
     force_signs: np.ndarray | None = None    # (K,) their contacts' signs (which end, for END_SIDE)
@@ -348,13 +350,13 @@ class ContactSolve:
 
     def warm_start(self, fibre_count: int):
         """The next step's starting guess: pair keys of the contacts that carry force; with
-        friction (sorted keys, (K, 3) world-frame forces) of them."""
+        friction (sorted keys, (K, 3) world-frame forces) of them and `jammed`."""
         carrying = self.forces > 0.0
         keys = pair_keys(self.force_pairs[carrying], fibre_count)
         if self.force_vectors is None:
             return keys
         order = np.argsort(keys)
-        return keys[order], self.force_vectors[carrying][order]
+        return keys[order], self.force_vectors[carrying][order], self.jammed
 
 
 def solve_contacts(model, state, mobility, numerics, counters, warm_start=None,
