@@ -486,6 +486,18 @@ def test_contact_sliding_off_the_end_at_a_known_time():
     check_slide(args, 0.1, time[0])
 
 
+def test_a_side_contact_with_an_end_hysteresis_holds_until_its_point_is_that_far_beyond_the_end():
+    # as above: the point reaches a's end at t = 0.05 and passes it at speed 1 (numerics.end_hysteresis)
+    args = rows([0, 0, 0], [0, 0, 0], [1, 0, 0], [0, 0, 0],
+                [0.45, 0, 0], [1, 0, 0], [0, 0, 1], [0, 0, 0])
+    assert slide_off_times(*args, 0.1, margin=1e-6)[0] == pytest.approx(0.05 + 1e-6, abs=1e-12)
+    assert slide_off_times(*args, 0.1, margin=0.0)[0] == slide_off_times(*args, 0.1)[0]
+    assert slide_off_times(*args, 0.05 + 5e-7, margin=1e-6)[0] == np.inf
+    held = rows([0, 0, 0], [0, 0, 0], [1, 0, 0], [0, 0, 0],        # already beyond, within the margin
+                [0.5 + 5e-7, 0, 0], [1, 0, 0], [0, 0, 1], [0, 0, 0])
+    assert slide_off_times(*held, 0.1, margin=1e-6)[0] == pytest.approx(5e-7, abs=1e-12)
+
+
 def test_contact_sliding_off_the_end_of_a_tilting_fibre_at_a_known_time():
     # b centred at (0, 0, 0.3) along -z, tilting in the xz plane: p_b ~ (2t, 0, -1), so the
     # meeting point sits at lambda_b = 0.3 sqrt(1 + 4 t^2), which reaches 1/2 at t = 2/3

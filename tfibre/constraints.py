@@ -204,7 +204,7 @@ class SideSide(ConstraintType):
         (va, wa), (vb, wb) = velocity_of(a), velocity_of(b)
         x, p = state.centres, state.directions
         t = geo.slide_off_times(x[a], va, p[a], wa, x[b], vb, p[b], wb, horizon,
-                                samples=numerics.slide_samples)
+                                samples=numerics.slide_samples, margin=numerics.end_hysteresis)
         return [Transition(self.kind, "reached_end", rows, t)]
 
     def transition(self, model, state, transition, keep, counters):

@@ -515,10 +515,11 @@ def _first_exit_times(overshoot, count, horizon, samples, overshoot_of_row=None)
     return time
 
 
-def slide_off_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, samples=DEFAULTS.slide_samples):
-    """Earliest time in [0, horizon] at which a held side contact point reaches a fibre end.
+def slide_off_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, samples=DEFAULTS.slide_samples, margin=0.0):
+    """Earliest time in [0, horizon] at which a held side contact point passes a fibre end by
+    more than `margin` [L] (numerics.end_hysteresis; 0: reaches it).
 
-    The overshoot max(|lam_a|, |lam_b|) - 1/2 of the lines' closest points is
+    The overshoot max(|lam_a|, |lam_b|) - 1/2 - margin of the lines' closest points is
     sampled `samples` times per step and the first exit refined by bisection.
     Returns time (P,), inf where both contact points stay within the fibres.
     """
@@ -526,10 +527,13 @@ def slide_off_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, samples=DEFAULTS.sl
         tt = t[..., None]
         lam_a, lam_b = line_parameters(xa[rows] + va[rows] * tt, _normalize(pa[rows] + wa[rows] * tt),
                                        xb[rows] + vb[rows] * tt, _normalize(pb[rows] + wb[rows] * tt))
-        return np.maximum(np.abs(lam_a), np.abs(lam_b)) - HALF_LENGTH
+        beyond = np.maximum(np.abs(lam_a), np.abs(lam_b)) - HALF_LENGTH
+        return beyond - margin if margin else beyond
 
     def overshoot_of_row(row):
         values = [v[row].tolist() for v in (xa, va, pa, wa, xb, vb, pb, wb)]
+        if margin:
+            return lambda t: _side_overshoot_one(t, values) - margin
         return lambda t: _side_overshoot_one(t, values)
 
     return _first_exit_times(overshoot, len(xa), horizon, samples, overshoot_of_row)

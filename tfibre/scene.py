@@ -256,6 +256,7 @@ class Numerics:
     break_rate: float = 1e-9          # a zero-force contact separating faster than this breaks [U0]
     parallel_limit: float = 1e-8      # |p_a ^ p_b| below which a side contact is dropped as parallel
     end_margin: float = 1e-9          # an end contact turns into a side contact this far inside [L]
+    end_hysteresis: float = 0.0       # a side contact turns into an end contact this far beyond the end [L]
     event_window: float = 1e-12       # events within this relative time of the earliest happen together
     slide_samples: int = 16           # samples per step of the slide-off search
     touch_tolerance: float = 1e-11    # sphere-fibre gap counted as touching [L]
@@ -422,6 +423,7 @@ _RULES: dict[tuple[str, str], _Rule] = {
                                      "the closest-point formulas' own degeneracy threshold, 1e-10)",
                                      ">= 1e-9 and <= 1e-3"),
     ("numerics", "end_margin"): (lambda v: 0 < v <= 1e-3, "end margin out of range", "> 0 and <= 1e-3"),
+    ("numerics", "end_hysteresis"): (lambda v: 0 <= v <= 1e-4, "end hysteresis out of range", ">= 0 and <= 1e-4"),
     ("numerics", "event_window"): (lambda v: 0 <= v <= 1e-6, "event window out of range", ">= 0 and <= 1e-6"),
     ("numerics", "slide_samples"): (lambda v: 1 <= v <= 4096, "slide samples out of range", "an integer in [1, 4096]"),
     ("numerics", "touch_tolerance"): (lambda v: 0 < v <= 1e-6, "touch tolerance out of range", "> 0 and <= 1e-6"),

@@ -194,7 +194,7 @@ LATER_NUMERICS = ("preset", "integrator", "max_wall_seconds", "break_rate", "par
                   "projection_sweeps", "zero_step", "max_zero_steps", "moving_fibres",
                   "friction_iterations", "friction_tolerance", "hydro_intervals_near", "hydro_intervals_far",
                   "hydro_near_distance", "hydro_outer", "hydro_refresh", "hydro_tolerance",
-                  "hydro_far_distance", "hydro_refresh_bands", "touch_curvature")
+                  "hydro_far_distance", "hydro_refresh_bands", "touch_curvature", "end_hysteresis")
 
 
 def scene_digest(scene: dict) -> str:
