@@ -527,14 +527,11 @@ def slide_off_times(xa, va, pa, wa, xb, vb, pb, wb, horizon, samples=DEFAULTS.sl
         tt = t[..., None]
         lam_a, lam_b = line_parameters(xa[rows] + va[rows] * tt, _normalize(pa[rows] + wa[rows] * tt),
                                        xb[rows] + vb[rows] * tt, _normalize(pb[rows] + wb[rows] * tt))
-        beyond = np.maximum(np.abs(lam_a), np.abs(lam_b)) - HALF_LENGTH
-        return beyond - margin if margin else beyond
+        return np.maximum(np.abs(lam_a), np.abs(lam_b)) - HALF_LENGTH - margin   # x - 0.0 is x, bit for bit
 
     def overshoot_of_row(row):
         values = [v[row].tolist() for v in (xa, va, pa, wa, xb, vb, pb, wb)]
-        if margin:
-            return lambda t: _side_overshoot_one(t, values) - margin
-        return lambda t: _side_overshoot_one(t, values)
+        return lambda t: _side_overshoot_one(t, values) - margin
 
     return _first_exit_times(overshoot, len(xa), horizon, samples, overshoot_of_row)
 
