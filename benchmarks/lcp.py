@@ -17,6 +17,16 @@ The LCP (default), two parts, each timing both routes in one run:
     python benchmarks/lcp.py --out benchmarks/lcp.md
     python benchmarks/lcp.py --checkpoint n120.ckpt --steps 40 --out benchmarks/lcp.md
     python benchmarks/lcp.py --gauss-seidel --out benchmarks/gauss-seidel.md
+    python benchmarks/lcp.py --large-sphere 240 --out benchmarks/lcp-large-sphere.md
+
+A large sphere's LCPs (--large-sphere SECONDS): a realization of sigma = 5 L at nL^3 = 11.4
+(demos/sweeps/figures/drag-n11.4-s5.toml, seed 1, 144,039 fibres) runs for SECONDS, and every
+`--every`-th LCP the engine solves as a constraints.SplitDelassus (a ContactBlocks cluster of
+SPARSE_LCP_FROM contacts or more; velocity and projection) is kept with its MobilityBlocks.
+Each is then built and solved both ways, best of `--repeat`: A as one scipy.sparse matrix
+(MobilityBlocks.sparse_delassus, the sphere's dense block stored in it, its principal blocks
+factored whole by SuperLU: the route before session 29) and as SplitDelassus (Woodbury's
+identity on the fibres' part).
 
 The Gauss-Seidel fallback (--gauss-seidel): `friction._gauss_seidel`, one contact at a time in
 Python floats, against the same sweep written with NumPy per contact (its form before session
@@ -201,6 +211,84 @@ def gauss_seidel_lines(args) -> list[str]:
     return lines
 
 
+def large_sphere_systems(seconds: float, every: int) -> list:
+    """(MobilityBlocks, q, solve_lcp options) of the split LCPs of a sigma = 5 L run (docstring)."""
+    from tfibre import confinement, constraints, solver
+    from tfibre.engine import Simulation
+    from tfibre.scene import load_scene
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from engine import scene_of
+
+    base, sets = scene_of("sigma5-n11.4")
+    sets += ["scene.seed=1", f"numerics.max_wall_seconds={seconds!r}"]
+    kept, seen, built = [], [0], [None]
+    split, solve = constraints.MobilityBlocks.split_delassus, solver.solve_lcp
+
+    def building(blocks):
+        built[0] = blocks
+        return split(blocks)
+
+    def keeping(matrix, rates, **options):
+        if isinstance(matrix, constraints.SplitDelassus):
+            seen[0] += 1
+            if seen[0] % every == 0:
+                kept.append((built[0], np.array(rates), dict(options)))
+        return solve(matrix, rates, **options)
+
+    constraints.MobilityBlocks.split_delassus = building
+    solver.solve_lcp = confinement.solve_lcp = keeping
+    try:
+        Simulation(load_scene(base, sets)).run()
+    finally:
+        constraints.MobilityBlocks.split_delassus = split
+        solver.solve_lcp = confinement.solve_lcp = solve
+    return kept
+
+
+def large_sphere_lines(args) -> list[str]:
+    from tfibre.solver import one_blas_thread, solve_lcp
+
+    load = os.getloadavg()[0]
+    systems = large_sphere_systems(args.large_sphere, args.every)
+    lines = [f"# A large sphere's contact LCPs: one sparse matrix against SplitDelassus ({platform.machine()}, "
+             f"{os.cpu_count()} cores, load average {load:.1f} at the start)", "",
+             "Command: `python " + " ".join(["benchmarks/lcp.py"] + sys.argv[1:]) + "`", "",
+             f"sigma = 5 L, nL^3 = 11.4 (19 x 19 x 35, 144,039 fibres, seed 1), {args.large_sphere:g} s of the run; "
+             f"every {args.every}th LCP solved with a SplitDelassus ({len(systems)} systems), each built and "
+             f"solved both ways, best of {args.repeat}, BLAS on one thread. Build: MobilityBlocks.sparse_delassus "
+             "against split_delassus; solve: solver.solve_lcp on each (the same options and warm start).", "",
+             "| contacts | on the sphere | stored: one matrix / split | pivots | build one / split [ms] | "
+             "solve one / split [ms] | both / both | forces differ by (of the largest) |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    totals = np.zeros(2)
+    with one_blas_thread():
+        for blocks, rates, options in systems:
+            best = {route: [np.inf, np.inf] for route in ("one", "split")}
+            for _ in range(args.repeat):                # alternate, so that load hits both alike
+                for route, build in (("one", blocks.sparse_delassus), ("split", blocks.split_delassus)):
+                    start = time.perf_counter()
+                    matrix = build()
+                    middle = time.perf_counter()
+                    result = solve_lcp(matrix, rates, **options)
+                    end = time.perf_counter()
+                    best[route] = [min(best[route][0], middle - start), min(best[route][1], end - middle)]
+                    if route == "one":
+                        one, stored = result, matrix.nnz
+                    else:
+                        split, split_stored = result, matrix.fibres.nnz + 6 * len(matrix.on_sphere)
+            scale = max(float(np.abs(one.force).max()), 1e-300)
+            both = [sum(best["one"]), sum(best["split"])]
+            totals += both
+            lines.append(f"| {rates.size} | {len(blocks.split_delassus().on_sphere)} | {stored:,} / {split_stored:,} | "
+                         f"{one.iterations} / {split.iterations} | {1e3 * best['one'][0]:.2f} / {1e3 * best['split'][0]:.2f} | "
+                         f"{1e3 * best['one'][1]:.2f} / {1e3 * best['split'][1]:.2f} | {both[0] / both[1]:.2f} | "
+                         f"{float(np.abs(one.force - split.force).max()) / scale:.1e} |")
+    lines += ["", f"In all: {1e3 * totals[0]:.0f} ms as one matrix, {1e3 * totals[1]:.0f} ms split "
+              f"({totals[0] / max(totals[1], 1e-300):.2f} times)."]
+    return lines
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5, help="solves of each system on each route (best kept)")
@@ -210,9 +298,15 @@ def main() -> int:
     parser.add_argument("--gauss-seidel", action="store_true",
                         help="time the frictional Gauss-Seidel fallback instead (see the docstring)")
     parser.add_argument("--sweeps", type=int, default=20, help="Gauss-Seidel sweeps a run")
+    parser.add_argument("--large-sphere", type=float, metavar="SECONDS",
+                        help="time a sigma = 5 L run's LCPs, one sparse matrix against split (see the docstring)")
+    parser.add_argument("--every", type=int, default=200, help="with --large-sphere: keep every N-th split LCP")
     parser.add_argument("--out", help="write the Markdown table here (else print it)")
     args = parser.parse_args()
-    lines = gauss_seidel_lines(args) if args.gauss_seidel else lcp_lines(args)
+    if args.large_sphere:
+        lines = large_sphere_lines(args)
+    else:
+        lines = gauss_seidel_lines(args) if args.gauss_seidel else lcp_lines(args)
     text = "\n".join(lines) + "\n"
     if args.out:
         Path(args.out).write_text(text)

@@ -363,7 +363,8 @@ def test_touch_curvature_in_3d_keeps_the_invariants_and_stops_cutting_steps_at_g
 
 def test_a_run_whose_large_lcps_are_solved_sparse_follows_the_dense_run(monkeypatch):
     """From constraints.SPARSE_LCP_FROM contacts the velocity and projection LCPs take A
-    sparse (MobilityBlocks.sparse_delassus, SuperLU blocks). With the threshold lowered to
+    sparse (MobilityBlocks.split_delassus: Woodbury's identity on SuperLU blocks of the fibres'
+    part). With the threshold lowered to
     32 a dense contact-only run solves its large clusters that way, and follows the run that
     solves them dense: the same steps and contacts, the bodies within rounding of it."""
     import scipy.sparse
@@ -386,7 +387,7 @@ def test_a_run_whose_large_lcps_are_solved_sparse_follows_the_dense_run(monkeypa
     solve = solver.solve_lcp
 
     def counting(matrix, rates, **options):
-        if scipy.sparse.issparse(matrix):
+        if scipy.sparse.issparse(matrix) or isinstance(matrix, constraints.SplitDelassus):
             sparse_sizes.append(rates.size)
         return solve(matrix, rates, **options)
 

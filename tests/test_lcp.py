@@ -392,6 +392,74 @@ def test_a_sparse_matrix_gives_the_dense_solve_to_rounding(seed):
             assert_complementary(by_sparse, A, q)
 
 
+def split_problem(rng, K, bodies, on_sphere, duplicates=0):
+    """A SplitDelassus F + V W^T (F = B B^T of sparse_delassus_problem, V the sphere's rows of
+    `on_sphere` contacts, W = V / (3 pi sigma) as the sphere's mobility makes it), its dense
+    A and q: a large sphere's cluster."""
+    from tfibre.constraints import SplitDelassus
+
+    F, q = sparse_delassus_problem(rng, K, bodies, duplicates)
+    contacts = np.sort(rng.choice(K, on_sphere, replace=False))
+    rows = rng.normal(size=(on_sphere, 3))
+    rows /= np.linalg.norm(rows, axis=1, keepdims=True)
+    mobile = rows / (3.0 * np.pi * 2.0)
+    split = SplitDelassus(scipy.sparse.csr_matrix(F), contacts, rows, mobile)
+    return split, split.toarray(), q
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_split_matrix_gives_the_dense_solve_to_rounding(seed):
+    """The same pivoting on a SplitDelassus (its blocks by Woodbury's identity on the fibres'
+    sparse LU) ends on the dense solve's active set, with the forces to rounding: cold,
+    warm-started and mixed (bilateral rows)."""
+    rng = np.random.default_rng(seed)
+    split, A, q = split_problem(rng, 150, 60, 40, duplicates=seed % 3)
+    q = q - rng.uniform(0.0, 1.0, q.size)
+    bilateral = np.zeros(q.size, bool)
+    bilateral[rng.choice(q.size, 5, replace=False)] = True
+    for options in ({}, {"initial_active": rng.random(q.size) < 0.5}, {"bilateral": bilateral}):
+        dense, by_split = solve_lcp(A, q, **options), solve_lcp(split, q, **options)
+        assert by_split.iterations == dense.iterations
+        assert np.array_equal(by_split.force > 0, dense.force > 0)
+        scale = np.abs(dense.force).max()
+        np.testing.assert_allclose(by_split.force, dense.force, rtol=0, atol=1e-9 * scale)
+        if "bilateral" not in options:
+            assert_complementary(by_split, A, q)
+
+
+def test_a_split_block_whose_fibre_part_is_singular_is_solved_by_the_assembled_lu(monkeypatch):
+    """Contacts on the sphere and on no moving fibre have no fibres' part: F's LU fails
+    (exactly singular without regularization), or Woodbury's identity on the regularized F
+    loses its digits (the backward error check sees it); both go to the LU of F + V W^T,
+    and the forces are the dense solve's."""
+    from tfibre import solver
+    from tfibre.constraints import SplitDelassus
+
+    rng = np.random.default_rng(5)
+    split, A, q = split_problem(rng, 60, 25, 20)
+    fibres = split.fibres.tolil()
+    for k in split.on_sphere[:3]:             # three contacts with the sphere alone
+        fibres[k, :] = 0.0
+        fibres[:, k] = 0.0
+    split = SplitDelassus(fibres.tocsr(), split.on_sphere, split.rows, split.mobile)
+    A = split.toarray()
+    q = q - rng.uniform(0.0, 1.0, q.size)
+    assembled = []
+    direct = solver._solve_free_sparse
+    monkeypatch.setattr(solver, "_solve_free_sparse", lambda *a: assembled.append(a[1].size) or direct(*a))
+    for regularization in (0.0, 1e-10):
+        assembled.clear()
+        by_split = solve_lcp(split, q, regularization=regularization)
+        dense = solve_lcp(A, q, regularization=regularization)
+        assert assembled, "the assembled block's LU was not needed"
+        np.testing.assert_allclose(by_split.force, dense.force, rtol=0, atol=1e-8 * np.abs(dense.force).max())
+        if regularization:
+            assert_complementary(by_split, A, q)
+        else:
+            assert np.all(by_split.force >= 0.0)
+            assert complementarity_residual(by_split.force, A @ by_split.force + q) <= 1e-10
+
+
 @pytest.mark.parametrize("name", ["velocity", "projection"])
 def test_the_cluster_lcps_at_nl3_120_are_solved_sparse_as_dense(name):
     """A real large cluster (a contact shares a body with some 7 others): sparse and dense

@@ -196,3 +196,35 @@ def test_contact_blocks_are_the_sparse_route_bit_for_bit(contacts, fibres):
                           (W.sparse_delassus().toarray(), W.delassus())):
         assert got.shape == expected.shape
         assert np.array_equal(got.view(np.int64), expected.view(np.int64))
+
+
+@pytest.mark.parametrize("contacts, fibres", [(4, 3), (250, 220), (300, 40), (400, 2)])
+def test_the_split_delassus_is_the_delassus_matrix_to_rounding(contacts, fibres):
+    """MobilityBlocks.split_delassus (the large LCP's A: the fibres' part sparse, the sphere's
+    block as its rank-3 factors V W^T) has the dense J M J^T's entries, diagonal, products
+    and principal blocks to rounding; |F| x + |V| |W|^T x bounds |A| x; its symmetry test
+    passes, and fails once W is no longer V times a symmetric 3 x 3."""
+    from tfibre.constraints import ContactBlocks
+
+    rng, operator, state, bodies, pairs, normal, lam = _random_contacts(contacts, fibres, distinct=True)
+    slot = np.full(fibres + 5, -1, np.int64)
+    slot[bodies] = np.arange(len(bodies))
+    W = ContactBlocks(pairs, lam, normal, slot, len(bodies)).mobility_jt(state, bodies, operator)
+    dense, split = W.delassus(), W.split_delassus()
+    scale = np.abs(dense).max()
+    assert len(split.on_sphere) == np.count_nonzero(pairs[:, 0] < 0)
+    for got, expected in ((split.toarray(), dense), (split.tocsr().toarray(), dense),
+                          (split.diagonal(), np.diag(dense))):
+        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-14 * scale)
+    vector = rng.normal(size=contacts)
+    np.testing.assert_allclose(split @ vector, dense @ vector, rtol=0, atol=1e-13 * scale * np.abs(vector).sum())
+    assert np.all(split.absolute_product(np.abs(vector)) >= np.abs(dense) @ np.abs(vector) * (1 - 1e-12))
+    assert split.largest_entry() == pytest.approx(scale, rel=1e-14)
+    keep = np.sort(rng.choice(contacts, max(1, contacts // 2), replace=False))
+    np.testing.assert_allclose(split.principal(keep).toarray(), dense[np.ix_(keep, keep)], rtol=0, atol=1e-14 * scale)
+    assert split.is_symmetric(1e-12 * scale)
+    if len(split.on_sphere) > 1:            # one contact's 1 x 1 block is symmetric whatever W is
+        split.mobile[:, 0] += 1e-6 * split.largest_entry() * split.rows[:, 1] / np.abs(split.rows).max() ** 2
+        block = split.rows @ split.mobile.T
+        assert np.abs(block - block.T).max() > 1e-12 * scale
+        assert not split.is_symmetric(1e-12 * scale)

@@ -541,39 +541,29 @@ class MobilityBlocks:
         number bit for bit (the same terms summed in the same order), without the K^2 zeros:
         a contact shares a body with a few others only (some 8 entries a row in the sphere's
         cluster at nL^3 = 120, against 1,086 dense)."""
-        import scipy.sparse
+        return _summed_csr(self.shape[1], *self._delassus_terms())
 
-        count = self.shape[1]
-        contacts, block, passes = self._delassus_terms()
-        keys, values = np.zeros(0, np.int64), np.zeros(0)
-        if contacts is not None:
-            keys = (contacts[:, None] * count + contacts[None, :]).ravel()
-            order = np.argsort(keys)
-            keys, values = keys[order], block.ravel()[order]
-        for i, j, products in passes:          # each pass has every (i, j) at most once
-            new = i * count + j
-            start = np.zeros(len(new))
-            if len(keys):                      # the entry so far, where the block or pass 1 has it
-                place = np.minimum(np.searchsorted(keys, new), len(keys) - 1)
-                start = np.where(keys[place] == new, values[place], 0.0)
-            sums = sequential_sums(products, start)
-            kept = ~members(keys, new)
-            keys, values = np.concatenate([keys[kept], new]), np.concatenate([values[kept], sums])
-            order = np.argsort(keys)
-            keys, values = keys[order], values[order]
-        pointer = np.zeros(count + 1, np.int64)
-        np.cumsum(np.bincount(keys // count, minlength=count), out=pointer[1:])
-        return scipy.sparse.csr_matrix((values, keys % count, pointer), shape=(count, count))
+    def split_delassus(self) -> SplitDelassus:
+        """J M J^T as SplitDelassus: the fibres' terms as a sparse CSR matrix (the passes of
+        `sparse_delassus`, without the sphere's block) and the sphere's block as its rank-3
+        factors, the sphere's rows of J and of M J^T on its contacts."""
+        sphere = self._sphere_incidences()
+        _, _, passes = self._delassus_terms(sphere_block=False)
+        fibres = _summed_csr(self.shape[1], None, None, passes)
+        mine = self.by_body[:sphere]
+        return SplitDelassus(fibres, self.jacobian.contact[mine], geo.take_rows(self.jacobian.values, mine)[:, :3],
+                             geo.take_rows(self.w, mine)[:, :3])
 
-    def _delassus_terms(self):
-        """The terms of J M J^T: (contacts, block) of the sphere's contacts (None without any)
-        and its K_s x K_s block, then two passes (i, j, products) over the ordered pairs of
-        incidences on a fibre, the contact i's first block then its second; the entry (i, j)
-        is the block plus each pass's products (rows) added in order."""
+    def _delassus_terms(self, sphere_block: bool = True):
+        """The terms of J M J^T: (contacts, block) of the sphere's contacts (None without any,
+        or where `sphere_block` is False) and its K_s x K_s block, then two passes (i, j,
+        products) over the ordered pairs of incidences on a fibre, the contact i's first block
+        then its second; the entry (i, j) is the block plus each pass's products (rows) added
+        in order."""
         J, order = self.jacobian, self.by_body
         contacts = block = None
         sphere = self._sphere_incidences()
-        if sphere:
+        if sphere and sphere_block:
             mine = order[:sphere]
             values, w = geo.take_rows(J.values, mine), geo.take_rows(self.w, mine)
             block = np.zeros((sphere, sphere))
@@ -598,6 +588,120 @@ class MobilityBlocks:
         for width, mine in ((3, J.on_sphere), (6, ~J.on_sphere)):
             rows = J.start[mine][:, None] + np.arange(width)
             out[rows, J.contact[mine][:, None]] = 0.0 + self.w[mine, :width]
+        return out
+
+
+def _summed_csr(count: int, contacts, block, passes):
+    """The (count, count) CSR matrix of Delassus terms (MobilityBlocks._delassus_terms): each
+    entry the block's (where `contacts` has it), then each pass's products added in order.
+    One stable sort of every term's key gives the entries and where each term adds to (a
+    sort per pass, and a search of each pass in the entries so far, were 3 times slower)."""
+    import scipy.sparse
+
+    parts = [] if contacts is None else [(contacts[:, None] * count + contacts[None, :]).ravel()]
+    parts += [i * count + j for i, j, _ in passes]
+    every = np.concatenate(parts) if parts else np.zeros(0, np.int64)
+    order = np.argsort(every, kind="stable")
+    ordered = every[order]
+    first = np.ones(len(ordered), bool)
+    first[1:] = ordered[1:] != ordered[:-1]
+    slot = np.empty(len(every), np.int64)
+    slot[order] = np.cumsum(first) - 1
+    keys, values = ordered[first], np.zeros(int(np.count_nonzero(first)))
+    done = 0
+    if contacts is not None:
+        done = block.size
+        values[slot[:done]] = block.ravel()
+    for _, _, products in passes:          # each pass has every (i, j) at most once
+        mine = slot[done:done + len(products)]
+        values[mine] = sequential_sums(products, values[mine])
+        done += len(products)
+    pointer = np.zeros(count + 1, np.int64)
+    np.cumsum(np.bincount(keys // count, minlength=count), out=pointer[1:])
+    return scipy.sparse.csr_matrix((values, keys % count, pointer), shape=(count, count))
+
+
+class SplitDelassus:
+    """A = F + V W^T (K, K), a large cluster's J M J^T for the complementarity solve: F the
+    fibres' terms, sparse (scipy CSR; a contact shares a fibre with a few others), and the
+    sphere's K_s x K_s block, dense but of rank 3 (its translation), as its factors: V (K_s,
+    3) the sphere's columns of J and W (K_s, 3) its rows of M J^T at its contacts
+    `on_sphere` (K_s,). A large sphere has hundreds of contacts (some 350 of 800 at sigma =
+    5 L, nL^3 = 11.4): held as one sparse matrix, the block was 30 times F's entries and
+    filled its LU in; here the principal blocks are solved by Woodbury's identity on F's
+    sparse factors (solver._solve_free_split). [L^-1]"""
+
+    def __init__(self, fibres, on_sphere: np.ndarray, rows: np.ndarray, mobile: np.ndarray):
+        self.fibres, self.on_sphere = fibres, np.asarray(on_sphere, np.int64)
+        self.rows, self.mobile = np.asarray(rows, np.float64), np.asarray(mobile, np.float64)
+        self.shape = fibres.shape
+
+    def diagonal(self) -> np.ndarray:
+        out = self.fibres.diagonal().copy()
+        out[self.on_sphere] += np.einsum("kc,kc->k", self.rows, self.mobile)
+        return out
+
+    def shifted(self, epsilon: float) -> SplitDelassus:
+        """A + epsilon I."""
+        import scipy.sparse
+
+        return SplitDelassus(self.fibres + epsilon * scipy.sparse.identity(self.shape[0], format="csr"),
+                             self.on_sphere, self.rows, self.mobile)
+
+    def __matmul__(self, vector: np.ndarray) -> np.ndarray:
+        out = self.fibres @ vector
+        out[self.on_sphere] += self.rows @ (self.mobile.T @ vector[self.on_sphere])
+        return out
+
+    def absolute_product(self, vector: np.ndarray) -> np.ndarray:
+        """|F| x + |V| (|W|^T x) for x >= 0: the bound on |A| x that rounds `@` as it sums."""
+        out = abs(self.fibres) @ vector
+        out[self.on_sphere] += np.abs(self.rows) @ (np.abs(self.mobile).T @ vector[self.on_sphere])
+        return out
+
+    def largest_entry(self) -> float:
+        """max |A_ij|, the largest diagonal entry: A = J M J^T is positive semi-definite."""
+        return float(np.max(self.diagonal(), initial=0.0))
+
+    def is_symmetric(self, tolerance: float) -> bool:
+        """F and V W^T each symmetric to `tolerance` (absolute). V W^T first by W's least-squares
+        fit W = V S + R (3 x 3 S): |V W^T - W V^T| <= 2 |V|_1 |R| + |V|_1^2 |S - S^T| entry by
+        entry (|V|_1 the largest row sum of |V|), O(K_s) where the K_s^2 entries cost more
+        than a pivot's factorization; only where that bound does not decide, the entries."""
+        fibres = abs(self.fibres - self.fibres.T)
+        if fibres.nnz and float(fibres.max()) > tolerance:
+            return False
+        if len(self.on_sphere) == 0:
+            return True
+        fit = np.linalg.lstsq(self.rows, self.mobile, rcond=None)[0]
+        rest = self.mobile - self.rows @ fit
+        row = float(np.max(np.abs(self.rows).sum(axis=1)))
+        if 2.0 * row * float(np.max(np.abs(rest))) + row * row * float(np.max(np.abs(fit - fit.T))) <= tolerance:
+            return True
+        sphere = self.rows @ self.mobile.T
+        return float(np.max(np.abs(sphere - sphere.T))) <= tolerance
+
+    def principal(self, keep: np.ndarray) -> SplitDelassus:
+        """The principal block on the rows and columns `keep` (sorted indices)."""
+        position = np.full(self.shape[0], -1)
+        position[keep] = np.arange(len(keep))
+        inside = position[self.on_sphere] >= 0
+        return SplitDelassus(self.fibres[keep][:, keep], position[self.on_sphere[inside]],
+                             self.rows[inside], self.mobile[inside])
+
+    def tocsr(self):
+        """A as one scipy.sparse CSR matrix (the sphere's block stored dense in it)."""
+        import scipy.sparse
+
+        count = len(self.on_sphere)
+        block = scipy.sparse.csr_matrix(((self.rows @ self.mobile.T).ravel(),
+                                         (np.repeat(self.on_sphere, count), np.tile(self.on_sphere, count))),
+                                        shape=self.shape)
+        return (self.fibres + block).tocsr()
+
+    def toarray(self) -> np.ndarray:
+        out = self.fibres.toarray()
+        out[np.ix_(self.on_sphere, self.on_sphere)] += self.rows @ self.mobile.T
         return out
 
 
@@ -642,12 +746,13 @@ class ContactSystem:
 
     @property
     def lcp_matrix(self):
-        """A for the complementarity solve (solver.solve_lcp): the same entries as `delassus`,
-        held sparse (MobilityBlocks.sparse_delassus) from SPARSE_LCP_FROM contacts of a
-        ContactBlocks system, where a contact shares a body with a few others only and the
-        dense K x K matrix and its factorizations were most of a step (nL^3 = 120)."""
+        """A for the complementarity solve (solver.solve_lcp): `delassus`, or from
+        SPARSE_LCP_FROM contacts of a ContactBlocks system the same matrix as a SplitDelassus
+        (MobilityBlocks.split_delassus: the fibres' part sparse, the sphere's block as its
+        rank-3 factors), where a contact shares a fibre with a few others only and the dense
+        K x K matrix and its factorizations were most of a step (nL^3 = 120)."""
         if isinstance(self.mobility_jt, MobilityBlocks) and len(self.gap) >= SPARSE_LCP_FROM:
-            return self.mobility_jt.sparse_delassus()
+            return self.mobility_jt.split_delassus()
         return self.delassus
 
 

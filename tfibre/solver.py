@@ -26,7 +26,10 @@ each row's violation weighed against that row's own rounding bound (a few large
 forces elsewhere, a jammed loop's, otherwise hide a small one).
 
 A large cluster's A (constraints.SPARSE_LCP_FROM contacts) comes as a
-scipy.sparse matrix: the same pivoting, its principal blocks factored by SuperLU.
+constraints.SplitDelassus, the fibres' part sparse and the sphere's part as its rank-3
+factors: the same pivoting, its principal blocks solved by Woodbury's identity on the
+fibres' part factored by SuperLU (_solve_free_split). A scipy.sparse A is pivoted the same
+way, its blocks factored by SuperLU whole.
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ import scipy.optimize
 import scipy.sparse
 import scipy.sparse.linalg
 
-from .constraints import assemble, dense, rows_on
+from .constraints import SplitDelassus, assemble, dense, rows_on
 from .scene import Numerics
 from .state import Velocities, members, pair_keys
 
@@ -117,6 +120,9 @@ def _solve_free(matrix: np.ndarray, rhs: np.ndarray, symmetric: bool = True) -> 
 
 
 SPARSE_BACKWARD_ERROR = 1e-10   # a sparse block solve with more than this backward error is redone dense
+WOODBURY_BACKWARD_ERROR = 1e-14  # a Woodbury block solve with more than this is redone by the assembled LU
+                                 # (some 3e-17 on the clusters of a sigma = 5 L sphere; 4e-12, and rates off
+                                 # by 5e-10, where contacts on the sphere alone leave F only eps I)
 
 
 def _solve_free_sparse(matrix, rhs: np.ndarray, symmetric: bool) -> np.ndarray:
@@ -146,6 +152,45 @@ def _solve_free_sparse(matrix, rhs: np.ndarray, symmetric: bool) -> np.ndarray:
     return _solve_free(block.toarray(), rhs, symmetric)
 
 
+def _solve_free_split(block: SplitDelassus, rhs: np.ndarray, symmetric: bool) -> np.ndarray:
+    """The principal block solve of a SplitDelassus B = F + V W^T by Woodbury's identity:
+    x = z - Z (I + W^T Z)^-1 W^T z, with z = F^-1 b and Z = F^-1 V from one SuperLU
+    factorization of the sparse F (as _solve_free_sparse factors a block; F + eps I is
+    positive definite) and its solve of four right-hand sides. Where F alone is singular or
+    nearly so (a loop of fibres that only the sphere closes), or the backward error
+    |B x - b| / (|B| |x| + |b|) (max norms; |B| bounded by |F| + |V| |W|^T) is above
+    WOODBURY_BACKWARD_ERROR, the sparse LU of the assembled block (_solve_free_sparse).
+    At sigma = 5 L, nL^3 = 11.4 (800 contacts, 350 on the sphere) F's LU has 4,500 entries
+    against 140,000 for the assembled block's, and takes 0.8 ms against 10 ms."""
+    if rhs.size == 0:
+        return rhs.copy()
+    fibres, on, rows, mobile = block.fibres.tocsc(), block.on_sphere, block.rows, block.mobile
+    solution = None
+    try:
+        if symmetric:
+            factor = scipy.sparse.linalg.splu(fibres, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                                              options={"SymmetricMode": True})
+        else:
+            factor = scipy.sparse.linalg.splu(fibres)
+        right = np.zeros((rhs.size, 1 + rows.shape[1]))
+        right[:, 0] = rhs
+        right[on, 1:] = rows
+        solved = factor.solve(right)
+        first, columns = solved[:, 0], solved[:, 1:]
+        capacitance = np.eye(rows.shape[1]) + mobile.T @ columns[on]
+        solution = first - columns @ np.linalg.solve(capacitance, mobile.T @ first[on])
+    except (RuntimeError, np.linalg.LinAlgError):   # SuperLU: F exactly singular; or the capacitance
+        solution = None
+    if solution is not None and np.all(np.isfinite(solution)):
+        norm = np.asarray(abs(fibres).sum(axis=1)).ravel()   # |B|'s row sums, bounded above
+        norm[on] += np.abs(rows) @ np.abs(mobile).sum(axis=0)
+        error = float(np.max(np.abs(block @ solution - rhs)))
+        if error <= WOODBURY_BACKWARD_ERROR * (float(norm.max()) * float(np.max(np.abs(solution)))
+                                               + float(np.max(np.abs(rhs)))):
+            return solution
+    return _solve_free_sparse(block.tocsr(), rhs, symmetric)
+
+
 ROW_NOISE = 64.0    # the by-row pivot threshold: this many units of rounding of |A| |N| + |q|
 
 
@@ -154,14 +199,19 @@ def _block_principal_pivoting(A_reg, q, active, tolerance, limit, bilateral=None
     `bilateral` (bool mask or None): rows whose force has either sign and rate is zero.
     A matrix that is not symmetric to 1e-12 of its largest entry (the hydrodynamic Delassus
     matrix, symmetric to the quadrature error) has its principal blocks solved by LU.
-    A_reg dense (ndarray) or sparse (scipy.sparse CSR: its blocks by _solve_free_sparse).
+    A_reg dense (ndarray), a SplitDelassus (its blocks by _solve_free_split) or sparse
+    (scipy.sparse CSR: its blocks by _solve_free_sparse).
     A violation is pivoted on above the rounding noise of A N: by default one bound for all
     rows, 1e-13 of the largest entry times the largest force; `by_row`, each row's own,
     ROW_NOISE ulps of (|A| |N| + |q|)_k (the polish of solve_lcp: a large force on a few
     rows then no longer hides a small violation on rows that do not carry it)."""
     size = q.size
     sparse = scipy.sparse.issparse(A_reg)
-    if sparse:
+    split = isinstance(A_reg, SplitDelassus)
+    if split:
+        entry = A_reg.largest_entry()
+        symmetric = A_reg.is_symmetric(1e-12 * entry)
+    elif sparse:
         entry = float(abs(A_reg).max())
         symmetric = bool(abs(A_reg - A_reg.T).max() <= 1e-12 * entry)
     else:
@@ -173,7 +223,9 @@ def _block_principal_pivoting(A_reg, q, active, tolerance, limit, bilateral=None
     for iteration in range(1, limit + 1):
         force = np.zeros(size)
         free = np.flatnonzero(active)
-        if sparse:
+        if split:
+            force[free] = _solve_free_split(A_reg.principal(free), -q[free], symmetric)
+        elif sparse:
             force[free] = _solve_free_sparse(A_reg[free][:, free], -q[free], symmetric)
         else:
             force[free] = _solve_free(A_reg.take(free, axis=0).take(free, axis=1), -q[free], symmetric)
@@ -182,7 +234,8 @@ def _block_principal_pivoting(A_reg, q, active, tolerance, limit, bilateral=None
         rate = A_reg @ force + q
         # pivot only on violations above the rounding noise of A N
         if by_row:
-            noise = ROW_NOISE * np.finfo(float).eps * (abs(A_reg) @ np.abs(force) + np.abs(q))
+            bound = A_reg.absolute_product(np.abs(force)) if split else abs(A_reg) @ np.abs(force)
+            noise = ROW_NOISE * np.finfo(float).eps * (bound + np.abs(q))
             threshold = np.maximum(tolerance * scale * 1e-3, noise)
         else:
             noise = 1e-13 * entry * float(np.max(np.abs(force), initial=0.0))
@@ -236,8 +289,9 @@ def solve_lcp(
 ) -> LCPResult:
     """Solve w = A N + q, 0 <= N  perp  w >= 0 for symmetric PSD A.
 
-    matrix: (K, K) Delassus matrix A [L^-1], an ndarray or a scipy.sparse matrix (a large
-    cluster's: its principal blocks factored sparse, the same pivoting); free_rate: (K,) q
+    matrix: (K, K) Delassus matrix A [L^-1], an ndarray, or a large cluster's as a
+    constraints.SplitDelassus or a scipy.sparse matrix (its principal blocks factored sparse,
+    the same pivoting); free_rate: (K,) q
     [L / (L/U0)].
     Block principal pivoting first; if it has not converged within
     `max_iterations` pivots (default 10 K + 50: degenerate, redundant
@@ -249,8 +303,12 @@ def solve_lcp(
     `bilateral` (K,) bool: rows that are equalities instead (w = 0, N of either sign: a
     mixed LCP; the frictional drift projection holds pressed contacts at their gap).
     """
-    sparse = scipy.sparse.issparse(matrix)
-    A = scipy.sparse.csr_matrix(matrix, dtype=np.float64) if sparse else np.asarray(matrix, dtype=np.float64)
+    split = isinstance(matrix, SplitDelassus)
+    sparse = scipy.sparse.issparse(matrix) or split
+    if split:
+        A = matrix
+    else:
+        A = scipy.sparse.csr_matrix(matrix, dtype=np.float64) if sparse else np.asarray(matrix, dtype=np.float64)
     q = np.asarray(free_rate, dtype=np.float64)
     size = q.size
     if size == 0:
@@ -262,7 +320,10 @@ def solve_lcp(
             return LCPResult(np.zeros(size), q.copy(), 0, 0.0)
         raise LCPError("contact LCP is infeasible: contacts with zero mobility are closing")
     epsilon = regularization * diagonal_mean
-    A_reg = A + epsilon * (scipy.sparse.identity(size, format="csr") if sparse else np.eye(size))
+    if split:
+        A_reg = A.shifted(epsilon)
+    else:
+        A_reg = A + epsilon * (scipy.sparse.identity(size, format="csr") if sparse else np.eye(size))
     active = (q < 0) if initial_active is None else np.asarray(initial_active, bool).copy()
     limit = max_iterations if max_iterations is not None else 10 * size + 50
     mixed = bilateral is not None
