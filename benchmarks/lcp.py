@@ -8,14 +8,16 @@ The LCP (default), two parts, each timing both routes in one run:
   projection), solved by solver.solve_lcp from the dense ndarray and from the scipy.sparse
   matrix, best of `--repeat`, BLAS on one thread (as the engine solves them); and the
   projection LCP's leading sub-systems of 64 to 512 contacts, for the crossover.
-* steps (with --checkpoint FILE): `--steps` engine steps from a checkpoint, once with the
-  large LCPs dense (constraints.SPARSE_LCP_FROM set out of reach) and once as the engine
-  takes them (sparse from SPARSE_LCP_FROM contacts), each in its own process from the same
-  saved state, alternating `--rounds` times; the first step of each (Taichi's kernel
-  compilation) is left out.
+* steps (with --checkpoint FILE): `--steps` engine steps from a checkpoint, once on each of
+  the `--routes`: "dense", the large LCPs dense (constraints.SPARSE_LCP_FROM set out of
+  reach); "sparse", as the engine takes them (from SPARSE_LCP_FROM contacts A as a
+  SplitDelassus); "one", A as one scipy.sparse matrix (MobilityBlocks.sparse_delassus, the
+  route before session 29); each in its own process from the same saved state, alternating
+  `--rounds` times; the first step of each (Taichi's kernel compilation) is left out.
 
     python benchmarks/lcp.py --out benchmarks/lcp.md
     python benchmarks/lcp.py --checkpoint n120.ckpt --steps 40 --out benchmarks/lcp.md
+    python benchmarks/lcp.py --checkpoint sigma5.ckpt --routes one,sparse --steps 300 --out benchmarks/lcp-sigma5-steps.md
     python benchmarks/lcp.py --gauss-seidel --out benchmarks/gauss-seidel.md
     python benchmarks/lcp.py --large-sphere 240 --out benchmarks/lcp-large-sphere.md
 
@@ -65,6 +67,8 @@ import tfibre.confinement as confinement
 from tfibre import checkpoint
 if sys.argv[2] == "dense":
     constraints.SPARSE_LCP_FROM = 10 ** 9
+if sys.argv[2] == "one":          # one scipy.sparse matrix, the sphere's block in it (before session 29)
+    constraints.MobilityBlocks.split_delassus = constraints.MobilityBlocks.sparse_delassus
 spent = [0.0, 0]
 def timed(function):
     def wrapper(*args, **kwargs):
@@ -143,10 +147,10 @@ def time_sizes(repeat: int, sizes=(64, 128, 192, 256, 384, 512)) -> list[dict]:
     return rows
 
 
-def time_steps(path: str, steps: int, rounds: int) -> dict:
-    runs = {"dense": [], "sparse": []}
+def time_steps(path: str, steps: int, rounds: int, routes=("dense", "sparse")) -> dict:
+    runs = {route: [] for route in routes}
     for _ in range(rounds):
-        for route in ("dense", "sparse"):
+        for route in routes:
             process = subprocess.run([sys.executable, "-c", CHILD, path, route, str(steps)], capture_output=True,
                                      text=True, env={**os.environ, "TI_LOG_LEVEL": "error"})
             if process.returncode != 0:
@@ -294,7 +298,9 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=5, help="solves of each system on each route (best kept)")
     parser.add_argument("--checkpoint", help="a checkpoint to time engine steps from (see the docstring)")
     parser.add_argument("--steps", type=int, default=40, help="steps timed from the checkpoint, each route")
-    parser.add_argument("--rounds", type=int, default=2, help="dense and sparse runs from the checkpoint, each")
+    parser.add_argument("--rounds", type=int, default=2, help="runs of each route from the checkpoint")
+    parser.add_argument("--routes", default="dense,sparse", help="the routes timed from the checkpoint: dense, "
+                        "sparse (the engine's), one (see the docstring)")
     parser.add_argument("--gauss-seidel", action="store_true",
                         help="time the frictional Gauss-Seidel fallback instead (see the docstring)")
     parser.add_argument("--sweeps", type=int, default=20, help="Gauss-Seidel sweeps a run")
@@ -335,7 +341,7 @@ def lcp_lines(args) -> list[str]:
         lines.append(f"| {row['contacts']} | {row['pivots']} | {1e3 * row['dense']:.2f} | {1e3 * row['sparse']:.2f} | "
                      f"{row['dense'] / row['sparse']:.2f} |")
     if args.checkpoint:
-        runs = time_steps(args.checkpoint, args.steps, args.rounds)
+        runs = time_steps(args.checkpoint, args.steps, args.rounds, tuple(args.routes.split(",")))
         lines += ["", f"Engine steps from `{args.checkpoint}`: {args.steps} steps a run after one untimed, "
                   f"{args.rounds} runs a route, alternating (each its own process):", "",
                   "| route | s / step (each run) | LCP s / step | LCPs / step | contacts at the end |",
@@ -345,8 +351,10 @@ def lcp_lines(args) -> list[str]:
             lcp = np.mean([r["lcp"] for r in results]) / args.steps
             lcps = np.mean([r["lcps"] for r in results]) / args.steps
             lines.append(f"| {route} | {per_step} | {lcp:.3f} | {lcps:.2f} | {results[-1]['contacts']:,} |")
-        ratio = np.mean([r["wall"] for r in runs["dense"]]) / np.mean([r["wall"] for r in runs["sparse"]])
-        lines += ["", f"Step time, dense over sparse (mean of the runs): {ratio:.2f}"]
+        for route in runs:
+            if route != "sparse" and "sparse" in runs:
+                ratio = np.mean([r["wall"] for r in runs[route]]) / np.mean([r["wall"] for r in runs["sparse"]])
+                lines += ["", f"Step time, {route} over sparse (mean of the runs): {ratio:.2f}"]
     return lines
 
 
