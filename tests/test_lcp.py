@@ -380,16 +380,22 @@ def test_a_sparse_matrix_gives_the_dense_solve_to_rounding(seed):
     q = q - rng.uniform(0.0, 1.0, q.size)
     sparse = scipy.sparse.csr_matrix(A)
     assert sparse.nnz < 0.2 * A.size
+    assert_pivots_as_dense(rng, sparse, A, q)
+
+
+def assert_pivots_as_dense(rng, matrix, A, q):
+    """solve_lcp on `matrix` (another form of the ndarray A) takes the dense solve's pivots to
+    its active set and forces (to rounding): cold, warm-started and mixed (bilateral rows)."""
     bilateral = np.zeros(q.size, bool)
     bilateral[rng.choice(q.size, 5, replace=False)] = True
     for options in ({}, {"initial_active": rng.random(q.size) < 0.5}, {"bilateral": bilateral}):
-        dense, by_sparse = solve_lcp(A, q, **options), solve_lcp(sparse, q, **options)
-        assert by_sparse.iterations == dense.iterations
-        assert np.array_equal(by_sparse.force > 0, dense.force > 0)
+        dense, other = solve_lcp(A, q, **options), solve_lcp(matrix, q, **options)
+        assert other.iterations == dense.iterations
+        assert np.array_equal(other.force > 0, dense.force > 0)
         scale = np.abs(dense.force).max()
-        np.testing.assert_allclose(by_sparse.force, dense.force, rtol=0, atol=1e-9 * scale)
+        np.testing.assert_allclose(other.force, dense.force, rtol=0, atol=1e-9 * scale)
         if "bilateral" not in options:
-            assert_complementary(by_sparse, A, q)
+            assert_complementary(other, A, q)
 
 
 def split_problem(rng, K, bodies, on_sphere, duplicates=0):
@@ -415,16 +421,7 @@ def test_a_split_matrix_gives_the_dense_solve_to_rounding(seed):
     rng = np.random.default_rng(seed)
     split, A, q = split_problem(rng, 150, 60, 40, duplicates=seed % 3)
     q = q - rng.uniform(0.0, 1.0, q.size)
-    bilateral = np.zeros(q.size, bool)
-    bilateral[rng.choice(q.size, 5, replace=False)] = True
-    for options in ({}, {"initial_active": rng.random(q.size) < 0.5}, {"bilateral": bilateral}):
-        dense, by_split = solve_lcp(A, q, **options), solve_lcp(split, q, **options)
-        assert by_split.iterations == dense.iterations
-        assert np.array_equal(by_split.force > 0, dense.force > 0)
-        scale = np.abs(dense.force).max()
-        np.testing.assert_allclose(by_split.force, dense.force, rtol=0, atol=1e-9 * scale)
-        if "bilateral" not in options:
-            assert_complementary(by_split, A, q)
+    assert_pivots_as_dense(rng, split, A, q)
 
 
 def test_a_split_block_whose_fibre_part_is_singular_is_solved_by_the_assembled_lu(monkeypatch):

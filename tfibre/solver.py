@@ -136,20 +136,32 @@ def _solve_free_sparse(matrix, rhs: np.ndarray, symmetric: bool) -> np.ndarray:
         return rhs.copy()
     block = matrix.tocsc()
     try:
-        if symmetric:
-            factor = scipy.sparse.linalg.splu(block, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                                              options={"SymmetricMode": True})
-        else:
-            factor = scipy.sparse.linalg.splu(block)
-        solution = factor.solve(rhs)
+        solution = _sparse_lu(block, symmetric).solve(rhs)
     except RuntimeError:                 # SuperLU: the factor is exactly singular
         solution = None
-    if solution is not None and np.all(np.isfinite(solution)):
-        norm = float(abs(block).sum(axis=1).max())
-        error = float(np.max(np.abs(block @ solution - rhs)))
-        if error <= SPARSE_BACKWARD_ERROR * (norm * float(np.max(np.abs(solution))) + float(np.max(np.abs(rhs)))):
-            return solution
+    row_sums = np.asarray(abs(block).sum(axis=1)).ravel()
+    if _backward_stable(block, solution, rhs, row_sums, SPARSE_BACKWARD_ERROR):
+        return solution
     return _solve_free(block.toarray(), rhs, symmetric)
+
+
+def _sparse_lu(block, symmetric: bool):
+    """SuperLU's factors of a CSC block: for a symmetric one without pivoting on a fill-reducing
+    symmetric ordering (A + eps I is positive definite), else with partial pivoting."""
+    if symmetric:
+        return scipy.sparse.linalg.splu(block, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                                        options={"SymmetricMode": True})
+    return scipy.sparse.linalg.splu(block)
+
+
+def _backward_stable(block, solution, rhs, row_sums, threshold: float) -> bool:
+    """A finite `solution` of block x = rhs whose backward error |B x - b| / (|B| |x| + |b|)
+    (max norms; |B| from `row_sums`, |B|'s row sums or a bound on them) is within `threshold`."""
+    if solution is None or not np.all(np.isfinite(solution)):
+        return False
+    error = float(np.max(np.abs(block @ solution - rhs)))
+    return error <= threshold * (float(np.max(row_sums)) * float(np.max(np.abs(solution)))
+                                 + float(np.max(np.abs(rhs))))
 
 
 def _solve_free_split(block: SplitDelassus, rhs: np.ndarray, symmetric: bool) -> np.ndarray:
@@ -165,29 +177,20 @@ def _solve_free_split(block: SplitDelassus, rhs: np.ndarray, symmetric: bool) ->
     if rhs.size == 0:
         return rhs.copy()
     fibres, on, rows, mobile = block.fibres.tocsc(), block.on_sphere, block.rows, block.mobile
-    solution = None
     try:
-        if symmetric:
-            factor = scipy.sparse.linalg.splu(fibres, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                                              options={"SymmetricMode": True})
-        else:
-            factor = scipy.sparse.linalg.splu(fibres)
         right = np.zeros((rhs.size, 1 + rows.shape[1]))
         right[:, 0] = rhs
         right[on, 1:] = rows
-        solved = factor.solve(right)
+        solved = _sparse_lu(fibres, symmetric).solve(right)
         first, columns = solved[:, 0], solved[:, 1:]
         capacitance = np.eye(rows.shape[1]) + mobile.T @ columns[on]
         solution = first - columns @ np.linalg.solve(capacitance, mobile.T @ first[on])
     except (RuntimeError, np.linalg.LinAlgError):   # SuperLU: F exactly singular; or the capacitance
         solution = None
-    if solution is not None and np.all(np.isfinite(solution)):
-        norm = np.asarray(abs(fibres).sum(axis=1)).ravel()   # |B|'s row sums, bounded above
-        norm[on] += np.abs(rows) @ np.abs(mobile).sum(axis=0)
-        error = float(np.max(np.abs(block @ solution - rhs)))
-        if error <= WOODBURY_BACKWARD_ERROR * (float(norm.max()) * float(np.max(np.abs(solution)))
-                                               + float(np.max(np.abs(rhs)))):
-            return solution
+    row_sums = np.asarray(abs(fibres).sum(axis=1)).ravel()     # |B|'s, bounded above
+    row_sums[on] += np.abs(rows) @ np.abs(mobile).sum(axis=0)
+    if _backward_stable(block, solution, rhs, row_sums, WOODBURY_BACKWARD_ERROR):
+        return solution
     return _solve_free_sparse(block.tocsr(), rhs, symmetric)
 
 
