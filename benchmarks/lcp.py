@@ -10,9 +10,9 @@ The LCP (default), two parts, each timing both routes in one run:
   projection LCP's leading sub-systems of 64 to 512 contacts, for the crossover.
 * steps (with --checkpoint FILE): `--steps` engine steps from a checkpoint, once on each of
   the `--routes`: "dense", the large LCPs dense (constraints.SPARSE_LCP_FROM set out of
-  reach); "sparse", as the engine takes them (from SPARSE_LCP_FROM contacts A as a
-  SplitDelassus); "one", A as one scipy.sparse matrix (MobilityBlocks.sparse_delassus, the
-  route before session 29); each in its own process from the same saved state, alternating
+  reach); "sparse", as the engine takes them (from SPARSE_LCP_FROM contacts
+  MobilityBlocks.lcp_delassus: a SplitDelassus round a large sphere); "one", A always as one
+  scipy.sparse matrix (MobilityBlocks.sparse_delassus, the route before session 29); each in its own process from the same saved state, alternating
   `--rounds` times; the first step of each (Taichi's kernel compilation) is left out.
 
     python benchmarks/lcp.py --out benchmarks/lcp.md
@@ -68,7 +68,7 @@ from tfibre import checkpoint
 if sys.argv[2] == "dense":
     constraints.SPARSE_LCP_FROM = 10 ** 9
 if sys.argv[2] == "one":          # one scipy.sparse matrix, the sphere's block in it (before session 29)
-    constraints.MobilityBlocks.split_delassus = constraints.MobilityBlocks.sparse_delassus
+    constraints.MobilityBlocks.lcp_delassus = constraints.MobilityBlocks.sparse_delassus
 spent = [0.0, 0]
 def timed(function):
     def wrapper(*args, **kwargs):
@@ -227,7 +227,7 @@ def large_sphere_systems(seconds: float, every: int) -> list:
     base, sets = scene_of("sigma5-n11.4")
     sets += ["scene.seed=1", f"numerics.max_wall_seconds={seconds!r}"]
     kept, seen, built = [], [0], [None]
-    split, solve = constraints.MobilityBlocks.split_delassus, solver.solve_lcp
+    split, solve = constraints.MobilityBlocks.lcp_delassus, solver.solve_lcp
 
     def building(blocks):
         built[0] = blocks
@@ -240,12 +240,12 @@ def large_sphere_systems(seconds: float, every: int) -> list:
                 kept.append((built[0], np.array(rates), dict(options)))
         return solve(matrix, rates, **options)
 
-    constraints.MobilityBlocks.split_delassus = building
+    constraints.MobilityBlocks.lcp_delassus = building
     solver.solve_lcp = confinement.solve_lcp = keeping
     try:
         Simulation(load_scene(base, sets)).run()
     finally:
-        constraints.MobilityBlocks.split_delassus = split
+        constraints.MobilityBlocks.lcp_delassus = split
         solver.solve_lcp = confinement.solve_lcp = solve
     return kept
 

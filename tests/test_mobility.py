@@ -228,3 +228,36 @@ def test_the_split_delassus_is_the_delassus_matrix_to_rounding(contacts, fibres)
         block = split.rows @ split.mobile.T
         assert np.abs(block - block.T).max() > 1e-12 * scale
         assert not split.is_symmetric(1e-12 * scale)
+
+
+@pytest.mark.parametrize("contacts, fibres, on_sphere, split_form",
+                         [(4, 3, 0, False), (300, 40, 0, False), (400, 2, 0, False), (300, 200, 150, True),
+                          (600, 400, 40, False), (600, 400, 300, True)])
+def test_the_large_lcp_takes_the_split_form_only_where_the_sphere_block_outweighs_the_rest(
+        contacts, fibres, on_sphere, split_form):
+    """MobilityBlocks.lcp_delassus: a SplitDelassus where the sphere's K_s^2 block outnumbers
+    the fibres' terms (`on_sphere` of the contacts moved onto the sphere: a large sphere's
+    cluster), else sparse_delassus's CSR matrix bit for bit (few sphere contacts, or many on
+    few fibres: Woodbury's extra right-hand sides cost more than the block saves)."""
+    import scipy.sparse
+
+    from tfibre.constraints import ContactBlocks, SplitDelassus
+    from tfibre.state import SPHERE
+
+    rng, operator, state, bodies, pairs, normal, lam = _random_contacts(contacts, fibres, distinct=True)
+    pairs[:on_sphere, 0] = SPHERE
+    slot = np.full(fibres + 5, -1, np.int64)
+    slot[bodies] = np.arange(len(bodies))
+    W = ContactBlocks(pairs, lam, normal, slot, len(bodies)).mobility_jt(state, bodies, operator)
+    chosen, split = W.lcp_delassus(), W.split_delassus()
+    _, _, passes = W._delassus_terms(sphere_block=False)
+    assert (len(split.on_sphere) ** 2 > sum(len(i) for i, _, _ in passes)) == split_form
+    if split_form:
+        assert isinstance(chosen, SplitDelassus)
+        np.testing.assert_array_equal(chosen.toarray(), split.toarray())
+    else:
+        assert scipy.sparse.issparse(chosen)
+        one = W.sparse_delassus()
+        for got, expected in ((chosen.indptr, one.indptr), (chosen.indices, one.indices),
+                              (chosen.data.view(np.int64), one.data.view(np.int64))):
+            np.testing.assert_array_equal(got, expected)

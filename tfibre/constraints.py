@@ -547,12 +547,28 @@ class MobilityBlocks:
         """J M J^T as SplitDelassus: the fibres' terms as a sparse CSR matrix (the passes of
         `sparse_delassus`, without the sphere's block) and the sphere's block as its rank-3
         factors, the sphere's rows of J and of M J^T on its contacts."""
-        sphere = self._sphere_incidences()
         _, _, passes = self._delassus_terms(sphere_block=False)
-        fibres = _summed_csr(self.shape[1], None, None, passes)
-        mine = self.by_body[:sphere]
-        return SplitDelassus(fibres, self.jacobian.contact[mine], geo.take_rows(self.jacobian.values, mine)[:, :3],
-                             geo.take_rows(self.w, mine)[:, :3])
+        return SplitDelassus(_summed_csr(self.shape[1], None, None, passes), *self._sphere_factors())
+
+    def lcp_delassus(self):
+        """J M J^T for a large cluster's LCP (ContactSystem.lcp_matrix): `split_delassus` where
+        the sphere's K_s^2 block outnumbers the fibres' terms (a large sphere: 250-400 of 500-
+        1,150 contacts at sigma = 5 L, LCPs 3 times faster), else `sparse_delassus`'s one CSR
+        matrix, bit for bit (nL^3 = 120 at sigma = 0.5 L: a few contacts on the sphere, where
+        Woodbury's extra right-hand sides made its LCPs 15 % slower)."""
+        _, _, passes = self._delassus_terms(sphere_block=False)
+        on_sphere, rows, mobile = self._sphere_factors()
+        if len(on_sphere) ** 2 > sum(len(i) for i, _, _ in passes):
+            return SplitDelassus(_summed_csr(self.shape[1], None, None, passes), on_sphere, rows, mobile)
+        if not len(on_sphere):
+            return _summed_csr(self.shape[1], None, None, passes)
+        return _summed_csr(self.shape[1], on_sphere, _sphere_block(rows, mobile), passes)
+
+    def _sphere_factors(self):
+        """(contacts (K_s,), J's rows (K_s, 3), M J^T's rows (K_s, 3)) of the sphere's incidences."""
+        mine = self.by_body[:self._sphere_incidences()]
+        return (self.jacobian.contact[mine], geo.take_rows(self.jacobian.values, mine)[:, :3],
+                geo.take_rows(self.w, mine)[:, :3])
 
     def _delassus_terms(self, sphere_block: bool = True):
         """The terms of J M J^T: (contacts, block) of the sphere's contacts (None without any,
@@ -564,12 +580,8 @@ class MobilityBlocks:
         contacts = block = None
         sphere = self._sphere_incidences()
         if sphere and sphere_block:
-            mine = order[:sphere]
-            values, w = geo.take_rows(J.values, mine), geo.take_rows(self.w, mine)
-            block = np.zeros((sphere, sphere))
-            for column in range(3):
-                block = block + np.multiply.outer(values[:, column], w[:, column])
-            contacts = J.contact[mine]
+            contacts, values, w = self._sphere_factors()
+            block = _sphere_block(values, w)
         size = self.counts[self.body_of[sphere:]]                     # incidences on each one's body
         one = np.repeat(order[sphere:], size)                         # every ordered pair on a fibre
         local = np.arange(len(one)) - np.repeat(np.cumsum(size) - size, size)
@@ -589,6 +601,15 @@ class MobilityBlocks:
             rows = J.start[mine][:, None] + np.arange(width)
             out[rows, J.contact[mine][:, None]] = 0.0 + self.w[mine, :width]
         return out
+
+
+def _sphere_block(values: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """The sphere's K_s x K_s block of J M J^T: three outer products of its rows of J and of
+    M J^T, summed in column order onto zeros (as the pair-by-pair sum forms them)."""
+    block = np.zeros((len(values), len(values)))
+    for column in range(3):
+        block = block + np.multiply.outer(values[:, column], w[:, column])
+    return block
 
 
 def _summed_csr(count: int, contacts, block, passes):
@@ -747,12 +768,13 @@ class ContactSystem:
     @property
     def lcp_matrix(self):
         """A for the complementarity solve (solver.solve_lcp): `delassus`, or from
-        SPARSE_LCP_FROM contacts of a ContactBlocks system the same matrix as a SplitDelassus
-        (MobilityBlocks.split_delassus: the fibres' part sparse, the sphere's block as its
-        rank-3 factors), where a contact shares a fibre with a few others only and the dense
-        K x K matrix and its factorizations were most of a step (nL^3 = 120)."""
+        SPARSE_LCP_FROM contacts of a ContactBlocks system the same matrix held sparse
+        (MobilityBlocks.lcp_delassus: one CSR matrix, or round a large sphere a SplitDelassus,
+        the fibres' part sparse and the sphere's block as its rank-3 factors), where a contact
+        shares a fibre with a few others only and the dense K x K matrix and its
+        factorizations were most of a step (nL^3 = 120)."""
         if isinstance(self.mobility_jt, MobilityBlocks) and len(self.gap) >= SPARSE_LCP_FROM:
-            return self.mobility_jt.split_delassus()
+            return self.mobility_jt.lcp_delassus()
         return self.delassus
 
 
