@@ -175,6 +175,9 @@ def sigma_group(concentration: float, sigma: float, aspect_ratios=(20.0,)) -> Gr
     tag = f"n{concentration:g}-s{sigma:g}"
     grid = {"fibres.aspect_ratio": list(aspect_ratios)} if len(aspect_ratios) > 1 else {}
     keys = scene_keys(sigma, concentration, None if len(aspect_ratios) > 1 else aspect_ratios[0])
+    # the last 5 L below the C_d window change neither C_d nor the contact average (the tables'
+    # columns), and the realizations already stored, run to the bottom, still count
+    keys["numerics.stop_after_window"] = True
     return Group(f"drag-{tag}", keys, grid, full_realizations(sigma),
                  f"C_d against sigma (Figs. 9-11): nL^3 = {concentration:g}, sigma = {sigma:g}, "
                  f"{width(sigma):g} x {width(sigma):g} x {height(sigma, concentration):g}, no hydrodynamics.")

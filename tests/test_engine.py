@@ -12,6 +12,7 @@ from tfibre.constraints import contact_geometry
 from tfibre.engine import Simulation
 from tfibre import theory
 from tfibre.invariants import InvariantChecker
+from tfibre.observables import path_displacements, sample_path
 from tfibre.scene import load_scene
 
 
@@ -400,3 +401,29 @@ def test_a_run_whose_large_lcps_are_solved_sparse_follows_the_dense_run(monkeypa
     np.testing.assert_array_equal(sparse.contacts.pairs, dense.contacts.pairs)
     np.testing.assert_allclose(sparse.sphere_position, dense.sphere_position, rtol=0, atol=1e-9)
     np.testing.assert_allclose(sparse.centres, dense.centres, rtol=0, atol=1e-9)
+
+
+
+def test_a_run_stopped_below_the_cd_window_has_the_full_runs_cd_and_contacts_bit_for_bit():
+    keys = ("column.height=16", "fibres.concentration=3", "column.width=4", "column.depth=4", "scene.seed=4")
+    full_run = Simulation(_scene(*keys))
+    short_run = Simulation(_scene(*keys, "numerics.stop_after_window=true"))
+    full, short = full_run.run(), short_run.run()
+    assert full["drag_coefficient"] > 1.0 and full["mean_contacting_fibres"] > 0.0
+    for key in ("status", "drag_coefficient", "mean_contacting_fibres"):
+        assert short[key] == full[key]
+    assert "below the C_d window" in short["message"] and full["message"] == ""
+    # the same path, ended at the first step at which the sphere and its last path sample have
+    # passed the window's bottom (16 - 5 L), so the samples' diffusivities are the same too
+    times, positions = short_run.trajectory.arrays()[:2]
+    full_times, full_positions = full_run.trajectory.arrays()[:2]
+    assert np.array_equal(times, full_times[:len(times)])
+    assert np.array_equal(positions, full_positions[:len(times)])
+    samples, full_samples = np.asarray(short["path_samples"]), np.asarray(full["path_samples"])
+    assert np.array_equal(samples, full_samples[:len(samples)])
+    assert 16.0 - samples[-1, 3] >= 11.0 and 16.0 - positions[-1, 2] >= 11.0
+    assert sum(sample_path(times[:-1], positions[:-1], 0.25)[-1:, 3] <= 5.0) == 0    # one step earlier: not yet
+    for paths in ([samples], [full_samples]):
+        assert path_displacements(paths * 2, 16.0)[0].size > 0
+    assert np.array_equal(path_displacements([samples] * 2, 16.0)[1], path_displacements([full_samples] * 2, 16.0)[1])
+    assert short["steps"] < full["steps"] and short["fall_distance"] < full["fall_distance"]

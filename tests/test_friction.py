@@ -179,6 +179,7 @@ def test_summary_reports_friction_only_when_the_scene_has_it():
 def test_a_frictional_solve_that_does_not_converge_stops_the_run(monkeypatch):
     monkeypatch.setattr(fr, "GAUSS_SEIDEL_SWEEPS", 1)
     monkeypatch.setattr(fr, "PROXIMAL_ITERATIONS", 1)
+    monkeypatch.setattr(fr, "WARM_PROXIMAL_ITERATIONS", 1)
     scene = load_scene("default", ["column.height=16", "fibres.concentration=5", "physics.friction=0.4",
                                    "numerics.friction_iterations=1"])
     summary = Simulation(scene).run()

@@ -489,6 +489,29 @@ def test_scene_selects_the_hydrodynamic_mobility_and_its_knobs():
     assert isinstance(for_scene(load_scene("default"), 3), IsolatedBodies)
 
 
+def test_blas_threads_of_the_stresslet_solve_are_a_scene_key_and_change_only_the_rounding(monkeypatch):
+    from threadpoolctl import threadpool_info
+
+    scene = load_scene("default", ["physics.hydrodynamics=true", "numerics.hydro_blas_threads=2"])
+    assert for_scene(scene, 3).threads == 2 and for_scene(load_scene("default", ["physics.hydrodynamics=true"]), 3).threads == 1
+    state = _cluster(40, seed=3, box=4.0)
+    forces = np.random.default_rng(4).standard_normal((3 + 6 * 40, 3))
+    results, seen = {}, {}
+    for threads in (1, 2):
+        mobility = hydro.Hydrodynamic(ASPECT, SIGMA, 40, kernel=False, threads=threads)
+        solve = mobility._stresslets
+
+        def counting(*args, _solve=solve, _threads=threads, **kwargs):
+            seen[_threads] = {info["num_threads"] for info in threadpool_info() if info["user_api"] == "blas"}
+            return _solve(*args, **kwargs)
+
+        monkeypatch.setattr(mobility, "_stresslets", counting)
+        results[threads] = mobility.apply(state, np.arange(40), forces)
+    assert seen == {1: {1}, 2: {2}}
+    scale = np.max(np.abs(results[1]))
+    assert np.allclose(results[2], results[1], rtol=0, atol=1e-13 * scale)
+
+
 @pytest.mark.parametrize("overrides, needle", [
     (["physics.hydrodynamics=true", "fibres.pinned=true"], "pinned"),
     (["physics.hydrodynamics=true", "physics.friction=0.4"], "friction"),

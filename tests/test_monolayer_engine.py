@@ -466,3 +466,21 @@ def test_one_fibre_in_the_plane_delays_the_sphere_as_the_independent_integration
     engine, steps = demo.engine_delay((sigma, aspect_ratio, pinned, 1, index, min_tilt, "accurate"))
     assert independent > 0.1 and steps > 100                   # a real encounter, not a miss
     assert engine == pytest.approx(independent, abs=2e-4)
+
+
+def test_a_monolayer_run_stopped_below_the_cd_window_keeps_its_modes_and_blockages_bit_for_bit():
+    keys = ("fibres.concentration=1", "column.width=6", "column.height=20", "scene.seed=3")
+    full = Simulation(_scene(*keys)).run()
+    stopped = Simulation(_scene(*keys, "numerics.stop_after_window=true"))
+    short = stopped.run()
+    assert full["monolayer"]["blockages"] > 0
+    for key in ("drag_coefficient", "mean_contacting_fibres"):
+        assert short[key] == full[key]
+    for key in ("mode_fractions", "blockages", "mean_blockage_time"):
+        assert short["monolayer"][key] == full["monolayer"][key]
+    assert short["fall_distance"] < full["fall_distance"]
+    # below the window, a run goes on while the sphere is blocked (its spell began inside)
+    stopped.trajectory.touching[-1] = 2
+    assert not stopped._below_window(15.5)
+    stopped.trajectory.touching[-1] = 1
+    assert stopped._below_window(15.5) and not stopped._below_window(14.9)

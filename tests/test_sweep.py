@@ -200,6 +200,24 @@ def test_changed_sweep_file_does_not_reuse_stale_results(reference, tmp_path):
     assert {p["missing"] for p in _rows(tmp_path / "copy" / "points.csv")} == {"2"}
 
 
+def test_runs_to_the_bottom_serve_a_sweep_that_stops_below_the_window_but_not_the_reverse(reference, tmp_path):
+    folder, _, _ = reference
+    stopping = SWEEP.replace('"column.height" = 16', '"column.height" = 16\n"numerics.stop_after_window" = true')
+    shutil.copytree(folder / "full", tmp_path / "copy")
+    counts = write_tables(load_sweep(_sweep_file(tmp_path, "copy", stopping)))
+    assert (counts["completed"], counts["missing"]) == (4, 0)
+    assert _rows(tmp_path / "copy" / "results.csv") == _rows(folder / "full" / "results.csv")
+
+    report = run_sweep(load_sweep(_sweep_file(tmp_path, "short", stopping)), progress=False)
+    assert report.ran == 4
+    short, full = _rows(tmp_path / "short" / "results.csv"), _rows(folder / "full" / "results.csv")
+    for key in ("drag_coefficient", "mean_contacting_fibres", "seed"):
+        assert [row[key] for row in short] == [row[key] for row in full]
+    assert all(float(s["fall_distance"]) < float(f["fall_distance"]) for s, f in zip(short, full))
+    counts = write_tables(load_sweep(_sweep_file(tmp_path, "short", SWEEP)))   # runs to the bottom
+    assert (counts["completed"], counts["missing"]) == (0, 4)
+
+
 def test_incomplete_realizations_are_counted_and_left_out_of_the_means(tmp_path):
     text = SWEEP.replace('[grid]\n"fibres.concentration" = [0.5, 1.0]',
                          '[grid]\n"numerics.max_events" = [1]\n"fibres.concentration" = [3.0]')

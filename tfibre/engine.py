@@ -40,7 +40,7 @@ from .constraints import contact_geometry
 from .contacts import lengths
 from .events import (ContactEvents, apply_events, find_events, refresh_held,
                      sliding_step_limit, touched_by_projection)
-from .observables import summarize
+from .observables import measurement_window, summarize
 from .scene import Scene
 from .solver import LCPError, solve_contacts
 from .state import SPHERE, Model, State, StepReport, contact_changes, initial_state, members, pair_keys
@@ -334,8 +334,8 @@ class Simulation:
         return contact_geometry(self.model, self.state, rows)
 
     def run(self) -> dict:
-        """Run until the sphere reaches the column bottom, the run stalls, a limit is reached
-        or a stop is requested (stop_request, set by a signal handler); return the summary.
+        """Run until the sphere reaches the column bottom (with numerics.stop_after_window: passes
+        the C_d window's), the run stalls, a limit is reached or a stop is requested (stop_request, set by a signal handler); return the summary.
 
         A Simulation loaded from a checkpoint continues where it was saved; its
         observers are resumed (observer.resume, where they have it) or started."""
@@ -390,6 +390,11 @@ class Simulation:
         if state.sphere_position[2] <= 1e-12:
             self.status = "completed"
             return True
+        if numerics.stop_after_window and self._below_window(depth):
+            self.status = "completed"
+            self.message = (f"stopped at depth {depth:.4f} L, below the C_d window "
+                            f"(numerics.stop_after_window)")
+            return True
         self._zero_steps = self._zero_steps + 1 if report.dt < numerics.zero_step else 0
         if state.sphere_position[2] < self._progress[1] - numerics.stall_distance:
             self._progress = (state.time, state.sphere_position[2])
@@ -413,6 +418,26 @@ class Simulation:
             self.message = f"stopped by {name} at t = {state.time:.4f}, depth {depth:.4f} L, {self.steps} steps"
             return True
         return False
+
+    def _below_window(self, depth: float) -> bool:
+        """True once the sphere's centre [depth, L from the top] has passed the C_d window's
+        bottom, and so has its last path sample (output.sample_interval), and, in a monolayer,
+        no blocked spell is open (every spell beginning in the window has ended): the summary's
+        C_d, contact average, mode statistics and the path samples' diffusivities are then
+        those of a run to the bottom, bit for bit, since they use the path only up to there."""
+        height = self.model.column_size[2]
+        bottom = measurement_window(height)[1]
+        if depth < bottom or (self.scene.monolayer and self.trajectory.touching[-1] >= 2):
+            return False
+        times, positions = self.trajectory.times, self.trajectory.positions
+        sample_time = np.arange(0.0, times[-1] + 1e-12, self.scene.output.sample_interval)[-1]  # as sample_path
+        step = len(times) - 1
+        while step > 0 and times[step - 1] > sample_time:
+            step -= 1
+        if step == 0:
+            return False
+        sample_z = np.interp(sample_time, times[step - 1:step + 1], [positions[step - 1][2], positions[step][2]])
+        return height - sample_z >= bottom
 
     def _stall(self, report: StepReport, piled_up: bool, since: float) -> None:
         state = self.state

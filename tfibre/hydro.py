@@ -73,7 +73,7 @@ from typing import Sequence
 import numpy as np
 import scipy.linalg
 
-from .solver import LCPError, one_blas_thread
+from .solver import LCPError, blas_threads
 
 __all__ = [
     "M_ORDERS",
@@ -1015,16 +1015,17 @@ class HydrodynamicColumns:
     __array_ufunc__ = None
 
     def __init__(self, sphere: np.ndarray, direct: np.ndarray, stresslets: np.ndarray, flow: np.ndarray,
-                 directions: np.ndarray):
+                 directions: np.ndarray, threads: int = 1):
         self.sphere, self.direct, self.stresslets = sphere, direct, stresslets
         self.flow, self.directions = flow, directions        # (N, 6, N) rates per S; (N, 3)
+        self.threads = threads                               # BLAS threads of its products
         n, k = stresslets.shape
         self.shape = (3 + 6 * n, k)
 
     def toarray(self) -> np.ndarray:
         """(3 + 6 N, k) in full."""
         n, k = self.stresslets.shape
-        with one_blas_thread():
+        with blas_threads(self.threads):
             rates = self.direct + narrow_product(self.flow.reshape(6 * n, n), self.stresslets).reshape(n, 6, k)
         return _generalized(self.sphere, rates, self.directions)
 
@@ -1034,7 +1035,7 @@ class HydrodynamicColumns:
         f = np.asarray(force, np.float64)
         if not np.any(f):                  # no contact force (none, or all zero): nothing to read
             return np.zeros(self.shape[0])
-        with one_blas_thread():
+        with blas_threads(self.threads):
             rates = self.direct @ f + (self.flow.reshape(6 * n, n) @ (self.stresslets @ f)).reshape(n, 6)
         return _generalized(self.sphere @ f, rates, self.directions)
 
@@ -1044,14 +1045,14 @@ class HydrodynamicColumns:
         the step's velocity, which the two products apart would read them twice for."""
         n = len(self.stresslets)
         f = np.asarray(force, np.float64)
-        with one_blas_thread():
+        with blas_threads(self.threads):
             stresslets = self.stresslets[:, 0] + other.stresslets @ f
             rates = self.direct[:, :, 0] + other.direct @ f + (self.flow.reshape(6 * n, n) @ stresslets).reshape(n, 6)
         return _generalized(self.sphere[:, 0] + other.sphere @ f, rates, self.directions)
 
     def rows(self, fibres: np.ndarray) -> np.ndarray:
         """(3 + 6 m, k): the sphere's rows and those of `fibres` (m,), in that order."""
-        with one_blas_thread():
+        with blas_threads(self.threads):
             rates = self.direct[fibres] + np.matmul(self.flow[fibres], self.stresslets)
         return _generalized(self.sphere, rates, self.directions[fibres])
 
@@ -1099,6 +1100,7 @@ class Hydrodynamic:
     "auto" (graded rule for nearly touching pairs) or "simpson" (the paper's everywhere).
     `far_distance` > 0 [L]: pairs with centres further apart are point multipoles (a force,
     rotlet and stresslet at each centre; 0: none, the paper's method).
+    `threads`: BLAS threads of the stresslet block's products, solves and LU (see apply_operator).
     The drift projection uses `projection`, the isolated-body mobility (any positive
     metric corrects drift; it moves only the bodies in contact).
     """
@@ -1106,7 +1108,8 @@ class Hydrodynamic:
     def __init__(self, aspect_ratio: float, sphere_diameter: float, fibre_count: int,
                  intervals: Sequence[int] = PAPER_INTERVALS, near_distance: float = 1.0,
                  outer: str = "auto", refresh: float = 0.0, kernel: bool = True,
-                 tolerance: float = None, far_distance: float = 0.0, refresh_bands: int = 0):
+                 tolerance: float = None, far_distance: float = 0.0, refresh_bands: int = 0,
+                 threads: int = 1):
         from .mobility import IsolatedBodies, fibre_rotational_mobility, fibre_translational_mobility, \
             sphere_mobility, sphere_weight
         if outer not in OUTER_RULES:
@@ -1124,6 +1127,7 @@ class Hydrodynamic:
         self.refresh = float(refresh)
         self.far_distance = float(far_distance)
         self.refresh_bands = int(refresh_bands)
+        self.threads = int(threads)            # BLAS threads of the stresslet block's products, solves, LU
         self.kernel = kernel
         self.tolerance = STRESSLET_TOLERANCE if tolerance is None else float(tolerance)
         self.projection = IsolatedBodies(aspect_ratio, sphere_diameter, fibre_count, rule="all")
@@ -1159,7 +1163,7 @@ class Hydrodynamic:
         first `apply`, see there)."""
         free = self.free_operator(state, bodies)
         if self._free is None:
-            with one_blas_thread():                # as in apply
+            with blas_threads(self.threads):                 # as in apply
                 self._free = free @ np.ones(1)
         return self._free.copy()
 
@@ -1170,7 +1174,7 @@ class Hydrodynamic:
         (free_velocity) would cost a pass of its own (9 GB at N = 13,824)."""
         if len(bodies) != self.fibre_count:
             raise ValueError("the hydrodynamic mobility acts on all fibres at once")
-        with one_blas_thread():                    # as in apply
+        with blas_threads(self.threads):                    # as in apply
             self._update(state)
         if self._free_columns is None:
             self.apply_operator(state, bodies, np.zeros((3 + 6 * len(bodies), 0)))
@@ -1191,14 +1195,15 @@ class Hydrodynamic:
         and keeps it: the contact solve asks for both at every step, and one GMRES over
         k + 1 columns reads the N x N array once per iteration for all of them.
 
-        BLAS and LAPACK run on one thread here (the products, solves and LU of the stresslet
-        block): with the machine's second core busy (a sweep's other worker), OpenBLAS's
-        second thread made the N x N product of the stresslet solve 5 times slower (13.8 against
-        2.4 ms at N = 2,304), on an idle machine it halves it; one thread also keeps the
-        rounding, and so the run, independent of the machine's core count."""
+        BLAS and LAPACK run on `threads` threads here (numerics.hydro_blas_threads, default one:
+        the products, solves and LU of the stresslet block): with the machine's second core busy
+        (a sweep's other worker), OpenBLAS's second thread made the N x N product of the stresslet
+        solve 5 times slower (13.8 against 2.4 ms at N = 2,304), on an idle machine it halves it;
+        one thread also keeps the rounding, and so the run, independent of the machine's core
+        count (with more, the rounding depends on the count)."""
         if len(bodies) != self.fibre_count:
             raise ValueError("the hydrodynamic mobility acts on all fibres at once")
-        with one_blas_thread():
+        with blas_threads(self.threads):
             self._update(state)
             if self._free_columns is None:
                 weight = np.zeros((3 + 6 * self.fibre_count, 1))
@@ -1206,10 +1211,11 @@ class Hydrodynamic:
                 both = self._columns(state, np.concatenate([np.asarray(forces, np.float64), weight], axis=1))
                 k = both.shape[1] - 1
                 self._free_columns = HydrodynamicColumns(both.sphere[:, k:], both.direct[:, :, k:],
-                                                         both.stresslets[:, k:], both.flow, both.directions)
+                                                         both.stresslets[:, k:], both.flow, both.directions,
+                                                         self.threads)
                 self.last_stresslets = both.stresslets[:, :k]
                 return HydrodynamicColumns(both.sphere[:, :k], both.direct[:, :, :k], both.stresslets[:, :k],
-                                           both.flow, both.directions)
+                                           both.flow, both.directions, self.threads)
             return self._columns(state, forces)
 
     def _columns(self, state, forces: np.ndarray) -> HydrodynamicColumns:
@@ -1236,7 +1242,8 @@ class Hydrodynamic:
         stresslet = self._stresslets(rates[:, 6])
         sphere += self._fibre_to_sphere[:, :, 6].T @ stresslet
         self.last_stresslets = stresslet
-        return HydrodynamicColumns(sphere, rates[:, :6], stresslet, self._stresslet_rates, p.copy())
+        return HydrodynamicColumns(sphere, rates[:, :6], stresslet, self._stresslet_rates, p.copy(),
+                                   self.threads)
 
     def __getstate__(self) -> dict:
         """What a checkpoint keeps: no cached integrals that the next configuration recomputes

@@ -254,6 +254,7 @@ def for_scene(scene, fibre_count: int):
                             intervals=(n.hydro_intervals_near, n.hydro_intervals_far),
                             near_distance=n.hydro_near_distance, outer=n.hydro_outer,
                             refresh=n.hydro_refresh, tolerance=n.hydro_tolerance,
-                            far_distance=n.hydro_far_distance, refresh_bands=n.hydro_refresh_bands)
+                            far_distance=n.hydro_far_distance, refresh_bands=n.hydro_refresh_bands,
+                            threads=n.hydro_blas_threads)
     return IsolatedBodies(scene.fibres.aspect_ratio, scene.sphere.diameter, fibre_count,
                           pinned=scene.fibres.pinned, rule=scene.numerics.moving_fibres)

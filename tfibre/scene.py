@@ -252,6 +252,7 @@ class Numerics:
     stall_distance: float = 0.01
     max_events: int = 10_000_000
     max_wall_seconds: float = 0.0     # stop a run after this much wall time [s] in one process (0: no limit)
+    stop_after_window: bool = False   # end a run (completed) once the sphere is below the C_d window
     # contact events and the constraint solve (README, "Scene reference", for each)
     break_rate: float = 1e-9          # a zero-force contact separating faster than this breaks [U0]
     parallel_limit: float = 1e-8      # |p_a ^ p_b| below which a side contact is dropped as parallel
@@ -279,6 +280,7 @@ class Numerics:
     hydro_refresh_bands: int = 0      # > 0: the move threshold doubles per distance band 2^k-2^(k+1) L (0: one band)
     hydro_tolerance: float = 1e-12    # stresslet residual accepted, relative to the right-hand side
     hydro_far_distance: float = 0.0   # pairs with centres further apart are point multipoles [L] (0: none)
+    hydro_blas_threads: int = 1       # BLAS threads of the stresslet block's products, solves and LU
 
 
 @dataclass(frozen=True)
@@ -437,6 +439,8 @@ _RULES: dict[tuple[str, str], _Rule] = {
     ("numerics", "friction_tolerance"): (lambda v: 0 < v <= 1e-3, "tolerance out of range", "> 0 and <= 1e-3"),
     ("numerics", "friction_iterations"): (lambda v: 1 <= v <= 10_000, "friction iterations out of range",
                                           "an integer in [1, 10000]"),
+    ("numerics", "hydro_blas_threads"): (lambda v: 1 <= v <= 256, "BLAS threads out of range",
+                                       "an integer in [1, 256]"),
     ("numerics", "moving_fibres"): (lambda v: v in ("cluster", "all"), "unknown moving-fibre rule",
                                     '"cluster" or "all"'),
     ("output", "frame_interval"): (lambda v: v > 0, "frame interval must be positive", "> 0"),

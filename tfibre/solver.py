@@ -75,11 +75,16 @@ def single_threaded_blas(contacts: int):
 
 def one_blas_thread():
     """Context: BLAS and LAPACK on one thread (threadpoolctl), whatever the work."""
+    return blas_threads(1)
+
+
+def blas_threads(count: int):
+    """Context: BLAS and LAPACK on `count` threads (threadpoolctl), whatever the work."""
     global _blas_controller
     if _blas_controller is None:
         from threadpoolctl import ThreadpoolController   # finds the loaded BLAS libraries once
         _blas_controller = ThreadpoolController()
-    return _blas_controller.limit(limits=1, user_api="blas")
+    return _blas_controller.limit(limits=int(count), user_api="blas")
 
 
 @dataclass(frozen=True)

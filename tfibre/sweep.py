@@ -194,7 +194,8 @@ LATER_NUMERICS = ("preset", "integrator", "max_wall_seconds", "break_rate", "par
                   "projection_sweeps", "zero_step", "max_zero_steps", "moving_fibres",
                   "friction_iterations", "friction_tolerance", "hydro_intervals_near", "hydro_intervals_far",
                   "hydro_near_distance", "hydro_outer", "hydro_refresh", "hydro_tolerance",
-                  "hydro_far_distance", "hydro_refresh_bands", "touch_curvature", "end_hysteresis")
+                  "hydro_far_distance", "hydro_refresh_bands", "touch_curvature", "end_hysteresis",
+                  "hydro_blas_threads")
 
 
 def scene_digest(scene: dict) -> str:
@@ -208,6 +209,10 @@ def scene_digest(scene: dict) -> str:
     defaults = Numerics()
     data["numerics"] = {k: v for k, v in data.get("numerics", {}).items()
                         if not (k in LATER_NUMERICS and v == getattr(defaults, k))}
+    # a run stopped below the C_d window has the C_d and contact average of one run to the
+    # bottom, bit for bit: the key stays out of the digest, and _read_result gives a sweep
+    # that runs to the bottom no record of a run stopped early
+    data["numerics"].pop("stop_after_window", None)
     if data.get("physics", {}).get("sphere_friction") == "auto":
         del data["physics"]["sphere_friction"]     # added with friction; "auto" keeps older results
     if data.get("physics", {}).get("lubrication_gap") == "auto" and data.get("scene", {}).get("kind") != "monolayer":
@@ -439,7 +444,13 @@ def _read_result(sweep: Sweep, job: Job) -> dict | None:
         return None
     if record.get("digest") != job.digest or "summary" not in record:
         return None
+    if _stopped_after_window(record["summary"]["scene"]) and not _stopped_after_window(job.scene):
+        return None      # its path ends below the C_d window, and this job's runs to the bottom
     return record
+
+
+def _stopped_after_window(scene: dict) -> bool:
+    return bool(scene.get("numerics", {}).get("stop_after_window", False))
 
 
 def _write_result(sweep: Sweep, job: Job, record: dict) -> None:
