@@ -83,19 +83,45 @@ def test_a_signal_that_arrives_while_a_checkpoint_is_written_still_stops_the_run
     CLI run sent SIGTERM during one of its frequent checkpoints went on to exit 0)."""
     scene = api.load_scene("default", SCENE)
     sim = api.simulation(scene, checkpoint=str(tmp_path / "run.ckpt"))
-    dumps = pickle.dumps
+    dump = pickle.dump
 
-    def signal_during_pickling(*args, **kwargs):
-        out = dumps(*args, **kwargs)
-        sim.stop_request = signal.SIGTERM            # what api's handler does on SIGTERM
-        return out
+    def signal_during_pickling(obj, *args, **kwargs):
+        dump(obj, *args, **kwargs)
+        if isinstance(obj, dict) and "simulation" in obj:    # the body, not the header
+            sim.stop_request = signal.SIGTERM                 # what api's handler does on SIGTERM
 
-    monkeypatch.setattr(checkpoint.pickle, "dumps", signal_during_pickling)
+    monkeypatch.setattr(checkpoint.pickle, "dump", signal_during_pickling)
     checkpoint.save(str(tmp_path / "run.ckpt"), sim)
     assert sim.stop_request == signal.SIGTERM
-    monkeypatch.setattr(checkpoint.pickle, "dumps", dumps)
+    monkeypatch.setattr(checkpoint.pickle, "dump", dump)
     summary = api.finish(sim)
     assert summary.status == "interrupted" and "SIGTERM" in summary.message
+
+
+MEMORY_CHILD = """
+import resource, sys
+import numpy as np
+from tfibre import api, checkpoint
+sim = api.simulation(api.load_scene("default", ["column.height=16"]))
+sim.ballast = np.ones(2 ** 27)                          # 1 GiB that the checkpoint must hold
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+checkpoint.save(sys.argv[1], sim)
+print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) * 1024)
+"""
+
+
+def test_a_checkpoint_is_written_without_holding_the_runs_arrays_twice(tmp_path):
+    """A hydrodynamic nL^3 = 12 run holds 13 GB, 11 GB of which its checkpoint keeps: pickled to
+    bytes before writing, the save needed both at once and exhausted a 24 GB machine."""
+    path = tmp_path / "big.ckpt"
+    grown = int(subprocess.run([sys.executable, "-c", MEMORY_CHILD, str(path)], check=True,
+                               capture_output=True, text=True).stdout.split()[-1])
+    assert path.stat().st_size > 2 ** 30
+    assert grown < 2 ** 27            # the 1 GiB array is not copied (it was: 1.07e9 bytes more)
+    with open(path, "rb") as stream:
+        header, body = pickle.load(stream), pickle.load(stream)
+    assert header["magic"] == checkpoint.MAGIC
+    assert body["simulation"].ballast.shape == (2 ** 27,) and body["simulation"].ballast[-1] == 1.0
 
 
 def test_resuming_twice_from_the_same_checkpoint_gives_the_same_result(uninterrupted, tmp_path):

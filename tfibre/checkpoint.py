@@ -109,16 +109,7 @@ def save(path: str, simulation, summary_path: str = "") -> None:
     recorder = _recorder_of(simulation)
     if recorder is not None:
         recorder.sync()
-    observers, checkpointer, stop = simulation.observers, simulation.checkpoint, simulation.stop_request
-    simulation.observers, simulation.checkpoint, simulation.stop_request = [], None, None
-    try:
-        body = pickle.dumps({"simulation": simulation, "recorder": recorder}, pickle.HIGHEST_PROTOCOL)
-    finally:
-        # a SIGINT or SIGTERM that arrived while pickling set stop_request: keep it (restoring
-        # the old None would lose the user's stop, and the run would go on to its end)
-        arrived = simulation.stop_request
-        simulation.observers, simulation.checkpoint = observers, checkpointer
-        simulation.stop_request = stop if arrived is None else arrived
+    checkpointer = simulation.checkpoint
     header = {"magic": MAGIC, "format": FORMAT, "version": __version__, "source": source_digest(),
               "scene": scene_identity(simulation.scene), "scene_toml": simulation.scene.to_toml(),
               "time": float(simulation.state.time), "steps": simulation.steps,
@@ -131,12 +122,29 @@ def save(path: str, simulation, summary_path: str = "") -> None:
         os.chmod(temporary, 0o644)     # mkstemp makes it private
         with os.fdopen(handle, "wb") as stream:
             pickle.dump(header, stream, pickle.HIGHEST_PROTOCOL)
-            stream.write(body)
+            # the body is pickled straight into the file: pickled to bytes first, a hydrodynamic
+            # run's arrays (11.5 GB at nL^3 = 12) would be held twice
+            _dump_body(stream, simulation, recorder)
         replace_atomic(temporary, path)
     except BaseException:
         if os.path.exists(temporary):
             os.remove(temporary)
         raise
+
+
+def _dump_body(stream, simulation, recorder) -> None:
+    """Pickle the Simulation (without its observers, checkpointer and stop request) and its
+    Recorder into `stream`."""
+    observers, checkpointer, stop = simulation.observers, simulation.checkpoint, simulation.stop_request
+    simulation.observers, simulation.checkpoint, simulation.stop_request = [], None, None
+    try:
+        pickle.dump({"simulation": simulation, "recorder": recorder}, stream, pickle.HIGHEST_PROTOCOL)
+    finally:
+        # a SIGINT or SIGTERM that arrived while pickling set stop_request: keep it (restoring
+        # the old None would lose the user's stop, and the run would go on to its end)
+        arrived = simulation.stop_request
+        simulation.observers, simulation.checkpoint = observers, checkpointer
+        simulation.stop_request = stop if arrived is None else arrived
 
 
 def read_header(path: str) -> dict:
